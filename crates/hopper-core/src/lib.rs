@@ -1,0 +1,18 @@
+//! Hybrid simulator of the pneumatically actuated one-legged hopping robot (pure Rust core).
+//!
+//! * [`params`]: the physical parameter set, its presets, validation and TOML form.
+//! * [`model`]: the equations of motion of leg, body, contacts, friction and chamber.
+//! * [`solver`]: the Rosenbrock-W integrator, its dense output and event location.
+//! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
+//! * [`testing`]: problems with known solutions, shared by tests and benchmarks.
+
+pub mod error;
+pub mod model;
+pub mod params;
+pub mod sim;
+pub mod solver;
+pub mod testing;
+
+pub use error::{HopperError, Result};
+pub use params::Params;
+pub use sim::{HopRecord, RunOptions, RunResult, Simulation, Timing, Trajectory};

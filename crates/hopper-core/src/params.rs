@@ -1,0 +1,453 @@
+//! The physical parameter set: one table drives the struct, validation, names and TOML form.
+
+use crate::error::{HopperError, Result};
+
+/// How the hose's resistance to the flow is computed (paper eq 10).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoseRegime {
+    /// R_t = 32 mu / D^2.
+    Laminar,
+    /// R_t = 0.158 mu Re^(3/4) / D^2, with Re of the nominal choked supply flow,
+    /// solved self-consistently once per parameter set.
+    Turbulent,
+}
+
+/// What the valve does during the off part of a PWM period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PwmOffState {
+    /// A 3/2 valve de-energised: the chamber is connected to the exhaust.
+    Exhaust,
+    /// Both ports sealed (a 3/3 valve, or a second valve).
+    Closed,
+}
+
+/// A parameter value as seen from outside: a number or the name of a choice.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    Float(f64),
+    Choice(&'static str),
+}
+
+/// Description of one numeric parameter: its name, unit, paper symbol and physical range.
+#[derive(Debug, Clone, Copy)]
+pub struct FieldSpec {
+    pub name: &'static str,
+    pub unit: &'static str,
+    pub paper_symbol: &'static str,
+    pub doc: &'static str,
+    pub min: f64,
+    pub max: f64,
+    pub min_inclusive: bool,
+    pub max_inclusive: bool,
+    get: fn(&Params) -> f64,
+    set: fn(&mut Params, f64),
+}
+
+impl FieldSpec {
+    /// Checks a value against this field's finite physical range.
+    pub fn check(&self, value: f64) -> Result<()> {
+        if !value.is_finite() {
+            return Err(HopperError::invalid(self.name, format!("must be finite, got {value}")));
+        }
+        let below = if self.min_inclusive { value < self.min } else { value <= self.min };
+        let above = if self.max_inclusive { value > self.max } else { value >= self.max };
+        if below || above {
+            let lo = if self.min_inclusive { '[' } else { '(' };
+            let hi = if self.max_inclusive { ']' } else { ')' };
+            return Err(HopperError::invalid(
+                self.name,
+                format!(
+                    "{value} {} is outside its physical range {lo}{}, {}{hi}",
+                    self.unit, self.min, self.max
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Reads this field from a parameter set.
+    pub fn get(&self, params: &Params) -> f64 {
+        (self.get)(params)
+    }
+}
+
+const INF: f64 = f64::INFINITY;
+
+macro_rules! float_params {
+    ($( $name:ident : $unit:literal, $sym:literal, ($lo:expr, $lo_inc:expr), ($hi:expr, $hi_inc:expr), $doc:literal; )*) => {
+        /// The complete physical parameter set of the robot. Build it from a preset
+        /// ([`Params::preset`]) or a TOML file ([`Params::from_toml_str`]), change it with
+        /// [`Params::set`], and check it with [`Params::validate`] before use.
+        #[derive(Debug, Clone, PartialEq)]
+        pub struct Params {
+            $( #[doc = $doc] pub $name: f64, )*
+            /// How the hose resistance is computed.
+            pub hose_flow_regime: HoseRegime,
+            /// Valve state during the off part of a PWM period.
+            pub pwm_off_state: PwmOffState,
+        }
+
+        /// Every numeric parameter, in file order.
+        pub static FIELDS: &[FieldSpec] = &[
+            $( FieldSpec {
+                name: stringify!($name),
+                unit: $unit,
+                paper_symbol: $sym,
+                doc: $doc,
+                min: $lo,
+                max: $hi,
+                min_inclusive: $lo_inc,
+                max_inclusive: $hi_inc,
+                get: |p| p.$name,
+                set: |p, v| p.$name = v,
+            }, )*
+        ];
+
+        impl Params {
+            fn zeroed() -> Self {
+                Params {
+                    $( $name: f64::NAN, )*
+                    hose_flow_regime: HoseRegime::Laminar,
+                    pwm_off_state: PwmOffState::Exhaust,
+                }
+            }
+        }
+    };
+}
+
+float_params! {
+    leg_mass_kg: "kg", "M_1", (0.0, false), (INF, false), "Mass of the leg (piston and rod).";
+    body_mass_kg: "kg", "M_2", (0.0, false), (INF, false), "Mass of the body (cylinder, carriage).";
+    gravity_m_s2: "m/s^2", "g", (0.0, false), (INF, false), "Gravitational acceleration.";
+    stroke_m: "m", "L_b - h", (0.0, false), (5.0, true), "Usable stroke between the end stops.";
+    body_cog_offset_m: "m", "C", (0.0, true), (10.0, true), "Height of the body's centre of mass above the foot at zero stroke.";
+    stop_stiffness_n_m: "N/m", "K_x", (0.0, false), (INF, false), "Stiffness of the end stops (both ends).";
+    stop_damping_n_s_m: "N s/m", "C_x", (0.0, true), (INF, false), "Damping of the end stops.";
+    ground_stiffness_n_m: "N/m", "K_G", (0.0, false), (INF, false), "Stiffness of the foot-ground contact.";
+    ground_damping_n_s_m: "N s/m", "B_G", (0.0, true), (INF, false), "Damping of the foot-ground contact.";
+    static_friction_n: "N", "F_sf", (0.0, true), (INF, false), "Static (break-away) dry friction between leg and body.";
+    dynamic_friction_n: "N", "F_df", (0.0, true), (INF, false), "Sliding dry friction between leg and body.";
+    viscous_friction_n_s_m: "N s/m", "beta", (0.0, true), (INF, false), "Viscous friction between leg and body.";
+    piston_area_m2: "m^2", "A", (0.0, false), (INF, false), "Piston (bore) area of the cylinder.";
+    dead_volume_m3: "m^3", "-", (0.0, false), (INF, false), "Chamber volume at zero stroke (ports, hose, valve body).";
+    supply_pressure_pa: "Pa", "P_s", (0.0, false), (INF, false), "Absolute supply pressure.";
+    atmospheric_pressure_pa: "Pa", "P_a", (0.0, false), (INF, false), "Absolute atmospheric pressure.";
+    discharge_coefficient: "-", "C_f", (0.0, false), (1.0, true), "Valve discharge coefficient.";
+    valve_port_area_m2: "m^2", "A_v", (0.0, true), (INF, false), "Valve orifice area.";
+    hose_length_m: "m", "L_t", (0.0, true), (INF, false), "Length of the hose between valve and cylinder.";
+    hose_diameter_m: "m", "D", (0.0, false), (INF, false), "Inner diameter of the hose.";
+    air_viscosity_pa_s: "Pa s", "mu", (0.0, false), (INF, false), "Dynamic viscosity of air.";
+    air_temperature_k: "K", "T", (0.0, false), (INF, false), "Air temperature (supply and chamber).";
+    gas_constant_j_kg_k: "J/(kg K)", "R", (0.0, false), (INF, false), "Specific gas constant of air.";
+    heat_capacity_ratio: "-", "k", (1.0, false), (2.0, true), "Ratio of specific heats of air.";
+    speed_of_sound_m_s: "m/s", "C", (0.0, false), (INF, false), "Speed of sound in the hose.";
+    polytropic_chamber: "-", "alpha", (1.0, true), (2.0, true), "Polytropic factor of the air in the chamber, in [1, k].";
+    polytropic_inflow: "-", "alpha_in", (1.0, true), (2.0, true), "Polytropic factor of the inflow, in [1, k].";
+    polytropic_exhaust: "-", "alpha_ex", (1.0, true), (2.0, true), "Polytropic factor of the outflow, in [1, k].";
+    flow_linearisation_ratio: "-", "-", (0.0, false), (1.0, false), "Pressure ratio above which the orifice law is linearised to zero flow at ratio 1.";
+    valve_delay_s: "s", "-", (0.0, true), (1.0, true), "Actuation delay of the valve (command to flow).";
+    pwm_frequency_hz: "Hz", "-", (0.0, false), (100000.0, true), "PWM frequency while pressurising.";
+    duty_cycle: "-", "dc", (0.0, true), (1.0, true), "PWM duty cycle while pressurising, when the control is the stroke.";
+    control_stroke_min_m: "m", "x_min", (0.0, true), (5.0, true), "Lower limit of the commanded pressurisation stroke (eq 19).";
+    control_stroke_max_m: "m", "x_max", (0.0, true), (5.0, true), "Upper limit of the commanded pressurisation stroke (eq 19).";
+    duty_cycle_min: "-", "dc_min", (0.0, true), (1.0, true), "Lower limit of the commanded duty cycle (eq 16).";
+    duty_cycle_max: "-", "dc_max", (0.0, true), (1.0, true), "Upper limit of the commanded duty cycle (eq 16).";
+}
+
+const PRESETS: &[(&str, &str)] = &[
+    ("default", include_str!("../presets/default.toml")),
+    ("paper", include_str!("../presets/paper.toml")),
+];
+
+/// Names of the parameter sets shipped with the library.
+pub fn preset_names() -> Vec<&'static str> {
+    PRESETS.iter().map(|(name, _)| *name).collect()
+}
+
+/// The TOML text of a shipped preset.
+pub fn preset_toml(name: &str) -> Result<&'static str> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| {
+            HopperError::invalid(
+                "preset",
+                format!("unknown preset {name:?}; known: {:?}", preset_names()),
+            )
+        })
+}
+
+/// Looks up the description of a numeric parameter by name.
+pub fn field(name: &str) -> Option<&'static FieldSpec> {
+    FIELDS.iter().find(|f| f.name == name)
+}
+
+/// Names of every parameter (numeric ones, then the choices), in file order.
+pub fn names() -> Vec<&'static str> {
+    let mut all: Vec<&'static str> = FIELDS.iter().map(|f| f.name).collect();
+    all.extend(["hose_flow_regime", "pwm_off_state"]);
+    all
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params::preset("default").expect("the shipped default preset is valid")
+    }
+}
+
+impl Params {
+    /// A shipped parameter set: `default` (calibrated) or `paper` (Table 1, minimally fixed).
+    pub fn preset(name: &str) -> Result<Self> {
+        Params::from_toml_str(preset_toml(name)?)
+    }
+
+    /// Parses a TOML parameter file. A file may name `base = "preset"` and give only the
+    /// fields that differ; without `base`, missing fields come from `default`. Unknown
+    /// fields are an error.
+    pub fn from_toml_str(text: &str) -> Result<Self> {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| HopperError::invalid("toml", e.message().to_string()))?;
+        let base = match table.get("base") {
+            None => None,
+            Some(toml::Value::String(name)) => Some(name.as_str()),
+            Some(other) => {
+                return Err(HopperError::invalid("base", format!("must be a preset name, got {other}")))
+            }
+        };
+        let mut params = match base {
+            Some(name) => Params::preset(name)?,
+            None if table.len() >= names().len() => Params::zeroed(),
+            None => Params::default(),
+        };
+        for (key, value) in &table {
+            if key == "base" {
+                continue;
+            }
+            let value = match value {
+                toml::Value::Float(v) => ParamValue::Float(*v),
+                toml::Value::Integer(v) => ParamValue::Float(*v as f64),
+                toml::Value::String(s) => ParamValue::Choice(choice_name(key, s)?),
+                other => {
+                    return Err(HopperError::invalid(key, format!("unsupported TOML value {other}")))
+                }
+            };
+            params.set_unchecked(key, value)?;
+        }
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Sets one parameter by name and validates the whole set; on error `self` is unchanged.
+    pub fn set(&mut self, name: &str, value: ParamValue) -> Result<()> {
+        let mut changed = self.clone();
+        changed.set_unchecked(name, value)?;
+        changed.validate()?;
+        *self = changed;
+        Ok(())
+    }
+
+    fn set_unchecked(&mut self, name: &str, value: ParamValue) -> Result<()> {
+        match (name, value) {
+            ("hose_flow_regime", ParamValue::Choice(c)) => {
+                self.hose_flow_regime = match choice_name(name, c)? {
+                    "laminar" => HoseRegime::Laminar,
+                    _ => HoseRegime::Turbulent,
+                }
+            }
+            ("pwm_off_state", ParamValue::Choice(c)) => {
+                self.pwm_off_state = match choice_name(name, c)? {
+                    "exhaust" => PwmOffState::Exhaust,
+                    _ => PwmOffState::Closed,
+                }
+            }
+            (_, ParamValue::Float(v)) => match field(name) {
+                Some(spec) => (spec.set)(self, v),
+                None if names().contains(&name) => {
+                    return Err(HopperError::invalid(name, "expects one of its named choices"))
+                }
+                None => return Err(unknown(name)),
+            },
+            (_, ParamValue::Choice(_)) => {
+                return Err(if field(name).is_some() {
+                    HopperError::invalid(name, "expects a number")
+                } else {
+                    unknown(name)
+                })
+            }
+        }
+        Ok(())
+    }
+
+    /// Sets a choice-valued parameter (`hose_flow_regime`, `pwm_off_state`) from its name.
+    pub fn set_choice(&mut self, name: &str, value: &str) -> Result<()> {
+        let choice = choice_name(name, value)?;
+        self.set(name, ParamValue::Choice(choice))
+    }
+
+    /// Reads one parameter by name.
+    pub fn get(&self, name: &str) -> Result<ParamValue> {
+        match name {
+            "hose_flow_regime" => Ok(ParamValue::Choice(match self.hose_flow_regime {
+                HoseRegime::Laminar => "laminar",
+                HoseRegime::Turbulent => "turbulent",
+            })),
+            "pwm_off_state" => Ok(ParamValue::Choice(match self.pwm_off_state {
+                PwmOffState::Exhaust => "exhaust",
+                PwmOffState::Closed => "closed",
+            })),
+            _ => field(name).map(|f| ParamValue::Float(f.get(self))).ok_or_else(|| unknown(name)),
+        }
+    }
+
+    /// Every parameter as (name, value), in file order.
+    pub fn values(&self) -> Vec<(&'static str, ParamValue)> {
+        names()
+            .into_iter()
+            .map(|n| (n, self.get(n).expect("known name")))
+            .collect()
+    }
+
+    /// Checks every field's range and the relations between fields; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        for spec in FIELDS {
+            spec.check(spec.get(self))?;
+        }
+        let k = self.heat_capacity_ratio;
+        for (name, value) in [
+            ("polytropic_chamber", self.polytropic_chamber),
+            ("polytropic_inflow", self.polytropic_inflow),
+            ("polytropic_exhaust", self.polytropic_exhaust),
+        ] {
+            if value > k {
+                return Err(HopperError::invalid(
+                    name,
+                    format!("{value} exceeds the heat capacity ratio k = {k}; a polytropic factor lies in [1, k]"),
+                ));
+            }
+        }
+        if self.dynamic_friction_n > self.static_friction_n {
+            return Err(HopperError::invalid(
+                "dynamic_friction_n",
+                format!(
+                    "{} N exceeds static_friction_n = {} N; static friction is at least the sliding level",
+                    self.dynamic_friction_n, self.static_friction_n
+                ),
+            ));
+        }
+        if self.supply_pressure_pa <= self.atmospheric_pressure_pa {
+            return Err(HopperError::invalid(
+                "supply_pressure_pa",
+                format!(
+                    "{} Pa must exceed atmospheric_pressure_pa = {} Pa (both absolute)",
+                    self.supply_pressure_pa, self.atmospheric_pressure_pa
+                ),
+            ));
+        }
+        let critical = crate::model::flow::critical_ratio(k);
+        if self.flow_linearisation_ratio <= critical {
+            return Err(HopperError::invalid(
+                "flow_linearisation_ratio",
+                format!("{} must lie above the critical pressure ratio {critical:.4}", self.flow_linearisation_ratio),
+            ));
+        }
+        if self.control_stroke_min_m > self.control_stroke_max_m {
+            return Err(HopperError::invalid(
+                "control_stroke_min_m",
+                format!("{} m exceeds control_stroke_max_m = {} m", self.control_stroke_min_m, self.control_stroke_max_m),
+            ));
+        }
+        if self.control_stroke_max_m > self.stroke_m {
+            return Err(HopperError::invalid(
+                "control_stroke_max_m",
+                format!("{} m exceeds stroke_m = {} m", self.control_stroke_max_m, self.stroke_m),
+            ));
+        }
+        if self.duty_cycle_min > self.duty_cycle_max {
+            return Err(HopperError::invalid(
+                "duty_cycle_min",
+                format!("{} exceeds duty_cycle_max = {}", self.duty_cycle_min, self.duty_cycle_max),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The set as a complete TOML document (every field, with its unit as a comment).
+    pub fn to_toml_string(&self) -> String {
+        let mut out = String::from("# hopper parameter set (every value SI, pressures absolute)\n");
+        for spec in FIELDS {
+            out.push_str(&format!("{} = {:?}  # {}\n", spec.name, spec.get(self), spec.unit));
+        }
+        for name in ["hose_flow_regime", "pwm_off_state"] {
+            if let Ok(ParamValue::Choice(c)) = self.get(name) {
+                out.push_str(&format!("{name} = \"{c}\"\n"));
+            }
+        }
+        out
+    }
+}
+
+fn choice_name(name: &str, value: &str) -> Result<&'static str> {
+    let options: &[&'static str] = match name {
+        "hose_flow_regime" => &["laminar", "turbulent"],
+        "pwm_off_state" => &["exhaust", "closed"],
+        _ if field(name).is_some() => return Err(HopperError::invalid(name, "expects a number")),
+        _ => return Err(unknown(name)),
+    };
+    options
+        .iter()
+        .find(|o| **o == value)
+        .copied()
+        .ok_or_else(|| HopperError::invalid(name, format!("{value:?} is not one of {options:?}")))
+}
+
+fn unknown(name: &str) -> HopperError {
+    HopperError::invalid(name, "unknown parameter")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_complete_and_valid() {
+        for name in preset_names() {
+            let text = preset_toml(name).unwrap();
+            let table: toml::Table = text.parse().unwrap();
+            for field in names() {
+                assert!(table.contains_key(field), "preset {name} lacks {field}");
+            }
+            Params::preset(name).unwrap();
+        }
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        for spec in FIELDS {
+            for bad in [f64::NAN, f64::INFINITY, -1e30] {
+                let mut p = Params::default();
+                let err = p.set(spec.name, ParamValue::Float(bad)).unwrap_err();
+                match err {
+                    HopperError::InvalidParameter { name, .. } => assert_eq!(name, spec.name),
+                    other => panic!("unexpected {other}"),
+                }
+                assert_eq!(p, Params::default(), "a failed set must leave the set unchanged");
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_fields_are_rejected() {
+        let err = Params::from_toml_str("base = \"default\"\nlegmass = 1.0").unwrap_err();
+        assert!(err.to_string().contains("legmass"));
+        let err = Params::default().set("pwm_off_state", ParamValue::Choice("open")).unwrap_err();
+        assert!(err.to_string().contains("pwm_off_state"));
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let p = Params::preset("paper").unwrap();
+        assert_eq!(Params::from_toml_str(&p.to_toml_string()).unwrap(), p);
+    }
+}

@@ -1,0 +1,527 @@
+//! The hybrid hop cycle: integrates between events, applies mode changes and valve logic, records hops.
+
+mod options;
+mod record;
+mod valve;
+
+pub use options::{Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
+pub use record::{HopRecord, RunResult, RunStatus, Stats, Trajectory};
+pub use valve::{Command, ValveDriver};
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::error::{HopperError, Result};
+use crate::model::{Friction, Jacobian, Model, Modes, State, Valve, PHYSICAL_GUARDS, PRESSURE};
+use crate::params::Params;
+use crate::solver::{locate_first, Dense, Rosenbrock, StepOutcome, System, Tolerance, ROS34PW2};
+
+/// Guards: the physical ones, then the stroke trigger and the apex.
+const GUARDS: usize = PHYSICAL_GUARDS + 2;
+const STROKE_TRIGGER: usize = PHYSICAL_GUARDS;
+const APEX: usize = PHYSICAL_GUARDS + 1;
+/// Points per step at which the dense output is checked for guard crossings.
+const SAMPLES: usize = 4;
+/// Width (s) to which event times are located.
+const EVENT_TIME_TOL_S: f64 = 1e-12;
+/// Discrete-update iterations allowed at one event before the modes are declared inconsistent.
+const MAX_UPDATE_ITERATIONS: u32 = 16;
+
+struct InModes<'a> {
+    model: &'a Model,
+    modes: Modes,
+}
+
+impl System for InModes<'_> {
+    fn rhs(&self, y: &State) -> State {
+        self.model.rhs(&self.modes, y)
+    }
+    fn jacobian(&self, y: &State) -> Jacobian {
+        self.model.jacobian(&self.modes, y)
+    }
+}
+
+/// Bookkeeping of the hop in progress.
+#[derive(Debug, Clone)]
+struct HopState {
+    record: HopRecord,
+    touched_down: bool,
+    supply_commanded: bool,
+    exhaust_commanded: bool,
+    apex_armed: bool,
+    /// The stroke has been decreasing since touchdown (the compression is under way).
+    compressing: bool,
+    exhaust_due_s: f64,
+}
+
+impl HopState {
+    fn new(record: HopRecord, touched_down: bool) -> Self {
+        HopState {
+            record,
+            touched_down,
+            supply_commanded: false,
+            exhaust_commanded: false,
+            apex_armed: false,
+            compressing: false,
+            exhaust_due_s: f64::INFINITY,
+        }
+    }
+}
+
+/// Why [`Simulation::advance`] returned.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Stop {
+    /// A hop ended at its apex.
+    Hop(HopRecord),
+    /// The requested time was reached.
+    Time,
+    /// The hop in progress did not reach its apex within the hop timeout.
+    Stalled,
+    /// The cancel flag was raised.
+    Interrupted,
+}
+
+/// A robot being simulated: its continuous state, modes, valve and the hop in progress.
+/// Use [`Simulation::run`] for a whole run, or [`Simulation::begin_hop`] and
+/// [`Simulation::advance`] to step it yourself (real-time loops).
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    model: Model,
+    options: RunOptions,
+    solver: Rosenbrock,
+    t: f64,
+    y: State,
+    f0: State,
+    modes: Modes,
+    valve: ValveDriver,
+    h: f64,
+    h_max: f64,
+    hop: HopState,
+    hops_done: usize,
+    last_event_t: f64,
+    events_at_instant: u32,
+    events: u64,
+    steps: u64,
+    rejected: u64,
+    trajectory: Option<Trajectory>,
+}
+
+impl Simulation {
+    /// Validates the parameters and options and places the robot at its initial apex.
+    pub fn new(params: &Params, options: RunOptions) -> Result<Self> {
+        params.validate()?;
+        options.validate(params)?;
+        let model = Model::new(params);
+        let initial_valve = match options.timing {
+            Timing::Closed => Valve::Closed,
+            _ => Valve::Exhaust,
+        };
+        let stroke = options.initial_stroke_m.unwrap_or(params.stroke_m);
+        let mut y = model.state_at_rest(options.initial_foot_height_m, stroke);
+        let modes = model.consistent_modes(&mut y, initial_valve);
+        let valve = ValveDriver::new(initial_valve, params.valve_delay_s, params.pwm_frequency_hz, model.pwm_off_valve());
+        // Sample spacing inside a step stays below half of the shortest contact half-period,
+        // so no contact can open and close between two samples.
+        let reduced_mass = params.leg_mass_kg * params.body_mass_kg / (params.leg_mass_kg + params.body_mass_kg);
+        let half_periods = [
+            std::f64::consts::PI * (params.leg_mass_kg / params.ground_stiffness_n_m).sqrt(),
+            std::f64::consts::PI * (reduced_mass / params.stop_stiffness_n_m).sqrt(),
+        ];
+        let h_max = options.max_step_s.min(0.5 * SAMPLES as f64 * half_periods[0].min(half_periods[1]));
+        let tolerance = Tolerance { rtol: options.rtol, atol: options.atol() };
+        let trajectory = options.record.then(Trajectory::default);
+        let f0 = model.rhs(&modes, &y);
+        let mut sim = Simulation {
+            solver: Rosenbrock::new(ROS34PW2, tolerance),
+            t: 0.0,
+            y,
+            f0,
+            modes,
+            valve,
+            h: 1e-4_f64.min(h_max),
+            h_max,
+            hop: HopState::new(HopRecord::new(0, 0.0, f64::NAN), false),
+            hops_done: 0,
+            last_event_t: f64::NEG_INFINITY,
+            events_at_instant: 0,
+            events: 0,
+            steps: 0,
+            rejected: 0,
+            trajectory,
+            options,
+            model,
+        };
+        sim.record_point();
+        Ok(sim)
+    }
+
+    /// The model being integrated.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Current time (s).
+    pub fn time_s(&self) -> f64 {
+        self.t
+    }
+
+    /// Current continuous state.
+    pub fn state(&self) -> State {
+        self.y
+    }
+
+    /// Current modes (contacts, friction, valve).
+    pub fn modes(&self) -> Modes {
+        self.modes
+    }
+
+    /// Starts the next hop with a control (clamped to the actuator limits); call at an apex.
+    pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
+        let control = self.options.timing.clamp_control(&self.model.params, control)?;
+        self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
+        if self.hop.touched_down {
+            self.hop.record.touchdown_time_s = self.t;
+            self.on_touchdown_command();
+        }
+        self.update_extremes(&self.y.clone());
+        self.discrete_update()?;
+        Ok(control)
+    }
+
+    /// Runs `hops` hops, asking `controller` for each hop's control at each apex. Ends early,
+    /// without error, when the robot stalls, the time limit passes, or `cancel` is raised;
+    /// the hops finished are always kept.
+    pub fn run(&mut self, hops: usize, controller: &mut dyn Controller, cancel: Option<&AtomicBool>) -> Result<RunResult> {
+        let mut records = Vec::with_capacity(hops);
+        let mut status = RunStatus::Completed;
+        while records.len() < hops {
+            let last = records.last();
+            let control = controller.control(records.len(), last);
+            self.begin_hop(control)?;
+            match self.advance(self.options.max_time_s, cancel)? {
+                Stop::Hop(record) => records.push(record),
+                Stop::Time => {
+                    status = RunStatus::TimeLimit;
+                    break;
+                }
+                Stop::Stalled => {
+                    status = RunStatus::Stalled;
+                    break;
+                }
+                Stop::Interrupted => {
+                    status = RunStatus::Interrupted;
+                    break;
+                }
+            }
+        }
+        Ok(RunResult {
+            hops: records,
+            trajectory: self.trajectory.take(),
+            status,
+            final_time_s: self.t,
+            final_state: self.y.into(),
+            stats: self.stats(),
+        })
+    }
+
+    /// Work done so far.
+    pub fn stats(&self) -> Stats {
+        Stats {
+            steps: self.steps,
+            rejected_steps: self.rejected,
+            rhs_evaluations: self.solver.rhs_evaluations + self.steps + self.events,
+            jacobian_evaluations: self.solver.jacobian_evaluations,
+            events: self.events,
+        }
+    }
+
+    fn all_guards(model: &Model, modes: &Modes, hop: &HopState, timing: Timing, y: &State) -> [f64; GUARDS] {
+        let physical = model.guards(modes, y);
+        let mut g = [-1.0; GUARDS];
+        g[..PHYSICAL_GUARDS].copy_from_slice(&physical);
+        if timing == Timing::Stroke && hop.touched_down && !hop.supply_commanded {
+            // The commanded stroke is reached, or the compression ends above it.
+            let bottom = if hop.compressing { model.stroke_rate(y) } else { -1.0 };
+            g[STROKE_TRIGGER] = (hop.record.control - model.stroke(y)).max(bottom);
+        }
+        if hop.apex_armed {
+            g[APEX] = -model.com_velocity(y);
+        }
+        g
+    }
+
+    /// Integrates until `t_limit_s`, the end of the hop in progress, a stall, or `cancel`.
+    pub fn advance(&mut self, t_limit_s: f64, cancel: Option<&AtomicBool>) -> Result<Stop> {
+        let mut since_check = 0u32;
+        loop {
+            since_check += 1;
+            if since_check >= 64 {
+                since_check = 0;
+                if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                    return Ok(Stop::Interrupted);
+                }
+            }
+            let deadline = self.hop.record.start_time_s + self.options.hop_timeout_s;
+            let t_event = self.valve.next_event_s().min(self.hop.exhaust_due_s);
+            let t_stop = t_event.min(deadline).min(t_limit_s);
+            if self.t >= t_stop {
+                if self.t >= t_event {
+                    if let Some(record) = self.time_events()? {
+                        return Ok(Stop::Hop(record));
+                    }
+                    continue;
+                }
+                return Ok(if self.t >= deadline { Stop::Stalled } else { Stop::Time });
+            }
+            if self.hop.record.steps >= self.options.max_steps_per_hop {
+                return Err(HopperError::TooManySteps { t: self.t, steps: self.hop.record.steps, state: self.y.into() });
+            }
+            let remaining = t_stop - self.t;
+            let mut h = self.h.min(self.h_max);
+            let hits_stop = h >= remaining;
+            if hits_stop {
+                h = remaining;
+            }
+            let h_min = 1e-14 * self.t.abs().max(1.0);
+            if h < h_min && !hits_stop {
+                return Err(HopperError::StepSizeTooSmall { t: self.t, h, state: self.y.into() });
+            }
+            let system = InModes { model: &self.model, modes: self.modes };
+            match self.solver.step(&system, &self.y, &self.f0, h) {
+                StepOutcome::Rejected { error } => {
+                    self.rejected += 1;
+                    self.h = self.solver.next_step_size(h, error, false);
+                    if self.h < h_min {
+                        let state = self.y.into();
+                        return Err(if error.is_finite() {
+                            HopperError::StepSizeTooSmall { t: self.t, h: self.h, state }
+                        } else {
+                            HopperError::NonFiniteState { t: self.t, state }
+                        });
+                    }
+                }
+                StepOutcome::Accepted { y1, error } => {
+                    let t1 = if hits_stop { t_stop } else { self.t + h };
+                    let f1 = system.rhs(&y1);
+                    let dense = Dense { t0: self.t, h: t1 - self.t, y0: self.y, y1, f0: self.f0, f1 };
+                    self.steps += 1;
+                    self.hop.record.steps += 1;
+                    self.h = self.solver.next_step_size(h, error, true);
+                    if let Some(stop) = self.accept(&dense)? {
+                        return Ok(stop);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Moves to the end of an accepted step or to the first event inside it.
+    fn accept(&mut self, dense: &Dense) -> Result<Option<Stop>> {
+        let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
+        let tol = EVENT_TIME_TOL_S / dense.h;
+        let located = locate_first::<GUARDS, _>(
+            |theta, out| *out = Self::all_guards(model, &modes, hop, timing, &dense.at_fraction(theta)),
+            SAMPLES,
+            tol,
+        );
+        let theta_end = located.unwrap_or(1.0);
+        for s in 1..SAMPLES {
+            let theta = s as f64 / SAMPLES as f64;
+            if theta < theta_end {
+                self.update_extremes(&dense.at_fraction(theta));
+            }
+        }
+        self.t = dense.time_at(theta_end);
+        self.y = dense.at_fraction(theta_end);
+        self.check_state()?;
+        self.update_extremes(&self.y.clone());
+        if located.is_some() {
+            let record = self.discrete_update()?;
+            self.record_point();
+            Ok(record.map(Stop::Hop))
+        } else {
+            self.f0 = dense.f1;
+            self.record_point();
+            if self.hop.touched_down && !self.hop.compressing && self.model.stroke_rate(&self.y) < 0.0 {
+                self.hop.compressing = true;
+            }
+            Ok(None)
+        }
+    }
+
+    fn check_state(&self) -> Result<()> {
+        if !self.y.iter().all(|v| v.is_finite()) {
+            return Err(HopperError::NonFiniteState { t: self.t, state: self.y.into() });
+        }
+        let volume = self.model.volume(&self.y);
+        if volume <= 0.0 {
+            return Err(HopperError::VolumeCollapsed { t: self.t, volume_m3: volume, state: self.y.into() });
+        }
+        Ok(())
+    }
+
+    fn update_extremes(&mut self, y: &State) {
+        let r = &mut self.hop.record;
+        let stroke = self.model.stroke(y);
+        r.min_stroke_m = r.min_stroke_m.min(stroke);
+        r.max_stroke_m = r.max_stroke_m.max(stroke);
+        r.peak_pressure_pa = r.peak_pressure_pa.max(y[PRESSURE]);
+    }
+
+    fn count_event(&mut self) -> Result<()> {
+        self.events += 1;
+        self.hop.record.events += 1;
+        if self.t - self.last_event_t <= EVENT_TIME_TOL_S * self.t.abs().max(1.0) {
+            self.events_at_instant += 1;
+        } else {
+            self.events_at_instant = 1;
+            self.last_event_t = self.t;
+        }
+        if self.events_at_instant > self.options.max_events_per_instant {
+            return Err(HopperError::Chattering {
+                t: self.t,
+                events: self.events_at_instant,
+                window: EVENT_TIME_TOL_S * self.t.abs().max(1.0),
+                state: self.y.into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Applies every guard that fires at the current state, in priority order (contacts,
+    /// friction, stroke trigger, apex), until none fires. Returns the hop record if the apex fired.
+    fn discrete_update(&mut self) -> Result<Option<HopRecord>> {
+        for _ in 0..MAX_UPDATE_ITERATIONS {
+            let g = Self::all_guards(&self.model, &self.modes, &self.hop, self.options.timing, &self.y);
+            let Some(fired) = g.iter().position(|v| *v > 0.0) else {
+                self.f0 = self.model.rhs(&self.modes, &self.y);
+                return Ok(None);
+            };
+            self.count_event()?;
+            match fired {
+                0..=2 => {
+                    Model::toggle_contact(&mut self.modes, fired);
+                    if fired == 0 {
+                        if self.modes.ground {
+                            self.on_touchdown();
+                        } else {
+                            self.on_liftoff();
+                        }
+                    }
+                }
+                3 => {
+                    let before = self.modes.friction;
+                    self.model.resolve_friction(&mut self.modes, &mut self.y);
+                    let bottom_reached = before == Friction::SlipRetracting && self.modes.friction != before;
+                    if bottom_reached
+                        && self.options.timing == Timing::Stroke
+                        && self.hop.touched_down
+                        && !self.hop.supply_commanded
+                    {
+                        self.command_supply(self.model.params.duty_cycle);
+                    }
+                }
+                STROKE_TRIGGER => self.command_supply(self.model.params.duty_cycle),
+                _ => {
+                    self.f0 = self.model.rhs(&self.modes, &self.y);
+                    return Ok(Some(self.finish_hop()));
+                }
+            }
+        }
+        Err(HopperError::Chattering {
+            t: self.t,
+            events: MAX_UPDATE_ITERATIONS,
+            window: 0.0,
+            state: self.y.into(),
+        })
+    }
+
+    /// Valve changes and delayed commands due now.
+    fn time_events(&mut self) -> Result<Option<HopRecord>> {
+        if self.hop.exhaust_due_s <= self.t {
+            self.hop.exhaust_due_s = f64::INFINITY;
+            self.command_exhaust();
+        }
+        if self.valve.advance(self.t) {
+            self.modes.valve = self.valve.state();
+            self.count_event()?;
+        }
+        let record = self.discrete_update()?;
+        self.record_point();
+        Ok(record)
+    }
+
+    fn on_touchdown(&mut self) {
+        self.hop.apex_armed = false;
+        if !self.hop.touched_down {
+            self.hop.touched_down = true;
+            self.hop.record.touchdown_time_s = self.t;
+            self.on_touchdown_command();
+        }
+    }
+
+    fn on_touchdown_command(&mut self) {
+        if self.options.timing == Timing::Touchdown && !self.hop.supply_commanded {
+            self.command_supply(self.hop.record.control);
+        }
+    }
+
+    fn on_liftoff(&mut self) {
+        self.hop.record.liftoff_time_s = self.t;
+        self.hop.apex_armed = self.model.com_velocity(&self.y) > 0.0;
+        if self.hop.supply_commanded && !self.hop.exhaust_commanded {
+            let delay = self.options.exhaust_delay_after_liftoff_s;
+            if delay == 0.0 {
+                self.command_exhaust();
+            } else {
+                self.hop.exhaust_due_s = self.t + delay;
+            }
+        }
+    }
+
+    fn command_supply(&mut self, duty: f64) {
+        self.hop.supply_commanded = true;
+        self.hop.record.pressurise_time_s = self.t;
+        if self.valve.command(self.t, Command::Supply { duty }) {
+            self.modes.valve = self.valve.state();
+        }
+    }
+
+    fn command_exhaust(&mut self) {
+        self.hop.exhaust_commanded = true;
+        self.hop.record.exhaust_time_s = self.t;
+        if self.valve.command(self.t, Command::Exhaust) {
+            self.modes.valve = self.valve.state();
+        }
+    }
+
+    fn finish_hop(&mut self) -> HopRecord {
+        let r = &mut self.hop.record;
+        r.apex_time_s = self.t;
+        r.apex_foot_height_m = self.y[crate::model::FOOT_Y];
+        r.apex_body_height_m = self.y[crate::model::BODY_Y];
+        r.apex_stroke_m = self.model.stroke(&self.y);
+        r.apex_energy_j = self.model.energy(&self.modes, &self.y);
+        self.hop.apex_armed = false;
+        self.hops_done += 1;
+        self.hop.record
+    }
+
+    fn record_point(&mut self) {
+        if let Some(traj) = self.trajectory.as_mut() {
+            traj.push(
+                self.t,
+                &self.y,
+                self.model.stroke(&self.y),
+                self.modes.valve.code(),
+                self.modes.ground,
+                self.model.energy(&self.modes, &self.y),
+            );
+        }
+    }
+}
+
+/// Runs one simulation with a fixed control per hop (a convenience over [`Simulation::run`]).
+pub fn simulate(params: &Params, options: RunOptions, hops: usize, controls: &[f64]) -> Result<RunResult> {
+    let mut sim = Simulation::new(params, options)?;
+    sim.run(hops, &mut FixedControls(controls.to_vec()), None)
+}

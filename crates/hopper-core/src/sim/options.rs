@@ -1,0 +1,182 @@
+//! How a run is set up: timing strategy, tolerances, initial state, limits; and the controller interface.
+
+use crate::error::{HopperError, Result};
+use crate::model::STATE_LEN;
+use crate::params::Params;
+
+use super::record::HopRecord;
+
+/// When the valve is opened and what the per-hop control value means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// Section 6: supply opens when the stroke falls to the commanded value (m) during the
+    /// compression after touchdown; the duty cycle is `Params::duty_cycle`. Exhaust at lift-off.
+    Stroke,
+    /// Section 4.2: supply opens at touchdown with the commanded PWM duty cycle; exhaust at
+    /// lift-off.
+    Touchdown,
+    /// The valve stays closed (the open-loop drop test); the control is ignored.
+    Closed,
+}
+
+impl Timing {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "stroke" => Ok(Timing::Stroke),
+            "touchdown" => Ok(Timing::Touchdown),
+            "closed" => Ok(Timing::Closed),
+            other => Err(HopperError::invalid(
+                "timing",
+                format!("{other:?} is not one of [\"stroke\", \"touchdown\", \"closed\"]"),
+            )),
+        }
+    }
+
+    /// Clamps a control to the actuator limits (eqs 16 and 19); NaN or infinite is an error.
+    pub fn clamp_control(self, params: &Params, control: f64) -> Result<f64> {
+        if self == Timing::Closed {
+            return Ok(if control.is_finite() { control } else { f64::NAN });
+        }
+        if !control.is_finite() {
+            return Err(HopperError::invalid("control", format!("must be finite, got {control}")));
+        }
+        Ok(match self {
+            Timing::Stroke => control.clamp(params.control_stroke_min_m, params.control_stroke_max_m),
+            _ => control.clamp(params.duty_cycle_min, params.duty_cycle_max),
+        })
+    }
+}
+
+/// Reference magnitudes of the state components for the absolute tolerance:
+/// atol_i = rtol * scale_i (m, m/s, m, m/s, Pa).
+pub const ATOL_SCALE: [f64; STATE_LEN] = [1e-2, 1e-1, 1e-2, 1e-1, 1e4];
+
+/// Settings of one run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    pub timing: Timing,
+    /// Relative tolerance of the local error.
+    pub rtol: f64,
+    /// Absolute tolerances per state component; `None` gives rtol * [`ATOL_SCALE`].
+    pub atol: Option<[f64; STATE_LEN]>,
+    /// Foot height (m) of the initial apex, at rest.
+    pub initial_foot_height_m: f64,
+    /// Stroke (m) at the initial apex; `None` gives the full stroke.
+    pub initial_stroke_m: Option<f64>,
+    /// Exhaust is commanded this long (s) after lift-off.
+    pub exhaust_delay_after_liftoff_s: f64,
+    /// A hop that does not reach its apex within this time ends the run as stalled.
+    pub hop_timeout_s: f64,
+    /// End of the run (s); infinite for none.
+    pub max_time_s: f64,
+    /// Largest step (s); further bounded by the contact periods.
+    pub max_step_s: f64,
+    /// Accepted steps allowed in one hop.
+    pub max_steps_per_hop: u64,
+    /// Events allowed at one instant before the run fails as chattering.
+    pub max_events_per_instant: u32,
+    /// Record the trajectory at every step and event.
+    pub record: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            timing: Timing::Stroke,
+            rtol: 1e-6,
+            atol: None,
+            initial_foot_height_m: 0.0,
+            initial_stroke_m: None,
+            exhaust_delay_after_liftoff_s: 0.0,
+            hop_timeout_s: 5.0,
+            max_time_s: f64::INFINITY,
+            max_step_s: 0.05,
+            max_steps_per_hop: 200_000,
+            max_events_per_instant: 64,
+            record: false,
+        }
+    }
+}
+
+impl RunOptions {
+    /// Checks every option; the error names the option.
+    pub fn validate(&self, params: &Params) -> Result<()> {
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(HopperError::invalid(name, format!("must be positive and finite, got {v}")))
+            }
+        };
+        if !(self.rtol.is_finite() && self.rtol >= 1e-14 && self.rtol <= 0.1) {
+            return Err(HopperError::invalid("rtol", format!("must lie in [1e-14, 0.1], got {}", self.rtol)));
+        }
+        if let Some(atol) = self.atol {
+            for v in atol {
+                positive("atol", v)?;
+            }
+        }
+        if !(self.initial_foot_height_m.is_finite() && (0.0..=100.0).contains(&self.initial_foot_height_m)) {
+            return Err(HopperError::invalid(
+                "initial_foot_height_m",
+                format!("must lie in [0, 100] m, got {}", self.initial_foot_height_m),
+            ));
+        }
+        if let Some(s) = self.initial_stroke_m {
+            if !(s.is_finite() && s >= 0.0 && s <= params.stroke_m) {
+                return Err(HopperError::invalid(
+                    "initial_stroke_m",
+                    format!("must lie in [0, stroke_m = {}] m, got {s}", params.stroke_m),
+                ));
+            }
+        }
+        if !(self.exhaust_delay_after_liftoff_s.is_finite() && self.exhaust_delay_after_liftoff_s >= 0.0) {
+            return Err(HopperError::invalid(
+                "exhaust_delay_after_liftoff_s",
+                format!("must be >= 0 and finite, got {}", self.exhaust_delay_after_liftoff_s),
+            ));
+        }
+        positive("hop_timeout_s", self.hop_timeout_s)?;
+        if !(self.max_time_s > 0.0) {
+            return Err(HopperError::invalid("max_time_s", format!("must be positive, got {}", self.max_time_s)));
+        }
+        positive("max_step_s", self.max_step_s)?;
+        if self.max_steps_per_hop == 0 {
+            return Err(HopperError::invalid("max_steps_per_hop", "must be at least 1"));
+        }
+        if self.max_events_per_instant < 4 {
+            return Err(HopperError::invalid("max_events_per_instant", "must be at least 4"));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn atol(&self) -> [f64; STATE_LEN] {
+        self.atol.unwrap_or_else(|| ATOL_SCALE.map(|s| s * self.rtol))
+    }
+}
+
+/// Chooses each hop's control from the hops so far. Runs at every apex.
+pub trait Controller {
+    /// Control for hop `index`; `last` is the record of the hop that just ended (None for the
+    /// first hop).
+    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64;
+}
+
+/// A fixed control per hop (the last value repeats if the run is longer).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FixedControls(pub Vec<f64>);
+
+impl Controller for FixedControls {
+    fn control(&mut self, index: usize, _last: Option<&HopRecord>) -> f64 {
+        match self.0.len() {
+            0 => f64::NAN,
+            n => self.0[index.min(n - 1)],
+        }
+    }
+}
+
+impl<F: FnMut(usize, Option<&HopRecord>) -> f64> Controller for F {
+    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
+        self(index, last)
+    }
+}

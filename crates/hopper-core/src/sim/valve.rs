@@ -1,0 +1,167 @@
+//! The valve driver: commands take effect after the actuation delay; PWM edges while supplying.
+
+use crate::model::Valve;
+
+/// What the controller asks the valve to do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    /// Pressurise with PWM at the given duty cycle (1 = continuously open).
+    Supply { duty: f64 },
+    /// Connect the chamber to the atmosphere.
+    Exhaust,
+    /// Seal the chamber.
+    Close,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Pwm {
+    start_s: f64,
+    duty: f64,
+    cycle: u64,
+    on: bool,
+}
+
+const MAX_PENDING: usize = 8;
+
+/// Delayed commands and PWM timing; the physical valve state is [`ValveDriver::state`].
+#[derive(Debug, Clone)]
+pub struct ValveDriver {
+    delay_s: f64,
+    period_s: f64,
+    off_state: Valve,
+    pending: [(f64, Command); MAX_PENDING],
+    pending_len: usize,
+    pwm: Option<Pwm>,
+    state: Valve,
+}
+
+impl ValveDriver {
+    pub fn new(initial: Valve, delay_s: f64, pwm_frequency_hz: f64, off_state: Valve) -> Self {
+        ValveDriver {
+            delay_s,
+            period_s: 1.0 / pwm_frequency_hz,
+            off_state,
+            pending: [(f64::INFINITY, Command::Close); MAX_PENDING],
+            pending_len: 0,
+            pwm: None,
+            state: initial,
+        }
+    }
+
+    /// The physical valve state now.
+    pub fn state(&self) -> Valve {
+        self.state
+    }
+
+    /// Issues a command at time `t_s`; it acts at `t_s + delay`. Returns whether the valve
+    /// state changed immediately (zero delay).
+    pub fn command(&mut self, t_s: f64, command: Command) -> bool {
+        if self.delay_s == 0.0 {
+            let before = self.state;
+            self.apply(t_s, command);
+            return before != self.state;
+        }
+        if self.pending_len == MAX_PENDING {
+            // Older commands are superseded by the newest ones: drop the oldest.
+            self.pending.copy_within(1.., 0);
+            self.pending_len -= 1;
+        }
+        self.pending[self.pending_len] = (t_s + self.delay_s, command);
+        self.pending_len += 1;
+        false
+    }
+
+    fn next_pwm_edge(&self) -> f64 {
+        match self.pwm {
+            None => f64::INFINITY,
+            Some(p) if p.on => p.start_s + (p.cycle as f64 + p.duty) * self.period_s,
+            Some(p) => p.start_s + (p.cycle as f64 + 1.0) * self.period_s,
+        }
+    }
+
+    /// Time of the next change of the physical state (infinite if none is scheduled).
+    pub fn next_event_s(&self) -> f64 {
+        let pending = if self.pending_len > 0 { self.pending[0].0 } else { f64::INFINITY };
+        pending.min(self.next_pwm_edge())
+    }
+
+    /// Applies every scheduled change due at or before `t_s`; returns whether the state changed.
+    pub fn advance(&mut self, t_s: f64) -> bool {
+        let before = self.state;
+        loop {
+            let pending = if self.pending_len > 0 { self.pending[0].0 } else { f64::INFINITY };
+            let edge = self.next_pwm_edge();
+            if pending <= t_s && pending <= edge {
+                let (at, command) = self.pending[0];
+                self.pending.copy_within(1..self.pending_len, 0);
+                self.pending_len -= 1;
+                self.apply(at, command);
+            } else if edge <= t_s {
+                if let Some(p) = self.pwm.as_mut() {
+                    if p.on {
+                        p.on = false;
+                        self.state = self.off_state;
+                    } else {
+                        p.on = true;
+                        p.cycle += 1;
+                        self.state = Valve::Supply;
+                    }
+                }
+            } else {
+                break;
+            }
+        }
+        before != self.state
+    }
+
+    fn apply(&mut self, at_s: f64, command: Command) {
+        match command {
+            Command::Supply { duty } if duty >= 1.0 => {
+                self.pwm = None;
+                self.state = Valve::Supply;
+            }
+            Command::Supply { duty } if duty <= 0.0 => {
+                self.pwm = None;
+                self.state = self.off_state;
+            }
+            Command::Supply { duty } => {
+                self.pwm = Some(Pwm { start_s: at_s, duty, cycle: 0, on: true });
+                self.state = Valve::Supply;
+            }
+            Command::Exhaust => {
+                self.pwm = None;
+                self.state = Valve::Exhaust;
+            }
+            Command::Close => {
+                self.pwm = None;
+                self.state = Valve::Closed;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn delay_and_pwm_edges() {
+        let mut v = ValveDriver::new(Valve::Exhaust, 0.01, 50.0, Valve::Exhaust);
+        assert!(!v.command(1.0, Command::Supply { duty: 0.25 }));
+        assert_eq!(v.next_event_s(), 1.01);
+        assert!(v.advance(1.01));
+        assert_eq!(v.state(), Valve::Supply);
+        let off = v.next_event_s();
+        assert!((off - (1.01 + 0.25 * 0.02)).abs() < 1e-15);
+        v.advance(off);
+        assert_eq!(v.state(), Valve::Exhaust);
+        let on = v.next_event_s();
+        assert!((on - 1.03).abs() < 1e-12);
+        v.advance(on);
+        assert_eq!(v.state(), Valve::Supply);
+        v.command(1.035, Command::Exhaust);
+        v.advance(1.045);
+        assert_eq!(v.state(), Valve::Exhaust);
+        assert_eq!(v.next_event_s(), f64::INFINITY);
+    }
+}
