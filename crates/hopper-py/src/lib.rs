@@ -1,0 +1,24 @@
+//! Python bindings of hopper-core: thin wrappers, inputs validated while attached, work detached.
+
+mod errors;
+mod params;
+mod run;
+
+use pyo3::prelude::*;
+
+/// The private extension module `hopper._core`; the public API is the `hopper` package.
+#[pymodule]
+mod _core {
+    use pyo3::prelude::*;
+
+    #[pymodule_export]
+    use super::params::{param_fields, preset_names, PyParams};
+    #[pymodule_export]
+    use super::run::simulate;
+
+    #[pymodule_init]
+    fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
+        m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+        Ok(())
+    }
+}

@@ -1,0 +1,39 @@
+//! Maps core errors to the Python exception hierarchy defined in `hopper.errors`.
+
+use hopper_core::HopperError;
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::prelude::*;
+
+/// Converts a core error into the matching `hopper.errors` exception, with `t` and `state`
+/// attributes on solver failures and `name` on parameter errors.
+pub fn to_pyerr(py: Python<'_>, err: HopperError) -> PyErr {
+    match build(py, &err) {
+        Ok(e) => e,
+        Err(lookup) => PyRuntimeError::new_err(format!("{err} (and hopper.errors failed: {lookup})")),
+    }
+}
+
+fn build(py: Python<'_>, err: &HopperError) -> PyResult<PyErr> {
+    let module = py.import("hopper.errors")?;
+    let class_name = match err {
+        HopperError::InvalidParameter { .. } => "ParameterError",
+        HopperError::StepSizeTooSmall { .. } => "StepSizeTooSmallError",
+        HopperError::TooManySteps { .. } => "TooManyStepsError",
+        HopperError::Chattering { .. } => "ChatteringError",
+        HopperError::NonFiniteState { .. } => "NonFiniteStateError",
+        HopperError::VolumeCollapsed { .. } => "VolumeCollapsedError",
+        HopperError::Interrupted { .. } => "InterruptedRun",
+    };
+    let class = module.getattr(class_name)?;
+    let instance = class.call1((err.to_string(),))?;
+    if let HopperError::InvalidParameter { name, .. } = err {
+        instance.setattr("name", name)?;
+    }
+    if let Some(t) = err.time_s() {
+        instance.setattr("t", t)?;
+    }
+    if let Some(state) = err.state() {
+        instance.setattr("state", state.to_vec())?;
+    }
+    Ok(PyErr::from_value(instance))
+}

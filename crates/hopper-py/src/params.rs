@@ -1,0 +1,150 @@
+//! `Params`: the parameter set as a Python object (immutable; `replace` makes a new one).
+
+use hopper_core::params::{self, ParamValue, FIELDS};
+use hopper_core::Params;
+use pyo3::exceptions::PyAttributeError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyFloat, PyInt, PyString};
+
+use crate::errors::to_pyerr;
+
+/// The robot's physical parameters. Build with `Params.default()`, `Params.preset(name)` or
+/// `Params.from_toml(text)`; `replace(**changes)` returns a changed copy.
+#[pyclass(name = "Params", module = "hopper._core", frozen, eq, skip_from_py_object)]
+#[derive(Clone, PartialEq)]
+pub struct PyParams {
+    pub inner: Params,
+}
+
+fn value_to_py<'py>(py: Python<'py>, value: ParamValue) -> Bound<'py, PyAny> {
+    match value {
+        ParamValue::Float(v) => PyFloat::new(py, v).into_any(),
+        ParamValue::Choice(c) => PyString::new(py, c).into_any(),
+    }
+}
+
+#[pymethods]
+impl PyParams {
+    /// The calibrated parameter set.
+    #[staticmethod]
+    fn default(py: Python<'_>) -> PyResult<Self> {
+        Self::preset(py, "default")
+    }
+
+    /// A shipped parameter set by name (`default`, `paper`).
+    #[staticmethod]
+    fn preset(py: Python<'_>, name: &str) -> PyResult<Self> {
+        Params::preset(name).map(|inner| PyParams { inner }).map_err(|e| to_pyerr(py, e))
+    }
+
+    /// Parses the text of a TOML parameter file (`base = "preset"` plus changed fields).
+    #[staticmethod]
+    fn from_toml_str(py: Python<'_>, text: &str) -> PyResult<Self> {
+        Params::from_toml_str(text).map(|inner| PyParams { inner }).map_err(|e| to_pyerr(py, e))
+    }
+
+    /// Reads a TOML parameter file (`base = "preset"` plus changed fields).
+    #[staticmethod]
+    fn from_toml(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            pyo3::exceptions::PyOSError::new_err(format!("cannot read {}: {e}", path.display()))
+        })?;
+        Self::from_toml_str(py, &text)
+    }
+
+    /// The TOML text of a shipped preset, comments included.
+    #[staticmethod]
+    fn preset_toml(py: Python<'_>, name: &str) -> PyResult<&'static str> {
+        params::preset_toml(name).map_err(|e| to_pyerr(py, e))
+    }
+
+    /// A copy with the given fields changed; an unknown name or a bad value raises
+    /// `ParameterError` (a `ValueError`) naming the field.
+    #[pyo3(signature = (**changes))]
+    fn replace(&self, py: Python<'_>, changes: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let mut inner = self.inner.clone();
+        if let Some(changes) = changes {
+            for (key, value) in changes.iter() {
+                let name: String = key.extract()?;
+                let result = if value.is_instance_of::<PyString>() {
+                    inner.set_choice(&name, &value.extract::<String>()?)
+                } else if value.is_instance_of::<PyFloat>() || value.is_instance_of::<PyInt>() {
+                    let v: f64 = value.extract()?;
+                    inner.set(&name, ParamValue::Float(v))
+                } else {
+                    let kind = value.get_type().name()?;
+                    Err(hopper_core::HopperError::InvalidParameter {
+                        name: name.clone(),
+                        reason: format!("expects a number or a choice name, got {kind}"),
+                    })
+                };
+                result.map_err(|e| to_pyerr(py, e))?;
+            }
+        }
+        Ok(PyParams { inner })
+    }
+
+    /// Every parameter as a dict name -> float (or str for the choices), in file order.
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let dict = PyDict::new(py);
+        for (name, value) in self.inner.values() {
+            dict.set_item(name, value_to_py(py, value))?;
+        }
+        Ok(dict)
+    }
+
+    /// The complete set as TOML text.
+    fn to_toml(&self) -> String {
+        self.inner.to_toml_string()
+    }
+
+    fn __getattr__<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        self.inner
+            .get(name)
+            .map(|v| value_to_py(py, v))
+            .map_err(|_| PyAttributeError::new_err(format!("Params has no parameter {name:?}")))
+    }
+
+    fn __dir__(&self) -> Vec<&'static str> {
+        params::names()
+    }
+
+    fn __repr__(&self) -> String {
+        let fields: Vec<String> = self
+            .inner
+            .values()
+            .into_iter()
+            .map(|(n, v)| match v {
+                ParamValue::Float(f) => format!("{n}={f:?}"),
+                ParamValue::Choice(c) => format!("{n}={c:?}"),
+            })
+            .collect();
+        format!("Params({})", fields.join(", "))
+    }
+}
+
+/// Names of the shipped presets.
+#[pyfunction]
+pub fn preset_names() -> Vec<&'static str> {
+    params::preset_names()
+}
+
+/// Description of every numeric parameter: name, unit, paper symbol, doc, physical range.
+#[pyfunction]
+pub fn param_fields<'py>(py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    FIELDS
+        .iter()
+        .map(|f| {
+            let d = PyDict::new(py);
+            d.set_item("name", f.name)?;
+            d.set_item("unit", f.unit)?;
+            d.set_item("paper_symbol", f.paper_symbol)?;
+            d.set_item("doc", f.doc)?;
+            d.set_item("min", f.min)?;
+            d.set_item("max", f.max)?;
+            d.set_item("min_inclusive", f.min_inclusive)?;
+            d.set_item("max_inclusive", f.max_inclusive)?;
+            Ok(d)
+        })
+        .collect()
+}

@@ -1,0 +1,159 @@
+//! `simulate`: one run, extracted and validated while attached, integrated detached.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use hopper_core::model::STATE_LEN;
+use hopper_core::sim::{Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation, Timing};
+use hopper_core::HopperError;
+use numpy::{IntoPyArray, PyReadonlyArray1};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::errors::to_pyerr;
+use crate::params::PyParams;
+
+/// Wraps a controller so that Ctrl-C (checked every 0.1 s at hop boundaries, re-attaching to
+/// the interpreter) stops the run; the hops finished are kept.
+struct Interruptible<'a, C: Controller> {
+    inner: C,
+    cancel: &'a AtomicBool,
+    last_check: Instant,
+}
+
+impl<C: Controller> Controller for Interruptible<'_, C> {
+    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
+        if self.last_check.elapsed() > Duration::from_millis(100) {
+            self.last_check = Instant::now();
+            if Python::attach(|py| py.check_signals()).is_err() {
+                self.cancel.store(true, Ordering::Relaxed);
+            }
+        }
+        self.inner.control(index, last)
+    }
+}
+
+fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let column = |f: fn(&HopRecord) -> f64| hops.iter().map(f).collect::<Vec<f64>>();
+    let floats: [(&str, fn(&HopRecord) -> f64); 15] = [
+        ("control", |h| h.control),
+        ("start_time_s", |h| h.start_time_s),
+        ("touchdown_time_s", |h| h.touchdown_time_s),
+        ("pressurise_time_s", |h| h.pressurise_time_s),
+        ("liftoff_time_s", |h| h.liftoff_time_s),
+        ("exhaust_time_s", |h| h.exhaust_time_s),
+        ("apex_time_s", |h| h.apex_time_s),
+        ("apex_foot_height_m", |h| h.apex_foot_height_m),
+        ("apex_body_height_m", |h| h.apex_body_height_m),
+        ("apex_stroke_m", |h| h.apex_stroke_m),
+        ("min_stroke_m", |h| h.min_stroke_m),
+        ("max_stroke_m", |h| h.max_stroke_m),
+        ("peak_pressure_pa", |h| h.peak_pressure_pa),
+        ("apex_energy_j", |h| h.apex_energy_j),
+        ("steps", |h| h.steps as f64),
+    ];
+    d.set_item("hop", hops.iter().map(|h| h.index as i64).collect::<Vec<i64>>().into_pyarray(py))?;
+    for (name, f) in floats {
+        d.set_item(name, column(f).into_pyarray(py))?;
+    }
+    d.set_item("events", hops.iter().map(|h| h.events as i64).collect::<Vec<i64>>().into_pyarray(py))?;
+    Ok(d)
+}
+
+const STATE_NAMES: [&str; STATE_LEN] =
+    ["foot_height_m", "foot_velocity_m_s", "body_height_m", "body_velocity_m_s", "pressure_pa"];
+
+fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("hops", hop_columns(py, &result.hops)?)?;
+    d.set_item("status", result.status.as_str())?;
+    d.set_item("final_time_s", result.final_time_s)?;
+    d.set_item("final_state", result.final_state.to_vec().into_pyarray(py))?;
+    let s = result.stats;
+    let stats = PyDict::new(py);
+    stats.set_item("steps", s.steps)?;
+    stats.set_item("rejected_steps", s.rejected_steps)?;
+    stats.set_item("rhs_evaluations", s.rhs_evaluations)?;
+    stats.set_item("jacobian_evaluations", s.jacobian_evaluations)?;
+    stats.set_item("events", s.events)?;
+    d.set_item("stats", stats)?;
+    if let Some(traj) = result.trajectory {
+        let t = PyDict::new(py);
+        for (i, name) in STATE_NAMES.iter().enumerate() {
+            t.set_item(*name, traj.state.iter().map(|s| s[i]).collect::<Vec<f64>>().into_pyarray(py))?;
+        }
+        t.set_item("time_s", traj.time_s.into_pyarray(py))?;
+        t.set_item("stroke_m", traj.stroke_m.into_pyarray(py))?;
+        t.set_item("valve", traj.valve.into_pyarray(py))?;
+        t.set_item("ground_contact", traj.ground_contact.into_pyarray(py))?;
+        t.set_item("energy_j", traj.energy_j.into_pyarray(py))?;
+        d.set_item("trajectory", t)?;
+    } else {
+        d.set_item("trajectory", py.None())?;
+    }
+    Ok(d)
+}
+
+/// Runs one simulation of `hops` hops with a fixed control per hop (`controls`, the last value
+/// repeating); returns a dict with `hops` (columns), `trajectory` (or None), `status`, `stats`.
+#[pyfunction]
+#[pyo3(signature = (
+    params, hops, controls, *, timing = "stroke", rtol = 1e-6, atol = None,
+    initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
+    hop_timeout_s = 5.0, max_time_s = None, record = false
+))]
+#[allow(clippy::too_many_arguments)]
+pub fn simulate<'py>(
+    py: Python<'py>,
+    params: &PyParams,
+    hops: usize,
+    controls: PyReadonlyArray1<'py, f64>,
+    timing: &str,
+    rtol: f64,
+    atol: Option<[f64; STATE_LEN]>,
+    initial_foot_height_m: f64,
+    initial_stroke_m: Option<f64>,
+    exhaust_delay_after_liftoff_s: f64,
+    hop_timeout_s: f64,
+    max_time_s: Option<f64>,
+    record: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let controls = controls.as_slice()?.to_vec();
+    let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
+    if controls.is_empty() && timing != Timing::Closed {
+        return Err(to_pyerr(py, HopperError::InvalidParameter {
+            name: "control".into(),
+            reason: "needs at least one value".into(),
+        }));
+    }
+    if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        if timing != Timing::Closed {
+            return Err(to_pyerr(py, HopperError::InvalidParameter {
+                name: "control".into(),
+                reason: format!("control[{i}] must be finite, got {v}"),
+            }));
+        }
+    }
+    let options = RunOptions {
+        timing,
+        rtol,
+        atol,
+        initial_foot_height_m,
+        initial_stroke_m,
+        exhaust_delay_after_liftoff_s,
+        hop_timeout_s,
+        max_time_s: max_time_s.unwrap_or(f64::INFINITY),
+        record,
+        ..RunOptions::default()
+    };
+    let mut sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
+    let cancel = AtomicBool::new(false);
+    let result = py.detach(|| {
+        let mut controller =
+            Interruptible { inner: FixedControls(controls), cancel: &cancel, last_check: Instant::now() };
+        sim.run(hops, &mut controller, Some(&cancel))
+    });
+    let result = result.map_err(|e| to_pyerr(py, e))?;
+    result_dict(py, result)
+}

@@ -1,0 +1,33 @@
+"""hopper: simulator and control toolkit for the pneumatic one-legged hopping robot."""
+
+from __future__ import annotations
+
+from . import errors
+from ._core import Params, __version__, param_fields, preset_names
+from .errors import (
+    ChatteringError,
+    HopperError,
+    InterruptedRun,
+    ParameterError,
+    SolverError,
+    StepSizeTooSmallError,
+)
+from .simulate import HOP_COLUMNS, TIMINGS, SimulationResult, simulate
+
+__all__ = [
+    "HOP_COLUMNS",
+    "TIMINGS",
+    "ChatteringError",
+    "HopperError",
+    "InterruptedRun",
+    "ParameterError",
+    "Params",
+    "SimulationResult",
+    "SolverError",
+    "StepSizeTooSmallError",
+    "__version__",
+    "errors",
+    "param_fields",
+    "preset_names",
+    "simulate",
+]

@@ -1,0 +1,152 @@
+"""The `hopper` command line: `hopper demo`, `hopper simulate`, `hopper params`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from . import Params, __version__, simulate
+from .errors import HopperError
+
+
+class UserError(Exception):
+    """A mistake on the command line: one line on stderr, exit status 2."""
+
+
+def _load_params(spec: str) -> Params:
+    if spec.endswith(".toml") or Path(spec).is_file():
+        return Params.from_toml(spec)
+    return Params.preset(spec)
+
+
+def _apply_sets(params: Params, sets: list[str]) -> Params:
+    changes: dict[str, object] = {}
+    for item in sets:
+        if "=" not in item:
+            raise UserError(f"--set expects NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            changes[name] = float(value)
+        except ValueError:
+            changes[name] = value
+    return params.replace(**changes)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    params = _apply_sets(_load_params(args.params), args.set)
+    result = simulate(
+        params,
+        hops=args.hops,
+        control=args.control,
+        timing="stroke",
+        initial_foot_height_m=0.0,
+        record=True,
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"hopper {__version__}: preset {args.params!r}, stroke timing, pressurise at {args.control} m")
+    print(result.table())
+    print(f"status: {result.status}; {result.stats['steps']} steps, {result.stats['events']} events")
+    from . import plot
+
+    png = out / "demo.png"
+    plot.trajectory(result, png, title=f"hopper demo: {result.n_hops} hops from rest")
+    print(f"plot saved to {png}")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    params = _apply_sets(_load_params(args.params), args.set)
+    control = None if args.timing == "closed" else args.control
+    result = simulate(
+        params,
+        hops=args.hops,
+        control=control,
+        timing=args.timing,
+        rtol=args.rtol,
+        initial_foot_height_m=args.height,
+        record=args.plot is not None,
+    )
+    if args.json:
+        rows = {k: [float(x) for x in np.asarray(v)] for k, v in result.hops.items()}
+        print(json.dumps({"status": result.status, "stats": result.stats, "hops": rows}))
+    else:
+        print(result.table())
+        print(f"status: {result.status}")
+    if args.plot is not None:
+        from . import plot
+
+        plot.trajectory(result, args.plot)
+        print(f"plot saved to {args.plot}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    params = _apply_sets(_load_params(args.params), args.set)
+    if args.json:
+        print(json.dumps(params.to_dict()))
+    else:
+        print(params.to_toml(), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hopper", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"hopper {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--params", default="default", help="preset name or TOML file (default: default)")
+        p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a parameter")
+
+    demo = sub.add_parser(
+        "demo",
+        help="the default robot hopping from rest: per-hop table and a plot",
+        epilog="example: hopper demo --hops 12 --out hopper-demo",
+    )
+    common(demo)
+    demo.add_argument("--hops", type=int, default=10)
+    demo.add_argument("--control", type=float, default=0.14, help="stroke (m) at which pressurisation starts")
+    demo.add_argument("--out", default="hopper-demo", help="folder for the plot (default: hopper-demo)")
+    demo.set_defaults(func=cmd_demo)
+
+    simp = sub.add_parser(
+        "simulate",
+        help="one run with a fixed control per hop",
+        epilog="example: hopper simulate --hops 20 --control 0.12 --json",
+    )
+    common(simp)
+    simp.add_argument("--hops", type=int, default=10)
+    simp.add_argument("--control", type=float, default=0.14)
+    simp.add_argument("--timing", choices=["stroke", "touchdown", "closed"], default="stroke")
+    simp.add_argument("--rtol", type=float, default=1e-6)
+    simp.add_argument("--height", type=float, default=0.0, help="initial foot height (m)")
+    simp.add_argument("--plot", metavar="PNG", help="save a trajectory plot")
+    simp.add_argument("--json", action="store_true", help="print the per-hop rows as JSON")
+    simp.set_defaults(func=cmd_simulate)
+
+    par = sub.add_parser("params", help="print a parameter set as TOML", epilog="example: hopper params paper")
+    par.add_argument("params", nargs="?", default="default")
+    par.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    par.add_argument("--json", action="store_true")
+    par.set_defaults(func=cmd_params)
+    return parser
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (UserError, HopperError, ValueError, OSError) as err:
+        print(f"hopper: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""One simulated run: `simulate(params, hops=..., control=...)` and its result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional, Union
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _core
+from .errors import InterruptedRun, ParameterError
+
+#: Timing strategies: what the per-hop control means.
+TIMINGS = ("stroke", "touchdown", "closed")
+
+#: Columns of `SimulationResult.hops` (one row per hop).
+HOP_COLUMNS = (
+    "hop",
+    "control",
+    "start_time_s",
+    "touchdown_time_s",
+    "pressurise_time_s",
+    "liftoff_time_s",
+    "exhaust_time_s",
+    "apex_time_s",
+    "apex_foot_height_m",
+    "apex_body_height_m",
+    "apex_stroke_m",
+    "min_stroke_m",
+    "max_stroke_m",
+    "peak_pressure_pa",
+    "apex_energy_j",
+    "steps",
+    "events",
+)
+
+ControlLike = Union[float, "npt.ArrayLike"]
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What `simulate` returns.
+
+    `hops` maps each name in `HOP_COLUMNS` to a numpy array with one entry per completed hop.
+    `trajectory` (with `record=True`) maps time_s, foot/body height and velocity, stroke_m,
+    pressure_pa, valve (0 closed, 1 supply, 2 exhaust), ground_contact and energy_j to arrays
+    sampled at every accepted step and every event. `status` is "completed", "stalled" (the
+    robot stopped hopping), "time_limit" or "interrupted".
+    """
+
+    params: _core.Params
+    timing: str
+    hops: dict[str, np.ndarray]
+    trajectory: Optional[dict[str, np.ndarray]]
+    status: str
+    final_time_s: float
+    final_state: np.ndarray
+    stats: dict[str, int]
+    seed: Optional[int] = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_hops(self) -> int:
+        """Number of completed hops."""
+        return int(self.hops["hop"].shape[0])
+
+    def table(self) -> str:
+        """A per-hop text table of apex heights, stroke and pressure extremes."""
+        lines = [
+            f"{'hop':>4} {'control':>8} {'apex t [s]':>10} {'foot [m]':>9} {'body [m]':>9} "
+            f"{'min x [m]':>9} {'P max [kPa]':>11}"
+        ]
+        h = self.hops
+        for i in range(self.n_hops):
+            lines.append(
+                f"{int(h['hop'][i]):>4} {h['control'][i]:>8.4f} {h['apex_time_s'][i]:>10.4f} "
+                f"{h['apex_foot_height_m'][i]:>9.4f} {h['apex_body_height_m'][i]:>9.4f} "
+                f"{h['min_stroke_m'][i]:>9.4f} {h['peak_pressure_pa'][i] / 1e3:>11.1f}"
+            )
+        return "\n".join(lines)
+
+
+def _controls(control: ControlLike, hops: int, timing: str) -> np.ndarray:
+    if timing == "closed" and control is None:
+        return np.zeros(1)
+    values = np.asarray(control, dtype=np.float64)
+    if values.ndim == 0:
+        values = values.reshape(1)
+    if values.ndim != 1 or values.size == 0:
+        raise ParameterError("control must be a number or a 1-D sequence with one value per hop", "control")
+    if timing != "closed" and not np.all(np.isfinite(values)):
+        bad = int(np.flatnonzero(~np.isfinite(values))[0])
+        raise ParameterError(f"control[{bad}] must be finite, got {values[bad]}", "control")
+    if values.size not in (1, hops) and values.size < hops:
+        raise ParameterError(
+            f"control has {values.size} values for {hops} hops (give 1 or at least {hops})", "control"
+        )
+    return np.ascontiguousarray(values)
+
+
+def simulate(
+    params: _core.Params,
+    *,
+    hops: int,
+    control: ControlLike = None,
+    timing: str = "stroke",
+    rtol: float = 1e-6,
+    atol: Optional[npt.ArrayLike] = None,
+    record: bool = False,
+    seed: Optional[int] = None,
+    initial_foot_height_m: float = 0.0,
+    initial_stroke_m: Optional[float] = None,
+    exhaust_delay_after_liftoff_s: float = 0.0,
+    hop_timeout_s: float = 5.0,
+    max_time_s: Optional[float] = None,
+) -> SimulationResult:
+    """Simulates `hops` hops of the robot, from rest in the air at `initial_foot_height_m`.
+
+    `control` is the per-hop control (a number, or one value per hop): with `timing="stroke"`
+    the stroke (m) at which pressurisation starts during the compression, with
+    `timing="touchdown"` the PWM duty cycle applied from touchdown to lift-off; ignored with
+    `timing="closed"` (valve closed: the drop test). Values are clamped to the actuator limits
+    of `params` (eqs 16 and 19); the applied value is in `hops["control"]`.
+
+    The run ends early, without error, if the robot stops hopping (`status="stalled"`) or
+    `max_time_s` passes. Ctrl-C raises `InterruptedRun` whose `result` keeps the hops finished.
+    `seed` is recorded with the result; the simulator itself is deterministic.
+    """
+    if not isinstance(params, _core.Params):
+        raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")
+    if timing not in TIMINGS:
+        raise ParameterError(f"timing must be one of {TIMINGS}, got {timing!r}", "timing")
+    if isinstance(hops, bool) or not isinstance(hops, (int, np.integer)) or hops < 0:
+        raise ParameterError(f"hops must be a non-negative integer, got {hops!r}", "hops")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+        raise ParameterError(f"seed must be an integer or None, got {seed!r}", "seed")
+    if control is None and timing != "closed":
+        raise ParameterError("control is required unless timing='closed'", "control")
+    controls = _controls(control, int(hops), timing)
+    atol_values = None
+    if atol is not None:
+        atol_array = np.broadcast_to(np.asarray(atol, dtype=np.float64), (5,))
+        atol_values = [float(a) for a in atol_array]
+    options: dict[str, Any] = {
+        "timing": timing,
+        "rtol": float(rtol),
+        "atol": atol_values,
+        "initial_foot_height_m": float(initial_foot_height_m),
+        "initial_stroke_m": None if initial_stroke_m is None else float(initial_stroke_m),
+        "exhaust_delay_after_liftoff_s": float(exhaust_delay_after_liftoff_s),
+        "hop_timeout_s": float(hop_timeout_s),
+        "max_time_s": None if max_time_s is None else float(max_time_s),
+        "record": bool(record),
+    }
+    raw = _core.simulate(params, int(hops), controls, **options)
+    result = SimulationResult(
+        params=params,
+        timing=timing,
+        hops=raw["hops"],
+        trajectory=raw["trajectory"],
+        status=raw["status"],
+        final_time_s=raw["final_time_s"],
+        final_state=raw["final_state"],
+        stats=raw["stats"],
+        seed=None if seed is None else int(seed),
+        options=options,
+    )
+    if result.status == "interrupted":
+        err = InterruptedRun(f"interrupted after {result.n_hops} hops at t = {result.final_time_s:.3f} s")
+        err.result = result
+        raise err
+    return result
