@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -25,7 +24,7 @@ def _load_params(spec: str) -> Params:
 
 
 def _apply_sets(params: Params, sets: list[str]) -> Params:
-    changes: dict[str, object] = {}
+    changes: dict[str, float | str] = {}
     for item in sets:
         if "=" not in item:
             raise UserError(f"--set expects NAME=VALUE, got {item!r}")
@@ -130,7 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     simp.add_argument("--json", action="store_true", help="print the per-hop rows as JSON")
     simp.set_defaults(func=cmd_simulate)
 
-    par = sub.add_parser("params", help="print a parameter set as TOML", epilog="example: hopper params paper")
+    par = sub.add_parser(
+        "params", help="print a parameter set as TOML", epilog="example: hopper params paper"
+    )
     par.add_argument("params", nargs="?", default="default")
     par.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     par.add_argument("--json", action="store_true")
@@ -138,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Optional[list[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +21,7 @@ def _pyplot() -> Any:
     return plt
 
 
-def trajectory(result: SimulationResult, path: Optional[Union[str, Path]] = None, title: str = "") -> Any:
+def trajectory(result: SimulationResult, path: str | Path | None = None, title: str = "") -> Any:
     """Heights, stroke, pressure and valve state over time (needs `record=True`); saved to
     `path` as PNG if given. Returns the matplotlib figure."""
     if result.trajectory is None:
@@ -57,8 +57,8 @@ def trajectory(result: SimulationResult, path: Optional[Union[str, Path]] = None
 
 def apex_heights(
     result: SimulationResult,
-    path: Optional[Union[str, Path]] = None,
-    setpoint_m: Optional[Union[float, np.ndarray]] = None,
+    path: str | Path | None = None,
+    setpoint_m: float | np.ndarray | None = None,
     title: str = "",
 ) -> Any:
     """Foot apex height per hop, with the set-point if given; saved to `path` as PNG if given."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Optional, Union
+from typing import Any, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +35,7 @@ HOP_COLUMNS = (
     "events",
 )
 
-ControlLike = Union[float, "npt.ArrayLike"]
+ControlLike = Union[float, "npt.ArrayLike", None]
 
 
 @dataclass(frozen=True)
@@ -52,12 +52,12 @@ class SimulationResult:
     params: _core.Params
     timing: str
     hops: dict[str, np.ndarray]
-    trajectory: Optional[dict[str, np.ndarray]]
+    trajectory: dict[str, np.ndarray] | None
     status: str
     final_time_s: float
     final_state: np.ndarray
     stats: dict[str, int]
-    seed: Optional[int] = None
+    seed: int | None = None
     options: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -106,14 +106,15 @@ def simulate(
     control: ControlLike = None,
     timing: str = "stroke",
     rtol: float = 1e-6,
-    atol: Optional[npt.ArrayLike] = None,
+    atol: npt.ArrayLike | None = None,
     record: bool = False,
-    seed: Optional[int] = None,
+    seed: int | None = None,
     initial_foot_height_m: float = 0.0,
-    initial_stroke_m: Optional[float] = None,
+    initial_stroke_m: float | None = None,
     exhaust_delay_after_liftoff_s: float = 0.0,
     hop_timeout_s: float = 5.0,
-    max_time_s: Optional[float] = None,
+    max_time_s: float | None = None,
+    max_steps_per_hop: int = 200_000,
 ) -> SimulationResult:
     """Simulates `hops` hops of the robot, from rest in the air at `initial_foot_height_m`.
 
@@ -126,6 +127,7 @@ def simulate(
     The run ends early, without error, if the robot stops hopping (`status="stalled"`) or
     `max_time_s` passes. Ctrl-C raises `InterruptedRun` whose `result` keeps the hops finished.
     `seed` is recorded with the result; the simulator itself is deterministic.
+    A solver failure raises a `SolverError` subclass carrying the time `t` and `state`.
     """
     if not isinstance(params, _core.Params):
         raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")
@@ -151,6 +153,7 @@ def simulate(
         "exhaust_delay_after_liftoff_s": float(exhaust_delay_after_liftoff_s),
         "hop_timeout_s": float(hop_timeout_s),
         "max_time_s": None if max_time_s is None else float(max_time_s),
+        "max_steps_per_hop": int(max_steps_per_hop),
         "record": bool(record),
     }
     raw = _core.simulate(params, int(hops), controls, **options)

@@ -286,6 +286,21 @@ impl Params {
         self.set(name, ParamValue::Choice(choice))
     }
 
+    /// A copy with several fields changed at once, validated once at the end (so that related
+    /// fields can change together); numbers as `Ok(f64)`, choice names as `Err(&str)`.
+    pub fn with_changes(&self, changes: &[(&str, std::result::Result<f64, &str>)]) -> Result<Params> {
+        let mut changed = self.clone();
+        for (name, value) in changes {
+            let value = match value {
+                Ok(v) => ParamValue::Float(*v),
+                Err(text) => ParamValue::Choice(choice_name(name, text)?),
+            };
+            changed.set_unchecked(name, value)?;
+        }
+        changed.validate()?;
+        Ok(changed)
+    }
+
     /// Reads one parameter by name.
     pub fn get(&self, name: &str) -> Result<ParamValue> {
         match name {

@@ -62,26 +62,35 @@ impl PyParams {
     /// `ParameterError` (a `ValueError`) naming the field.
     #[pyo3(signature = (**changes))]
     fn replace(&self, py: Python<'_>, changes: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let mut inner = self.inner.clone();
+        let mut names: Vec<String> = Vec::new();
+        let mut values: Vec<Result<f64, String>> = Vec::new();
         if let Some(changes) = changes {
             for (key, value) in changes.iter() {
                 let name: String = key.extract()?;
-                let result = if value.is_instance_of::<PyString>() {
-                    inner.set_choice(&name, &value.extract::<String>()?)
+                let parsed = if value.is_instance_of::<PyString>() {
+                    Err(value.extract::<String>()?)
                 } else if value.is_instance_of::<PyFloat>() || value.is_instance_of::<PyInt>() {
-                    let v: f64 = value.extract()?;
-                    inner.set(&name, ParamValue::Float(v))
+                    Ok(value.extract::<f64>()?)
                 } else {
                     let kind = value.get_type().name()?;
-                    Err(hopper_core::HopperError::InvalidParameter {
-                        name: name.clone(),
+                    return Err(to_pyerr(py, hopper_core::HopperError::InvalidParameter {
+                        name,
                         reason: format!("expects a number or a choice name, got {kind}"),
-                    })
+                    }));
                 };
-                result.map_err(|e| to_pyerr(py, e))?;
+                names.push(name);
+                values.push(parsed);
             }
         }
-        Ok(PyParams { inner })
+        let changes: Vec<(&str, Result<f64, &str>)> = names
+            .iter()
+            .zip(&values)
+            .map(|(n, v)| (n.as_str(), v.as_ref().map(|f| *f).map_err(|s| s.as_str())))
+            .collect();
+        self.inner
+            .with_changes(&changes)
+            .map(|inner| PyParams { inner })
+            .map_err(|e| to_pyerr(py, e))
     }
 
     /// Every parameter as a dict name -> float (or str for the choices), in file order.

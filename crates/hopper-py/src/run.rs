@@ -101,7 +101,7 @@ fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, P
 #[pyo3(signature = (
     params, hops, controls, *, timing = "stroke", rtol = 1e-6, atol = None,
     initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
-    hop_timeout_s = 5.0, max_time_s = None, record = false
+    hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate<'py>(
@@ -117,6 +117,7 @@ pub fn simulate<'py>(
     exhaust_delay_after_liftoff_s: f64,
     hop_timeout_s: f64,
     max_time_s: Option<f64>,
+    max_steps_per_hop: u64,
     record: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let controls = controls.as_slice()?.to_vec();
@@ -144,6 +145,7 @@ pub fn simulate<'py>(
         exhaust_delay_after_liftoff_s,
         hop_timeout_s,
         max_time_s: max_time_s.unwrap_or(f64::INFINITY),
+        max_steps_per_hop,
         record,
         ..RunOptions::default()
     };

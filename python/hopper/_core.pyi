@@ -1,0 +1,48 @@
+"""Type stubs of the private extension module `hopper._core` (see the `hopper` package)."""
+
+from os import PathLike
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class Params:
+    """The robot's physical parameters (immutable; `replace` returns a changed copy)."""
+
+    @staticmethod
+    def default() -> Params: ...
+    @staticmethod
+    def preset(name: str) -> Params: ...
+    @staticmethod
+    def from_toml_str(text: str) -> Params: ...
+    @staticmethod
+    def from_toml(path: str | PathLike[str]) -> Params: ...
+    @staticmethod
+    def preset_toml(name: str) -> str: ...
+    def replace(self, **changes: float | str) -> Params: ...
+    def to_dict(self) -> dict[str, float | str]: ...
+    def to_toml(self) -> str: ...
+    def __getattr__(self, name: str) -> Any: ...
+    def __dir__(self) -> list[str]: ...
+    def __eq__(self, other: object) -> bool: ...
+
+def preset_names() -> list[str]: ...
+def param_fields() -> list[dict[str, Any]]: ...
+def simulate(
+    params: Params,
+    hops: int,
+    controls: npt.NDArray[np.float64],
+    *,
+    timing: str = "stroke",
+    rtol: float = 1e-6,
+    atol: list[float] | None = None,
+    initial_foot_height_m: float = 0.0,
+    initial_stroke_m: float | None = None,
+    exhaust_delay_after_liftoff_s: float = 0.0,
+    hop_timeout_s: float = 5.0,
+    max_time_s: float | None = None,
+    max_steps_per_hop: int = 200_000,
+    record: bool = False,
+) -> dict[str, Any]: ...

@@ -1,0 +1,51 @@
+"""The command line: the demo job, JSON output, and user errors as one line with exit status 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import matplotlib.image
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "hopper.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_demo_prints_a_table_and_saves_a_plot(tmp_path) -> None:
+    out = run("demo", "--hops", "4", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert any(line.split()[:1] == ["3"] for line in lines), out.stdout
+    image = matplotlib.image.imread(tmp_path / "demo.png")
+    assert image.shape[0] > 400 and image.shape[1] > 400
+    assert image.std() > 0.05, "the plot is not blank"
+
+
+def test_simulate_json_is_machine_readable() -> None:
+    out = run("simulate", "--hops", "3", "--control", "0.12", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["status"] == "completed"
+    assert len(data["hops"]["apex_foot_height_m"]) == 3
+
+
+def test_user_errors_are_one_line_and_exit_2() -> None:
+    for args in (
+        ("simulate", "--set", "leg_mass_kg=-1"),
+        ("simulate", "--params", "no-such-preset"),
+        ("params", "--set", "bogus=1"),
+    ):
+        out = run(*args)
+        assert out.returncode == 2, (args, out.stdout, out.stderr)
+        assert out.stderr.count("\n") == 1 and out.stderr.startswith("hopper: error:"), out.stderr
+        assert "Traceback" not in out.stderr
+
+
+def test_params_prints_toml() -> None:
+    out = run("params", "paper")
+    assert out.returncode == 0
+    assert "static_friction_n = 21.0" in out.stdout

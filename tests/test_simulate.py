@@ -1,0 +1,214 @@
+"""`simulate`: the API, bad input, and the physics checks that verify the model and solver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import hopper
+from hopper.errors import HopperError, ParameterError, SolverError, TooManyStepsError
+
+G = 9.81
+
+
+def conservative() -> hopper.Params:
+    """Nothing dissipates: no friction, no contact damping."""
+    return hopper.Params.default().replace(
+        static_friction_n=0.0,
+        dynamic_friction_n=0.0,
+        viscous_friction_n_s_m=0.0,
+        stop_damping_n_s_m=0.0,
+        ground_damping_n_s_m=0.0,
+    )
+
+
+def test_result_has_one_row_per_hop() -> None:
+    res = hopper.simulate(hopper.Params.default(), hops=4, control=0.14, initial_foot_height_m=0.05)
+    assert res.status == "completed" and res.n_hops == 4
+    for name in hopper.HOP_COLUMNS:
+        assert res.hops[name].shape == (4,), name
+    h = res.hops
+    assert np.all(np.diff(h["apex_time_s"]) > 0)
+    assert np.all(h["touchdown_time_s"] < h["liftoff_time_s"])
+    assert np.all(h["liftoff_time_s"] < h["apex_time_s"])
+    assert np.all(h["pressurise_time_s"] >= h["touchdown_time_s"])
+    assert np.all(h["min_stroke_m"] <= 0.14 + 1e-9)
+    assert np.all(h["peak_pressure_pa"] > 101_325.0)
+    assert res.trajectory is None
+
+
+def test_per_hop_controls_are_applied_and_clamped() -> None:
+    p = hopper.Params.default()
+    res = hopper.simulate(p, hops=3, control=[0.12, 0.5, -1.0], initial_foot_height_m=0.05)
+    np.testing.assert_allclose(res.hops["control"], [0.12, p.control_stroke_max_m, p.control_stroke_min_m])
+
+
+def test_trajectory_is_recorded_in_time_order() -> None:
+    res = hopper.simulate(hopper.Params.default(), hops=2, control=0.14, record=True)
+    tr = res.trajectory
+    assert tr is not None
+    assert np.all(np.diff(tr["time_s"]) >= 0)
+    n = tr["time_s"].size
+    for key in ("foot_height_m", "body_height_m", "stroke_m", "pressure_pa", "valve", "energy_j"):
+        assert tr[key].shape == (n,)
+    assert set(np.unique(tr["valve"])) <= {0, 1, 2}
+    # Stroke is body minus foot minus the fixed offset.
+    off = hopper.Params.default().body_cog_offset_m
+    np.testing.assert_allclose(tr["stroke_m"], tr["body_height_m"] - tr["foot_height_m"] - off, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"control": float("nan")}, "control"),
+        ({"control": [0.1, float("inf")]}, "control"),
+        ({"control": 0.1, "timing": "sideways"}, "timing"),
+        ({"control": 0.1, "rtol": float("nan")}, "rtol"),
+        ({"control": 0.1, "rtol": 2.0}, "rtol"),
+        ({"control": 0.1, "initial_foot_height_m": -0.5}, "initial_foot_height_m"),
+        ({"control": 0.1, "initial_stroke_m": 0.9}, "initial_stroke_m"),
+        ({"control": 0.1, "hop_timeout_s": 0.0}, "hop_timeout_s"),
+        ({"control": 0.1, "seed": "seven"}, "seed"),
+        ({}, "control"),
+    ],
+)
+def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=name) as info:
+        hopper.simulate(hopper.Params.default(), hops=2, **kwargs)
+    assert isinstance(info.value, ParameterError)
+    assert info.value.name == name
+
+
+def test_solver_failure_carries_time_and_state() -> None:
+    with pytest.raises(TooManyStepsError) as info:
+        hopper.simulate(hopper.Params.default(), hops=2, control=0.14, max_steps_per_hop=20)
+    err = info.value
+    assert isinstance(err, SolverError) and isinstance(err, HopperError)
+    assert np.isfinite(err.t) and err.t > 0
+    assert len(err.state) == 5 and np.all(np.isfinite(err.state))
+
+
+def test_free_fall_and_flight_match_the_closed_form() -> None:
+    h0 = 0.3
+    res = hopper.simulate(
+        hopper.Params.default(), hops=3, control=0.14, initial_foot_height_m=h0, record=True, rtol=1e-8
+    )
+    # First fall: the whole robot falls freely from rest until the foot touches the ground.
+    np.testing.assert_allclose(res.hops["touchdown_time_s"][0], np.sqrt(2 * h0 / G), rtol=1e-10)
+    tr = res.trajectory
+    p = hopper.Params.default()
+    m1, m2 = p.leg_mass_kg, p.body_mass_kg
+    com = (m1 * tr["foot_height_m"] + m2 * tr["body_height_m"]) / (m1 + m2)
+    com_v = (m1 * tr["foot_velocity_m_s"] + m2 * tr["body_velocity_m_s"]) / (m1 + m2)
+    t = tr["time_s"]
+    for i in range(1, 3):
+        lo, apex = res.hops["liftoff_time_s"][i], res.hops["apex_time_s"][i]
+        flight = (t >= lo) & (t <= apex)
+        assert flight.sum() >= 3
+        k = np.flatnonzero(flight)[0]
+        dt = t[flight] - t[k]
+        expected = com[k] + com_v[k] * dt - 0.5 * G * dt**2
+        np.testing.assert_allclose(com[flight], expected, atol=1e-9)
+        # At the apex the centre of mass is at rest.
+        assert abs(com_v[np.flatnonzero(flight)[-1]]) < 1e-9
+
+
+def test_energy_is_conserved_without_dissipation() -> None:
+    res = hopper.simulate(
+        conservative(), hops=6, timing="closed", initial_foot_height_m=0.2, record=True, rtol=1e-7
+    )
+    assert res.n_hops == 6, res.status
+    e = res.trajectory["energy_j"]
+    apex_e = res.hops["apex_energy_j"]
+    drift_per_hop = np.abs(np.diff(np.concatenate([[e[0]], apex_e]))) / e[0]
+    assert np.max(drift_per_hop) < 1e-6, drift_per_hop
+    # Also along the whole trajectory, not only at the apexes.
+    assert np.max(np.abs(e - e[0])) / e[0] < 6e-6
+
+
+def test_open_loop_drop_bounces_and_settles_at_static_equilibrium() -> None:
+    p = hopper.Params.default()
+    res = hopper.simulate(p, hops=30, timing="closed", initial_foot_height_m=0.3, hop_timeout_s=4.0)
+    assert res.status == "stalled"
+    assert res.n_hops >= 3, "the robot bounces several times before settling"
+    heights = res.hops["apex_foot_height_m"]
+    assert np.all(np.diff(heights) < 0), "each bounce is lower than the last"
+    yf, vf, yb, vb, pressure = res.final_state
+    assert abs(vf) < 1e-4 and abs(vb) < 1e-4
+    m = p.leg_mass_kg + p.body_mass_kg
+    # Ground carries the whole weight.
+    assert p.ground_stiffness_n_m * (-yf) == pytest.approx(m * G, rel=1e-3)
+    # The body rests on the trapped air, up to what static friction can hold.
+    stroke = yb - yf - p.body_cog_offset_m
+    assert 0.0 < stroke < p.stroke_m
+    gas = p.piston_area_m2 * (pressure - p.atmospheric_pressure_pa)
+    assert abs(gas - p.body_mass_kg * G) <= p.static_friction_n + 1e-6
+
+
+def test_default_preset_reaches_the_papers_foot_elevation() -> None:
+    p = hopper.Params.default()
+    best = 0.0
+    for control in np.linspace(p.control_stroke_min_m, p.control_stroke_max_m, 6):
+        res = hopper.simulate(p, hops=25, control=float(control))
+        if res.n_hops >= 5:
+            best = max(best, float(np.median(res.hops["apex_foot_height_m"][-5:])))
+    assert 0.18 <= best <= 0.30, best
+
+
+def test_apex_heights_converge_with_tolerance() -> None:
+    p = hopper.Params.default()
+    loose = hopper.simulate(p, hops=8, control=0.13, rtol=1e-6)
+    tight = hopper.simulate(p, hops=8, control=0.13, rtol=1e-10)
+    diff = np.abs(loose.hops["apex_foot_height_m"] - tight.hops["apex_foot_height_m"])
+    assert np.max(diff) < 1e-5, diff
+
+
+def test_touchdown_timing_runs_the_pwm_duty_cycle() -> None:
+    p = hopper.Params.default()
+    full = hopper.simulate(p, hops=6, control=1.0, timing="touchdown", record=True)
+    half = hopper.simulate(p, hops=6, control=0.5, timing="touchdown", record=True)
+    # PWM toggles the valve between supply and exhaust many times per stance at duty 0.5.
+    switches_half = np.count_nonzero(np.diff(half.trajectory["valve"].astype(int)))
+    switches_full = np.count_nonzero(np.diff(full.trajectory["valve"].astype(int)))
+    assert switches_half > switches_full
+    assert np.all(full.hops["peak_pressure_pa"] >= half.hops["peak_pressure_pa"][: full.n_hops] - 1.0)
+
+
+def test_same_input_gives_the_same_numbers() -> None:
+    p = hopper.Params.default()
+    a = hopper.simulate(p, hops=5, control=0.13, seed=3)
+    b = hopper.simulate(p, hops=5, control=0.13, seed=3)
+    for name in hopper.HOP_COLUMNS:
+        np.testing.assert_array_equal(a.hops[name], b.hops[name])
+
+
+FIELDS = {f["name"]: f for f in hopper.param_fields()}
+
+
+@st.composite
+def random_params(draw: st.DrawFn) -> hopper.Params:
+    """Any parameter set within +-60 % of the default, including invalid combinations."""
+    base = hopper.Params.default().to_dict()
+    names = draw(st.lists(st.sampled_from(sorted(FIELDS)), min_size=1, max_size=6, unique=True))
+    changes = {n: float(base[n]) * draw(st.floats(0.4, 1.6)) for n in names}
+    try:
+        return hopper.Params.default().replace(**changes)
+    except ParameterError:
+        return hopper.Params.default()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(params=random_params(), control=st.floats(-1.0, 1.0), height=st.floats(0.0, 0.5))
+def test_random_parameter_sets_never_crash(params: hopper.Params, control: float, height: float) -> None:
+    """Every run ends in a result with finite numbers or in a HopperError, never a crash or NaN."""
+    try:
+        res = hopper.simulate(params, hops=2, control=control, initial_foot_height_m=height, hop_timeout_s=2.0)
+    except HopperError as err:
+        assert isinstance(err, SolverError)
+        return
+    assert res.status in ("completed", "stalled")
+    assert np.all(np.isfinite(res.final_state))
+    for name in ("apex_foot_height_m", "apex_time_s", "peak_pressure_pa"):
+        assert np.all(np.isfinite(res.hops[name]))
