@@ -110,3 +110,11 @@ def test_replace_never_crashes(name: str, value: float) -> None:
         assert err.name in NAMES
     else:
         assert getattr(q, name) == value
+
+
+def test_model_doc_maps_every_parameter() -> None:
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
+    for name in list(NAMES) + ["hose_flow_regime", "pwm_off_state"]:
+        assert f"`{name}`" in doc, f"docs/model.md does not map {name}"
