@@ -1,0 +1,72 @@
+//! Property tests: no parameter set, control or initial height reaches a panic or a silent NaN.
+
+use hopper_core::params::{ParamValue, FIELDS};
+use hopper_core::sim::{simulate, RunOptions, RunStatus, Timing};
+use hopper_core::{HopperError, Params};
+use proptest::prelude::*;
+
+fn perturbed_params() -> impl Strategy<Value = Params> {
+    proptest::collection::vec((0..FIELDS.len(), 0.3f64..3.0), 1..8).prop_map(|changes| {
+        let mut p = Params::default();
+        for (index, factor) in changes {
+            let spec = &FIELDS[index];
+            let value = spec.get(&p) * factor;
+            // Invalid combinations are rejected by `set` and leave the set unchanged.
+            let _ = p.set(spec.name, ParamValue::Float(value));
+        }
+        p
+    })
+}
+
+fn timing() -> impl Strategy<Value = Timing> {
+    prop_oneof![Just(Timing::Stroke), Just(Timing::Touchdown), Just(Timing::Closed)]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn runs_end_in_a_result_or_a_solver_error(
+        params in perturbed_params(),
+        timing in timing(),
+        control in -1.0f64..2.0,
+        height in 0.0f64..0.6,
+    ) {
+        let options = RunOptions { timing, initial_foot_height_m: height, hop_timeout_s: 2.0, ..RunOptions::default() };
+        match simulate(&params, options, 3, &[control]) {
+            Ok(result) => {
+                prop_assert!(matches!(result.status, RunStatus::Completed | RunStatus::Stalled));
+                prop_assert!(result.final_state.iter().all(|v| v.is_finite()));
+                for hop in &result.hops {
+                    prop_assert!(hop.apex_foot_height_m.is_finite());
+                    prop_assert!(hop.apex_time_s > hop.start_time_s);
+                    prop_assert!(hop.peak_pressure_pa.is_finite());
+                }
+            }
+            Err(HopperError::InvalidParameter { name, .. }) => {
+                prop_assert!(false, "valid parameters rejected at run time: {}", name);
+            }
+            Err(solver_error) => {
+                prop_assert!(solver_error.time_s().is_some_and(f64::is_finite));
+                prop_assert!(solver_error.state().is_some());
+            }
+        }
+    }
+
+    #[test]
+    fn any_value_for_any_field_is_checked(index in 0..FIELDS.len(), value in proptest::num::f64::ANY) {
+        let mut p = Params::default();
+        let name = FIELDS[index].name;
+        match p.set(name, ParamValue::Float(value)) {
+            Ok(()) => prop_assert!(p.validate().is_ok()),
+            Err(HopperError::InvalidParameter { name: reported, .. }) => prop_assert!(!reported.is_empty()),
+            Err(other) => prop_assert!(false, "unexpected {}", other),
+        }
+    }
+}
+
+#[test]
+fn nan_controls_are_rejected_not_simulated() {
+    let err = simulate(&Params::default(), RunOptions::default(), 2, &[f64::NAN]).unwrap_err();
+    assert!(matches!(err, HopperError::InvalidParameter { ref name, .. } if name == "control"), "{err}");
+}
