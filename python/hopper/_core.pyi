@@ -1,13 +1,15 @@
 """Type stubs of the private extension module `hopper._core` (see the `hopper` package)."""
 
 from os import PathLike
-from typing import Any
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = ["Params", "__version__", "param_fields", "preset_names", "simulate"]
 __version__: str
 
+@final
 class Params:
     """The robot's physical parameters (immutable; `replace` returns a changed copy)."""
 
@@ -26,7 +28,7 @@ class Params:
     def to_toml(self) -> str: ...
     def __getattr__(self, name: str) -> Any: ...
     def __dir__(self) -> list[str]: ...
-    def __eq__(self, other: object) -> bool: ...
+    def __eq__(self, value: object, /) -> bool: ...
 
 def preset_names() -> list[str]: ...
 def param_fields() -> list[dict[str, Any]]: ...
