@@ -55,12 +55,14 @@ impl System for LinearTestProblem {
 /// The default robot with the valve closed and nothing dissipating: total energy is an
 /// invariant of the exact solution.
 pub fn conservative_drop() -> (Params, RunOptions) {
-    let mut p = Params::default();
-    p.static_friction_n = 0.0;
-    p.dynamic_friction_n = 0.0;
-    p.viscous_friction_n_s_m = 0.0;
-    p.stop_damping_n_s_m = 0.0;
-    p.ground_damping_n_s_m = 0.0;
+    let p = Params {
+        static_friction_n: 0.0,
+        dynamic_friction_n: 0.0,
+        viscous_friction_n_s_m: 0.0,
+        stop_damping_n_s_m: 0.0,
+        ground_damping_n_s_m: 0.0,
+        ..Params::default()
+    };
     let options = RunOptions {
         timing: Timing::Closed,
         initial_foot_height_m: 0.2,

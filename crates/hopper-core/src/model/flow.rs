@@ -22,6 +22,10 @@ pub struct Orifice {
     ratio_linear: f64,
     /// Psi at the linearisation ratio, divided by (1 - ratio_linear).
     linear_slope: f64,
+    /// The supply pressure and its attenuation phi, dphi/dP: the upstream pressure of every
+    /// supply flow, so its exponential is computed once.
+    supply_pa: f64,
+    supply_attenuation: (f64, f64),
 }
 
 impl Orifice {
@@ -42,9 +46,13 @@ impl Orifice {
             ratio_critical: critical_ratio(k),
             ratio_linear,
             linear_slope: 0.0,
+            supply_pa: f64::NAN,
+            supply_attenuation: (1.0, 0.0),
         };
         orifice.linear_slope = orifice.psi_subsonic(ratio_linear).0 / (1.0 - ratio_linear);
         orifice.hose_pa = hose_attenuation_pa(p, &orifice);
+        orifice.supply_attenuation = orifice.attenuation_uncached(p.supply_pressure_pa);
+        orifice.supply_pa = p.supply_pressure_pa;
         orifice
     }
 
@@ -64,7 +72,9 @@ impl Orifice {
     fn psi_subsonic(&self, ratio: f64) -> (f64, f64) {
         let k = self.k;
         let a = ratio.powf(1.0 / k);
-        let b = ratio.powf((k - 1.0) / k);
+        // r^((k - 1) / k) = r / r^(1 / k): one power instead of two (the flow is evaluated at
+        // every stage of every step while the valve is open).
+        let b = ratio / a;
         let s = (1.0 - b).max(0.0).sqrt();
         let value = self.c2 * a * s;
         let da = a / (k * ratio);
@@ -73,10 +83,48 @@ impl Orifice {
         (value, derivative)
     }
 
+    /// Psi(r) alone, without its derivative (for the right-hand side).
+    #[inline]
+    fn psi_value(&self, ratio: f64) -> f64 {
+        if ratio <= self.ratio_critical {
+            self.c1
+        } else if ratio < self.ratio_linear {
+            let a = ratio.powf(1.0 / self.k);
+            self.c2 * a * (1.0 - ratio / a).max(0.0).sqrt()
+        } else if ratio < 1.0 {
+            self.linear_slope * (1.0 - ratio)
+        } else {
+            0.0
+        }
+    }
+
     /// Hose attenuation phi(P_up) = exp(-c_h / P_up) (paper eq 9) and its derivative.
+    #[inline]
     pub fn attenuation(&self, p_up: f64) -> (f64, f64) {
+        if p_up == self.supply_pa {
+            self.supply_attenuation
+        } else {
+            self.attenuation_uncached(p_up)
+        }
+    }
+
+    fn attenuation_uncached(&self, p_up: f64) -> (f64, f64) {
         let phi = (-self.hose_pa / p_up).exp();
         (phi, phi * self.hose_pa / (p_up * p_up))
+    }
+
+    /// Mass flow from `p_up` to `p_down` (kg/s, zero if p_down >= p_up), without derivatives.
+    #[inline]
+    pub fn mass_flow_value(&self, p_up: f64, p_down: f64) -> f64 {
+        if p_down >= p_up || self.gain == 0.0 {
+            return 0.0;
+        }
+        let phi = if p_up == self.supply_pa {
+            self.supply_attenuation.0
+        } else {
+            (-self.hose_pa / p_up).exp()
+        };
+        self.gain * phi * p_up * self.psi_value(p_down / p_up)
     }
 
     /// Mass flow from `p_up` to `p_down` (kg/s, zero if p_down >= p_up) and its partial
@@ -157,15 +205,45 @@ mod tests {
     }
 
     #[test]
+    fn value_path_matches_the_full_flow() {
+        let o = Orifice::new(&Params::default());
+        for (up, down) in [
+            (2.3922e5, 1.0e5),
+            (2.3922e5, 2.0e5),
+            (2.4e5, 2.3995e5),
+            (1.5e5, 1.013e5),
+            (1.0e5, 1.1e5),
+        ] {
+            let full = o.mass_flow(up, down).0;
+            let value = o.mass_flow_value(up, down);
+            assert!(
+                (full - value).abs() <= 1e-14 * full.abs().max(1e-300),
+                "{full} vs {value}"
+            );
+        }
+    }
+
+    #[test]
     fn derivatives_match_finite_differences() {
         let o = Orifice::new(&Params::default());
-        for (up, down) in [(2.4e5, 1.0e5), (2.4e5, 2.0e5), (2.4e5, 2.3995e5), (1.5e5, 1.013e5)] {
+        for (up, down) in [
+            (2.4e5, 1.0e5),
+            (2.4e5, 2.0e5),
+            (2.4e5, 2.3995e5),
+            (1.5e5, 1.013e5),
+        ] {
             let (_, d_up, d_down) = o.mass_flow(up, down);
             let h = 1e-3;
             let fd_up = (o.mass_flow(up + h, down).0 - o.mass_flow(up - h, down).0) / (2.0 * h);
             let fd_down = (o.mass_flow(up, down + h).0 - o.mass_flow(up, down - h).0) / (2.0 * h);
-            assert!((d_up - fd_up).abs() <= 1e-5 * fd_up.abs().max(1e-12), "{d_up} {fd_up}");
-            assert!((d_down - fd_down).abs() <= 1e-5 * fd_down.abs().max(1e-12), "{d_down} {fd_down}");
+            assert!(
+                (d_up - fd_up).abs() <= 1e-5 * fd_up.abs().max(1e-12),
+                "{d_up} {fd_up}"
+            );
+            assert!(
+                (d_down - fd_down).abs() <= 1e-5 * fd_down.abs().max(1e-12),
+                "{d_down} {fd_down}"
+            );
         }
     }
 }

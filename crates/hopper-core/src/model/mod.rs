@@ -102,6 +102,9 @@ pub struct Model {
     stop: Contact,
     total_mass: f64,
     rt: f64,
+    inv_leg_mass: f64,
+    inv_body_mass: f64,
+    inv_total_mass: f64,
 }
 
 /// Forces (N) acting in a state; positive values push as named.
@@ -134,6 +137,9 @@ impl Model {
             },
             total_mass: params.leg_mass_kg + params.body_mass_kg,
             rt: params.gas_constant_j_kg_k * params.air_temperature_k,
+            inv_leg_mass: 1.0 / params.leg_mass_kg,
+            inv_body_mass: 1.0 / params.body_mass_kg,
+            inv_total_mass: 1.0 / (params.leg_mass_kg + params.body_mass_kg),
             params: params.clone(),
         }
     }
@@ -160,7 +166,8 @@ impl Model {
 
     /// Height (m) of the centre of mass of the whole robot, measured with the leg at its foot.
     pub fn com_velocity(&self, y: &State) -> f64 {
-        (self.params.leg_mass_kg * y[FOOT_V] + self.params.body_mass_kg * y[BODY_V]) / self.total_mass
+        (self.params.leg_mass_kg * y[FOOT_V] + self.params.body_mass_kg * y[BODY_V])
+            / self.total_mass
     }
 
     /// The initial state of a robot at rest in the air: foot at `foot_height_m`, given stroke,
@@ -188,12 +195,19 @@ impl Model {
     }
 
     fn forces_without_friction(&self, modes: &Modes, y: &State) -> Forces {
-        let on = |active: bool, c: &Contact, (d, r): (f64, f64)| if active { c.force(d, r) } else { 0.0 };
+        let on = |active: bool, c: &Contact, (d, r): (f64, f64)| {
+            if active {
+                c.force(d, r)
+            } else {
+                0.0
+            }
+        };
         Forces {
             ground: on(modes.ground, &self.ground, Self::ground_depth(y)),
             bottom_stop: on(modes.bottom_stop, &self.stop, self.bottom_depth(y)),
             top_stop: on(modes.top_stop, &self.stop, self.top_depth(y)),
-            pressure: self.params.piston_area_m2 * (y[PRESSURE] - self.params.atmospheric_pressure_pa),
+            pressure: self.params.piston_area_m2
+                * (y[PRESSURE] - self.params.atmospheric_pressure_pa),
             friction_on_body: 0.0,
         }
     }
@@ -237,8 +251,66 @@ impl Model {
         }
     }
 
-    /// Right-hand side dy/dt in the given modes.
+    /// Net mass flow term sum(alpha_i mdot_i) into the chamber (kg/s), without its derivative.
+    #[inline]
+    fn flow_value(&self, valve: Valve, pressure: f64) -> f64 {
+        let p = &self.params;
+        let source = match valve {
+            Valve::Closed => return 0.0,
+            Valve::Supply => p.supply_pressure_pa,
+            Valve::Exhaust => p.atmospheric_pressure_pa,
+        };
+        if source >= pressure {
+            p.polytropic_inflow * self.orifice.mass_flow_value(source, pressure)
+        } else {
+            -p.polytropic_exhaust * self.orifice.mass_flow_value(pressure, source)
+        }
+    }
+
+    /// Right-hand side dy/dt in the given modes (the forces of [`Model::forces`], written out
+    /// so that the integrator's hot path skips what the accelerations do not need).
     pub fn rhs(&self, modes: &Modes, y: &State) -> State {
+        let p = &self.params;
+        let g = p.gravity_m_s2;
+        let ground = if modes.ground {
+            self.ground.force(-y[FOOT_Y], -y[FOOT_V])
+        } else {
+            0.0
+        };
+        let stroke = self.stroke(y);
+        let rate = self.stroke_rate(y);
+        let (leg_accel, body_accel) = if modes.friction == Friction::Stick {
+            let a = ground * self.inv_total_mass - g;
+            (a, a)
+        } else {
+            let mut internal = p.piston_area_m2 * (y[PRESSURE] - p.atmospheric_pressure_pa);
+            if modes.bottom_stop {
+                internal += self.stop.force(-stroke, -rate);
+            }
+            if modes.top_stop {
+                internal -= self.stop.force(stroke - p.stroke_m, rate);
+            }
+            internal += -p.viscous_friction_n_s_m * rate
+                + match modes.friction {
+                    Friction::SlipExtending => -p.dynamic_friction_n,
+                    Friction::SlipRetracting => p.dynamic_friction_n,
+                    _ => 0.0,
+                };
+            (
+                (ground - internal) * self.inv_leg_mass - g,
+                internal * self.inv_body_mass - g,
+            )
+        };
+        let volume = p.dead_volume_m3 + p.piston_area_m2 * stroke;
+        let flow = self.flow_value(modes.valve, y[PRESSURE]);
+        let dp = (self.rt * flow - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * rate)
+            / volume;
+        State::from([y[FOOT_V], leg_accel, y[BODY_V], body_accel, dp])
+    }
+
+    /// The right-hand side computed from [`Model::forces`] (the reference form of [`Model::rhs`]).
+    #[cfg(test)]
+    fn rhs_from_forces(&self, modes: &Modes, y: &State) -> State {
         let p = &self.params;
         let f = self.forces(modes, y);
         let g = p.gravity_m_s2;
@@ -254,7 +326,8 @@ impl Model {
         };
         let volume = self.volume(y);
         let (flow, _) = self.flow_term(modes.valve, y[PRESSURE]);
-        let dp = (self.rt * flow - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * self.stroke_rate(y))
+        let dp = (self.rt * flow
+            - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * self.stroke_rate(y))
             / volume;
         State::from([y[FOOT_V], leg_accel, y[BODY_V], body_accel, dp])
     }
@@ -327,7 +400,9 @@ impl Model {
             Friction::Off => -1.0,
             Friction::SlipExtending => -rate,
             Friction::SlipRetracting => rate,
-            Friction::Stick => self.friction_to_stick(modes, y).abs() - self.params.static_friction_n,
+            Friction::Stick => {
+                self.friction_to_stick(modes, y).abs() - self.params.static_friction_n
+            }
         };
         [
             self.ground.guard(modes.ground, gd, gr),
@@ -420,11 +495,17 @@ impl Model {
     /// Conserved by the model when the valve is closed and nothing dissipates.
     pub fn energy(&self, modes: &Modes, y: &State) -> f64 {
         let p = &self.params;
-        let kinetic = 0.5 * p.leg_mass_kg * y[FOOT_V].powi(2) + 0.5 * p.body_mass_kg * y[BODY_V].powi(2);
+        let kinetic =
+            0.5 * p.leg_mass_kg * y[FOOT_V].powi(2) + 0.5 * p.body_mass_kg * y[BODY_V].powi(2);
         let gravity = p.gravity_m_s2 * (p.leg_mass_kg * y[FOOT_Y] + p.body_mass_kg * y[BODY_Y]);
-        let spring = |active: bool, k: f64, depth: f64| if active { 0.5 * k * depth * depth } else { 0.0 };
+        let spring =
+            |active: bool, k: f64, depth: f64| if active { 0.5 * k * depth * depth } else { 0.0 };
         let springs = spring(modes.ground, self.ground.stiffness, -y[FOOT_Y])
-            + spring(modes.bottom_stop, self.stop.stiffness, self.bottom_depth(y).0)
+            + spring(
+                modes.bottom_stop,
+                self.stop.stiffness,
+                self.bottom_depth(y).0,
+            )
             + spring(modes.top_stop, self.stop.stiffness, self.top_depth(y).0);
         let volume = self.volume(y);
         let pressure = y[PRESSURE];
@@ -457,8 +538,18 @@ mod tests {
         for y in sample_states(&model) {
             for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
                 for friction in [Friction::Stick, Friction::SlipExtending, Friction::Off] {
-                    for (ground, bottom, top) in [(true, false, false), (false, true, false), (true, false, true)] {
-                        let modes = Modes { ground, bottom_stop: bottom, top_stop: top, friction, valve };
+                    for (ground, bottom, top) in [
+                        (true, false, false),
+                        (false, true, false),
+                        (true, false, true),
+                    ] {
+                        let modes = Modes {
+                            ground,
+                            bottom_stop: bottom,
+                            top_stop: top,
+                            friction,
+                            valve,
+                        };
                         let jac = model.jacobian(&modes, &y);
                         for col in 0..STATE_LEN {
                             let h = 1e-7 * y[col].abs().max(1e-3);
@@ -466,7 +557,8 @@ mod tests {
                             let mut minus = y;
                             plus[col] += h;
                             minus[col] -= h;
-                            let fd = (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
+                            let fd =
+                                (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
                             for row in 0..STATE_LEN {
                                 let scale = fd[row].abs().max(jac[(row, col)].abs()).max(1e-6);
                                 assert!(
@@ -476,6 +568,46 @@ mod tests {
                                     fd[row]
                                 );
                             }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rhs_matches_the_forces() {
+        let model = Model::new(&Params::default());
+        for y in sample_states(&model) {
+            for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
+                for friction in [
+                    Friction::Stick,
+                    Friction::SlipExtending,
+                    Friction::SlipRetracting,
+                    Friction::Off,
+                ] {
+                    for (ground, bottom, top) in [
+                        (true, false, false),
+                        (false, true, false),
+                        (true, false, true),
+                    ] {
+                        let modes = Modes {
+                            ground,
+                            bottom_stop: bottom,
+                            top_stop: top,
+                            friction,
+                            valve,
+                        };
+                        let (fast, reference) =
+                            (model.rhs(&modes, &y), model.rhs_from_forces(&modes, &y));
+                        for i in 0..STATE_LEN {
+                            assert!(
+                                (fast[i] - reference[i]).abs()
+                                    <= 1e-12 * reference[i].abs().max(1e-3),
+                                "component {i} in {modes:?}: {} vs {}",
+                                fast[i],
+                                reference[i]
+                            );
                         }
                     }
                 }
@@ -497,7 +629,9 @@ mod tests {
             let d = model.rhs(&modes, &y);
             let p = &model.params;
             let momentum_rate = p.leg_mass_kg * d[FOOT_V] + p.body_mass_kg * d[BODY_V];
-            assert!((momentum_rate + (p.leg_mass_kg + p.body_mass_kg) * p.gravity_m_s2).abs() < 1e-9);
+            assert!(
+                (momentum_rate + (p.leg_mass_kg + p.body_mass_kg) * p.gravity_m_s2).abs() < 1e-9
+            );
         }
     }
 }

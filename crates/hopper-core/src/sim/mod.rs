@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use crate::error::{HopperError, Result};
 use crate::model::{Friction, Jacobian, Model, Modes, State, Valve, PHYSICAL_GUARDS, PRESSURE};
 use crate::params::Params;
-use crate::solver::{locate_first, Dense, Rosenbrock, StepOutcome, System, Tolerance, ROS34PW2};
+use crate::solver::{locate_first, Dense, Rosenbrock, StepOutcome, System, Tolerance};
 
 /// Guards: the physical ones, then the stroke trigger and the apex.
 const GUARDS: usize = PHYSICAL_GUARDS + 2;
@@ -102,6 +102,8 @@ pub struct Simulation {
     events: u64,
     steps: u64,
     rejected: u64,
+    /// Right-hand sides evaluated outside the stepper (step ends, after discrete updates).
+    extra_rhs: u64,
     trajectory: Option<Trajectory>,
 }
 
@@ -118,20 +120,31 @@ impl Simulation {
         let stroke = options.initial_stroke_m.unwrap_or(params.stroke_m);
         let mut y = model.state_at_rest(options.initial_foot_height_m, stroke);
         let modes = model.consistent_modes(&mut y, initial_valve);
-        let valve = ValveDriver::new(initial_valve, params.valve_delay_s, params.pwm_frequency_hz, model.pwm_off_valve());
+        let valve = ValveDriver::new(
+            initial_valve,
+            params.valve_delay_s,
+            params.pwm_frequency_hz,
+            model.pwm_off_valve(),
+        );
         // Sample spacing inside a step stays below half of the shortest contact half-period,
         // so no contact can open and close between two samples.
-        let reduced_mass = params.leg_mass_kg * params.body_mass_kg / (params.leg_mass_kg + params.body_mass_kg);
+        let reduced_mass =
+            params.leg_mass_kg * params.body_mass_kg / (params.leg_mass_kg + params.body_mass_kg);
         let half_periods = [
             std::f64::consts::PI * (params.leg_mass_kg / params.ground_stiffness_n_m).sqrt(),
             std::f64::consts::PI * (reduced_mass / params.stop_stiffness_n_m).sqrt(),
         ];
-        let h_max = options.max_step_s.min(0.5 * SAMPLES as f64 * half_periods[0].min(half_periods[1]));
-        let tolerance = Tolerance { rtol: options.rtol, atol: options.atol() };
+        let h_max = options
+            .max_step_s
+            .min(0.5 * SAMPLES as f64 * half_periods[0].min(half_periods[1]));
+        let tolerance = Tolerance {
+            rtol: options.rtol,
+            atol: options.atol(),
+        };
         let trajectory = options.record.then(Trajectory::default);
         let f0 = model.rhs(&modes, &y);
         let mut sim = Simulation {
-            solver: Rosenbrock::new(ROS34PW2, tolerance),
+            solver: Rosenbrock::new(tolerance),
             t: 0.0,
             y,
             f0,
@@ -146,6 +159,7 @@ impl Simulation {
             events: 0,
             steps: 0,
             rejected: 0,
+            extra_rhs: 1,
             trajectory,
             options,
             model,
@@ -176,8 +190,14 @@ impl Simulation {
 
     /// Starts the next hop with a control (clamped to the actuator limits); call at an apex.
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
-        let control = self.options.timing.clamp_control(&self.model.params, control)?;
-        self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
+        let control = self
+            .options
+            .timing
+            .clamp_control(&self.model.params, control)?;
+        self.hop = HopState::new(
+            HopRecord::new(self.hops_done, self.t, control),
+            self.modes.ground,
+        );
         if self.hop.touched_down {
             self.hop.record.touchdown_time_s = self.t;
             self.on_touchdown_command();
@@ -190,7 +210,12 @@ impl Simulation {
     /// Runs `hops` hops, asking `controller` for each hop's control at each apex. Ends early,
     /// without error, when the robot stalls, the time limit passes, or `cancel` is raised;
     /// the hops finished are always kept.
-    pub fn run(&mut self, hops: usize, controller: &mut dyn Controller, cancel: Option<&AtomicBool>) -> Result<RunResult> {
+    pub fn run(
+        &mut self,
+        hops: usize,
+        controller: &mut dyn Controller,
+        cancel: Option<&AtomicBool>,
+    ) -> Result<RunResult> {
         let mut records = Vec::with_capacity(hops);
         let mut status = RunStatus::Completed;
         while records.len() < hops {
@@ -228,19 +253,29 @@ impl Simulation {
         Stats {
             steps: self.steps,
             rejected_steps: self.rejected,
-            rhs_evaluations: self.solver.rhs_evaluations + self.steps + self.events,
+            rhs_evaluations: self.solver.rhs_evaluations + self.extra_rhs,
             jacobian_evaluations: self.solver.jacobian_evaluations,
             events: self.events,
         }
     }
 
-    fn all_guards(model: &Model, modes: &Modes, hop: &HopState, timing: Timing, y: &State) -> [f64; GUARDS] {
+    fn all_guards(
+        model: &Model,
+        modes: &Modes,
+        hop: &HopState,
+        timing: Timing,
+        y: &State,
+    ) -> [f64; GUARDS] {
         let physical = model.guards(modes, y);
         let mut g = [-1.0; GUARDS];
         g[..PHYSICAL_GUARDS].copy_from_slice(&physical);
         if timing == Timing::Stroke && hop.touched_down && !hop.supply_commanded {
             // The commanded stroke is reached, or the compression ends above it.
-            let bottom = if hop.compressing { model.stroke_rate(y) } else { -1.0 };
+            let bottom = if hop.compressing {
+                model.stroke_rate(y)
+            } else {
+                -1.0
+            };
             g[STROKE_TRIGGER] = (hop.record.control - model.stroke(y)).max(bottom);
         }
         if hop.apex_armed {
@@ -270,10 +305,18 @@ impl Simulation {
                     }
                     continue;
                 }
-                return Ok(if self.t >= deadline { Stop::Stalled } else { Stop::Time });
+                return Ok(if self.t >= deadline {
+                    Stop::Stalled
+                } else {
+                    Stop::Time
+                });
             }
             if self.hop.record.steps >= self.options.max_steps_per_hop {
-                return Err(HopperError::TooManySteps { t: self.t, steps: self.hop.record.steps, state: self.y.into() });
+                return Err(HopperError::TooManySteps {
+                    t: self.t,
+                    steps: self.hop.record.steps,
+                    state: self.y.into(),
+                });
             }
             let remaining = t_stop - self.t;
             let mut h = self.h.min(self.h_max);
@@ -283,26 +326,37 @@ impl Simulation {
             }
             let h_min = 1e-14 * self.t.abs().max(1.0);
             if h < h_min && !hits_stop {
-                return Err(HopperError::StepSizeTooSmall { t: self.t, h, state: self.y.into() });
+                return Err(HopperError::StepSizeTooSmall {
+                    t: self.t,
+                    h,
+                    state: self.y.into(),
+                });
             }
-            let system = InModes { model: &self.model, modes: self.modes };
-            match self.solver.step(&system, &self.y, &self.f0, h) {
+            let system = InModes {
+                model: &self.model,
+                modes: self.modes,
+            };
+            match self.solver.step(&system, self.t, &self.y, &self.f0, h) {
                 StepOutcome::Rejected { error } => {
                     self.rejected += 1;
                     self.h = self.solver.next_step_size(h, error, false);
                     if self.h < h_min {
                         let state = self.y.into();
                         return Err(if error.is_finite() {
-                            HopperError::StepSizeTooSmall { t: self.t, h: self.h, state }
+                            HopperError::StepSizeTooSmall {
+                                t: self.t,
+                                h: self.h,
+                                state,
+                            }
                         } else {
                             HopperError::NonFiniteState { t: self.t, state }
                         });
                     }
                 }
-                StepOutcome::Accepted { y1, error } => {
-                    let t1 = if hits_stop { t_stop } else { self.t + h };
-                    let f1 = system.rhs(&y1);
-                    let dense = Dense { t0: self.t, h: t1 - self.t, y0: self.y, y1, f0: self.f0, f1 };
+                StepOutcome::Accepted { mut dense, error } => {
+                    if hits_stop {
+                        dense.t1 = t_stop;
+                    }
                     self.steps += 1;
                     self.hop.record.steps += 1;
                     self.h = self.solver.next_step_size(h, error, true);
@@ -318,16 +372,26 @@ impl Simulation {
     fn accept(&mut self, dense: &Dense) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
         let tol = EVENT_TIME_TOL_S / dense.h;
+        // The interior sample states, kept for the extremes of the hop record.
+        let mut sampled = [None; SAMPLES];
         let located = locate_first::<GUARDS, _>(
-            |theta, out| *out = Self::all_guards(model, &modes, hop, timing, &dense.at_fraction(theta)),
+            |theta, out| {
+                let y = dense.at_fraction(theta);
+                let index = theta * SAMPLES as f64;
+                if index.fract() == 0.0 && index >= 1.0 && index < SAMPLES as f64 {
+                    sampled[index as usize] = Some(y);
+                }
+                *out = Self::all_guards(model, &modes, hop, timing, &y);
+            },
             SAMPLES,
             tol,
         );
         let theta_end = located.unwrap_or(1.0);
-        for s in 1..SAMPLES {
+        for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
             if theta < theta_end {
-                self.update_extremes(&dense.at_fraction(theta));
+                let y = y.unwrap_or_else(|| dense.at_fraction(theta));
+                self.update_extremes(&y);
             }
         }
         self.t = dense.time_at(theta_end);
@@ -335,13 +399,18 @@ impl Simulation {
         self.check_state()?;
         self.update_extremes(&self.y.clone());
         if located.is_some() {
+            self.solver.reset_history();
             let record = self.discrete_update()?;
             self.record_point();
             Ok(record.map(Stop::Hop))
         } else {
-            self.f0 = dense.f1;
+            self.f0 = self.model.rhs(&self.modes, &self.y);
+            self.extra_rhs += 1;
             self.record_point();
-            if self.hop.touched_down && !self.hop.compressing && self.model.stroke_rate(&self.y) < 0.0 {
+            if self.hop.touched_down
+                && !self.hop.compressing
+                && self.model.stroke_rate(&self.y) < 0.0
+            {
                 self.hop.compressing = true;
             }
             Ok(None)
@@ -350,11 +419,18 @@ impl Simulation {
 
     fn check_state(&self) -> Result<()> {
         if !self.y.iter().all(|v| v.is_finite()) {
-            return Err(HopperError::NonFiniteState { t: self.t, state: self.y.into() });
+            return Err(HopperError::NonFiniteState {
+                t: self.t,
+                state: self.y.into(),
+            });
         }
         let volume = self.model.volume(&self.y);
         if volume <= 0.0 {
-            return Err(HopperError::VolumeCollapsed { t: self.t, volume_m3: volume, state: self.y.into() });
+            return Err(HopperError::VolumeCollapsed {
+                t: self.t,
+                volume_m3: volume,
+                state: self.y.into(),
+            });
         }
         Ok(())
     }
@@ -391,9 +467,16 @@ impl Simulation {
     /// friction, stroke trigger, apex), until none fires. Returns the hop record if the apex fired.
     fn discrete_update(&mut self) -> Result<Option<HopRecord>> {
         for _ in 0..MAX_UPDATE_ITERATIONS {
-            let g = Self::all_guards(&self.model, &self.modes, &self.hop, self.options.timing, &self.y);
+            let g = Self::all_guards(
+                &self.model,
+                &self.modes,
+                &self.hop,
+                self.options.timing,
+                &self.y,
+            );
             let Some(fired) = g.iter().position(|v| *v > 0.0) else {
                 self.f0 = self.model.rhs(&self.modes, &self.y);
+                self.extra_rhs += 1;
                 return Ok(None);
             };
             self.count_event()?;
@@ -411,7 +494,8 @@ impl Simulation {
                 3 => {
                     let before = self.modes.friction;
                     self.model.resolve_friction(&mut self.modes, &mut self.y);
-                    let bottom_reached = before == Friction::SlipRetracting && self.modes.friction != before;
+                    let bottom_reached =
+                        before == Friction::SlipRetracting && self.modes.friction != before;
                     if bottom_reached
                         && self.options.timing == Timing::Stroke
                         && self.hop.touched_down
@@ -423,6 +507,7 @@ impl Simulation {
                 STROKE_TRIGGER => self.command_supply(self.model.params.duty_cycle),
                 _ => {
                     self.f0 = self.model.rhs(&self.modes, &self.y);
+                    self.extra_rhs += 1;
                     return Ok(Some(self.finish_hop()));
                 }
             }
@@ -521,7 +606,12 @@ impl Simulation {
 }
 
 /// Runs one simulation with a fixed control per hop (a convenience over [`Simulation::run`]).
-pub fn simulate(params: &Params, options: RunOptions, hops: usize, controls: &[f64]) -> Result<RunResult> {
+pub fn simulate(
+    params: &Params,
+    options: RunOptions,
+    hops: usize,
+    controls: &[f64],
+) -> Result<RunResult> {
     let mut sim = Simulation::new(params, options)?;
     sim.run(hops, &mut FixedControls(controls.to_vec()), None)
 }

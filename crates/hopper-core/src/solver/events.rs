@@ -3,14 +3,25 @@
 /// Refines the crossing of `g` on `[lo, hi]` with `g(lo) <= 0 < g(hi)` until the bracket is
 /// narrower than `tol`; returns the right end, where `g > 0` strictly (the state the
 /// integration restarts from is on the new side of the guard).
-pub fn refine_root<G: FnMut(f64) -> f64>(mut g: G, mut lo: f64, mut g_lo: f64, mut hi: f64, mut g_hi: f64, tol: f64) -> f64 {
+pub fn refine_root<G: FnMut(f64) -> f64>(
+    mut g: G,
+    mut lo: f64,
+    mut g_lo: f64,
+    mut hi: f64,
+    mut g_hi: f64,
+    tol: f64,
+) -> f64 {
     let mut side = 0i8;
     for _ in 0..200 {
         let width = hi - lo;
         if width <= tol {
             break;
         }
-        let mut c = if g_hi != g_lo { (lo * g_hi - hi * g_lo) / (g_hi - g_lo) } else { 0.5 * (lo + hi) };
+        let mut c = if g_hi != g_lo {
+            (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
+        } else {
+            0.5 * (lo + hi)
+        };
         if !c.is_finite() || c <= lo || c >= hi {
             c = 0.5 * (lo + hi);
         }
@@ -53,7 +64,11 @@ pub fn locate_first<const N: usize, G: FnMut(f64, &mut [f64; N])>(
     let mut current = [0.0; N];
     let mut prev_theta = 0.0;
     for s in 1..=samples {
-        let theta = if s == samples { 1.0 } else { s as f64 / samples as f64 };
+        let theta = if s == samples {
+            1.0
+        } else {
+            s as f64 / samples as f64
+        };
         guards(theta, &mut current);
         if current.iter().any(|v| *v > 0.0) {
             let mut earliest = theta;

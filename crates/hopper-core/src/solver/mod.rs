@@ -1,10 +1,12 @@
-//! The integrator: a Rosenbrock-W method with error control, Hermite dense output and event location.
+//! The integrator: a Rosenbrock method (Rodas5P) with error control, its dense output and event location.
 
 pub mod events;
 pub mod rosenbrock;
 
 pub use events::{locate_first, refine_root};
-pub use rosenbrock::{Dense, Rosenbrock, StepOutcome, Tolerance, ROS34PW2};
+pub use rosenbrock::{
+    Dense, Method, Rosenbrock, StepOutcome, Tableau, Tolerance, RODAS5P, ROS34PW2,
+};
 
 use crate::model::{Jacobian, State};
 

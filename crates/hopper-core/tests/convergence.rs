@@ -1,0 +1,105 @@
+//! Convergence of the integrator and of the whole hybrid simulation.
+
+use hopper_core::model::State;
+use hopper_core::sim::{simulate, RunOptions, Timing};
+use hopper_core::solver::{Rosenbrock, StepOutcome, System, Tolerance};
+use hopper_core::testing::LinearTestProblem;
+use hopper_core::Params;
+
+const PROBLEM: LinearTestProblem = LinearTestProblem {
+    omega: 2.0 * std::f64::consts::PI,
+    zeta: 0.1,
+    lambda: 50.0,
+};
+const T_END: f64 = 1.0;
+
+/// Fixed-step integration over [0, T_END] with `n` steps; returns the end error and the largest
+/// error of the dense output at the step quarter points.
+fn fixed_steps(n: usize) -> (f64, f64) {
+    // A tolerance no step can fail: every step is accepted as it is.
+    let mut stepper = Rosenbrock::new(Tolerance {
+        rtol: 1e30,
+        atol: [1e30; 5],
+    });
+    let h = T_END / n as f64;
+    let mut y = PROBLEM.initial();
+    let mut dense_error = 0.0_f64;
+    for i in 0..n {
+        let t0 = i as f64 * h;
+        let f0 = PROBLEM.rhs(&y);
+        match stepper.step(&PROBLEM, t0, &y, &f0, h) {
+            StepOutcome::Accepted { dense, .. } => {
+                for theta in [0.25, 0.5, 0.75] {
+                    let e: State = dense.at_fraction(theta) - PROBLEM.exact(dense.time_at(theta));
+                    dense_error = dense_error.max(e.amax());
+                }
+                y = dense.y1;
+            }
+            StepOutcome::Rejected { error } => panic!("step rejected with error {error}"),
+        }
+    }
+    ((y - PROBLEM.exact(T_END)).amax(), dense_error)
+}
+
+#[test]
+fn rodas5p_converges_with_order_five_and_dense_output_order_four() {
+    let ns = [16, 32, 64, 128];
+    let errors: Vec<(f64, f64)> = ns.iter().map(|&n| fixed_steps(n)).collect();
+    for w in errors.windows(2) {
+        let order = (w[0].0 / w[1].0).log2();
+        let dense_order = (w[0].1 / w[1].1).log2();
+        assert!(order > 4.6, "observed order {order:.2} (errors {errors:?})");
+        assert!(
+            dense_order > 3.6,
+            "observed dense-output order {dense_order:.2} (errors {errors:?})"
+        );
+    }
+    assert!(errors[3].0 < 1e-9, "{errors:?}");
+}
+
+fn apex_heights(rtol: f64, hops: usize) -> Vec<f64> {
+    let params = Params::preset("default").unwrap();
+    let options = RunOptions {
+        timing: Timing::Stroke,
+        rtol,
+        initial_foot_height_m: 0.05,
+        ..RunOptions::default()
+    };
+    let run = simulate(&params, options, hops, &[0.14]).unwrap();
+    assert_eq!(run.hops.len(), hops, "{:?}", run.status);
+    run.hops.iter().map(|h| h.apex_foot_height_m).collect()
+}
+
+#[test]
+fn default_tolerance_apex_heights_match_a_tight_reference() {
+    let default_rtol = RunOptions::default().rtol;
+    let run = apex_heights(default_rtol, 10);
+    let reference = apex_heights(1e-10, 10);
+    let worst = run
+        .iter()
+        .zip(&reference)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 1e-5,
+        "apex heights at rtol {default_rtol:e} differ from rtol 1e-10 by {worst:e} m"
+    );
+}
+
+#[test]
+fn apex_heights_converge_as_the_tolerance_tightens() {
+    let reference = apex_heights(1e-10, 6);
+    let worst = |rtol: f64| {
+        apex_heights(rtol, 6)
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+    };
+    let (loose, tight) = (worst(1e-4), worst(1e-7));
+    assert!(
+        tight < loose / 10.0,
+        "rtol 1e-4: {loose:e} m, rtol 1e-7: {tight:e} m"
+    );
+    assert!(tight < 1e-6, "rtol 1e-7: {tight:e} m");
+}
