@@ -301,10 +301,12 @@ impl Model {
                 internal * self.inv_body_mass - g,
             )
         };
-        let volume = p.dead_volume_m3 + p.piston_area_m2 * stroke;
+        // The reciprocal starts while the flow is still being computed (a division at the end
+        // of the chain would add its full latency to every stage).
+        let inv_volume = 1.0 / (p.dead_volume_m3 + p.piston_area_m2 * stroke);
         let flow = self.flow_value(modes.valve, y[PRESSURE]);
         let dp = (self.rt * flow - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * rate)
-            / volume;
+            * inv_volume;
         State::from([y[FOOT_V], leg_accel, y[BODY_V], body_accel, dp])
     }
 

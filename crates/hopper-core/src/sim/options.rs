@@ -49,7 +49,15 @@ impl Timing {
 
 /// Reference magnitudes of the state components for the absolute tolerance:
 /// atol_i = rtol * scale_i (m, m/s, m, m/s, Pa).
-pub const ATOL_SCALE: [f64; STATE_LEN] = [1e-2, 1e-1, 1e-2, 1e-1, 1e4];
+///
+/// The velocities use 10 m/s (it was 0.1 m/s): with 0.1 the foot velocity set the step size
+/// in ~70% of the steps, yet velocity errors matter only through the positions they
+/// integrate into, which keep their own 1 cm scale (plus rtol |y|). Measured on the default
+/// preset (stroke timing, control 0.14 m, 20 hops, Rodas5P, rtol 1e-6): 132 -> 104 accepted
+/// steps per hop, while the largest apex foot-height difference from an rtol = 1e-10 run
+/// stayed below 1e-6 m (8.3e-7 -> 7.0e-7 m). Scales of 100 m/s and more gained little more;
+/// a larger pressure scale (1e5 Pa and up) did cost accuracy (3e-6 m and worse).
+pub const ATOL_SCALE: [f64; STATE_LEN] = [1e-2, 10.0, 1e-2, 10.0, 1e4];
 
 /// Settings of one run.
 #[derive(Debug, Clone, PartialEq)]

@@ -394,6 +394,20 @@ impl Factors {
         }
     }
 
+    /// W^-1, column by column from the factors.
+    fn inverse(&self) -> [[f64; STATE_LEN]; STATE_LEN] {
+        let mut inverse = [[0.0; STATE_LEN]; STATE_LEN];
+        for col in 0..STATE_LEN {
+            let mut e = State::zeros();
+            e[col] = 1.0;
+            let x = self.solve(&e);
+            for (row, v) in inverse.iter_mut().zip(x.iter()) {
+                row[col] = *v;
+            }
+        }
+        inverse
+    }
+
     #[inline(always)]
     fn solve(&self, b: &State) -> State {
         match self {
@@ -450,54 +464,92 @@ impl Rosenbrock {
         f0: &State,
         h: f64,
     ) -> StepOutcome {
-        // The coefficients are constants: the stage loops unroll and the zeros fold away.
-        const M: Method = Rosenbrock::METHOD;
         let jac = system.jacobian(y0);
         self.jacobian_evaluations += 1;
-        let Some(w) = Factors::new(&jac, 1.0 / (h * M.gamma)) else {
-            return StepOutcome::Rejected {
+        self.rhs_evaluations += STAGES as u64 - 1;
+        // The solve is chosen once per step, so the stage loop is compiled for each kind.
+        match Factors::new(&jac, 1.0 / (h * Self::METHOD.gamma)) {
+            Some(w @ Factors::Kinematic { .. }) => {
+                // Eight solves per step are on the stages' critical path: form W^-1 once
+                // (through the pivoted 3 x 3 factors) so that each is one matrix-vector product.
+                let inverse = w.inverse();
+                self.stages(system, t0, y0, f0, h, |b| {
+                    std::array::from_fn(|i| (0..STATE_LEN).map(|j| inverse[i][j] * b[j]).sum())
+                })
+            }
+            Some(Factors::Full(lu)) => self.stages(system, t0, y0, f0, h, |b| lu.solve(b)),
+            None => StepOutcome::Rejected {
                 error: f64::INFINITY,
-            };
-        };
+            },
+        }
+    }
+
+    /// The stages, solution, error estimate and dense output of one step; `solve` applies
+    /// W^-1. Plain arrays and the constant coefficients let the loops unroll completely.
+    #[inline(always)]
+    fn stages<S: System, F: Fn(&[f64; STATE_LEN]) -> [f64; STATE_LEN]>(
+        &self,
+        system: &S,
+        t0: f64,
+        y0: &State,
+        f0: &State,
+        h: f64,
+        solve: F,
+    ) -> StepOutcome {
+        const M: Method = Rosenbrock::METHOD;
+        type V = [f64; STATE_LEN];
+        let y0a: V = (*y0).into();
         let inv_h = 1.0 / h;
-        let mut u = [State::zeros(); STAGES];
-        u[0] = w.solve(f0);
+        let mut u: [V; STAGES] = [[0.0; STATE_LEN]; STAGES];
+        u[0] = solve(&(*f0).into());
         for i in 1..STAGES {
-            let mut yi = *y0;
-            let mut rhs = system.rhs(&{
-                for j in 0..i {
-                    if M.a[i][j] != 0.0 {
-                        yi += u[j] * M.a[i][j];
+            let mut yi = y0a;
+            for j in 0..i {
+                let a = M.a[i][j];
+                if a != 0.0 {
+                    for k in 0..STATE_LEN {
+                        yi[k] += a * u[j][k];
                     }
                 }
-                yi
-            });
+            }
+            let mut r: V = system.rhs(&State::from(yi)).into();
             for j in 0..i {
-                if M.c[i][j] != 0.0 {
-                    rhs += u[j] * (M.c[i][j] * inv_h);
+                let c = M.c[i][j];
+                if c != 0.0 {
+                    let c = c * inv_h;
+                    for k in 0..STATE_LEN {
+                        r[k] += c * u[j][k];
+                    }
                 }
             }
-            u[i] = w.solve(&rhs);
+            u[i] = solve(&r);
         }
-        self.rhs_evaluations += STAGES as u64 - 1;
-        let mut y1 = *y0;
-        let mut err = State::zeros();
+        let mut y1 = y0a;
+        let mut err = [0.0; STATE_LEN];
         for j in 0..STAGES {
-            if M.m[j] != 0.0 {
-                y1 += u[j] * M.m[j];
-            }
-            if M.e[j] != 0.0 {
-                err += u[j] * M.e[j];
+            let (m, e) = (M.m[j], M.e[j]);
+            for k in 0..STATE_LEN {
+                if m != 0.0 {
+                    y1[k] += m * u[j][k];
+                }
+                if e != 0.0 {
+                    err[k] += e * u[j][k];
+                }
             }
         }
+        let (y1, err) = (State::from(y1), State::from(err));
         let error = self.error_norm(y0, &y1, &err);
         if error.is_finite() && error <= 1.0 && y1.iter().all(|v| v.is_finite()) {
-            let mut d = [State::zeros(); DENSE_VECTORS];
+            let mut d = [[0.0; STATE_LEN]; DENSE_VECTORS];
             for (r, dr) in d.iter_mut().enumerate() {
                 for j in 0..STAGES {
-                    *dr += u[j] * M.dense[r][j];
+                    let w = M.dense[r][j];
+                    for k in 0..STATE_LEN {
+                        dr[k] += w * u[j][k];
+                    }
                 }
             }
+            let d = d.map(State::from);
             StepOutcome::Accepted {
                 dense: Dense {
                     t0,
