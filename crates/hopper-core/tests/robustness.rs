@@ -19,7 +19,11 @@ fn perturbed_params() -> impl Strategy<Value = Params> {
 }
 
 fn timing() -> impl Strategy<Value = Timing> {
-    prop_oneof![Just(Timing::Stroke), Just(Timing::Touchdown), Just(Timing::Closed)]
+    prop_oneof![
+        Just(Timing::Stroke),
+        Just(Timing::Touchdown),
+        Just(Timing::Closed)
+    ]
 }
 
 proptest! {
@@ -68,5 +72,8 @@ proptest! {
 #[test]
 fn nan_controls_are_rejected_not_simulated() {
     let err = simulate(&Params::default(), RunOptions::default(), 2, &[f64::NAN]).unwrap_err();
-    assert!(matches!(err, HopperError::InvalidParameter { ref name, .. } if name == "control"), "{err}");
+    assert!(
+        matches!(err, HopperError::InvalidParameter { ref name, .. } if name == "control"),
+        "{err}"
+    );
 }
