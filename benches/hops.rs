@@ -51,11 +51,7 @@ fn main() {
         let reference =
             simulate(&params, options(Some(1e-10), height), HOPS, &[CONTROL_M]).expect("reference");
         assert_eq!(run.hops.len(), HOPS, "the run completes {HOPS} hops");
-        assert_eq!(
-            reference.hops.len(),
-            HOPS,
-            "the reference completes {HOPS} hops"
-        );
+        assert_eq!(reference.hops.len(), HOPS, "the reference completes {HOPS} hops");
         let apex_error = run
             .hops
             .iter()
@@ -76,13 +72,7 @@ fn main() {
         while start.elapsed().as_secs_f64() < seconds {
             let batch = Instant::now();
             for _ in 0..10 {
-                let r = simulate(
-                    &params,
-                    black_box(options(rtol, height)),
-                    HOPS,
-                    &[CONTROL_M],
-                )
-                .expect("run");
+                let r = simulate(&params, black_box(options(rtol, height)), HOPS, &[CONTROL_M]).expect("run");
                 black_box(&r);
             }
             runs += 10;

@@ -66,15 +66,7 @@ pub fn dump(preset: &str, timing: Timing, control: f64, t_max: f64) {
         if i % 10 == 0 || tr.valve[i] != last_valve || tr.ground_contact[i] != last_contact {
             println!(
                 "t={:.5} yf={:.5} vf={:.4} yb={:.4} vb={:.4} x={:.5} P={:.0} valve={} gc={}",
-                tr.time_s[i],
-                s[0],
-                s[1],
-                s[2],
-                s[3],
-                tr.stroke_m[i],
-                s[4],
-                tr.valve[i],
-                tr.ground_contact[i]
+                tr.time_s[i], s[0], s[1], s[2], s[3], tr.stroke_m[i], s[4], tr.valve[i], tr.ground_contact[i]
             );
         }
         last_valve = tr.valve[i];
@@ -128,10 +120,7 @@ pub fn error_vs_reference(preset: &str, timing: Timing, control: f64, hops: usiz
         .and_then(|s| s.parse().ok())
         .unwrap_or(0.05);
     let atol = std::env::var("ATOL").ok().map(|s| {
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|x| x.parse::<f64>().unwrap() * rtol)
-            .collect();
+        let v: Vec<f64> = s.split(',').map(|x| x.parse::<f64>().unwrap() * rtol).collect();
         [v[0], v[1], v[2], v[3], v[4]]
     });
     let opts = RunOptions {

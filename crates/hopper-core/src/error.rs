@@ -15,11 +15,7 @@ pub enum HopperError {
 
     /// The step size fell below the smallest step the solver accepts.
     #[error("step size too small at t = {t} s (h = {h:e} s), state = {state:?}")]
-    StepSizeTooSmall {
-        t: f64,
-        h: f64,
-        state: [f64; STATE_LEN],
-    },
+    StepSizeTooSmall { t: f64, h: f64, state: [f64; STATE_LEN] },
 
     /// The solver needed more steps than allowed for one run.
     #[error("too many steps ({steps}) at t = {t} s, state = {state:?}")]

@@ -47,10 +47,21 @@ impl FieldSpec {
     /// Checks a value against this field's finite physical range.
     pub fn check(&self, value: f64) -> Result<()> {
         if !value.is_finite() {
-            return Err(HopperError::invalid(self.name, format!("must be finite, got {value}")));
+            return Err(HopperError::invalid(
+                self.name,
+                format!("must be finite, got {value}"),
+            ));
         }
-        let below = if self.min_inclusive { value < self.min } else { value <= self.min };
-        let above = if self.max_inclusive { value > self.max } else { value >= self.max };
+        let below = if self.min_inclusive {
+            value < self.min
+        } else {
+            value <= self.min
+        };
+        let above = if self.max_inclusive {
+            value > self.max
+        } else {
+            value >= self.max
+        };
         if below || above {
             let lo = if self.min_inclusive { '[' } else { '(' };
             let hi = if self.max_inclusive { ']' } else { ')' };
@@ -213,7 +224,10 @@ impl Params {
             None => None,
             Some(toml::Value::String(name)) => Some(name.as_str()),
             Some(other) => {
-                return Err(HopperError::invalid("base", format!("must be a preset name, got {other}")))
+                return Err(HopperError::invalid(
+                    "base",
+                    format!("must be a preset name, got {other}"),
+                ))
             }
         };
         let mut params = match base {
@@ -230,7 +244,10 @@ impl Params {
                 toml::Value::Integer(v) => ParamValue::Float(*v as f64),
                 toml::Value::String(s) => ParamValue::Choice(choice_name(key, s)?),
                 other => {
-                    return Err(HopperError::invalid(key, format!("unsupported TOML value {other}")))
+                    return Err(HopperError::invalid(
+                        key,
+                        format!("unsupported TOML value {other}"),
+                    ))
                 }
             };
             params.set_unchecked(key, value)?;
@@ -312,7 +329,9 @@ impl Params {
                 PwmOffState::Exhaust => "exhaust",
                 PwmOffState::Closed => "closed",
             })),
-            _ => field(name).map(|f| ParamValue::Float(f.get(self))).ok_or_else(|| unknown(name)),
+            _ => field(name)
+                .map(|f| ParamValue::Float(f.get(self)))
+                .ok_or_else(|| unknown(name)),
         }
     }
 
@@ -338,7 +357,9 @@ impl Params {
             if value > k {
                 return Err(HopperError::invalid(
                     name,
-                    format!("{value} exceeds the heat capacity ratio k = {k}; a polytropic factor lies in [1, k]"),
+                    format!(
+                        "{value} exceeds the heat capacity ratio k = {k}; a polytropic factor lies in [1, k]"
+                    ),
                 ));
             }
         }
@@ -364,25 +385,37 @@ impl Params {
         if self.flow_linearisation_ratio <= critical {
             return Err(HopperError::invalid(
                 "flow_linearisation_ratio",
-                format!("{} must lie above the critical pressure ratio {critical:.4}", self.flow_linearisation_ratio),
+                format!(
+                    "{} must lie above the critical pressure ratio {critical:.4}",
+                    self.flow_linearisation_ratio
+                ),
             ));
         }
         if self.control_stroke_min_m > self.control_stroke_max_m {
             return Err(HopperError::invalid(
                 "control_stroke_min_m",
-                format!("{} m exceeds control_stroke_max_m = {} m", self.control_stroke_min_m, self.control_stroke_max_m),
+                format!(
+                    "{} m exceeds control_stroke_max_m = {} m",
+                    self.control_stroke_min_m, self.control_stroke_max_m
+                ),
             ));
         }
         if self.control_stroke_max_m > self.stroke_m {
             return Err(HopperError::invalid(
                 "control_stroke_max_m",
-                format!("{} m exceeds stroke_m = {} m", self.control_stroke_max_m, self.stroke_m),
+                format!(
+                    "{} m exceeds stroke_m = {} m",
+                    self.control_stroke_max_m, self.stroke_m
+                ),
             ));
         }
         if self.duty_cycle_min > self.duty_cycle_max {
             return Err(HopperError::invalid(
                 "duty_cycle_min",
-                format!("{} exceeds duty_cycle_max = {}", self.duty_cycle_min, self.duty_cycle_max),
+                format!(
+                    "{} exceeds duty_cycle_max = {}",
+                    self.duty_cycle_min, self.duty_cycle_max
+                ),
             ));
         }
         Ok(())
@@ -392,7 +425,12 @@ impl Params {
     pub fn to_toml_string(&self) -> String {
         let mut out = String::from("# hopper parameter set (every value SI, pressures absolute)\n");
         for spec in FIELDS {
-            out.push_str(&format!("{} = {:?}  # {}\n", spec.name, spec.get(self), spec.unit));
+            out.push_str(&format!(
+                "{} = {:?}  # {}\n",
+                spec.name,
+                spec.get(self),
+                spec.unit
+            ));
         }
         for name in ["hose_flow_regime", "pwm_off_state"] {
             if let Ok(ParamValue::Choice(c)) = self.get(name) {
@@ -456,7 +494,9 @@ mod tests {
     fn unknown_fields_are_rejected() {
         let err = Params::from_toml_str("base = \"default\"\nlegmass = 1.0").unwrap_err();
         assert!(err.to_string().contains("legmass"));
-        let err = Params::default().set("pwm_off_state", ParamValue::Choice("open")).unwrap_err();
+        let err = Params::default()
+            .set("pwm_off_state", ParamValue::Choice("open"))
+            .unwrap_err();
         assert!(err.to_string().contains("pwm_off_state"));
     }
 

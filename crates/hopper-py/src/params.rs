@@ -34,13 +34,17 @@ impl PyParams {
     /// A shipped parameter set by name (`default`, `paper`).
     #[staticmethod]
     fn preset(py: Python<'_>, name: &str) -> PyResult<Self> {
-        Params::preset(name).map(|inner| PyParams { inner }).map_err(|e| to_pyerr(py, e))
+        Params::preset(name)
+            .map(|inner| PyParams { inner })
+            .map_err(|e| to_pyerr(py, e))
     }
 
     /// Parses the text of a TOML parameter file (`base = "preset"` plus changed fields).
     #[staticmethod]
     fn from_toml_str(py: Python<'_>, text: &str) -> PyResult<Self> {
-        Params::from_toml_str(text).map(|inner| PyParams { inner }).map_err(|e| to_pyerr(py, e))
+        Params::from_toml_str(text)
+            .map(|inner| PyParams { inner })
+            .map_err(|e| to_pyerr(py, e))
     }
 
     /// Reads a TOML parameter file (`base = "preset"` plus changed fields).
@@ -73,10 +77,13 @@ impl PyParams {
                     Ok(value.extract::<f64>()?)
                 } else {
                     let kind = value.get_type().name()?;
-                    return Err(to_pyerr(py, hopper_core::HopperError::InvalidParameter {
-                        name,
-                        reason: format!("expects a number or a choice name, got {kind}"),
-                    }));
+                    return Err(to_pyerr(
+                        py,
+                        hopper_core::HopperError::InvalidParameter {
+                            name,
+                            reason: format!("expects a number or a choice name, got {kind}"),
+                        },
+                    ));
                 };
                 names.push(name);
                 values.push(parsed);

@@ -53,16 +53,33 @@ fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, 
         ("apex_energy_j", |h| h.apex_energy_j),
         ("steps", |h| h.steps as f64),
     ];
-    d.set_item("hop", hops.iter().map(|h| h.index as i64).collect::<Vec<i64>>().into_pyarray(py))?;
+    d.set_item(
+        "hop",
+        hops.iter()
+            .map(|h| h.index as i64)
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
     for (name, f) in floats {
         d.set_item(name, column(f).into_pyarray(py))?;
     }
-    d.set_item("events", hops.iter().map(|h| h.events as i64).collect::<Vec<i64>>().into_pyarray(py))?;
+    d.set_item(
+        "events",
+        hops.iter()
+            .map(|h| h.events as i64)
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
     Ok(d)
 }
 
-const STATE_NAMES: [&str; STATE_LEN] =
-    ["foot_height_m", "foot_velocity_m_s", "body_height_m", "body_velocity_m_s", "pressure_pa"];
+const STATE_NAMES: [&str; STATE_LEN] = [
+    "foot_height_m",
+    "foot_velocity_m_s",
+    "body_height_m",
+    "body_velocity_m_s",
+    "pressure_pa",
+];
 
 fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -81,7 +98,14 @@ fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, P
     if let Some(traj) = result.trajectory {
         let t = PyDict::new(py);
         for (i, name) in STATE_NAMES.iter().enumerate() {
-            t.set_item(*name, traj.state.iter().map(|s| s[i]).collect::<Vec<f64>>().into_pyarray(py))?;
+            t.set_item(
+                *name,
+                traj.state
+                    .iter()
+                    .map(|s| s[i])
+                    .collect::<Vec<f64>>()
+                    .into_pyarray(py),
+            )?;
         }
         t.set_item("time_s", traj.time_s.into_pyarray(py))?;
         t.set_item("stroke_m", traj.stroke_m.into_pyarray(py))?;
@@ -123,17 +147,23 @@ pub fn simulate<'py>(
     let controls = controls.as_slice()?.to_vec();
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
     if controls.is_empty() && timing != Timing::Closed {
-        return Err(to_pyerr(py, HopperError::InvalidParameter {
-            name: "control".into(),
-            reason: "needs at least one value".into(),
-        }));
+        return Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "control".into(),
+                reason: "needs at least one value".into(),
+            },
+        ));
     }
     if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
         if timing != Timing::Closed {
-            return Err(to_pyerr(py, HopperError::InvalidParameter {
-                name: "control".into(),
-                reason: format!("control[{i}] must be finite, got {v}"),
-            }));
+            return Err(to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: "control".into(),
+                    reason: format!("control[{i}] must be finite, got {v}"),
+                },
+            ));
         }
     }
     let options = RunOptions {
@@ -152,8 +182,11 @@ pub fn simulate<'py>(
     let mut sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
     let cancel = AtomicBool::new(false);
     let result = py.detach(|| {
-        let mut controller =
-            Interruptible { inner: FixedControls(controls), cancel: &cancel, last_check: Instant::now() };
+        let mut controller = Interruptible {
+            inner: FixedControls(controls),
+            cancel: &cancel,
+            last_check: Instant::now(),
+        };
         sim.run(hops, &mut controller, Some(&cancel))
     });
     let result = result.map_err(|e| to_pyerr(py, e))?;

@@ -152,8 +152,8 @@ impl Orifice {
 fn hose_attenuation_pa(p: &Params, orifice: &Orifice) -> f64 {
     let mu = p.air_viscosity_pa_s;
     let d = p.hose_diameter_m;
-    let per_resistance = p.gas_constant_j_kg_k * p.air_temperature_k * p.hose_length_m
-        / (2.0 * p.speed_of_sound_m_s);
+    let per_resistance =
+        p.gas_constant_j_kg_k * p.air_temperature_k * p.hose_length_m / (2.0 * p.speed_of_sound_m_s);
     let laminar = 32.0 * mu / (d * d);
     match p.hose_flow_regime {
         HoseRegime::Laminar => laminar * per_resistance,

@@ -166,8 +166,7 @@ impl Model {
 
     /// Height (m) of the centre of mass of the whole robot, measured with the leg at its foot.
     pub fn com_velocity(&self, y: &State) -> f64 {
-        (self.params.leg_mass_kg * y[FOOT_V] + self.params.body_mass_kg * y[BODY_V])
-            / self.total_mass
+        (self.params.leg_mass_kg * y[FOOT_V] + self.params.body_mass_kg * y[BODY_V]) / self.total_mass
     }
 
     /// The initial state of a robot at rest in the air: foot at `foot_height_m`, given stroke,
@@ -206,8 +205,7 @@ impl Model {
             ground: on(modes.ground, &self.ground, Self::ground_depth(y)),
             bottom_stop: on(modes.bottom_stop, &self.stop, self.bottom_depth(y)),
             top_stop: on(modes.top_stop, &self.stop, self.top_depth(y)),
-            pressure: self.params.piston_area_m2
-                * (y[PRESSURE] - self.params.atmospheric_pressure_pa),
+            pressure: self.params.piston_area_m2 * (y[PRESSURE] - self.params.atmospheric_pressure_pa),
             friction_on_body: 0.0,
         }
     }
@@ -305,8 +303,7 @@ impl Model {
         // of the chain would add its full latency to every stage).
         let inv_volume = 1.0 / (p.dead_volume_m3 + p.piston_area_m2 * stroke);
         let flow = self.flow_value(modes.valve, y[PRESSURE]);
-        let dp = (self.rt * flow - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * rate)
-            * inv_volume;
+        let dp = (self.rt * flow - p.polytropic_chamber * y[PRESSURE] * p.piston_area_m2 * rate) * inv_volume;
         State::from([y[FOOT_V], leg_accel, y[BODY_V], body_accel, dp])
     }
 
@@ -402,9 +399,7 @@ impl Model {
             Friction::Off => -1.0,
             Friction::SlipExtending => -rate,
             Friction::SlipRetracting => rate,
-            Friction::Stick => {
-                self.friction_to_stick(modes, y).abs() - self.params.static_friction_n
-            }
+            Friction::Stick => self.friction_to_stick(modes, y).abs() - self.params.static_friction_n,
         };
         [
             self.ground.guard(modes.ground, gd, gr),
@@ -497,17 +492,11 @@ impl Model {
     /// Conserved by the model when the valve is closed and nothing dissipates.
     pub fn energy(&self, modes: &Modes, y: &State) -> f64 {
         let p = &self.params;
-        let kinetic =
-            0.5 * p.leg_mass_kg * y[FOOT_V].powi(2) + 0.5 * p.body_mass_kg * y[BODY_V].powi(2);
+        let kinetic = 0.5 * p.leg_mass_kg * y[FOOT_V].powi(2) + 0.5 * p.body_mass_kg * y[BODY_V].powi(2);
         let gravity = p.gravity_m_s2 * (p.leg_mass_kg * y[FOOT_Y] + p.body_mass_kg * y[BODY_Y]);
-        let spring =
-            |active: bool, k: f64, depth: f64| if active { 0.5 * k * depth * depth } else { 0.0 };
+        let spring = |active: bool, k: f64, depth: f64| if active { 0.5 * k * depth * depth } else { 0.0 };
         let springs = spring(modes.ground, self.ground.stiffness, -y[FOOT_Y])
-            + spring(
-                modes.bottom_stop,
-                self.stop.stiffness,
-                self.bottom_depth(y).0,
-            )
+            + spring(modes.bottom_stop, self.stop.stiffness, self.bottom_depth(y).0)
             + spring(modes.top_stop, self.stop.stiffness, self.top_depth(y).0);
         let volume = self.volume(y);
         let pressure = y[PRESSURE];
@@ -540,11 +529,9 @@ mod tests {
         for y in sample_states(&model) {
             for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
                 for friction in [Friction::Stick, Friction::SlipExtending, Friction::Off] {
-                    for (ground, bottom, top) in [
-                        (true, false, false),
-                        (false, true, false),
-                        (true, false, true),
-                    ] {
+                    for (ground, bottom, top) in
+                        [(true, false, false), (false, true, false), (true, false, true)]
+                    {
                         let modes = Modes {
                             ground,
                             bottom_stop: bottom,
@@ -559,8 +546,7 @@ mod tests {
                             let mut minus = y;
                             plus[col] += h;
                             minus[col] -= h;
-                            let fd =
-                                (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
+                            let fd = (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
                             for row in 0..STATE_LEN {
                                 let scale = fd[row].abs().max(jac[(row, col)].abs()).max(1e-6);
                                 assert!(
@@ -588,11 +574,9 @@ mod tests {
                     Friction::SlipRetracting,
                     Friction::Off,
                 ] {
-                    for (ground, bottom, top) in [
-                        (true, false, false),
-                        (false, true, false),
-                        (true, false, true),
-                    ] {
+                    for (ground, bottom, top) in
+                        [(true, false, false), (false, true, false), (true, false, true)]
+                    {
                         let modes = Modes {
                             ground,
                             bottom_stop: bottom,
@@ -600,12 +584,10 @@ mod tests {
                             friction,
                             valve,
                         };
-                        let (fast, reference) =
-                            (model.rhs(&modes, &y), model.rhs_from_forces(&modes, &y));
+                        let (fast, reference) = (model.rhs(&modes, &y), model.rhs_from_forces(&modes, &y));
                         for i in 0..STATE_LEN {
                             assert!(
-                                (fast[i] - reference[i]).abs()
-                                    <= 1e-12 * reference[i].abs().max(1e-3),
+                                (fast[i] - reference[i]).abs() <= 1e-12 * reference[i].abs().max(1e-3),
                                 "component {i} in {modes:?}: {} vs {}",
                                 fast[i],
                                 reference[i]
@@ -631,9 +613,7 @@ mod tests {
             let d = model.rhs(&modes, &y);
             let p = &model.params;
             let momentum_rate = p.leg_mass_kg * d[FOOT_V] + p.body_mass_kg * d[BODY_V];
-            assert!(
-                (momentum_rate + (p.leg_mass_kg + p.body_mass_kg) * p.gravity_m_s2).abs() < 1e-9
-            );
+            assert!((momentum_rate + (p.leg_mass_kg + p.body_mass_kg) * p.gravity_m_s2).abs() < 1e-9);
         }
     }
 }

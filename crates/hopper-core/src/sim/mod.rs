@@ -190,14 +190,8 @@ impl Simulation {
 
     /// Starts the next hop with a control (clamped to the actuator limits); call at an apex.
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
-        let control = self
-            .options
-            .timing
-            .clamp_control(&self.model.params, control)?;
-        self.hop = HopState::new(
-            HopRecord::new(self.hops_done, self.t, control),
-            self.modes.ground,
-        );
+        let control = self.options.timing.clamp_control(&self.model.params, control)?;
+        self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
         if self.hop.touched_down {
             self.hop.record.touchdown_time_s = self.t;
             self.on_touchdown_command();
@@ -259,13 +253,7 @@ impl Simulation {
         }
     }
 
-    fn all_guards(
-        model: &Model,
-        modes: &Modes,
-        hop: &HopState,
-        timing: Timing,
-        y: &State,
-    ) -> [f64; GUARDS] {
+    fn all_guards(model: &Model, modes: &Modes, hop: &HopState, timing: Timing, y: &State) -> [f64; GUARDS] {
         let physical = model.guards(modes, y);
         let mut g = [-1.0; GUARDS];
         g[..PHYSICAL_GUARDS].copy_from_slice(&physical);
@@ -407,10 +395,7 @@ impl Simulation {
             self.f0 = self.model.rhs(&self.modes, &self.y);
             self.extra_rhs += 1;
             self.record_point();
-            if self.hop.touched_down
-                && !self.hop.compressing
-                && self.model.stroke_rate(&self.y) < 0.0
-            {
+            if self.hop.touched_down && !self.hop.compressing && self.model.stroke_rate(&self.y) < 0.0 {
                 self.hop.compressing = true;
             }
             Ok(None)
@@ -467,13 +452,7 @@ impl Simulation {
     /// friction, stroke trigger, apex), until none fires. Returns the hop record if the apex fired.
     fn discrete_update(&mut self) -> Result<Option<HopRecord>> {
         for _ in 0..MAX_UPDATE_ITERATIONS {
-            let g = Self::all_guards(
-                &self.model,
-                &self.modes,
-                &self.hop,
-                self.options.timing,
-                &self.y,
-            );
+            let g = Self::all_guards(&self.model, &self.modes, &self.hop, self.options.timing, &self.y);
             let Some(fired) = g.iter().position(|v| *v > 0.0) else {
                 self.f0 = self.model.rhs(&self.modes, &self.y);
                 self.extra_rhs += 1;
@@ -494,8 +473,7 @@ impl Simulation {
                 3 => {
                     let before = self.modes.friction;
                     self.model.resolve_friction(&mut self.modes, &mut self.y);
-                    let bottom_reached =
-                        before == Friction::SlipRetracting && self.modes.friction != before;
+                    let bottom_reached = before == Friction::SlipRetracting && self.modes.friction != before;
                     if bottom_reached
                         && self.options.timing == Timing::Stroke
                         && self.hop.touched_down
@@ -606,12 +584,7 @@ impl Simulation {
 }
 
 /// Runs one simulation with a fixed control per hop (a convenience over [`Simulation::run`]).
-pub fn simulate(
-    params: &Params,
-    options: RunOptions,
-    hops: usize,
-    controls: &[f64],
-) -> Result<RunResult> {
+pub fn simulate(params: &Params, options: RunOptions, hops: usize, controls: &[f64]) -> Result<RunResult> {
     let mut sim = Simulation::new(params, options)?;
     sim.run(hops, &mut FixedControls(controls.to_vec()), None)
 }

@@ -38,7 +38,10 @@ impl Timing {
             return Ok(if control.is_finite() { control } else { f64::NAN });
         }
         if !control.is_finite() {
-            return Err(HopperError::invalid("control", format!("must be finite, got {control}")));
+            return Err(HopperError::invalid(
+                "control",
+                format!("must be finite, got {control}"),
+            ));
         }
         Ok(match self {
             Timing::Stroke => control.clamp(params.control_stroke_min_m, params.control_stroke_max_m),
@@ -113,11 +116,17 @@ impl RunOptions {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(HopperError::invalid(name, format!("must be positive and finite, got {v}")))
+                Err(HopperError::invalid(
+                    name,
+                    format!("must be positive and finite, got {v}"),
+                ))
             }
         };
         if !(self.rtol.is_finite() && self.rtol >= 1e-14 && self.rtol <= 0.1) {
-            return Err(HopperError::invalid("rtol", format!("must lie in [1e-14, 0.1], got {}", self.rtol)));
+            return Err(HopperError::invalid(
+                "rtol",
+                format!("must lie in [1e-14, 0.1], got {}", self.rtol),
+            ));
         }
         if let Some(atol) = self.atol {
             for v in atol {
@@ -141,19 +150,28 @@ impl RunOptions {
         if !(self.exhaust_delay_after_liftoff_s.is_finite() && self.exhaust_delay_after_liftoff_s >= 0.0) {
             return Err(HopperError::invalid(
                 "exhaust_delay_after_liftoff_s",
-                format!("must be >= 0 and finite, got {}", self.exhaust_delay_after_liftoff_s),
+                format!(
+                    "must be >= 0 and finite, got {}",
+                    self.exhaust_delay_after_liftoff_s
+                ),
             ));
         }
         positive("hop_timeout_s", self.hop_timeout_s)?;
-        if !(self.max_time_s > 0.0) {
-            return Err(HopperError::invalid("max_time_s", format!("must be positive, got {}", self.max_time_s)));
+        if self.max_time_s.is_nan() || self.max_time_s <= 0.0 {
+            return Err(HopperError::invalid(
+                "max_time_s",
+                format!("must be positive, got {}", self.max_time_s),
+            ));
         }
         positive("max_step_s", self.max_step_s)?;
         if self.max_steps_per_hop == 0 {
             return Err(HopperError::invalid("max_steps_per_hop", "must be at least 1"));
         }
         if self.max_events_per_instant < 4 {
-            return Err(HopperError::invalid("max_events_per_instant", "must be at least 4"));
+            return Err(HopperError::invalid(
+                "max_events_per_instant",
+                "must be at least 4",
+            ));
         }
         Ok(())
     }

@@ -81,7 +81,11 @@ impl ValveDriver {
 
     /// Time of the next change of the physical state (infinite if none is scheduled).
     pub fn next_event_s(&self) -> f64 {
-        let pending = if self.pending_len > 0 { self.pending[0].0 } else { f64::INFINITY };
+        let pending = if self.pending_len > 0 {
+            self.pending[0].0
+        } else {
+            f64::INFINITY
+        };
         pending.min(self.next_pwm_edge())
     }
 
@@ -89,7 +93,11 @@ impl ValveDriver {
     pub fn advance(&mut self, t_s: f64) -> bool {
         let before = self.state;
         loop {
-            let pending = if self.pending_len > 0 { self.pending[0].0 } else { f64::INFINITY };
+            let pending = if self.pending_len > 0 {
+                self.pending[0].0
+            } else {
+                f64::INFINITY
+            };
             let edge = self.next_pwm_edge();
             if pending <= t_s && pending <= edge {
                 let (at, command) = self.pending[0];
@@ -125,7 +133,12 @@ impl ValveDriver {
                 self.state = self.off_state;
             }
             Command::Supply { duty } => {
-                self.pwm = Some(Pwm { start_s: at_s, duty, cycle: 0, on: true });
+                self.pwm = Some(Pwm {
+                    start_s: at_s,
+                    duty,
+                    cycle: 0,
+                    on: true,
+                });
                 self.state = Valve::Supply;
             }
             Command::Exhaust => {

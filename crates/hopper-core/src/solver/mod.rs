@@ -4,9 +4,7 @@ pub mod events;
 pub mod rosenbrock;
 
 pub use events::{locate_first, refine_root};
-pub use rosenbrock::{
-    Dense, Method, Rosenbrock, StepOutcome, Tableau, Tolerance, RODAS5P, ROS34PW2,
-};
+pub use rosenbrock::{Dense, Method, Rosenbrock, StepOutcome, Tableau, Tolerance, RODAS5P, ROS34PW2};
 
 use crate::model::{Jacobian, State};
 

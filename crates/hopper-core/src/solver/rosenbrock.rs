@@ -37,23 +37,13 @@ pub const ROS34PW2: Tableau = Tableau {
     a: [
         [0.0, 0.0, 0.0, 0.0],
         [8.717_330_430_169_180e-1, 0.0, 0.0, 0.0],
-        [
-            8.445_706_001_536_942e-1,
-            -1.129_906_423_648_418_5e-1,
-            0.0,
-            0.0,
-        ],
+        [8.445_706_001_536_942e-1, -1.129_906_423_648_418_5e-1, 0.0, 0.0],
         [0.0, 0.0, 1.0, 0.0],
     ],
     g: [
         [0.0, 0.0, 0.0, 0.0],
         [-8.717_330_430_169_180e-1, 0.0, 0.0, 0.0],
-        [
-            -9.033_805_701_304_408e-1,
-            5.418_067_238_809_533e-2,
-            0.0,
-            0.0,
-        ],
+        [-9.033_805_701_304_408e-1, 5.418_067_238_809_533e-2, 0.0, 0.0],
         [
             2.421_238_070_609_535e-1,
             -1.223_250_583_904_514_7,
@@ -353,9 +343,8 @@ const REDUCED: [usize; 3] = [1, 3, 4];
 impl Factors {
     #[inline(always)]
     fn new(jac: &Jacobian, d: f64) -> Option<Self> {
-        let unit_row = |r: usize, one: usize| {
-            (0..STATE_LEN).all(|c| jac[(r, c)] == if c == one { 1.0 } else { 0.0 })
-        };
+        let unit_row =
+            |r: usize, one: usize| (0..STATE_LEN).all(|c| jac[(r, c)] == if c == one { 1.0 } else { 0.0 });
         if unit_row(0, 1) && unit_row(2, 3) {
             let inv_d = 1.0 / d;
             // W[r][c] = d delta_rc - J[r][c]; columns 0 and 2 fold into columns 1 and 3.
@@ -370,11 +359,7 @@ impl Factors {
             let col2 = REDUCED.map(|r| w(r, 2));
             let reduced = [0, 1, 2].map(|i| {
                 let r = REDUCED[i];
-                [
-                    w(r, 1) + col0[i] * inv_d,
-                    w(r, 3) + col2[i] * inv_d,
-                    w(r, 4),
-                ]
+                [w(r, 1) + col0[i] * inv_d, w(r, 3) + col2[i] * inv_d, w(r, 4)]
             });
             Some(Factors::Kinematic {
                 inv_d,
@@ -456,14 +441,7 @@ impl Rosenbrock {
     }
 
     /// Attempts one step of size `h` from `y0` at time `t0`, with `f0 = f(y0)` already known.
-    pub fn step<S: System>(
-        &mut self,
-        system: &S,
-        t0: f64,
-        y0: &State,
-        f0: &State,
-        h: f64,
-    ) -> StepOutcome {
+    pub fn step<S: System>(&mut self, system: &S, t0: f64, y0: &State, f0: &State, h: f64) -> StepOutcome {
         let jac = system.jacobian(y0);
         self.jacobian_evaluations += 1;
         self.rhs_evaluations += STAGES as u64 - 1;
@@ -478,9 +456,7 @@ impl Rosenbrock {
                 })
             }
             Some(Factors::Full(lu)) => self.stages(system, t0, y0, f0, h, |b| lu.solve(b)),
-            None => StepOutcome::Rejected {
-                error: f64::INFINITY,
-            },
+            None => StepOutcome::Rejected { error: f64::INFINITY },
         }
     }
 
@@ -563,11 +539,7 @@ impl Rosenbrock {
             }
         } else {
             StepOutcome::Rejected {
-                error: if error.is_finite() {
-                    error
-                } else {
-                    f64::INFINITY
-                },
+                error: if error.is_finite() { error } else { f64::INFINITY },
             }
         }
     }
@@ -682,13 +654,7 @@ mod tests {
                     }
                 }
             }
-            extend(
-                &smaller,
-                n - 1,
-                smaller.len() - 1,
-                &mut Vec::new(),
-                &mut found,
-            );
+            extend(&smaller, n - 1, smaller.len() - 1, &mut Vec::new(), &mut found);
             all.extend(found);
         }
         all
@@ -740,10 +706,7 @@ mod tests {
 
     /// Standard-form coefficients (alpha, beta = alpha + Gamma) and weights of a transformed
     /// method: Gamma^-1 = I / gamma - C, alpha = A Gamma, b = m Gamma.
-    fn standard_form(
-        m: &Method,
-        weights: &[f64; STAGES],
-    ) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>) {
+    fn standard_form(m: &Method, weights: &[f64; STAGES]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>) {
         let s = STAGES;
         let mut gamma_inv = vec![vec![0.0; s]; s];
         for i in 0..s {
