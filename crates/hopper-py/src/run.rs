@@ -33,10 +33,13 @@ impl<C: Controller> Controller for Interruptible<'_, C> {
     }
 }
 
+/// A per-hop column: its name and how to read it from a record.
+type HopColumn = (&'static str, fn(&HopRecord) -> f64);
+
 fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let column = |f: fn(&HopRecord) -> f64| hops.iter().map(f).collect::<Vec<f64>>();
-    let floats: [(&str, fn(&HopRecord) -> f64); 15] = [
+    let floats: [HopColumn; 15] = [
         ("control", |h| h.control),
         ("start_time_s", |h| h.start_time_s),
         ("touchdown_time_s", |h| h.touchdown_time_s),
