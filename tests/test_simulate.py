@@ -24,6 +24,20 @@ def conservative() -> hopper.Params:
     )
 
 
+def test_standing_start_is_static_equilibrium_and_hops() -> None:
+    p = hopper.Params.default()
+    # Valve closed: a robot standing at rest stays at rest.
+    still = hopper.simulate(p, hops=1, timing="closed", hop_timeout_s=1.0, record=True)
+    assert still.status == "stalled" and still.n_hops == 0
+    tr = still.trajectory
+    assert np.ptp(tr["foot_height_m"]) < 1e-12 and np.ptp(tr["body_height_m"]) < 1e-12
+    assert tr["stroke_m"][0] == pytest.approx(-p.body_mass_kg * G / p.stop_stiffness_n_m)
+    # Pressurised, it hops from the standing start under both timings.
+    for timing, control in (("stroke", 0.12), ("touchdown", 1.0)):
+        res = hopper.simulate(p, hops=3, control=control, timing=timing)
+        assert res.n_hops == 3 and res.hops["apex_foot_height_m"][0] > 0.1, timing
+
+
 def test_result_has_one_row_per_hop() -> None:
     res = hopper.simulate(hopper.Params.default(), hops=4, control=0.14, initial_foot_height_m=0.05)
     assert res.status == "completed" and res.n_hops == 4
@@ -173,7 +187,11 @@ def test_touchdown_timing_runs_the_pwm_duty_cycle() -> None:
     switches_half = np.count_nonzero(np.diff(half.trajectory["valve"].astype(int)))
     switches_full = np.count_nonzero(np.diff(full.trajectory["valve"].astype(int)))
     assert switches_half > switches_full
-    assert np.all(full.hops["peak_pressure_pa"] >= half.hops["peak_pressure_pa"][: full.n_hops] - 1.0)
+    n = min(full.n_hops, half.n_hops)
+    assert n >= 3
+    # (Hop 0 starts standing: its peak comes within the first PWM on-time, the same for both.)
+    assert np.all(full.hops["peak_pressure_pa"][1:n] > half.hops["peak_pressure_pa"][1:n])
+    assert np.all(full.hops["apex_foot_height_m"][:n] > half.hops["apex_foot_height_m"][:n])
 
 
 def test_same_input_gives_the_same_numbers() -> None:

@@ -70,6 +70,10 @@ pub struct Modes {
 /// Number of physical guards returned by [`Model::guards`]: ground, bottom stop, top stop, friction.
 pub const PHYSICAL_GUARDS: usize = 4;
 
+/// Penetration (m) below which an open contact stays open; far below any modelled length, it keeps
+/// rounding noise in a computed penetration from toggling the contact.
+pub const CONTACT_SLACK_M: f64 = 1e-12;
+
 /// A one-sided spring-damper contact: penetration d, force K d + C d', active while pushing.
 #[derive(Debug, Clone, Copy)]
 struct Contact {
@@ -88,7 +92,9 @@ impl Contact {
         if active {
             -force
         } else {
-            depth.min(force)
+            // A contact touching to within rounding (e.g. a stroke set to exactly the full
+            // stroke) stays open: it closes once the penetration exceeds CONTACT_SLACK_M.
+            (depth - CONTACT_SLACK_M).min(force)
         }
     }
 }
@@ -164,7 +170,7 @@ impl Model {
         self.params.dead_volume_m3 + self.params.piston_area_m2 * self.stroke(y)
     }
 
-    /// Height (m) of the centre of mass of the whole robot, measured with the leg at its foot.
+    /// Velocity (m/s) of the robot's centre of mass.
     pub fn com_velocity(&self, y: &State) -> f64 {
         (self.params.leg_mass_kg * y[FOOT_V] + self.params.body_mass_kg * y[BODY_V]) / self.total_mass
     }
@@ -179,6 +185,15 @@ impl Model {
             0.0,
             self.params.atmospheric_pressure_pa,
         ])
+    }
+
+    /// The robot standing at rest on the ground, exhausted: the body sits on the bottom stop and
+    /// the foot in the ground, each spring carrying the weight above it (static equilibrium).
+    pub fn state_standing(&self) -> State {
+        let p = &self.params;
+        let foot = -self.total_mass * p.gravity_m_s2 / p.ground_stiffness_n_m;
+        let stroke = -p.body_mass_kg * p.gravity_m_s2 / p.stop_stiffness_n_m;
+        self.state_at_rest(foot, stroke)
     }
 
     fn ground_depth(y: &State) -> (f64, f64) {

@@ -11,9 +11,11 @@ pub use valve::{Command, ValveDriver};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::error::{HopperError, Result};
-use crate::model::{Friction, Jacobian, Model, Modes, State, Valve, PHYSICAL_GUARDS, PRESSURE};
+use crate::model::{
+    Friction, Jacobian, Model, Modes, State, Valve, BODY_Y, FOOT_Y, PHYSICAL_GUARDS, PRESSURE,
+};
 use crate::params::Params;
-use crate::solver::{locate_first, Dense, Rosenbrock, StepOutcome, System, Tolerance};
+use crate::solver::{locate_first, refine_root, Dense, Rosenbrock, StepOutcome, System, Tolerance};
 
 /// Guards: the physical ones, then the stroke trigger and the apex.
 const GUARDS: usize = PHYSICAL_GUARDS + 2;
@@ -117,8 +119,10 @@ impl Simulation {
             Timing::Closed => Valve::Closed,
             _ => Valve::Exhaust,
         };
-        let stroke = options.initial_stroke_m.unwrap_or(params.stroke_m);
-        let mut y = model.state_at_rest(options.initial_foot_height_m, stroke);
+        let mut y = match options.initial_stroke_m {
+            None if options.initial_foot_height_m == 0.0 => model.state_standing(),
+            stroke => model.state_at_rest(options.initial_foot_height_m, stroke.unwrap_or(params.stroke_m)),
+        };
         let modes = model.consistent_modes(&mut y, initial_valve);
         let valve = ValveDriver::new(
             initial_valve,
@@ -307,7 +311,7 @@ impl Simulation {
                 });
             }
             let remaining = t_stop - self.t;
-            let mut h = self.h.min(self.h_max);
+            let mut h = self.h.min(self.step_limit());
             let hits_stop = h >= remaining;
             if hits_stop {
                 h = remaining;
@@ -356,6 +360,52 @@ impl Simulation {
         }
     }
 
+    /// Largest step allowed now. The contact-period bound (`h_max`) keeps a contact from opening
+    /// and closing between two guard samples. Airborne with leg and body stuck together the
+    /// stroke is frozen, so the end stops cannot change, and the only contact left is the
+    /// touchdown, which a falling foot crosses once: the bound is lifted to `max_step_s`.
+    fn step_limit(&self) -> f64 {
+        let m = &self.modes;
+        if m.friction == Friction::Stick && !m.ground {
+            self.options.max_step_s
+        } else {
+            self.h_max
+        }
+    }
+
+    /// Locates the extremes of pressure and stroke inside `[0, theta_end]` of a step (a sign
+    /// change of their rates between the two ends) by root finding on the dense output's
+    /// derivative, and adds them to the hop record. Steps are short against the pressure and
+    /// stroke oscillations, so an extremum pair inside one step does not occur.
+    fn locate_extremes(&mut self, dense: &Dense, theta_end: f64) {
+        let rate = |theta: f64, component: usize| {
+            if component == 0 {
+                dense.derivative_component(theta, PRESSURE)
+            } else {
+                dense.derivative_component(theta, BODY_Y) - dense.derivative_component(theta, FOOT_Y)
+            }
+        };
+        let tol = EVENT_TIME_TOL_S / dense.h;
+        for component in 0..2 {
+            let (a, b) = (rate(0.0, component), rate(theta_end, component));
+            if a == 0.0 || b == 0.0 || (a > 0.0) == (b > 0.0) {
+                continue;
+            }
+            // Orient so the refined function rises through zero.
+            let sign = if a < 0.0 { 1.0 } else { -1.0 };
+            let root = refine_root(
+                |th| sign * rate(th, component),
+                0.0,
+                sign * a,
+                theta_end,
+                sign * b,
+                tol,
+            );
+            let y = dense.at_fraction(root);
+            self.update_extremes(&y);
+        }
+    }
+
     /// Moves to the end of an accepted step or to the first event inside it.
     fn accept(&mut self, dense: &Dense) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
@@ -375,6 +425,7 @@ impl Simulation {
             tol,
         );
         let theta_end = located.unwrap_or(1.0);
+        self.locate_extremes(dense, theta_end);
         for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
             if theta < theta_end {
@@ -560,8 +611,8 @@ impl Simulation {
     fn finish_hop(&mut self) -> HopRecord {
         let r = &mut self.hop.record;
         r.apex_time_s = self.t;
-        r.apex_foot_height_m = self.y[crate::model::FOOT_Y];
-        r.apex_body_height_m = self.y[crate::model::BODY_Y];
+        r.apex_foot_height_m = self.y[FOOT_Y];
+        r.apex_body_height_m = self.y[BODY_Y];
         r.apex_stroke_m = self.model.stroke(&self.y);
         r.apex_energy_j = self.model.energy(&self.modes, &self.y);
         self.hop.apex_armed = false;

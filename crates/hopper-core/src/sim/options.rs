@@ -70,9 +70,12 @@ pub struct RunOptions {
     pub rtol: f64,
     /// Absolute tolerances per state component; `None` gives rtol * [`ATOL_SCALE`].
     pub atol: Option<[f64; STATE_LEN]>,
-    /// Foot height (m) of the initial apex, at rest.
+    /// Foot height (m) of the initial state, at rest. Zero (with no `initial_stroke_m`) is the
+    /// robot standing on the ground in static equilibrium, body on the bottom stop; above zero
+    /// the robot is released in the air.
     pub initial_foot_height_m: f64,
-    /// Stroke (m) at the initial apex; `None` gives the full stroke.
+    /// Stroke (m) of the initial state; `None` gives the full stroke in the air (the leg hanging
+    /// from the top stop) and the bottom stop when standing.
     pub initial_stroke_m: Option<f64>,
     /// Exhaust is commanded this long (s) after lift-off.
     pub exhaust_delay_after_liftoff_s: f64,

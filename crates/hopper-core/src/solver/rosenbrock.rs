@@ -600,6 +600,20 @@ impl Dense {
         self.y0 * t1 + (self.y1 + inner * t1) * theta
     }
 
+    /// Time derivative dy/dt of the interpolant at fraction `theta`.
+    pub fn derivative_at_fraction(&self, theta: f64) -> State {
+        let q = self.d[0] + (self.d[1] + self.d[2] * theta) * theta;
+        let dq = self.d[1] + self.d[2] * (2.0 * theta);
+        (self.y1 - self.y0 + q * (1.0 - 2.0 * theta) + dq * (theta * (1.0 - theta))) / self.h
+    }
+
+    /// Component `i` of [`Dense::derivative_at_fraction`], for cheap scalar root finding.
+    pub fn derivative_component(&self, theta: f64, i: usize) -> f64 {
+        let q = self.d[0][i] + (self.d[1][i] + self.d[2][i] * theta) * theta;
+        let dq = self.d[1][i] + self.d[2][i] * (2.0 * theta);
+        (self.y1[i] - self.y0[i] + q * (1.0 - 2.0 * theta) + dq * (theta * (1.0 - theta))) / self.h
+    }
+
     /// Time at fraction `theta`; exactly the step end for theta = 1.
     pub fn time_at(&self, theta: f64) -> f64 {
         if theta == 1.0 {
