@@ -8,6 +8,58 @@ pub fn critical_ratio(k: f64) -> f64 {
     (2.0 / (k + 1.0)).powf(k / (k - 1.0))
 }
 
+/// Intervals of the subsonic flow table.
+const TABLE_INTERVALS: usize = 256;
+
+/// The subsonic flow function tabulated as Psi(r) = w g(w) with w = sqrt(1 - r): g is smooth
+/// (analytic) up to r = 1, where Psi itself has a square-root singularity, so a cubic Hermite
+/// table in w with exact knot derivatives reproduces Psi to ~1e-11 relative without the two
+/// powers per evaluation (the flow is evaluated at every stage of every step).
+#[derive(Debug, Clone, Copy)]
+struct PsiTable {
+    w0: f64,
+    h: f64,
+    inv_h: f64,
+    /// g and dg/dw at each knot.
+    knots: [[f64; 2]; TABLE_INTERVALS + 1],
+}
+
+impl PsiTable {
+    fn new(orifice: &Orifice) -> Self {
+        let w0 = (1.0 - orifice.ratio_linear).sqrt();
+        let w1 = (1.0 - orifice.ratio_critical).sqrt();
+        let h = (w1 - w0) / TABLE_INTERVALS as f64;
+        let mut knots = [[0.0; 2]; TABLE_INTERVALS + 1];
+        for (i, knot) in knots.iter_mut().enumerate() {
+            let w = w0 + h * i as f64;
+            let (psi, dpsi_dr) = orifice.psi_subsonic(1.0 - w * w);
+            let dpsi_dw = -2.0 * w * dpsi_dr;
+            *knot = [psi / w, (dpsi_dw * w - psi) / (w * w)];
+        }
+        PsiTable {
+            w0,
+            h,
+            inv_h: 1.0 / h,
+            knots,
+        }
+    }
+
+    /// g(w).
+    #[inline]
+    fn eval(&self, w: f64) -> f64 {
+        let u = ((w - self.w0) * self.inv_h).max(0.0);
+        let i = (u as usize).min(TABLE_INTERVALS - 1);
+        let t = u - i as f64;
+        let [g0, d0] = self.knots[i];
+        let [g1, d1] = self.knots[i + 1];
+        let (t2, t3) = (t * t, t * t * t);
+        (2.0 * t3 - 3.0 * t2 + 1.0) * g0
+            + (t3 - 2.0 * t2 + t) * self.h * d0
+            + (3.0 * t2 - 2.0 * t3) * g1
+            + (t3 - t2) * self.h * d1
+    }
+}
+
 /// Mass flow through the valve and hose, `mdot(P_up, P_down)` in kg/s, with its derivatives.
 #[derive(Debug, Clone, Copy)]
 pub struct Orifice {
@@ -26,6 +78,7 @@ pub struct Orifice {
     /// supply flow, so its exponential is computed once.
     supply_pa: f64,
     supply_attenuation: (f64, f64),
+    table: Option<PsiTable>,
 }
 
 impl Orifice {
@@ -48,11 +101,13 @@ impl Orifice {
             linear_slope: 0.0,
             supply_pa: f64::NAN,
             supply_attenuation: (1.0, 0.0),
+            table: None,
         };
         orifice.linear_slope = orifice.psi_subsonic(ratio_linear).0 / (1.0 - ratio_linear);
         orifice.hose_pa = hose_attenuation_pa(p, &orifice);
         orifice.supply_attenuation = orifice.attenuation_uncached(p.supply_pressure_pa);
         orifice.supply_pa = p.supply_pressure_pa;
+        orifice.table = Some(PsiTable::new(&orifice));
         orifice
     }
 
@@ -61,6 +116,7 @@ impl Orifice {
         if ratio <= self.ratio_critical {
             (self.c1, 0.0)
         } else if ratio < self.ratio_linear {
+            // Exact: this path serves the Jacobian, once per step; the table serves the values.
             self.psi_subsonic(ratio)
         } else if ratio < 1.0 {
             (self.linear_slope * (1.0 - ratio), -self.linear_slope)
@@ -89,8 +145,13 @@ impl Orifice {
         if ratio <= self.ratio_critical {
             self.c1
         } else if ratio < self.ratio_linear {
-            let a = ratio.powf(1.0 / self.k);
-            self.c2 * a * (1.0 - ratio / a).max(0.0).sqrt()
+            match &self.table {
+                Some(table) => {
+                    let w = (1.0 - ratio).sqrt();
+                    w * table.eval(w)
+                }
+                None => self.psi_subsonic(ratio).0,
+            }
         } else if ratio < 1.0 {
             self.linear_slope * (1.0 - ratio)
         } else {
@@ -189,6 +250,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn table_matches_the_exact_flow_function() {
+        let o = Orifice::new(&Params::default());
+        let n = 20_000;
+        let mut worst = 0.0_f64;
+        for i in 1..n {
+            let r = o.ratio_critical + (o.ratio_linear - o.ratio_critical) * i as f64 / n as f64;
+            let exact = o.psi_subsonic(r).0;
+            worst = worst.max(((o.psi_value(r) - exact) / exact).abs());
+        }
+        assert!(worst < 5e-11, "value {worst:e}");
+    }
+
+    #[test]
     fn critical_ratio_of_air() {
         assert!((critical_ratio(1.4) - 0.528282).abs() < 1e-6);
     }
@@ -217,7 +291,7 @@ mod tests {
             let full = o.mass_flow(up, down).0;
             let value = o.mass_flow_value(up, down);
             assert!(
-                (full - value).abs() <= 1e-14 * full.abs().max(1e-300),
+                (full - value).abs() <= 5e-11 * full.abs().max(1e-300),
                 "{full} vs {value}"
             );
         }
