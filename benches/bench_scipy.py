@@ -2,7 +2,7 @@
 
 The scipy side is the independent reference implementation in tests/reference_model.py
 (the same equations and hybrid hop cycle, integrated mode by mode with solve_ivp events).
-All solvers run at the same rtol (atol = rtol * [1e-2, 1e-1, 1e-2, 1e-1, 1e4]); each one's
+All solvers run at the same rtol (atol = rtol * [1e-2, 10, 1e-2, 10, 1e4]); each one's
 apex-height error is measured against a tight-tolerance scipy LSODA run made here.
 
     python benches/bench_scipy.py                 # defaults: 200 hopper hops, 8 scipy hops
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     run_hopper()  # warm up
     h_time, h_res = best_of(run_hopper, args.repeats, budget_s=20.0)
     h_hops = len(h_res.hops["apex_time_s"])
-    rows = [("hopper (Rust ROS34PW2)", h_hops, h_time, *apex_errors(h_res.hops, tight, n_err), None)]
+    rows = [("hopper (Rust Rodas5P)", h_hops, h_time, *apex_errors(h_res.hops, tight, n_err), None)]
 
     for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
 

@@ -45,7 +45,7 @@ fn main() {
         default_rtol
     );
 
-    for height in [0.05] {
+    for height in [0.0, 0.05] {
         // Accuracy: apex foot heights against a tight-tolerance reference.
         let run = simulate(&params, options(rtol, height), HOPS, &[CONTROL_M]).expect("run");
         let reference =

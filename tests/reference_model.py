@@ -32,7 +32,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_PRESET = REPO_ROOT / "crates" / "hopper-core" / "presets" / "default.toml"
 
 #: atol_i = rtol * ATOL_SCALE[i] (m, m/s, m, m/s, Pa), the same scaling as the simulator's default.
-ATOL_SCALE = (1e-2, 1e-1, 1e-2, 1e-1, 1e4)
+ATOL_SCALE = (1e-2, 10.0, 1e-2, 10.0, 1e4)
 
 FOOT_Y, FOOT_V, BODY_Y, BODY_V, PRESSURE = range(5)
 
