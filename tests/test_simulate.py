@@ -222,7 +222,9 @@ def random_params(draw: st.DrawFn) -> hopper.Params:
 def test_random_parameter_sets_never_crash(params: hopper.Params, control: float, height: float) -> None:
     """Every run ends in a result with finite numbers or in a HopperError, never a crash or NaN."""
     try:
-        res = hopper.simulate(params, hops=2, control=control, initial_foot_height_m=height, hop_timeout_s=2.0)
+        res = hopper.simulate(
+            params, hops=2, control=control, initial_foot_height_m=height, hop_timeout_s=2.0
+        )
     except HopperError as err:
         assert isinstance(err, SolverError)
         return

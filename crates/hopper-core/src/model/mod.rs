@@ -363,18 +363,12 @@ impl Model {
         internal[PRESSURE] = p.piston_area_m2;
         let (k, c) = (self.stop.stiffness, self.stop.damping);
         // d(stroke)/d(state) = [-1, 0, 1, 0, 0]; d(rate)/d(state) = [0, -1, 0, 1, 0].
-        let stop_sign = match (modes.bottom_stop, modes.top_stop) {
-            (true, false) => -1.0,
-            (false, true) => -1.0,
-            _ => 0.0,
-        };
-        if stop_sign != 0.0 {
-            // Bottom: +(-k x - c x'); top: -(k x + c x'). Both give -k on x and -c on x'.
-            internal[FOOT_Y] += k;
-            internal[BODY_Y] -= k;
-            internal[FOOT_V] += c;
-            internal[BODY_V] -= c;
-        }
+        // Bottom: +(-k x - c x'); top: -(k x + c x'). Each active stop gives -k on x, -c on x'.
+        let stops = f64::from(u8::from(modes.bottom_stop) + u8::from(modes.top_stop));
+        internal[FOOT_Y] += stops * k;
+        internal[BODY_Y] -= stops * k;
+        internal[FOOT_V] += stops * c;
+        internal[BODY_V] -= stops * c;
         if modes.friction == Friction::Stick {
             for (col, g) in ground.iter().enumerate() {
                 jac[(FOOT_V, col)] = g / self.total_mass;
@@ -538,40 +532,56 @@ mod tests {
         ]
     }
 
+    /// Every combination of valve, friction and contact modes (including both stops at once).
+    fn all_modes() -> Vec<Modes> {
+        let mut all = Vec::new();
+        for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
+            for friction in [
+                Friction::Stick,
+                Friction::SlipExtending,
+                Friction::SlipRetracting,
+                Friction::Off,
+            ] {
+                for (ground, bottom_stop, top_stop) in [
+                    (true, false, false),
+                    (false, true, false),
+                    (true, false, true),
+                    (false, true, true),
+                ] {
+                    all.push(Modes {
+                        ground,
+                        bottom_stop,
+                        top_stop,
+                        friction,
+                        valve,
+                    });
+                }
+            }
+        }
+        all
+    }
+
     #[test]
     fn jacobian_matches_finite_differences() {
         let model = Model::new(&Params::default());
         for y in sample_states(&model) {
-            for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
-                for friction in [Friction::Stick, Friction::SlipExtending, Friction::Off] {
-                    for (ground, bottom, top) in
-                        [(true, false, false), (false, true, false), (true, false, true)]
-                    {
-                        let modes = Modes {
-                            ground,
-                            bottom_stop: bottom,
-                            top_stop: top,
-                            friction,
-                            valve,
-                        };
-                        let jac = model.jacobian(&modes, &y);
-                        for col in 0..STATE_LEN {
-                            let h = 1e-7 * y[col].abs().max(1e-3);
-                            let mut plus = y;
-                            let mut minus = y;
-                            plus[col] += h;
-                            minus[col] -= h;
-                            let fd = (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
-                            for row in 0..STATE_LEN {
-                                let scale = fd[row].abs().max(jac[(row, col)].abs()).max(1e-6);
-                                assert!(
-                                    (fd[row] - jac[(row, col)]).abs() < 1e-4 * scale,
-                                    "J[{row},{col}] = {} vs {} in {modes:?}",
-                                    jac[(row, col)],
-                                    fd[row]
-                                );
-                            }
-                        }
+            for modes in all_modes() {
+                let jac = model.jacobian(&modes, &y);
+                for col in 0..STATE_LEN {
+                    let h = 1e-7 * y[col].abs().max(1e-3);
+                    let mut plus = y;
+                    let mut minus = y;
+                    plus[col] += h;
+                    minus[col] -= h;
+                    let fd = (model.rhs(&modes, &plus) - model.rhs(&modes, &minus)) / (2.0 * h);
+                    for row in 0..STATE_LEN {
+                        let scale = fd[row].abs().max(jac[(row, col)].abs()).max(1e-6);
+                        assert!(
+                            (fd[row] - jac[(row, col)]).abs() < 1e-4 * scale,
+                            "J[{row},{col}] = {} vs {} in {modes:?}",
+                            jac[(row, col)],
+                            fd[row]
+                        );
                     }
                 }
             }
@@ -582,33 +592,15 @@ mod tests {
     fn rhs_matches_the_forces() {
         let model = Model::new(&Params::default());
         for y in sample_states(&model) {
-            for valve in [Valve::Closed, Valve::Supply, Valve::Exhaust] {
-                for friction in [
-                    Friction::Stick,
-                    Friction::SlipExtending,
-                    Friction::SlipRetracting,
-                    Friction::Off,
-                ] {
-                    for (ground, bottom, top) in
-                        [(true, false, false), (false, true, false), (true, false, true)]
-                    {
-                        let modes = Modes {
-                            ground,
-                            bottom_stop: bottom,
-                            top_stop: top,
-                            friction,
-                            valve,
-                        };
-                        let (fast, reference) = (model.rhs(&modes, &y), model.rhs_from_forces(&modes, &y));
-                        for i in 0..STATE_LEN {
-                            assert!(
-                                (fast[i] - reference[i]).abs() <= 1e-12 * reference[i].abs().max(1e-3),
-                                "component {i} in {modes:?}: {} vs {}",
-                                fast[i],
-                                reference[i]
-                            );
-                        }
-                    }
+            for modes in all_modes() {
+                let (fast, reference) = (model.rhs(&modes, &y), model.rhs_from_forces(&modes, &y));
+                for i in 0..STATE_LEN {
+                    assert!(
+                        (fast[i] - reference[i]).abs() <= 1e-12 * reference[i].abs().max(1e-3),
+                        "component {i} in {modes:?}: {} vs {}",
+                        fast[i],
+                        reference[i]
+                    );
                 }
             }
         }

@@ -196,12 +196,16 @@ impl Simulation {
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
         let control = self.options.timing.clamp_control(&self.model.params, control)?;
         self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
+        let valve_before = self.modes.valve;
         if self.hop.touched_down {
             self.hop.record.touchdown_time_s = self.t;
             self.on_touchdown_command();
         }
         self.update_extremes(&self.y.clone());
         self.discrete_update()?;
+        if self.modes.valve != valve_before {
+            self.record_point();
+        }
         Ok(control)
     }
 

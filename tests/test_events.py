@@ -1,0 +1,94 @@
+"""Event handling on the cases where hybrid integrators have failed elsewhere (field notes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hopper
+
+
+def conservative() -> hopper.Params:
+    return hopper.Params.default().replace(
+        static_friction_n=0.0,
+        dynamic_friction_n=0.0,
+        viscous_friction_n_s_m=0.0,
+        stop_damping_n_s_m=0.0,
+        ground_damping_n_s_m=0.0,
+    )
+
+
+def test_simultaneous_events_are_all_applied() -> None:
+    """With no valve delay, the exhaust command at lift-off switches the valve at that instant."""
+    p = hopper.Params.default().replace(valve_delay_s=0.0)
+    res = hopper.simulate(p, hops=5, control=0.12, record=True)
+    h = res.hops
+    np.testing.assert_array_equal(h["exhaust_time_s"], h["liftoff_time_s"])
+    tr = res.trajectory
+    for t_lo in h["liftoff_time_s"]:
+        after = np.flatnonzero(tr["time_s"] >= t_lo)[0]
+        assert tr["valve"][after] == 2, "the valve exhausts at the lift-off instant"
+        assert not tr["ground_contact"][after]
+
+
+def test_pwm_edges_are_hit_exactly() -> None:
+    p = hopper.Params.default().replace(valve_delay_s=0.0, pwm_frequency_hz=200.0)
+    res = hopper.simulate(p, hops=3, control=0.6, timing="touchdown", record=True)
+    tr = res.trajectory
+    switch = np.flatnonzero(np.diff(tr["valve"].astype(int)) != 0) + 1
+    for hop in range(res.n_hops):
+        start = res.hops["pressurise_time_s"][hop]
+        end = res.hops["exhaust_time_s"][hop]
+        edges = tr["time_s"][switch]
+        edges = edges[(edges >= start) & (edges < end)]
+        assert edges.size >= 4
+        # On at start + n / f, off at start + (n + duty) / f.
+        phase = np.mod((edges - start) * 200.0, 1.0)
+        near = np.minimum(np.abs(phase - 0.6), np.minimum(phase, 1.0 - phase))
+        assert np.max(near) < 1e-9, phase
+
+
+def test_no_duplicate_or_backward_times_in_a_long_run() -> None:
+    res = hopper.simulate(hopper.Params.default(), hops=300, control=0.12, record=True)
+    assert res.status == "completed"
+    t = res.trajectory["time_s"]
+    assert np.all(np.diff(t) >= 0.0)
+    assert np.all(np.diff(res.hops["apex_time_s"]) > 0.05)
+    # The apex states sit exactly at zero centre-of-mass velocity, hop after hop.
+    p = res.params
+    m1, m2 = p.leg_mass_kg, p.body_mass_kg
+    tr = res.trajectory
+    idx = np.searchsorted(t, res.hops["apex_time_s"])
+    v_com = (m1 * tr["foot_velocity_m_s"][idx] + m2 * tr["body_velocity_m_s"][idx]) / (m1 + m2)
+    assert np.max(np.abs(v_com)) < 1e-9
+
+
+@pytest.mark.slow
+def test_many_hops_run_without_a_failure() -> None:
+    """Millions of integrations are the normal case: a long run with a control that varies hop
+    to hop never hits an event-location failure."""
+    rng = np.random.default_rng(7)
+    controls = rng.uniform(0.09, 0.145, size=30_000)
+    res = hopper.simulate(hopper.Params.default(), hops=controls.size, control=controls)
+    assert res.status == "completed" and res.n_hops == controls.size
+    assert np.all(np.isfinite(res.hops["apex_foot_height_m"]))
+    assert np.all(np.diff(res.hops["apex_time_s"]) > 0.0)
+
+
+@pytest.mark.slow
+def test_long_undamped_bouncing_neither_falls_through_nor_drifts() -> None:
+    res = hopper.simulate(conservative(), hops=400, timing="closed", initial_foot_height_m=0.2, rtol=1e-8)
+    assert res.status == "completed" and res.n_hops == 400
+    e = res.hops["apex_energy_j"]
+    assert np.max(np.abs(e - e[0])) / e[0] < 1e-6
+    assert np.min(res.hops["apex_foot_height_m"]) > 0.0
+    assert res.final_state[0] > -0.05, "the foot stays near the ground surface"
+
+
+def test_damped_bounces_settle_in_finite_time() -> None:
+    """Soft contacts give a finite contact time: a dropped robot settles (no Zeno accumulation)."""
+    res = hopper.simulate(
+        hopper.Params.default(), hops=50, timing="closed", initial_foot_height_m=0.5, hop_timeout_s=2.0
+    )
+    assert res.status == "stalled"
+    assert res.stats["events"] < 2_000
