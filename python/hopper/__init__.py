@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from . import errors
+from . import control, errors
 from ._core import Params, __version__, param_fields, preset_names
 from .errors import (
     ChatteringError,
@@ -26,6 +26,7 @@ __all__ = [
     "SolverError",
     "StepSizeTooSmallError",
     "__version__",
+    "control",
     "errors",
     "param_fields",
     "preset_names",

@@ -6,7 +6,7 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Params", "__version__", "param_fields", "preset_names", "simulate"]
+__all__ = ["Params", "__version__", "param_fields", "preset_names", "settling_hop", "simulate"]
 __version__: str
 
 @final
@@ -31,13 +31,22 @@ class Params:
     def __eq__(self, value: object, /) -> bool: ...
 
 def preset_names() -> list[str]: ...
+def settling_hop(
+    heights: npt.NDArray[np.float64],
+    setpoints: npt.NDArray[np.float64],
+    start: int = 0,
+    relative: float = 0.05,
+    absolute_m: float = 0.01,
+) -> int | None: ...
 def param_fields() -> list[dict[str, Any]]: ...
 def simulate(
     params: Params,
     hops: int,
     controls: npt.NDArray[np.float64],
     *,
+    controller: Any = None,
     timing: str = "stroke",
+    control_variable: str | None = None,
     rtol: float = 1e-6,
     atol: list[float] | None = None,
     initial_foot_height_m: float = 0.0,

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
+from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
 
 #: Timing strategies: what the per-hop control means.
@@ -18,6 +19,8 @@ TIMINGS = ("stroke", "touchdown", "closed")
 HOP_COLUMNS = (
     "hop",
     "control",
+    "setpoint_m",
+    "measured_apex_m",
     "start_time_s",
     "touchdown_time_s",
     "pressurise_time_s",
@@ -105,6 +108,7 @@ def simulate(
     hops: int,
     control: ControlLike = None,
     timing: str = "stroke",
+    control_variable: str | None = None,
     rtol: float = 1e-6,
     atol: npt.ArrayLike | None = None,
     record: bool = False,
@@ -118,11 +122,15 @@ def simulate(
 ) -> SimulationResult:
     """Simulates `hops` hops of the robot, from rest in the air at `initial_foot_height_m`.
 
-    `control` is the per-hop control (a number, or one value per hop): with `timing="stroke"`
+    `control` is a controller (`hopper.control.PD(...)` etc., or any object with a
+    `control(index, last_hop)` method), or a fixed per-hop control (a number, or one value per
+    hop): with `timing="stroke"`
     the stroke (m) at which pressurisation starts during the compression, with
     `timing="touchdown"` the PWM duty cycle applied from touchdown to lift-off; ignored with
     `timing="closed"` (valve closed: the drop test). Values are clamped to the actuator limits
-    of `params` (eqs 16 and 19); the applied value is in `hops["control"]`.
+    of `params` (eqs 16 and 19); the applied value is in `hops["control"]`. With
+    `control_variable="duty"` under stroke timing the control is the duty cycle and the
+    pressurisation starts at `params.pressurise_stroke_m`.
 
     The run ends early, without error, if the robot stops hopping (`status="stalled"`) or
     `max_time_s` passes. Ctrl-C raises `InterruptedRun` whose `result` keeps the hops finished.
@@ -139,13 +147,26 @@ def simulate(
         raise ParameterError(f"seed must be an integer or None, got {seed!r}", "seed")
     if control is None and timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
-    controls = _controls(control, int(hops), timing)
+    controller: Any = None
+    if isinstance(control, BuiltinController):
+        controller = control.spec()
+        controls = np.zeros(1)
+    elif callable(getattr(control, "control", None)):
+        controller = control
+        controls = np.zeros(1)
+    else:
+        controls = _controls(control, int(hops), timing)
     atol_values = None
     if atol is not None:
         atol_array = np.broadcast_to(np.asarray(atol, dtype=np.float64), (5,))
         atol_values = [float(a) for a in atol_array]
+    if control_variable not in (None, "stroke", "duty"):
+        raise ParameterError(
+            f"control_variable must be 'stroke', 'duty' or None, got {control_variable!r}", "control_variable"
+        )
     options: dict[str, Any] = {
         "timing": timing,
+        "control_variable": control_variable,
         "rtol": float(rtol),
         "atol": atol_values,
         "initial_foot_height_m": float(initial_foot_height_m),
@@ -156,7 +177,7 @@ def simulate(
         "max_steps_per_hop": int(max_steps_per_hop),
         "record": bool(record),
     }
-    raw = _core.simulate(params, int(hops), controls, **options)
+    raw = _core.simulate(params, int(hops), controls, controller=controller, **options)
     result = SimulationResult(
         params=params,
         timing=timing,

@@ -2,10 +2,12 @@
 //!
 //! * [`params`]: the physical parameter set, its presets, validation and TOML form.
 //! * [`model`]: the equations of motion of leg, body, contacts, friction and chamber.
-//! * [`solver`]: the Rosenbrock-W integrator, its dense output and event location.
+//! * [`solver`]: the Rosenbrock integrator (Rodas5P), its dense output and event location.
 //! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
+//! * [`control`]: hop-to-hop controllers (P, PD, PID), set-point schedules, settling.
 //! * [`testing`]: problems with known solutions, shared by tests and benchmarks.
 
+pub mod control;
 pub mod error;
 pub mod model;
 pub mod params;

@@ -159,6 +159,7 @@ float_params! {
     valve_delay_s: "s", "-", (0.0, true), (1.0, true), "Actuation delay of the valve (command to flow).";
     pwm_frequency_hz: "Hz", "-", (0.0, false), (100000.0, true), "PWM frequency while pressurising.";
     duty_cycle: "-", "dc", (0.0, true), (1.0, true), "PWM duty cycle while pressurising, when the control is the stroke.";
+    pressurise_stroke_m: "m", "x", (0.0, true), (5.0, true), "Stroke at which pressurisation starts under stroke timing when the control is the duty cycle.";
     control_stroke_min_m: "m", "x_min", (0.0, true), (5.0, true), "Lower limit of the commanded pressurisation stroke (eq 19).";
     control_stroke_max_m: "m", "x_max", (0.0, true), (5.0, true), "Upper limit of the commanded pressurisation stroke (eq 19).";
     duty_cycle_min: "-", "dc_min", (0.0, true), (1.0, true), "Lower limit of the commanded duty cycle (eq 16).";
@@ -406,6 +407,15 @@ impl Params {
                 format!(
                     "{} m exceeds stroke_m = {} m",
                     self.control_stroke_max_m, self.stroke_m
+                ),
+            ));
+        }
+        if self.pressurise_stroke_m > self.stroke_m {
+            return Err(HopperError::invalid(
+                "pressurise_stroke_m",
+                format!(
+                    "{} m exceeds stroke_m = {} m",
+                    self.pressurise_stroke_m, self.stroke_m
                 ),
             ));
         }

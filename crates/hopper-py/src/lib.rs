@@ -1,5 +1,6 @@
 //! Python bindings of hopper-core: thin wrappers, inputs validated while attached, work detached.
 
+mod control;
 mod errors;
 mod params;
 mod run;
@@ -11,6 +12,8 @@ use pyo3::prelude::*;
 mod _core {
     use pyo3::prelude::*;
 
+    #[pymodule_export]
+    use super::control::settling_hop;
     #[pymodule_export]
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]

@@ -4,12 +4,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use hopper_core::model::STATE_LEN;
-use hopper_core::sim::{Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation, Timing};
+use hopper_core::sim::{
+    ControlVariable, Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation, Timing,
+};
 use hopper_core::HopperError;
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::control;
 use crate::errors::to_pyerr;
 use crate::params::PyParams;
 
@@ -31,6 +34,10 @@ impl<C: Controller> Controller for Interruptible<'_, C> {
         }
         self.inner.control(index, last)
     }
+
+    fn setpoint(&self, index: usize, start_s: f64) -> f64 {
+        self.inner.setpoint(index, start_s)
+    }
 }
 
 /// A per-hop column: its name and how to read it from a record.
@@ -39,8 +46,10 @@ type HopColumn = (&'static str, fn(&HopRecord) -> f64);
 fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let column = |f: fn(&HopRecord) -> f64| hops.iter().map(f).collect::<Vec<f64>>();
-    let floats: [HopColumn; 15] = [
+    let floats: [HopColumn; 17] = [
         ("control", |h| h.control),
+        ("setpoint_m", |h| h.setpoint_m),
+        ("measured_apex_m", |h| h.measured_apex_m),
         ("start_time_s", |h| h.start_time_s),
         ("touchdown_time_s", |h| h.touchdown_time_s),
         ("pressurise_time_s", |h| h.pressurise_time_s),
@@ -122,11 +131,34 @@ fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, P
     Ok(d)
 }
 
-/// Runs one simulation of `hops` hops with a fixed control per hop (`controls`, the last value
-/// repeating); returns a dict with `hops` (columns), `trajectory` (or None), `status`, `stats`.
+/// Runs `hops` hops with the interpreter detached, checking Ctrl-C between hops.
+fn run_detached<C: Controller + Send>(
+    py: Python<'_>,
+    sim: &mut Simulation,
+    hops: usize,
+    controller: C,
+) -> (C, hopper_core::Result<RunResult>) {
+    let cancel = AtomicBool::new(false);
+    py.detach(|| {
+        let mut wrapped = Interruptible {
+            inner: controller,
+            cancel: &cancel,
+            last_check: Instant::now(),
+        };
+        let result = sim.run(hops, &mut wrapped, Some(&cancel));
+        (wrapped.inner, result)
+    })
+}
+
+/// Runs one simulation of `hops` hops; returns a dict with `hops` (columns), `trajectory` (or
+/// None), `status`, `stats`. The per-hop control comes from `controller` if given (a dict
+/// describing a built-in law, which runs in Rust, or an object with a
+/// `control(index, last_hop)` method, called back for every hop), otherwise from `controls`
+/// (one value per hop, the last repeating).
 #[pyfunction]
 #[pyo3(signature = (
-    params, hops, controls, *, timing = "stroke", rtol = 1e-6, atol = None,
+    params, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
+    rtol = 1e-6, atol = None,
     initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
     hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false
 ))]
@@ -136,7 +168,9 @@ pub fn simulate<'py>(
     params: &PyParams,
     hops: usize,
     controls: PyReadonlyArray1<'py, f64>,
+    controller: Option<&Bound<'py, PyAny>>,
     timing: &str,
+    control_variable: Option<&str>,
     rtol: f64,
     atol: Option<[f64; STATE_LEN]>,
     initial_foot_height_m: f64,
@@ -149,17 +183,21 @@ pub fn simulate<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let controls = controls.as_slice()?.to_vec();
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
-    if controls.is_empty() && timing != Timing::Closed {
-        return Err(to_pyerr(
-            py,
-            HopperError::InvalidParameter {
-                name: "control".into(),
-                reason: "needs at least one value".into(),
-            },
-        ));
-    }
-    if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        if timing != Timing::Closed {
+    let control_variable = control_variable
+        .map(ControlVariable::parse)
+        .transpose()
+        .map_err(|e| to_pyerr(py, e))?;
+    if controller.is_none() && timing != Timing::Closed {
+        if controls.is_empty() {
+            return Err(to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: "control".into(),
+                    reason: "needs at least one value".into(),
+                },
+            ));
+        }
+        if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(to_pyerr(
                 py,
                 HopperError::InvalidParameter {
@@ -171,6 +209,7 @@ pub fn simulate<'py>(
     }
     let options = RunOptions {
         timing,
+        control_variable,
         rtol,
         atol,
         initial_foot_height_m,
@@ -182,16 +221,37 @@ pub fn simulate<'py>(
         record,
         ..RunOptions::default()
     };
+    let options_variable = options.variable();
     let mut sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
-    let cancel = AtomicBool::new(false);
-    let result = py.detach(|| {
-        let mut controller = Interruptible {
-            inner: FixedControls(controls),
-            cancel: &cancel,
-            last_check: Instant::now(),
-        };
-        sim.run(hops, &mut controller, Some(&cancel))
-    });
+    let result = match controller {
+        None => run_detached(py, &mut sim, hops, FixedControls(controls)).1,
+        Some(spec) if spec.is_instance_of::<PyDict>() => {
+            let spec = spec.cast::<PyDict>()?;
+            let law = control::built_in(py, spec, &params.inner, options_variable)?;
+            run_detached(py, &mut sim, hops, law).1
+        }
+        Some(object) => {
+            if !object.hasattr("control")? {
+                return Err(to_pyerr(
+                    py,
+                    HopperError::InvalidParameter {
+                        name: "controller".into(),
+                        reason: "needs a control(index, last_hop) method or a built-in law dict".into(),
+                    },
+                ));
+            }
+            let (python, result) = run_detached(
+                py,
+                &mut sim,
+                hops,
+                control::PythonController::new(object.clone().unbind()),
+            );
+            if let Some(err) = python.error.into_inner().ok().flatten() {
+                return Err(err);
+            }
+            result
+        }
+    };
     let result = result.map_err(|e| to_pyerr(py, e))?;
     result_dict(py, result)
 }

@@ -4,7 +4,7 @@ mod options;
 mod record;
 mod valve;
 
-pub use options::{Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
+pub use options::{ControlVariable, Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
 pub use record::{HopRecord, RunResult, RunStatus, Stats, Trajectory};
 pub use valve::{Command, ValveDriver};
 
@@ -52,6 +52,10 @@ struct HopState {
     apex_armed: bool,
     /// The stroke has been decreasing since touchdown (the compression is under way).
     compressing: bool,
+    /// Stroke (m) at which the supply is commanded under stroke timing.
+    trigger_stroke_m: f64,
+    /// PWM duty cycle of the supply.
+    duty: f64,
     exhaust_due_s: f64,
 }
 
@@ -64,6 +68,8 @@ impl HopState {
             exhaust_commanded: false,
             apex_armed: false,
             compressing: false,
+            trigger_stroke_m: f64::NAN,
+            duty: 1.0,
             exhaust_due_s: f64::INFINITY,
         }
     }
@@ -194,8 +200,13 @@ impl Simulation {
 
     /// Starts the next hop with a control (clamped to the actuator limits); call at an apex.
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
-        let control = self.options.timing.clamp_control(&self.model.params, control)?;
+        let control = self.options.clamp_control(&self.model.params, control)?;
         self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
+        let p = &self.model.params;
+        (self.hop.trigger_stroke_m, self.hop.duty) = match self.options.variable() {
+            ControlVariable::Stroke => (control, p.duty_cycle),
+            ControlVariable::Duty => (p.pressurise_stroke_m, control),
+        };
         let valve_before = self.modes.valve;
         if self.hop.touched_down {
             self.hop.record.touchdown_time_s = self.t;
@@ -224,6 +235,7 @@ impl Simulation {
             let last = records.last();
             let control = controller.control(records.len(), last);
             self.begin_hop(control)?;
+            self.hop.record.setpoint_m = controller.setpoint(records.len(), self.t);
             match self.advance(self.options.max_time_s, cancel)? {
                 Stop::Hop(record) => records.push(record),
                 Stop::Time => {
@@ -272,7 +284,7 @@ impl Simulation {
             } else {
                 -1.0
             };
-            g[STROKE_TRIGGER] = (hop.record.control - model.stroke(y)).max(bottom);
+            g[STROKE_TRIGGER] = (hop.trigger_stroke_m - model.stroke(y)).max(bottom);
         }
         if hop.apex_armed {
             g[APEX] = -model.com_velocity(y);
@@ -534,10 +546,10 @@ impl Simulation {
                         && self.hop.touched_down
                         && !self.hop.supply_commanded
                     {
-                        self.command_supply(self.model.params.duty_cycle);
+                        self.command_supply(self.hop.duty);
                     }
                 }
-                STROKE_TRIGGER => self.command_supply(self.model.params.duty_cycle),
+                STROKE_TRIGGER => self.command_supply(self.hop.duty),
                 _ => {
                     self.f0 = self.model.rhs(&self.modes, &self.y);
                     self.extra_rhs += 1;
@@ -579,7 +591,7 @@ impl Simulation {
 
     fn on_touchdown_command(&mut self) {
         if self.options.timing == Timing::Touchdown && !self.hop.supply_commanded {
-            self.command_supply(self.hop.record.control);
+            self.command_supply(self.hop.duty);
         }
     }
 
@@ -616,6 +628,7 @@ impl Simulation {
         let r = &mut self.hop.record;
         r.apex_time_s = self.t;
         r.apex_foot_height_m = self.y[FOOT_Y];
+        r.measured_apex_m = r.apex_foot_height_m;
         r.apex_body_height_m = self.y[BODY_Y];
         r.apex_stroke_m = self.model.stroke(&self.y);
         r.apex_energy_j = self.model.energy(&self.modes, &self.y);

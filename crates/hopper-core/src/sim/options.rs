@@ -31,22 +31,44 @@ impl Timing {
             )),
         }
     }
+}
 
-    /// Clamps a control to the actuator limits (eqs 16 and 19); NaN or infinite is an error.
-    pub fn clamp_control(self, params: &Params, control: f64) -> Result<f64> {
-        if self == Timing::Closed {
-            return Ok(if control.is_finite() { control } else { f64::NAN });
+/// What the per-hop control value sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlVariable {
+    /// The stroke (m) at which pressurisation starts (stroke timing only).
+    Stroke,
+    /// The PWM duty cycle while pressurising.
+    Duty,
+}
+
+impl ControlVariable {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "stroke" => Ok(ControlVariable::Stroke),
+            "duty" => Ok(ControlVariable::Duty),
+            other => Err(HopperError::invalid(
+                "control_variable",
+                format!("{other:?} is not one of [\"stroke\", \"duty\"]"),
+            )),
         }
-        if !control.is_finite() {
-            return Err(HopperError::invalid(
-                "control",
-                format!("must be finite, got {control}"),
-            ));
+    }
+
+    /// The actuator limits of this variable (eqs 16 and 19).
+    pub fn limits(self, params: &Params) -> (f64, f64) {
+        match self {
+            ControlVariable::Stroke => (params.control_stroke_min_m, params.control_stroke_max_m),
+            ControlVariable::Duty => (params.duty_cycle_min, params.duty_cycle_max),
         }
-        Ok(match self {
-            Timing::Stroke => control.clamp(params.control_stroke_min_m, params.control_stroke_max_m),
-            _ => control.clamp(params.duty_cycle_min, params.duty_cycle_max),
-        })
+    }
+
+    /// Sign of the plant gain on the default operating range: a larger stroke pressurises
+    /// earlier in the compression and lowers the apex (-1); a larger duty cycle raises it (+1).
+    pub fn plant_sign(self) -> f64 {
+        match self {
+            ControlVariable::Stroke => -1.0,
+            ControlVariable::Duty => 1.0,
+        }
     }
 }
 
@@ -66,6 +88,9 @@ pub const ATOL_SCALE: [f64; STATE_LEN] = [1e-2, 10.0, 1e-2, 10.0, 1e4];
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunOptions {
     pub timing: Timing,
+    /// What the control sets; `None` for the timing's own (stroke timing: the stroke,
+    /// touchdown timing: the duty cycle).
+    pub control_variable: Option<ControlVariable>,
     /// Relative tolerance of the local error.
     pub rtol: f64,
     /// Absolute tolerances per state component; `None` gives rtol * [`ATOL_SCALE`].
@@ -97,6 +122,7 @@ impl Default for RunOptions {
     fn default() -> Self {
         RunOptions {
             timing: Timing::Stroke,
+            control_variable: None,
             rtol: 1e-6,
             atol: None,
             initial_foot_height_m: 0.0,
@@ -159,6 +185,12 @@ impl RunOptions {
                 ),
             ));
         }
+        if self.timing == Timing::Touchdown && self.control_variable == Some(ControlVariable::Stroke) {
+            return Err(HopperError::invalid(
+                "control_variable",
+                "touchdown timing pressurises at touchdown: its control is the duty cycle",
+            ));
+        }
         positive("hop_timeout_s", self.hop_timeout_s)?;
         if self.max_time_s.is_nan() || self.max_time_s <= 0.0 {
             return Err(HopperError::invalid(
@@ -179,6 +211,31 @@ impl RunOptions {
         Ok(())
     }
 
+    /// The control variable in effect.
+    pub fn variable(&self) -> ControlVariable {
+        match (self.control_variable, self.timing) {
+            (Some(v), _) => v,
+            (None, Timing::Touchdown) => ControlVariable::Duty,
+            (None, _) => ControlVariable::Stroke,
+        }
+    }
+
+    /// Clamps a control to the actuator limits (eqs 16 and 19); NaN or infinite is an error
+    /// (the control is ignored with the valve closed).
+    pub fn clamp_control(&self, params: &Params, control: f64) -> Result<f64> {
+        if self.timing == Timing::Closed {
+            return Ok(if control.is_finite() { control } else { f64::NAN });
+        }
+        if !control.is_finite() {
+            return Err(HopperError::invalid(
+                "control",
+                format!("must be finite, got {control}"),
+            ));
+        }
+        let (lo, hi) = self.variable().limits(params);
+        Ok(control.clamp(lo, hi))
+    }
+
     pub(crate) fn atol(&self) -> [f64; STATE_LEN] {
         self.atol.unwrap_or_else(|| ATOL_SCALE.map(|s| s * self.rtol))
     }
@@ -189,6 +246,12 @@ pub trait Controller {
     /// Control for hop `index`; `last` is the record of the hop that just ended (None for the
     /// first hop).
     fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64;
+
+    /// The set-point (m) the controller aims at in hop `index` starting at `start_s`; NaN for
+    /// open-loop controls. Recorded with each hop.
+    fn setpoint(&self, _index: usize, _start_s: f64) -> f64 {
+        f64::NAN
+    }
 }
 
 /// A fixed control per hop (the last value repeats if the run is longer).

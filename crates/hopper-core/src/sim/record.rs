@@ -9,6 +9,10 @@ pub struct HopRecord {
     pub index: usize,
     /// Control applied during this hop (after clamping to the actuator limits).
     pub control: f64,
+    /// Set-point of the controller for this hop (NaN for open-loop controls).
+    pub setpoint_m: f64,
+    /// Apex foot height as the controller sees it (the true one without a sensor model).
+    pub measured_apex_m: f64,
     pub start_time_s: f64,
     pub touchdown_time_s: f64,
     /// When the supply was commanded (the valve opens a delay later).
@@ -36,6 +40,8 @@ impl HopRecord {
         HopRecord {
             index,
             control,
+            setpoint_m: f64::NAN,
+            measured_apex_m: f64::NAN,
             start_time_s,
             touchdown_time_s: f64::NAN,
             pressurise_time_s: f64::NAN,

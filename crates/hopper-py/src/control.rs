@@ -1,0 +1,200 @@
+//! Controllers from Python: a built-in law given as a dict (runs in Rust), or any Python object
+//! with a `control(index, last_hop)` method (called back with the interpreter re-attached).
+
+use std::sync::Mutex;
+
+use hopper_core::control::{HopController, Law, Schedule, ScheduleBasis, Windup};
+use hopper_core::sim::{ControlVariable, Controller, HopRecord};
+use hopper_core::{HopperError, Params};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::errors::to_pyerr;
+
+fn invalid(name: &str, reason: impl Into<String>) -> HopperError {
+    HopperError::InvalidParameter {
+        name: name.into(),
+        reason: reason.into(),
+    }
+}
+
+fn get_f64(spec: &Bound<'_, PyDict>, key: &str, default: Option<f64>) -> PyResult<f64> {
+    match spec.get_item(key)? {
+        Some(v) if !v.is_none() => v.extract::<f64>(),
+        _ => default.ok_or_else(|| to_pyerr(spec.py(), invalid(key, "is required"))),
+    }
+}
+
+/// Builds a built-in controller from its spec dict (see `hopper.control`): `law` ("incremental"
+/// or "pid"), gains `kp`, `ki`, `kd`, `windup` ("clamp" or "none"), `setpoints` (a list of
+/// `(from, height_m)`), `basis` ("hop" or "time"), `sign` (+1 or -1), `initial` and `limits`.
+pub fn built_in(
+    py: Python<'_>,
+    spec: &Bound<'_, PyDict>,
+    params: &Params,
+    variable: ControlVariable,
+) -> PyResult<HopController> {
+    let law_name: String = match spec.get_item("law")? {
+        Some(v) => v.extract()?,
+        None => return Err(to_pyerr(py, invalid("law", "is required"))),
+    };
+    let kp = get_f64(spec, "kp", Some(0.0))?;
+    let kd = get_f64(spec, "kd", Some(0.0))?;
+    let law = match law_name.as_str() {
+        "incremental" => Law::Incremental { kp, kd },
+        "pid" => {
+            let windup = match spec.get_item("windup")? {
+                None => Windup::Clamp,
+                Some(v) => match v.extract::<String>()?.as_str() {
+                    "clamp" => Windup::Clamp,
+                    "none" => Windup::None,
+                    other => {
+                        return Err(to_pyerr(
+                            py,
+                            invalid("windup", format!("{other:?} is not \"clamp\" or \"none\"")),
+                        ))
+                    }
+                },
+            };
+            Law::Pid {
+                kp,
+                ki: get_f64(spec, "ki", Some(0.0))?,
+                kd,
+                windup,
+            }
+        }
+        other => {
+            return Err(to_pyerr(
+                py,
+                invalid("law", format!("{other:?} is not \"incremental\" or \"pid\"")),
+            ))
+        }
+    };
+    let basis = match spec.get_item("basis")? {
+        None => ScheduleBasis::Hop,
+        Some(v) => match v.extract::<String>()?.as_str() {
+            "hop" => ScheduleBasis::Hop,
+            "time" => ScheduleBasis::Time,
+            other => {
+                return Err(to_pyerr(
+                    py,
+                    invalid("basis", format!("{other:?} is not \"hop\" or \"time\"")),
+                ))
+            }
+        },
+    };
+    let points: Vec<(f64, f64)> = match spec.get_item("setpoints")? {
+        Some(v) => v.extract()?,
+        None => return Err(to_pyerr(py, invalid("setpoint", "is required"))),
+    };
+    let schedule = Schedule::new(basis, points).map_err(|e| to_pyerr(py, e))?;
+    let (default_sign, default_limits) = (variable.plant_sign(), variable.limits(params));
+    let sign = get_f64(spec, "sign", Some(default_sign))?;
+    let limits = match spec.get_item("limits")? {
+        Some(v) if !v.is_none() => v.extract::<(f64, f64)>()?,
+        _ => default_limits,
+    };
+    let initial = get_f64(spec, "initial", Some(0.5 * (limits.0 + limits.1)))?;
+    HopController::new(law, schedule, sign, initial, limits).map_err(|e| to_pyerr(py, e))
+}
+
+/// The record of a hop as the dict a Python controller receives.
+pub fn hop_dict<'py>(py: Python<'py>, h: &HopRecord) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("hop", h.index)?;
+    d.set_item("control", h.control)?;
+    d.set_item("setpoint_m", h.setpoint_m)?;
+    d.set_item("measured_apex_m", h.measured_apex_m)?;
+    d.set_item("apex_foot_height_m", h.apex_foot_height_m)?;
+    d.set_item("apex_body_height_m", h.apex_body_height_m)?;
+    d.set_item("apex_time_s", h.apex_time_s)?;
+    d.set_item("touchdown_time_s", h.touchdown_time_s)?;
+    d.set_item("liftoff_time_s", h.liftoff_time_s)?;
+    d.set_item("min_stroke_m", h.min_stroke_m)?;
+    d.set_item("max_stroke_m", h.max_stroke_m)?;
+    d.set_item("peak_pressure_pa", h.peak_pressure_pa)?;
+    Ok(d)
+}
+
+/// A Python object used as a controller: `control(index, last_hop_dict_or_None) -> float` and
+/// optionally `setpoint(index, start_s) -> float`. The first exception it raises stops the run
+/// and is re-raised afterwards.
+pub struct PythonController {
+    object: Py<PyAny>,
+    pub error: Mutex<Option<PyErr>>,
+}
+
+impl PythonController {
+    pub fn new(object: Py<PyAny>) -> Self {
+        PythonController {
+            object,
+            error: Mutex::new(None),
+        }
+    }
+
+    fn failed(&self) -> bool {
+        self.error.lock().map(|e| e.is_some()).unwrap_or(true)
+    }
+
+    fn store(&self, err: PyErr) {
+        if let Ok(mut slot) = self.error.lock() {
+            slot.get_or_insert(err);
+        }
+    }
+}
+
+impl Controller for PythonController {
+    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
+        if self.failed() {
+            return f64::NAN;
+        }
+        let result = Python::attach(|py| -> PyResult<f64> {
+            py.check_signals()?;
+            let last = match last {
+                Some(h) => hop_dict(py, h)?.into_any(),
+                None => py.None().into_bound(py),
+            };
+            self.object
+                .bind(py)
+                .call_method1("control", (index, last))?
+                .extract::<f64>()
+        });
+        result.unwrap_or_else(|err| {
+            self.store(err);
+            f64::NAN
+        })
+    }
+
+    fn setpoint(&self, index: usize, start_s: f64) -> f64 {
+        Python::attach(|py| {
+            let object = self.object.bind(py);
+            if !object.hasattr("setpoint").unwrap_or(false) {
+                return f64::NAN;
+            }
+            object
+                .call_method1("setpoint", (index, start_s))
+                .and_then(|v| v.extract::<f64>())
+                .unwrap_or(f64::NAN)
+        })
+    }
+}
+
+/// Hops after `start` until the apex heights enter the settling band around their set-points
+/// and stay there (the one definition of settling); None if they never do.
+#[pyfunction]
+#[pyo3(signature = (heights, setpoints, start = 0, relative = 0.05, absolute_m = 0.01))]
+pub fn settling_hop(
+    heights: numpy::PyReadonlyArray1<'_, f64>,
+    setpoints: numpy::PyReadonlyArray1<'_, f64>,
+    start: usize,
+    relative: f64,
+    absolute_m: f64,
+) -> PyResult<Option<usize>> {
+    let band = hopper_core::control::Band { relative, absolute_m };
+    Ok(hopper_core::control::settling_hop(
+        heights.as_slice()?,
+        setpoints.as_slice()?,
+        start,
+        band,
+    ))
+}
