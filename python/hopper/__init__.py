@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from . import control, errors
 from ._core import Params, __version__, param_fields, preset_names
+from .batch import BatchRun, simulate_many
 from .errors import (
     ChatteringError,
     HopperError,
@@ -17,6 +18,7 @@ from .simulate import HOP_COLUMNS, TIMINGS, SimulationResult, simulate
 __all__ = [
     "HOP_COLUMNS",
     "TIMINGS",
+    "BatchRun",
     "ChatteringError",
     "HopperError",
     "InterruptedRun",
@@ -31,4 +33,5 @@ __all__ = [
     "param_fields",
     "preset_names",
     "simulate",
+    "simulate_many",
 ]

@@ -6,7 +6,15 @@ from typing import Any, final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Params", "__version__", "param_fields", "preset_names", "settling_hop", "simulate"]
+__all__ = [
+    "Params",
+    "__version__",
+    "param_fields",
+    "preset_names",
+    "settling_hop",
+    "simulate",
+    "simulate_batch",
+]
 __version__: str
 
 @final
@@ -57,3 +65,17 @@ def simulate(
     max_steps_per_hop: int = 200_000,
     record: bool = False,
 ) -> dict[str, Any]: ...
+def simulate_batch(
+    params_list: list[Params],
+    hops: int,
+    controls: list[list[float]],
+    *,
+    controller: dict[str, Any] | None = None,
+    timing: str = "stroke",
+    control_variable: str | None = None,
+    rtol: float = 1e-6,
+    atol: list[float] | None = None,
+    initial_foot_height_m: list[float] = ...,
+    hop_timeout_s: float = 5.0,
+    threads: int = 0,
+) -> list[dict[str, Any]]: ...

@@ -5,6 +5,7 @@
 //! * [`solver`]: the Rosenbrock integrator (Rodas5P), its dense output and event location.
 //! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
 //! * [`control`]: hop-to-hop controllers (P, PD, PID), set-point schedules, settling.
+//! * [`sweep`]: many independent runs in parallel with rayon.
 //! * [`testing`]: problems with known solutions, shared by tests and benchmarks.
 
 pub mod control;
@@ -13,6 +14,7 @@ pub mod model;
 pub mod params;
 pub mod sim;
 pub mod solver;
+pub mod sweep;
 pub mod testing;
 
 pub use error::{HopperError, Result};

@@ -37,3 +37,13 @@ fn build(py: Python<'_>, err: &HopperError) -> PyResult<PyErr> {
     }
     Ok(PyErr::from_value(instance))
 }
+
+/// A `hopper.errors.InterruptedRun` carrying what was finished in its `result`.
+pub fn interrupted(py: Python<'_>, message: &str, result: Bound<'_, PyAny>) -> PyResult<PyErr> {
+    let instance = py
+        .import("hopper.errors")?
+        .getattr("InterruptedRun")?
+        .call1((message,))?;
+    instance.setattr("result", result)?;
+    Ok(PyErr::from_value(instance))
+}

@@ -1,5 +1,6 @@
 //! Python bindings of hopper-core: thin wrappers, inputs validated while attached, work detached.
 
+mod batch;
 mod control;
 mod errors;
 mod params;
@@ -12,6 +13,8 @@ use pyo3::prelude::*;
 mod _core {
     use pyo3::prelude::*;
 
+    #[pymodule_export]
+    use super::batch::simulate_batch;
     #[pymodule_export]
     use super::control::settling_hop;
     #[pymodule_export]

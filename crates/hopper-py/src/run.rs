@@ -43,7 +43,7 @@ impl<C: Controller> Controller for Interruptible<'_, C> {
 /// A per-hop column: its name and how to read it from a record.
 type HopColumn = (&'static str, fn(&HopRecord) -> f64);
 
-fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
+pub fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let column = |f: fn(&HopRecord) -> f64| hops.iter().map(f).collect::<Vec<f64>>();
     let floats: [HopColumn; 17] = [

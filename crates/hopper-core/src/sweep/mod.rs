@@ -1,0 +1,132 @@
+//! Many independent runs in parallel (rayon): same results, in the same order, for any thread count.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use rayon::prelude::*;
+
+use crate::control::HopController;
+use crate::error::{HopperError, Result};
+use crate::params::Params;
+use crate::sim::{Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation};
+
+/// How a run of a batch chooses its per-hop controls.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControlSpec {
+    /// A fixed control per hop (the last value repeats).
+    Fixed(Vec<f64>),
+    /// A built-in closed-loop controller (each run gets its own copy of the initial state).
+    Closed(HopController),
+}
+
+/// One run of a batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    pub params: Params,
+    pub options: RunOptions,
+    pub hops: usize,
+    pub control: ControlSpec,
+}
+
+enum AnyController {
+    Fixed(FixedControls),
+    Closed(HopController),
+}
+
+impl Controller for AnyController {
+    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
+        match self {
+            AnyController::Fixed(c) => c.control(index, last),
+            AnyController::Closed(c) => c.control(index, last),
+        }
+    }
+
+    fn setpoint(&self, index: usize, start_s: f64) -> f64 {
+        match self {
+            AnyController::Fixed(c) => c.setpoint(index, start_s),
+            AnyController::Closed(c) => c.setpoint(index, start_s),
+        }
+    }
+}
+
+/// Runs one job (a run that was cancelled before it started reports `Interrupted`).
+pub fn run_job(job: &Job, cancel: Option<&AtomicBool>) -> Result<RunResult> {
+    if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+        return Err(HopperError::Interrupted { t: 0.0, hops_done: 0 });
+    }
+    let mut sim = Simulation::new(&job.params, job.options.clone())?;
+    let mut controller = match &job.control {
+        ControlSpec::Fixed(values) => AnyController::Fixed(FixedControls(values.clone())),
+        ControlSpec::Closed(c) => AnyController::Closed(c.clone()),
+    };
+    sim.run(job.hops, &mut controller, cancel)
+}
+
+/// Runs every job on the current rayon pool; results come back in job order, each run being
+/// independent and deterministic, so they are identical whatever the number of threads.
+pub fn run_batch(jobs: &[Job], cancel: Option<&AtomicBool>) -> Vec<Result<RunResult>> {
+    jobs.par_iter().map(|job| run_job(job, cancel)).collect()
+}
+
+/// [`run_batch`] on a pool of `threads` threads (0: rayon's default, one per core).
+pub fn run_batch_on(
+    jobs: &[Job],
+    threads: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<Vec<Result<RunResult>>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
+    Ok(pool.install(|| run_batch(jobs, cancel)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Law, Schedule};
+
+    fn jobs() -> Vec<Job> {
+        let base = Params::default();
+        (0..12)
+            .map(|i| {
+                let mut params = base.clone();
+                params.body_mass_kg *= 1.0 + 0.02 * i as f64;
+                let control = if i % 2 == 0 {
+                    ControlSpec::Fixed(vec![0.12 + 0.002 * i as f64])
+                } else {
+                    let law = Law::Incremental { kp: 0.3, kd: 0.2 };
+                    let c =
+                        HopController::new(law, Schedule::constant(0.2).unwrap(), -1.0, 0.14, (0.12, 0.145));
+                    ControlSpec::Closed(c.unwrap())
+                };
+                Job {
+                    params,
+                    options: RunOptions::default(),
+                    hops: 6,
+                    control,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let jobs = jobs();
+        let one = run_batch_on(&jobs, 1, None).unwrap();
+        let two = run_batch_on(&jobs, 2, None).unwrap();
+        let serial: Vec<_> = jobs.iter().map(|j| run_job(j, None)).collect();
+        // Bit for bit (the Debug form prints every digit, and NaN set-points compare equal).
+        assert_eq!(format!("{one:?}"), format!("{two:?}"));
+        assert_eq!(format!("{one:?}"), format!("{serial:?}"));
+        assert!(one.iter().all(|r| r.as_ref().is_ok_and(|r| r.hops.len() == 6)));
+    }
+
+    #[test]
+    fn a_raised_cancel_flag_stops_the_batch() {
+        let cancel = AtomicBool::new(true);
+        let results = run_batch_on(&jobs(), 2, Some(&cancel)).unwrap();
+        assert!(results
+            .iter()
+            .all(|r| matches!(r, Err(HopperError::Interrupted { .. }))));
+    }
+}

@@ -1,0 +1,237 @@
+"""Closed-loop analyses: Monte-Carlo of hops to settle, the one-hop map and the fewest-hops lower
+bound, and Ziegler-Nichols step-response tuning."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _core
+from .batch import simulate_many
+from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, settling_hops
+from .errors import ParameterError
+
+#: Parameters perturbed by default in the closed-loop Monte-Carlo (issue: masses, friction,
+#: supply pressure, valve delay).
+MONTE_CARLO_FIELDS = (
+    "leg_mass_kg",
+    "body_mass_kg",
+    "static_friction_n",
+    "dynamic_friction_n",
+    "viscous_friction_n_s_m",
+    "supply_pressure_pa",
+    "valve_delay_s",
+)
+
+
+def perturbed(
+    params: _core.Params,
+    runs: int,
+    spread: float = 0.10,
+    fields: Sequence[str] = MONTE_CARLO_FIELDS,
+    seed: int = 0,
+) -> list[_core.Params]:
+    """`runs` parameter sets with each field drawn uniformly within +-`spread` of `params`.
+    The draws depend only on `seed` (not on threads); the static friction is kept at or above
+    the sliding one, as the model requires."""
+    if not 0.0 <= spread < 1.0:
+        raise ParameterError(f"spread must lie in [0, 1), got {spread}", "spread")
+    rng = np.random.default_rng(seed)
+    base = params.to_dict()
+    factors = rng.uniform(1.0 - spread, 1.0 + spread, size=(runs, len(fields)))
+    out = []
+    for row in factors:
+        changes = {name: float(base[name]) * f for name, f in zip(fields, row, strict=True)}
+        if "dynamic_friction_n" in changes or "static_friction_n" in changes:
+            sf = changes.get("static_friction_n", float(base["static_friction_n"]))
+            df = changes.get("dynamic_friction_n", float(base["dynamic_friction_n"]))
+            changes["dynamic_friction_n"] = min(df, sf)
+        out.append(params.replace(**changes))
+    return out
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Hops to settle (NaN: not settled within the run) per controller, one entry per run."""
+
+    hops_to_settle: dict[str, np.ndarray]
+    runs: int
+    spread: float
+    setpoint_m: float
+
+    def table(self) -> str:
+        """Median, 95th percentile and share settled, per controller (Markdown)."""
+        lines = ["| controller | median | 95th percentile | settled |", "|---|---|---|---|"]
+        for name, h in self.hops_to_settle.items():
+            settled = np.isfinite(h)
+            med = np.nanmedian(h) if settled.any() else float("nan")
+            p95 = np.nanpercentile(h, 95) if settled.any() else float("nan")
+            lines.append(f"| {name} | {med:.0f} | {p95:.0f} | {settled.mean():.1%} |")
+        return "\n".join(lines)
+
+
+def closed_loop_monte_carlo(
+    params: _core.Params,
+    controllers: Mapping[str, tuple[BuiltinController, str | None]],
+    *,
+    runs: int = 1000,
+    spread: float = 0.10,
+    hops: int = 30,
+    seed: int = 0,
+    band: Band = DEFAULT_BAND,
+    threads: int = 0,
+) -> MonteCarloResult:
+    """Runs every controller (with its control variable, e.g. `(PD(...), None)` or
+    `(PID(...), "duty")`) on the same `runs` perturbed robots and counts the hops to settle on
+    its set-point (constant set-point controllers)."""
+    robots = perturbed(params, runs, spread, seed=seed)
+    out: dict[str, np.ndarray] = {}
+    setpoint = float("nan")
+    for name, (controller, variable) in controllers.items():
+        results = simulate_many(
+            robots, hops=hops, control=controller, control_variable=variable, threads=threads
+        )
+        counts = np.full(runs, np.nan)
+        for i, r in enumerate(results):
+            if r.hops["hop"].size == hops:
+                n = settling_hops(r.hops["apex_foot_height_m"], r.hops["setpoint_m"], 0, band)
+                counts[i] = np.nan if n is None else n
+        out[name] = counts
+        setpoint = float(controller.setpoints(1)[0])
+    return MonteCarloResult(hops_to_settle=out, runs=runs, spread=spread, setpoint_m=setpoint)
+
+
+@dataclass(frozen=True)
+class OneHopMap:
+    """Apex height after one hop (`next_m[i, j]`) from an apex at `heights_m[i]` with the
+    control `controls[j]` (leg hanging at full stroke, chamber exhausted: the state at an apex)."""
+
+    heights_m: np.ndarray
+    controls: np.ndarray
+    next_m: np.ndarray
+    control_variable: str
+
+    def reachable(self, height_m: float) -> tuple[float, float]:
+        """Lowest and highest apex reachable in one hop from `height_m` (interpolated)."""
+        lo = np.interp(height_m, self.heights_m, np.nanmin(self.next_m, axis=1))
+        hi = np.interp(height_m, self.heights_m, np.nanmax(self.next_m, axis=1))
+        return float(lo), float(hi)
+
+
+def one_hop_map(
+    params: _core.Params,
+    heights_m: Sequence[float],
+    controls: Sequence[float],
+    control_variable: str | None = None,
+    threads: int = 0,
+) -> OneHopMap:
+    """The simulator's one-hop map on a grid of start heights and controls (one batch run per
+    grid point; a start height of 0 is the standing start). Stalled hops give NaN."""
+    h = np.asarray(heights_m, dtype=np.float64)
+    u = np.asarray(controls, dtype=np.float64)
+    hh, uu = np.meshgrid(h, u, indexing="ij")
+    runs = simulate_many(
+        [params] * hh.size,
+        hops=1,
+        control=uu.reshape(-1, 1),
+        control_variable=control_variable,
+        initial_foot_height_m=hh.ravel().tolist(),
+        hop_timeout_s=3.0,
+        threads=threads,
+    )
+    nxt = np.array([r.hops["apex_foot_height_m"][0] if r.hops["hop"].size else np.nan for r in runs])
+    return OneHopMap(h, u, nxt.reshape(hh.shape), control_variable or "stroke")
+
+
+def fewest_hops(
+    hop_map: OneHopMap, start_m: float, target_m: float, band: Band = DEFAULT_BAND, max_hops: int = 50
+) -> int | None:
+    """Lower bound on the hops any controller within the actuator limits needs to bring the
+    apex from `start_m` into the settling band of `target_m`: the reachable set after k hops is
+    propagated as an interval through the one-hop map (it is connected: the map is continuous in
+    the control). None if the band is not reachable within `max_hops`."""
+    tol = max(band.relative * target_m, band.absolute_m)
+    lo, hi = start_m, start_m
+    for k in range(1, max_hops + 1):
+        grid = np.linspace(lo, hi, 9) if hi > lo else np.array([lo])
+        bounds = np.array([hop_map.reachable(x) for x in grid])
+        lo, hi = float(bounds[:, 0].min()), float(bounds[:, 1].max())
+        if lo <= target_m + tol and hi >= target_m - tol:
+            return k
+    return None
+
+
+@dataclass(frozen=True)
+class ZieglerNichols:
+    """A first-order-plus-dead-time fit of the open-loop step response (in hops) and the gains
+    of the Ziegler-Nichols step-response rules for each law."""
+
+    gain: float
+    dead_hops: float
+    time_constant_hops: float
+    p: P
+    pd: PD
+    pid: PID
+
+
+def ziegler_nichols(
+    params: _core.Params,
+    setpoint_m: float,
+    u0: float,
+    u1: float,
+    *,
+    control_variable: str | None = None,
+    hops: int = 25,
+    step_hop: int = 10,
+) -> ZieglerNichols:
+    """Ziegler-Nichols step-response tuning (the paper's method) from a simulated step of the
+    control from `u0` to `u1` at hop `step_hop`. The response is fitted by Smith's two-point
+    method (28.3 % and 63.2 % of the change), with half a hop added to the dead time for the
+    per-hop sampling.
+
+    The paper's incremental "P" and "PD" laws (eq 20) are the velocity forms of an integral and
+    a PI controller, so they get the I and PI rules: `kp` of the incremental law is the integral
+    gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule."""
+    sim = _core.simulate(
+        params,
+        hops,
+        np.array([u0] * step_hop + [u1], dtype=np.float64),
+        control_variable=control_variable,
+        initial_foot_height_m=0.0,
+    )
+    y = sim["hops"]["apex_foot_height_m"]
+    if y.size < hops:
+        raise ValueError(f"the step run stalled after {y.size} hops; choose other controls")
+    y0, y1 = float(y[step_hop - 1]), float(np.median(y[-3:]))
+    if abs(y1 - y0) < 1e-6:
+        raise ValueError("the step does not move the apex height")
+    response = (y[step_hop - 1 :] - y0) / (y1 - y0)
+
+    def crossing(level: float) -> float:
+        k = int(np.argmax(response >= level))
+        if k == 0:
+            return 0.0
+        return float(k - 1 + (level - response[k - 1]) / (response[k] - response[k - 1]))
+
+    t28, t63 = crossing(0.283), crossing(0.632)
+    tau = max(1.5 * (t63 - t28), 0.25)
+    # Half a hop is added for the sampling: the controller acts once per hop, on the apex of
+    # the hop that just ended (the usual correction of the continuous-time rules).
+    dead = max(t63 - tau, 0.0) + 0.5
+    gain = (y1 - y0) / (u1 - u0)
+    sign = 1.0 if gain > 0 else -1.0
+    k = abs(gain)
+    kp_p, kp_pi, ti_pi = tau / (k * dead), 0.9 * tau / (k * dead), dead / 0.3
+    kp_pid, ti_pid, td_pid = 1.2 * tau / (k * dead), 2.0 * dead, 0.5 * dead
+    return ZieglerNichols(
+        gain=gain,
+        dead_hops=dead,
+        time_constant_hops=tau,
+        p=P(setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_p / ti_pi),
+        pd=PD(setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_pi / ti_pi, kd=kp_pi),
+        pid=PID(
+            setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_pid, ki=kp_pid / ti_pid, kd=kp_pid * td_pid
+        ),
+    )

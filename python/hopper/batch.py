@@ -1,0 +1,81 @@
+"""Many independent runs at once: parallel in Rust (rayon), the same numbers for any thread count."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .control import BuiltinController
+from .errors import ParameterError
+
+
+@dataclass(frozen=True)
+class BatchRun:
+    """One run of a batch: its per-hop columns (as `SimulationResult.hops`), its status
+    ("completed", "stalled", "time_limit", "interrupted" or "failed") and, for a failed run,
+    the error's message."""
+
+    hops: dict[str, np.ndarray]
+    status: str
+    error: str | None
+
+
+def simulate_many(
+    params: Sequence[_core.Params],
+    *,
+    hops: int,
+    control: Any = None,
+    timing: str = "stroke",
+    control_variable: str | None = None,
+    rtol: float = 1e-6,
+    initial_foot_height_m: float | Sequence[float] = 0.0,
+    hop_timeout_s: float = 5.0,
+    threads: int = 0,
+) -> list[BatchRun]:
+    """Runs one simulation per parameter set in parallel (`threads=0`: one thread per core).
+
+    `control` is a built-in controller (`hopper.control.PD(...)`; each run gets its own copy)
+    or fixed controls: a number, a 1-D sequence of per-hop values for every run, or a 2-D
+    sequence with one row per run. `initial_foot_height_m` is one height or one per run. A run
+    that fails does not stop the batch: its `status` is "failed" and `error` says why. Ctrl-C
+    raises `InterruptedRun` whose `result` is the list of runs, finished or not.
+    """
+    params_list = list(params)
+    if not params_list:
+        return []
+    controller = None
+    controls: list[list[float]] = [[0.0]]
+    if isinstance(control, BuiltinController):
+        controller = control.spec()
+    elif control is not None:
+        values = np.asarray(control, dtype=np.float64)
+        if values.ndim == 0:
+            controls = [[float(values)]]
+        elif values.ndim == 1:
+            controls = [values.tolist()]
+        elif values.ndim == 2:
+            controls = values.tolist()
+        else:
+            raise ParameterError("control must be a number, a 1-D or a 2-D sequence", "control")
+    elif timing != "closed":
+        raise ParameterError("control is required unless timing='closed'", "control")
+    heights = np.atleast_1d(np.asarray(initial_foot_height_m, dtype=np.float64)).tolist()
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
+        raise ParameterError(f"threads must be a non-negative integer, got {threads!r}", "threads")
+    raw = _core.simulate_batch(
+        params_list,
+        int(hops),
+        controls,
+        controller=controller,
+        timing=timing,
+        control_variable=control_variable,
+        rtol=float(rtol),
+        initial_foot_height_m=heights,
+        hop_timeout_s=float(hop_timeout_s),
+        threads=threads,
+    )
+    return [BatchRun(hops=r["hops"], status=r["status"], error=r["error"]) for r in raw]
