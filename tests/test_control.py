@@ -1,0 +1,181 @@
+"""Closed-loop control: the laws in the loop, saturation, Python controllers, batches, analyses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hopper
+from hopper import analysis
+from hopper.control import PD, PID, settling_hops, step_responses
+from hopper.errors import ParameterError
+
+PARAMS = hopper.Params.default()
+
+
+def test_pd_on_the_stroke_reaches_and_holds_the_setpoint() -> None:
+    res = hopper.simulate(PARAMS, hops=25, control=PD(setpoint=0.2, kp=0.3, kd=0.3, initial=0.14))
+    h = res.hops
+    np.testing.assert_array_equal(h["setpoint_m"], 0.2)
+    assert abs(h["apex_foot_height_m"][-1] - 0.2) < 2e-3
+    steps = step_responses(h)
+    assert steps.hops_to_settle[0] is not None and steps.hops_to_settle[0] <= 5
+
+
+def test_ziegler_nichols_gains_make_pd_settle_before_p() -> None:
+    """The paper's finding (Fig 5: PD 5 hops, P 9): with the tuned gains PD settles earlier."""
+    zn = analysis.ziegler_nichols(PARAMS, 0.2, 0.14, 0.125)
+    assert zn.gain < 0, "pressurising later (smaller stroke) raises the apex on this branch"
+    assert zn.pd.kd > 0 and zn.pd.kp > 0 and zn.p.kp > 0
+    settle = {}
+    for name, law in (("P", zn.p), ("PD", zn.pd)):
+        res = hopper.simulate(PARAMS, hops=30, control=law)
+        settle[name] = step_responses(res.hops).hops_to_settle[0]
+    assert settle["PD"] is not None and settle["P"] is not None
+    assert settle["PD"] < settle["P"], settle
+
+
+def test_pid_on_the_duty_cycle_reaches_0_2_m() -> None:
+    law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5)
+    res = hopper.simulate(PARAMS, hops=25, control=law, control_variable="duty")
+    h = res.hops["apex_foot_height_m"]
+    assert abs(h[-1] - 0.2) < 3e-3
+    n = settling_hops(h, res.hops["setpoint_m"])
+    assert n is not None and n <= 10
+
+
+def test_anti_windup_limits_the_overshoot_after_saturation() -> None:
+    """From a standing start the duty cycle saturates at 1 for several hops; without anti-windup
+    the integral keeps growing and the apex overshoots further."""
+    common = {"setpoint": 0.2, "kp": 1.0, "ki": 1.5, "initial": 0.5}
+    with_aw = hopper.simulate(PARAMS, hops=25, control=PID(**common), control_variable="duty")
+    without = hopper.simulate(PARAMS, hops=25, control=PID(**common, windup="none"), control_variable="duty")
+    assert np.count_nonzero(without.hops["control"] == 1.0) >= 3, "the test needs saturation"
+    assert np.count_nonzero(with_aw.hops["control"] == 1.0) < np.count_nonzero(without.hops["control"] == 1.0)
+    assert without.hops["apex_foot_height_m"].max() > with_aw.hops["apex_foot_height_m"].max() + 0.003
+    for res in (with_aw, without):
+        assert abs(res.hops["apex_foot_height_m"][-1] - 0.2) < 5e-3
+
+
+def test_unreachable_setpoints_saturate_without_nan() -> None:
+    """A set-point above what the actuator can reach leaves the control at its limit."""
+    res = hopper.simulate(PARAMS, hops=15, control=PD(setpoint=0.5, kp=0.3, kd=0.1, initial=0.14))
+    assert np.all(np.isfinite(res.hops["control"]))
+    assert res.hops["control"][-1] == pytest.approx(PARAMS.control_stroke_min_m)
+    low = hopper.simulate(
+        PARAMS, hops=15, control=PID(setpoint=0.01, kp=2.0, ki=1.0), control_variable="duty"
+    )
+    assert np.all(np.isfinite(low.hops["control"]))
+
+
+@pytest.mark.parametrize(
+    ("controller", "name"),
+    [
+        (PD(setpoint=0.2, kp=float("nan")), "kp"),
+        (PD(setpoint=0.2, kp=-1.0), "kp"),
+        (PID(setpoint=0.2, ki=float("inf")), "ki"),
+        (PD(setpoint=-0.1), "setpoint"),
+        (PD(setpoint=[(0.0, 0.2), (0.0, 0.1)]), "setpoint"),
+        (PD(setpoint=0.2, sign=2.0), "sign"),
+        (PID(setpoint=0.2, windup="sometimes"), "windup"),
+    ],
+)
+def test_bad_controllers_are_rejected_naming_the_field(controller, name) -> None:
+    with pytest.raises(ParameterError, match=name):
+        hopper.simulate(PARAMS, hops=3, control=controller)
+
+
+def test_setpoint_schedule_steps_on_the_fly() -> None:
+    schedule = [(0, 0.2), (10, 0.19), (20, 0.21)]
+    res = hopper.simulate(PARAMS, hops=30, control=PD(setpoint=schedule, kp=0.3, kd=0.3, initial=0.14))
+    np.testing.assert_array_equal(
+        res.hops["setpoint_m"][[0, 9, 10, 19, 20, 29]], [0.2, 0.2, 0.19, 0.19, 0.21, 0.21]
+    )
+    steps = step_responses(res.hops)
+    assert steps.change_hops == [0, 10, 20]
+    assert all(n is not None for n in steps.hops_to_settle)
+
+
+class HalvingController:
+    """A Python controller: pressurise at a stroke that moves halfway to its target each hop."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, float | None]] = []
+        self.stroke = 0.145
+
+    def control(self, index: int, last_hop: dict[str, float] | None) -> float:
+        self.calls.append((index, None if last_hop is None else last_hop["apex_foot_height_m"]))
+        self.stroke += 0.5 * (0.125 - self.stroke)
+        return self.stroke
+
+    def setpoint(self, index: int, start_s: float) -> float:
+        return 0.2
+
+
+def test_a_python_object_is_a_controller() -> None:
+    c = HalvingController()
+    res = hopper.simulate(PARAMS, hops=6, control=c)
+    assert [i for i, _ in c.calls] == list(range(6))
+    assert c.calls[0][1] is None
+    np.testing.assert_allclose([h for _, h in c.calls[1:]], res.hops["apex_foot_height_m"][:5])
+    np.testing.assert_array_equal(res.hops["setpoint_m"], 0.2)
+
+
+def test_a_python_controller_error_propagates() -> None:
+    class Broken:
+        def control(self, index: int, last_hop: object) -> float:
+            if index == 2:
+                raise RuntimeError("sensor unplugged")
+            return 0.13
+
+    with pytest.raises(RuntimeError, match="sensor unplugged"):
+        hopper.simulate(PARAMS, hops=5, control=Broken())
+
+
+def test_batches_are_identical_for_any_thread_count() -> None:
+    robots = analysis.perturbed(PARAMS, 12, seed=3)
+    law = PD(setpoint=0.2, kp=0.3, kd=0.3, initial=0.14)
+    one = hopper.simulate_many(robots, hops=8, control=law, threads=1)
+    two = hopper.simulate_many(robots, hops=8, control=law, threads=2)
+    for a, b in zip(one, two, strict=True):
+        assert a.status == b.status
+        for key in ("apex_foot_height_m", "control", "apex_time_s"):
+            np.testing.assert_array_equal(a.hops[key], b.hops[key])
+    # And equal to one run on its own.
+    alone = hopper.simulate(robots[5], hops=8, control=law)
+    np.testing.assert_array_equal(alone.hops["apex_foot_height_m"], one[5].hops["apex_foot_height_m"])
+
+
+def test_perturbed_draws_depend_only_on_the_seed() -> None:
+    a = analysis.perturbed(PARAMS, 5, seed=11)
+    b = analysis.perturbed(PARAMS, 5, seed=11)
+    assert a == b and a != analysis.perturbed(PARAMS, 5, seed=12)
+    for p in a:
+        assert abs(p.body_mass_kg / PARAMS.body_mass_kg - 1.0) <= 0.10 + 1e-12
+
+
+def test_lower_bound_is_never_beaten() -> None:
+    hop_map = analysis.one_hop_map(PARAMS, np.linspace(0.0, 0.3, 13), np.linspace(0.0, 1.0, 11), "duty")
+    bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
+    assert bound is not None and bound >= 1
+    for law in (
+        PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5),
+        PID(setpoint=0.2, kp=1.0, ki=0.5, initial=1.0),
+    ):
+        res = hopper.simulate(PARAMS, hops=25, control=law, control_variable="duty")
+        achieved = settling_hops(res.hops["apex_foot_height_m"], res.hops["setpoint_m"])
+        assert achieved is not None and achieved >= bound
+
+
+def test_monte_carlo_reports_hops_to_settle_per_controller() -> None:
+    mc = analysis.closed_loop_monte_carlo(
+        PARAMS,
+        {"PID": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.5), "duty")},
+        runs=16,
+        hops=20,
+        seed=1,
+    )
+    h = mc.hops_to_settle["PID"]
+    assert h.shape == (16,)
+    assert np.all(np.isfinite(h)) and np.all(h <= 10)
+    assert "| PID |" in mc.table()
