@@ -49,3 +49,20 @@ def test_params_prints_toml() -> None:
     out = run("params", "paper")
     assert out.returncode == 0
     assert "static_friction_n = 21.0" in out.stdout
+
+
+def test_reproduce_writes_every_figure_and_the_report(tmp_path) -> None:
+    out = run("reproduce", "--out", str(tmp_path), "--runs", "20")
+    assert out.returncode == 0, out.stderr
+    for name in (
+        "fig3_pid_duty.png",
+        "fig4_stroke_vibration.png",
+        "fig5_p_vs_pd.png",
+        "fig7_setpoint_steps.png",
+        "montecarlo_settling.png",
+    ):
+        image = matplotlib.image.imread(tmp_path / name)
+        assert image.std() > 0.05, name
+    report = (tmp_path / "report.md").read_text()
+    assert "| Fig 5: P vs PD" in report and "| PID, duty, 0.15 m |" in report
+    assert "nan" not in report.lower()

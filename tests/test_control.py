@@ -179,3 +179,28 @@ def test_monte_carlo_reports_hops_to_settle_per_controller() -> None:
     assert h.shape == (16,)
     assert np.all(np.isfinite(h)) and np.all(h <= 10)
     assert "| PID |" in mc.table()
+
+
+def test_sensors_add_noise_lag_and_follow_the_seed() -> None:
+    from hopper.control import Sensors
+
+    law = PD(setpoint=0.2, kp=0.3, kd=0.3, initial=0.14)
+    a = hopper.simulate(PARAMS, hops=12, control=law, sensors=Sensors(), seed=5)
+    b = hopper.simulate(PARAMS, hops=12, control=law, sensors=Sensors(), seed=5)
+    c = hopper.simulate(PARAMS, hops=12, control=law, sensors=Sensors(), seed=6)
+    np.testing.assert_array_equal(a.hops["measured_apex_m"], b.hops["measured_apex_m"])
+    assert not np.array_equal(a.hops["measured_apex_m"], c.hops["measured_apex_m"])
+    error = a.hops["measured_apex_m"] - a.hops["apex_foot_height_m"]
+    assert 1e-4 < np.abs(error).max() < 0.01, error
+    # The controller acts on the measurement, so the true apex still holds near the set-point.
+    assert abs(np.mean(a.hops["apex_foot_height_m"][-4:]) - 0.2) < 0.01
+    exact = hopper.simulate(
+        PARAMS,
+        hops=5,
+        control=0.13,
+        sensors=Sensors(ir_noise_m=0.0, ir_cutoff_hz=0.0, encoder_resolution_m=0.0),
+    )
+    # Sampling at 500 Hz alone misses the apex by at most the height change within 2 ms.
+    np.testing.assert_allclose(exact.hops["measured_apex_m"], exact.hops["apex_foot_height_m"], atol=2e-5)
+    with pytest.raises(ParameterError, match="ir_cutoff_hz"):
+        hopper.simulate(PARAMS, hops=2, control=0.13, sensors=Sensors(ir_cutoff_hz=400.0))

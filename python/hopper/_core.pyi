@@ -64,6 +64,8 @@ def simulate(
     max_time_s: float | None = None,
     max_steps_per_hop: int = 200_000,
     record: bool = False,
+    sensors: tuple[float, float, float, float] | None = None,
+    seed: int = 0,
 ) -> dict[str, Any]: ...
 def simulate_batch(
     params_list: list[Params],

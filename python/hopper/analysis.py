@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from . import _core
 from .batch import simulate_many
@@ -122,8 +123,8 @@ class OneHopMap:
 
 def one_hop_map(
     params: _core.Params,
-    heights_m: Sequence[float],
-    controls: Sequence[float],
+    heights_m: npt.ArrayLike,
+    controls: npt.ArrayLike,
     control_variable: str | None = None,
     threads: int = 0,
 ) -> OneHopMap:
@@ -185,6 +186,7 @@ def ziegler_nichols(
     control_variable: str | None = None,
     hops: int = 25,
     step_hop: int = 10,
+    rule: str = "ziegler-nichols",
 ) -> ZieglerNichols:
     """Ziegler-Nichols step-response tuning (the paper's method) from a simulated step of the
     control from `u0` to `u1` at hop `step_hop`. The response is fitted by Smith's two-point
@@ -193,7 +195,11 @@ def ziegler_nichols(
 
     The paper's incremental "P" and "PD" laws (eq 20) are the velocity forms of an integral and
     a PI controller, so they get the I and PI rules: `kp` of the incremental law is the integral
-    gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule."""
+    gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule.
+    `rule="chr"` uses the Chien-Hrones-Reswick set-point rules without overshoot instead, which
+    are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
+    if rule not in ("ziegler-nichols", "chr"):
+        raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
     sim = _core.simulate(
         params,
         hops,
@@ -223,8 +229,13 @@ def ziegler_nichols(
     gain = (y1 - y0) / (u1 - u0)
     sign = 1.0 if gain > 0 else -1.0
     k = abs(gain)
-    kp_p, kp_pi, ti_pi = tau / (k * dead), 0.9 * tau / (k * dead), dead / 0.3
-    kp_pid, ti_pid, td_pid = 1.2 * tau / (k * dead), 2.0 * dead, 0.5 * dead
+    ratio = tau / (k * dead)
+    if rule == "ziegler-nichols":
+        kp_p, kp_pi, ti_pi = ratio, 0.9 * ratio, dead / 0.3
+        kp_pid, ti_pid, td_pid = 1.2 * ratio, 2.0 * dead, 0.5 * dead
+    else:
+        kp_p, kp_pi, ti_pi = 0.3 * ratio, 0.35 * ratio, 1.2 * tau
+        kp_pid, ti_pid, td_pid = 0.6 * ratio, tau, 0.5 * dead
     return ZieglerNichols(
         gain=gain,
         dead_hops=dead,

@@ -85,6 +85,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from . import reproduce
+
+    if args.runs < 1:
+        raise UserError(f"--runs must be at least 1, got {args.runs}")
+    report = reproduce.run(Path(args.out), runs=args.runs, seed=args.seed)
+    print(report.read_text())
+    print(f"figures and report written to {report.parent}")
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     params = _apply_sets(_load_params(args.params), args.set)
     if args.json:
@@ -128,6 +139,16 @@ def build_parser() -> argparse.ArgumentParser:
     simp.add_argument("--plot", metavar="PNG", help="save a trajectory plot")
     simp.add_argument("--json", action="store_true", help="print the per-hop rows as JSON")
     simp.set_defaults(func=cmd_simulate)
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="the paper's experiments in simulation: PNG figures and a Markdown report",
+        epilog="example: hopper reproduce --out paper-figures --runs 1000",
+    )
+    rep.add_argument("--out", default="hopper-reproduce", help="output folder (default: hopper-reproduce)")
+    rep.add_argument("--runs", type=int, default=1000, help="robots in the closed-loop Monte-Carlo")
+    rep.add_argument("--seed", type=int, default=0, help="seed of the Monte-Carlo draws")
+    rep.set_defaults(func=cmd_reproduce)
 
     par = sub.add_parser(
         "params", help="print a parameter set as TOML", epilog="example: hopper params paper"

@@ -124,6 +124,23 @@ class PID(BuiltinController):
 
 
 @dataclass(frozen=True)
+class Sensors:
+    """The measurement path the controllers see (section 5): an IR sensor on the body height,
+    sampled at ``ir_rate_hz`` with Gaussian noise ``ir_noise_m`` and a first-order low-pass at
+    ``ir_cutoff_hz`` (0: none), and a linear encoder on the stroke with steps of
+    ``encoder_resolution_m`` (0: exact). The measured apex is the largest filtered body height
+    in flight minus the body offset and the encoder stroke; the noise follows `simulate`'s seed."""
+
+    ir_rate_hz: float = 500.0
+    ir_noise_m: float = 0.002
+    ir_cutoff_hz: float = 30.0
+    encoder_resolution_m: float = 1e-4
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.ir_rate_hz, self.ir_noise_m, self.ir_cutoff_hz, self.encoder_resolution_m)
+
+
+@dataclass(frozen=True)
 class Band:
     """The settling band: ``|H - H_d| <= max(relative * H_d, absolute_m)``; by default +-5 % or
     +-1 cm, whichever is wider."""
@@ -173,3 +190,61 @@ def step_responses(hops: dict[str, np.ndarray], band: Band = DEFAULT_BAND) -> St
         out.setpoints_m.append(float(sp[start]))
         out.hops_to_settle.append(settling_hops(h[start:end], sp[start:end], 0, band))
     return out
+
+
+class InverseMapPD:
+    """A predictive controller from the simulator's one-hop map (`hopper.analysis.OneHopMap`):
+    on a set-point change it applies the control that the map says brings the robot from its
+    current apex to the new set-point in one hop, then the control that holds the set-point,
+    and from there the incremental PD law (eq 20) corrects the remaining error. It is the
+    model-based counterpart of the paper's Neuro-PD (whose inverse model is a trained network).
+    A Python controller: it runs through the callback interface."""
+
+    def __init__(
+        self,
+        hop_map: Any,
+        setpoint: SetpointLike,
+        kp: float,
+        kd: float,
+        sign: float,
+        limits: tuple[float, float],
+    ) -> None:
+        self.map = hop_map
+        self.points = _points(setpoint)
+        self.kp, self.kd, self.sign = kp, kd, sign
+        self.limits = limits
+        self.u = float("nan")
+        self.last_height: float | None = None
+        self.hold_next = False
+
+    def setpoint(self, index: int, start_s: float = 0.0) -> float:
+        return [h for a, h in self.points if a <= index][-1]
+
+    def _inverse(self, from_m: float, to_m: float) -> float:
+        """The control whose one-hop map value from `from_m` is closest to `to_m`."""
+        rows = np.array([np.interp(from_m, self.map.heights_m, col) for col in self.map.next_m.T])
+        finite = np.isfinite(rows)
+        u = self.map.controls[finite]
+        values = rows[finite]
+        fine = np.linspace(u.min(), u.max(), 401)
+        interpolated = np.interp(fine, u, values)
+        return float(np.clip(fine[np.argmin(np.abs(interpolated - to_m))], *self.limits))
+
+    def control(self, index: int, last_hop: dict[str, float] | None) -> float:
+        target = self.setpoint(index)
+        height = 0.0 if last_hop is None else float(last_hop["measured_apex_m"])
+        changed = last_hop is None or target != self.setpoint(index - 1)
+        if changed:
+            self.u = self._inverse(height, target)
+            self.hold_next = True
+        elif self.hold_next:
+            self.u = self._inverse(target, target)
+            self.hold_next = False
+        else:
+            error = target - height
+            derivative = 0.0 if self.last_height is None else -(height - self.last_height)
+            self.u = float(
+                np.clip(self.u + self.sign * (self.kp * error + self.kd * derivative), *self.limits)
+            )
+        self.last_height = height
+        return self.u

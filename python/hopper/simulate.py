@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
-from .control import BuiltinController
+from .control import BuiltinController, HopControllerProtocol, Sensors
 from .errors import InterruptedRun, ParameterError
 
 #: Timing strategies: what the per-hop control means.
@@ -38,7 +38,7 @@ HOP_COLUMNS = (
     "events",
 )
 
-ControlLike = Union[float, "npt.ArrayLike", None]
+ControlLike = Union[float, "npt.ArrayLike", BuiltinController, HopControllerProtocol, None]
 
 
 @dataclass(frozen=True)
@@ -119,6 +119,7 @@ def simulate(
     hop_timeout_s: float = 5.0,
     max_time_s: float | None = None,
     max_steps_per_hop: int = 200_000,
+    sensors: Sensors | None = None,
 ) -> SimulationResult:
     """Simulates `hops` hops of the robot, from rest in the air at `initial_foot_height_m`.
 
@@ -134,7 +135,10 @@ def simulate(
 
     The run ends early, without error, if the robot stops hopping (`status="stalled"`) or
     `max_time_s` passes. Ctrl-C raises `InterruptedRun` whose `result` keeps the hops finished.
-    `seed` is recorded with the result; the simulator itself is deterministic.
+    `sensors` (a `hopper.control.Sensors`) puts the real robot's measurement path between the
+    robot and the controller: `hops["measured_apex_m"]` is what it reads. `seed` seeds the
+    sensor noise (each sample's draw depends only on the seed and the sample's index); the
+    simulator itself is deterministic.
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`.
     """
     if not isinstance(params, _core.Params):
@@ -176,6 +180,8 @@ def simulate(
         "max_time_s": None if max_time_s is None else float(max_time_s),
         "max_steps_per_hop": int(max_steps_per_hop),
         "record": bool(record),
+        "sensors": None if sensors is None else sensors.as_tuple(),
+        "seed": 0 if seed is None else int(seed) % 2**64,
     }
     raw = _core.simulate(params, int(hops), controls, controller=controller, **options)
     result = SimulationResult(

@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 
 use hopper_core::model::STATE_LEN;
 use hopper_core::sim::{
-    ControlVariable, Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation, Timing,
+    ControlVariable, Controller, FixedControls, HopRecord, RunOptions, RunResult, SensorModel, Simulation,
+    Timing,
 };
 use hopper_core::HopperError;
 use numpy::{IntoPyArray, PyReadonlyArray1};
@@ -160,7 +161,8 @@ fn run_detached<C: Controller + Send>(
     params, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
     rtol = 1e-6, atol = None,
     initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
-    hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false
+    hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false,
+    sensors = None, seed = 0
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate<'py>(
@@ -180,6 +182,8 @@ pub fn simulate<'py>(
     max_time_s: Option<f64>,
     max_steps_per_hop: u64,
     record: bool,
+    sensors: Option<(f64, f64, f64, f64)>,
+    seed: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let controls = controls.as_slice()?.to_vec();
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
@@ -219,6 +223,15 @@ pub fn simulate<'py>(
         max_time_s: max_time_s.unwrap_or(f64::INFINITY),
         max_steps_per_hop,
         record,
+        sensors: sensors.map(
+            |(ir_rate_hz, ir_noise_m, ir_cutoff_hz, encoder_resolution_m)| SensorModel {
+                ir_rate_hz,
+                ir_noise_m,
+                ir_cutoff_hz,
+                encoder_resolution_m,
+                seed,
+            },
+        ),
         ..RunOptions::default()
     };
     let options_variable = options.variable();

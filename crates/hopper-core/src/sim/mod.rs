@@ -2,10 +2,12 @@
 
 mod options;
 mod record;
+mod sensors;
 mod valve;
 
 pub use options::{ControlVariable, Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
 pub use record::{HopRecord, RunResult, RunStatus, Stats, Trajectory};
+pub use sensors::{SensorModel, Sensors};
 pub use valve::{Command, ValveDriver};
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -113,6 +115,7 @@ pub struct Simulation {
     /// Right-hand sides evaluated outside the stepper (step ends, after discrete updates).
     extra_rhs: u64,
     trajectory: Option<Trajectory>,
+    sensors: Option<Sensors>,
 }
 
 impl Simulation {
@@ -152,6 +155,10 @@ impl Simulation {
             atol: options.atol(),
         };
         let trajectory = options.record.then(Trajectory::default);
+        if let Some(model) = &options.sensors {
+            model.validate()?;
+        }
+        let sensors = options.sensors.map(|m| Sensors::new(m, y[BODY_Y]));
         let f0 = model.rhs(&modes, &y);
         let mut sim = Simulation {
             solver: Rosenbrock::new(tolerance),
@@ -171,6 +178,7 @@ impl Simulation {
             rejected: 0,
             extra_rhs: 1,
             trajectory,
+            sensors,
             options,
             model,
         };
@@ -422,6 +430,19 @@ impl Simulation {
         }
     }
 
+    /// Takes the sensor samples due in `(t0, t_end]` of a step from the dense output.
+    fn sample_sensors(&mut self, dense: &Dense, t_end: f64) {
+        let Some(sensors) = self.sensors.as_mut() else {
+            return;
+        };
+        let tracking = !self.modes.ground && !self.hop.record.liftoff_time_s.is_nan();
+        while sensors.next_sample_s() <= t_end {
+            let theta = ((sensors.next_sample_s() - dense.t0) / dense.h).clamp(0.0, 1.0);
+            let y = dense.at_fraction(theta);
+            sensors.sample(y[BODY_Y], self.model.stroke(&y), tracking);
+        }
+    }
+
     /// Moves to the end of an accepted step or to the first event inside it.
     fn accept(&mut self, dense: &Dense) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
@@ -442,6 +463,7 @@ impl Simulation {
         );
         let theta_end = located.unwrap_or(1.0);
         self.locate_extremes(dense, theta_end);
+        self.sample_sensors(dense, dense.time_at(theta_end));
         for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
             if theta < theta_end {
@@ -628,7 +650,10 @@ impl Simulation {
         let r = &mut self.hop.record;
         r.apex_time_s = self.t;
         r.apex_foot_height_m = self.y[FOOT_Y];
-        r.measured_apex_m = r.apex_foot_height_m;
+        r.measured_apex_m = match self.sensors.as_mut() {
+            Some(sensors) => sensors.take_apex(self.model.params.body_cog_offset_m),
+            None => r.apex_foot_height_m,
+        };
         r.apex_body_height_m = self.y[BODY_Y];
         r.apex_stroke_m = self.model.stroke(&self.y);
         r.apex_energy_j = self.model.energy(&self.modes, &self.y);

@@ -116,6 +116,8 @@ pub struct RunOptions {
     pub max_events_per_instant: u32,
     /// Record the trajectory at every step and event.
     pub record: bool,
+    /// The measurement path the controllers see; `None`: the true apex height.
+    pub sensors: Option<super::SensorModel>,
 }
 
 impl Default for RunOptions {
@@ -134,6 +136,7 @@ impl Default for RunOptions {
             max_steps_per_hop: 200_000,
             max_events_per_instant: 64,
             record: false,
+            sensors: None,
         }
     }
 }

@@ -1,0 +1,270 @@
+"""`hopper reproduce`: the paper's experiments in simulation, as PNG figures and a Markdown report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _core, analysis
+from .control import PD, PID, InverseMapPD, step_responses
+from .plot import _pyplot
+from .simulate import SimulationResult, simulate
+
+#: Set-point steps of the Fig 7 experiment (hop, foot elevation m): seven changes on the fly.
+FIG7_SCHEDULE = [(0, 0.12), (8, 0.18), (16, 0.15), (24, 0.20), (32, 0.10), (40, 0.17), (48, 0.13)]
+
+
+def _settle(res: SimulationResult) -> int | None:
+    return step_responses(res.hops).hops_to_settle[0]
+
+
+def _fmt(n: int | float | None) -> str:
+    if n is None or (isinstance(n, float) and not np.isfinite(n)):
+        return "not settled"
+    return f"{n:.0f}"
+
+
+def _apex_axes(ax: Any, res: SimulationResult, label: str, style: str = "o-") -> None:
+    ax.plot(res.hops["hop"] + 1, res.hops["apex_foot_height_m"], style, ms=4, label=label)
+
+
+def fig3_pid(params: _core.Params, out: Path) -> dict[str, Any]:
+    """PID on the PWM duty cycle to 0.2 m (Fig 3), with stroke-based pressurisation, and the
+    same PID with the paper's touchdown timing."""
+    law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5)
+    stroke = simulate(params, hops=20, control=law, control_variable="duty")
+    # From the standing start the touchdown timing needs full duty to leave the ground at all.
+    touchdown = simulate(
+        params, hops=20, control=PID(setpoint=0.2, kp=3.0, ki=2.0, initial=1.0), timing="touchdown"
+    )
+    hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0, 1, 21), "duty")
+    bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    _apex_axes(ax, stroke, "PID on duty, stroke-based pressurisation")
+    _apex_axes(ax, touchdown, "PID on duty, pressurised at touchdown", "s--")
+    ax.axhline(0.2, color="k", ls=":", label="set-point 0.2 m")
+    ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 3: PID on the PWM duty cycle")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig3_pid_duty.png", dpi=110)
+    return {
+        "settle_stroke": _settle(stroke),
+        "settle_touchdown": _settle(touchdown),
+        "touchdown_last_m": float(touchdown.hops["apex_foot_height_m"][-1]),
+        "touchdown_duty": float(touchdown.hops["control"][-1]),
+        "bound": bound,
+        "overshoot_m": float(stroke.hops["apex_foot_height_m"].max() - 0.2),
+    }
+
+
+def _stroke_reversals(res: SimulationResult) -> float:
+    tr = res.trajectory
+    assert tr is not None
+    t, x = tr["time_s"], tr["stroke_m"]
+    counts = []
+    for i in range(1, res.n_hops):
+        inside = (t >= res.hops["touchdown_time_s"][i]) & (t <= res.hops["apex_time_s"][i])
+        v = np.diff(x[inside]) / np.maximum(np.diff(t[inside]), 1e-12)
+        s = np.sign(v[np.abs(v) > 1e-3])
+        counts.append(np.count_nonzero(np.diff(s) != 0))
+    return float(np.mean(counts))
+
+
+def fig4_vibration(params: _core.Params, out: Path) -> dict[str, Any]:
+    """The stroke over a hop with touchdown/lift-off timing and with stroke-based timing (Fig 4)."""
+    touchdown = simulate(params, hops=6, control=1.0, timing="touchdown", record=True)
+    stroke = simulate(params, hops=6, control=0.12, record=True)
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, res, name in (
+        (axes[0], touchdown, "touchdown / lift-off timing"),
+        (axes[1], stroke, "stroke timing"),
+    ):
+        tr = res.trajectory
+        assert tr is not None
+        t0 = res.hops["touchdown_time_s"][3]
+        inside = (tr["time_s"] > t0 - 0.02) & (tr["time_s"] < t0 + 0.25)
+        ax.plot(tr["time_s"][inside] - t0, tr["stroke_m"][inside] * 100, color="C2")
+        ax.set_ylabel("stroke [cm]")
+        ax.set_title(name, fontsize=10)
+        ax.grid(alpha=0.3)
+        twin = ax.twinx()
+        twin.plot(tr["time_s"][inside] - t0, tr["pressure_pa"][inside] / 1e3, color="C3", lw=0.8)
+        twin.set_ylabel("pressure [kPa]", color="C3")
+    axes[1].set_xlabel("time after touchdown [s]")
+    fig.suptitle("Fig 4: stroke during a hop")
+    fig.tight_layout()
+    fig.savefig(out / "fig4_stroke_vibration.png", dpi=110)
+    return {
+        "reversals_touchdown": _stroke_reversals(touchdown),
+        "reversals_stroke": _stroke_reversals(stroke),
+        "min_stroke_touchdown_cm": float(touchdown.hops["min_stroke_m"][3] * 100),
+        "min_stroke_stroke_cm": float(stroke.hops["min_stroke_m"][3] * 100),
+    }
+
+
+def fig5_p_vs_pd(params: _core.Params, out: Path) -> dict[str, Any]:
+    """P against PD on the pressurisation stroke, Ziegler-Nichols gains (Fig 5)."""
+    zn = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125)
+    p_run = simulate(params, hops=30, control=zn.p)
+    pd_run = simulate(params, hops=30, control=zn.pd)
+    chr_ = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125, rule="chr")
+    chr_p = simulate(params, hops=30, control=chr_.p)
+    chr_pd = simulate(params, hops=30, control=chr_.pd)
+    tail = pd_run.hops["apex_foot_height_m"][-10:]
+    hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0.12, 0.145, 6))
+    bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    _apex_axes(ax, p_run, f"P (kp={zn.p.kp:.2f})")
+    _apex_axes(ax, pd_run, f"PD (kp={zn.pd.kp:.2f}, kd={zn.pd.kd:.2f})", "s-")
+    ax.axhline(0.2, color="k", ls=":", label="set-point")
+    ax.fill_between([0.5, 30.5], 0.19, 0.21, color="0.9", label="settling band +-1 cm")
+    ax.set(
+        xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 5: P vs PD on the stroke (Z-N gains)"
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig5_p_vs_pd.png", dpi=110)
+    return {
+        "settle_p": _settle(p_run),
+        "settle_pd": _settle(pd_run),
+        "pd_cycle_cm": float((tail.max() - tail.min()) * 100),
+        "settle_chr_p": _settle(chr_p),
+        "settle_chr_pd": _settle(chr_pd),
+        "bound": bound,
+        "zn": zn,
+        "chr": chr_,
+    }
+
+
+def fig7_setpoint_steps(params: _core.Params, out: Path) -> dict[str, Any]:
+    """Seven set-point steps on the fly: the predictive inverse-map + PD controller against PD
+    alone, on the duty cycle (Fig 7)."""
+    hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0, 1, 21), "duty")
+    predictive = InverseMapPD(hop_map, FIG7_SCHEDULE, kp=1.0, kd=0.5, sign=1.0, limits=(0.0, 1.0))
+    hops = FIG7_SCHEDULE[-1][0] + 8
+    with_map = simulate(params, hops=hops, control=predictive, control_variable="duty")
+    pd_only = simulate(
+        params,
+        hops=hops,
+        control=PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5),
+        control_variable="duty",
+    )
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    _apex_axes(ax, with_map, "inverse map + PD (predictive)")
+    _apex_axes(ax, pd_only, "PD alone", "s--")
+    ax.step(with_map.hops["hop"] + 1, with_map.hops["setpoint_m"], "k", where="mid", lw=1, label="set-point")
+    ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 7: seven set-point steps on the fly")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig7_setpoint_steps.png", dpi=110)
+    a = step_responses(with_map.hops).hops_to_settle
+    b = step_responses(pd_only.hops).hops_to_settle
+    return {"predictive": a, "pd": b}
+
+
+def monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> analysis.MonteCarloResult:
+    """Hops to settle under +-10 % on masses, friction, supply pressure and valve delay."""
+    zn = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125)
+    controllers = {
+        "P, stroke, 0.20 m": (zn.p, None),
+        "PD, stroke, 0.20 m": (zn.pd, None),
+        "PID, duty, 0.20 m": (PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5), "duty"),
+        "PID, duty, 0.15 m": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.5), "duty"),
+    }
+    mc = analysis.closed_loop_monte_carlo(params, controllers, runs=runs, hops=30, seed=seed)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    bins = np.arange(0.5, 31.5, 1.0)
+    for name, h in mc.hops_to_settle.items():
+        ax.hist(
+            h[np.isfinite(h)],
+            bins=bins,
+            histtype="step",
+            lw=1.5,
+            label=f"{name} ({np.isfinite(h).mean():.0%} settled)",
+        )
+    ax.set(
+        xlabel="hops to settle (+-5 % or +-1 cm)",
+        ylabel="runs",
+        title=f"Closed-loop Monte-Carlo, {runs} robots +-10 %",
+    )
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "montecarlo_settling.png", dpi=110)
+    return mc
+
+
+def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
+    """Regenerates every figure and `report.md` in `out`; returns the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    params = _core.Params.default()
+    f3 = fig3_pid(params, out)
+    f4 = fig4_vibration(params, out)
+    f5 = fig5_p_vs_pd(params, out)
+    f7 = fig7_setpoint_steps(params, out)
+    mc = monte_carlo(params, out, runs, seed)
+    zn = f5["zn"]
+    pred = [n for n in f7["predictive"] if n is not None]
+    pd = [n for n in f7["pd"] if n is not None]
+    lines = [
+        "# The paper's experiments in simulation",
+        "",
+        f"hopper {_core.__version__}, preset `default`; settling: within +-5 % or +-1 cm of the set-point",
+        "and staying there. The lower bound is the fewest hops any controller within the actuator limits",
+        "needs, from the simulator's one-hop map. Regenerate with `hopper reproduce --out DIR`.",
+        "",
+        "| experiment | paper | hopper |",
+        "|---|---|---|",
+        "| Fig 3: PID on the duty cycle to 0.2 m foot elevation | about 5 hops, under-damped | "
+        f"{_fmt(f3['settle_stroke'])} hops with stroke-based pressurisation, "
+        + (f"overshoot {f3['overshoot_m'] * 100:.1f} cm" if f3["overshoot_m"] > 0 else "no overshoot")
+        + f" (lower bound {_fmt(f3['bound'])}); pressurised at touchdown the robot cannot hold 0.2 m: at "
+        f"duty {f3['touchdown_duty']:.2f} it decays to {f3['touchdown_last_m']:.3f} m |",
+        "| Fig 4: stroke vibration with touchdown/lift-off timing | fast vibration; none with stroke timing "
+        f"| not reproduced: {f4['reversals_touchdown']:.0f} vs {f4['reversals_stroke']:.0f} stroke "
+        "reversals per hop (the same top-stop ring after lift-off in both); touchdown timing compresses "
+        f"less ({f4['min_stroke_touchdown_cm']:.1f} vs {f4['min_stroke_stroke_cm']:.1f} cm) |",
+        f"| Fig 5: P vs PD on the stroke, hops to settle | P 9, PD 5 | Z-N gains: P {_fmt(f5['settle_p'])}, "
+        f"PD {_fmt(f5['settle_pd'])} (PD then cycles by {f5['pd_cycle_cm']:.1f} cm inside the band); "
+        f"CHR gains: P {_fmt(f5['settle_chr_p'])}, PD {_fmt(f5['settle_chr_pd'])}; lower bound "
+        f"{_fmt(f5['bound'])} |",
+        "| Fig 7: seven set-point steps, predictive + PD vs PD | Neuro-PD faster than PD | inverse map + "
+        f"PD: median {np.median(pred):.0f} hops per step (max {max(pred)}); PD alone: median "
+        f"{np.median(pd):.0f} (max {max(pd)}) |",
+        "",
+        "![Fig 3](fig3_pid_duty.png)",
+        "![Fig 4](fig4_stroke_vibration.png)",
+        "![Fig 5](fig5_p_vs_pd.png)",
+        "![Fig 7](fig7_setpoint_steps.png)",
+        "",
+        "## Ziegler-Nichols tuning of the stroke laws",
+        "",
+        f"Step response of the apex to a stroke step 0.14 -> 0.125 m: gain {zn.gain:.3f} m/m, dead time "
+        f"{zn.dead_hops:.2f} hops, time constant {zn.time_constant_hops:.2f} hops. Gains: P kp = "
+        f"{zn.p.kp:.3f}; PD kp = {zn.pd.kp:.3f}, kd = {zn.pd.kd:.3f}.",
+        "",
+        f"## Closed-loop Monte-Carlo ({mc.runs} robots, +-10 % on masses, friction, supply, valve delay)",
+        "",
+        mc.table(),
+        "",
+        "The stroke alone moves the steady apex only between about 0.19 and 0.22 m at full duty, so a robot",
+        "10 % off its nominal parameters often cannot reach 0.2 m with it; the duty cycle has the authority.",
+        "",
+        "![Monte-Carlo](montecarlo_settling.png)",
+        "",
+        "Fig 7 uses the one-hop map of the simulator as the inverse model; the trained network of the",
+        "Neuro-PD controller replaces it once the training part of hopper exists.",
+    ]
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    return report
