@@ -16,13 +16,17 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_demo_prints_a_table_and_saves_a_plot(tmp_path) -> None:
-    out = run("demo", "--hops", "4", "--out", str(tmp_path))
+    out = run("demo", "--hops", "12", "--out", str(tmp_path))
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
-    assert any(line.split()[:1] == ["3"] for line in lines), out.stdout
-    image = matplotlib.image.imread(tmp_path / "demo.png")
-    assert image.shape[0] > 400 and image.shape[1] > 400
-    assert image.std() > 0.05, "the plot is not blank"
+    rows = [line.split() for line in lines if line.split()[:1] and line.split()[0].isdigit()]
+    assert [int(r[0]) for r in rows] == list(range(12)), out.stdout
+    assert abs(float(rows[-1][4]) - 0.2) < 0.005, "the demo reaches its 0.2 m set-point"
+    assert "settled after" in out.stdout
+    for name in ("demo.png", "apex.png"):
+        image = matplotlib.image.imread(tmp_path / name)
+        assert image.shape[0] > 300 and image.shape[1] > 400
+        assert image.std() > 0.05, "the plot is not blank"
 
 
 def test_simulate_json_is_machine_readable() -> None:

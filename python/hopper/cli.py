@@ -37,25 +37,24 @@ def _apply_sets(params: Params, sets: list[str]) -> Params:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from . import plot
+    from .control import PID, settling_hops
+
     params = _apply_sets(_load_params(args.params), args.set)
-    result = simulate(
-        params,
-        hops=args.hops,
-        control=args.control,
-        timing="stroke",
-        initial_foot_height_m=0.0,
-        record=True,
-    )
+    law = PID(setpoint=args.setpoint, kp=3.0, ki=2.0, initial=0.5)
+    result = simulate(params, hops=args.hops, control=law, control_variable="duty", record=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"hopper {__version__}: preset {args.params!r}, stroke timing, pressurise at {args.control} m")
+    print(
+        f"hopper {__version__}: preset {args.params!r} from rest, PID on the duty cycle "
+        f"(pressurising at stroke {params.pressurise_stroke_m} m) to {args.setpoint} m foot elevation"
+    )
     print(result.table())
-    print(f"status: {result.status}; {result.stats['steps']} steps, {result.stats['events']} events")
-    from . import plot
-
-    png = out / "demo.png"
-    plot.trajectory(result, png, title=f"hopper demo: {result.n_hops} hops from rest")
-    print(f"plot saved to {png}")
+    n = settling_hops(result.hops["apex_foot_height_m"], result.hops["setpoint_m"]) if result.n_hops else None
+    print(f"status: {result.status}; settled after {n if n is not None else 'no'} hops (+-5 % or +-1 cm)")
+    plot.trajectory(result, out / "demo.png", title=f"hopper demo: PID to {args.setpoint} m from rest")
+    plot.apex_heights(result, out / "apex.png", setpoint_m=result.hops["setpoint_m"])
+    print(f"plots saved to {out / 'demo.png'} and {out / 'apex.png'}")
     return 0
 
 
@@ -116,13 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="the default robot hopping from rest: per-hop table and a plot",
-        epilog="example: hopper demo --hops 12 --out hopper-demo",
+        help="the default robot hopping from rest to a set-point: per-hop table and plots",
+        epilog="example: hopper demo --hops 12 --setpoint 0.15 --out hopper-demo",
     )
     common(demo)
-    demo.add_argument("--hops", type=int, default=10)
-    demo.add_argument("--control", type=float, default=0.14, help="stroke (m) at which pressurisation starts")
-    demo.add_argument("--out", default="hopper-demo", help="folder for the plot (default: hopper-demo)")
+    demo.add_argument("--hops", type=int, default=12)
+    demo.add_argument("--setpoint", type=float, default=0.2, help="foot elevation at apex (m), default 0.2")
+    demo.add_argument("--out", default="hopper-demo", help="folder for the plots (default: hopper-demo)")
     demo.set_defaults(func=cmd_demo)
 
     simp = sub.add_parser(

@@ -70,14 +70,18 @@ class SimulationResult:
 
     def table(self) -> str:
         """A per-hop text table of apex heights, stroke and pressure extremes."""
-        lines = [
-            f"{'hop':>4} {'control':>8} {'apex t [s]':>10} {'foot [m]':>9} {'body [m]':>9} "
-            f"{'min x [m]':>9} {'P max [kPa]':>11}"
-        ]
         h = self.hops
+        closed = self.n_hops > 0 and bool(np.all(np.isfinite(h["setpoint_m"])))
+        lines = [
+            f"{'hop':>4} {'control':>8} "
+            + (f"{'set [m]':>8} " if closed else "")
+            + f"{'apex t [s]':>10} {'foot [m]':>9} {'body [m]':>9} {'min x [m]':>9} {'P max [kPa]':>11}"
+        ]
         for i in range(self.n_hops):
             lines.append(
-                f"{int(h['hop'][i]):>4} {h['control'][i]:>8.4f} {h['apex_time_s'][i]:>10.4f} "
+                f"{int(h['hop'][i]):>4} {h['control'][i]:>8.4f} "
+                + (f"{h['setpoint_m'][i]:>8.3f} " if closed else "")
+                + f"{h['apex_time_s'][i]:>10.4f} "
                 f"{h['apex_foot_height_m'][i]:>9.4f} {h['apex_body_height_m'][i]:>9.4f} "
                 f"{h['min_stroke_m'][i]:>9.4f} {h['peak_pressure_pa'][i] / 1e3:>11.1f}"
             )
