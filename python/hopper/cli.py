@@ -41,7 +41,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from .control import PID, settling_hops
 
     params = _apply_sets(_load_params(args.params), args.set)
-    law = PID(setpoint=args.setpoint, kp=3.0, ki=2.0, initial=0.5)
+    law = PID(setpoint=args.setpoint, kp=3.0, ki=2.0, initial=0.8)
     result = simulate(params, hops=args.hops, control=law, control_variable="duty", record=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

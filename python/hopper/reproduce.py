@@ -33,7 +33,7 @@ def _apex_axes(ax: Any, res: SimulationResult, label: str, style: str = "o-") ->
 def fig3_pid(params: _core.Params, out: Path) -> dict[str, Any]:
     """PID on the PWM duty cycle to 0.2 m (Fig 3), with stroke-based pressurisation, and the
     same PID with the paper's touchdown timing."""
-    law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5)
+    law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.8)
     stroke = simulate(params, hops=20, control=law, control_variable="duty")
     # From the standing start the touchdown timing needs full duty to leave the ground at all.
     touchdown = simulate(
@@ -177,8 +177,8 @@ def monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> analys
     controllers = {
         "P, stroke, 0.20 m": (zn.p, None),
         "PD, stroke, 0.20 m": (zn.pd, None),
-        "PID, duty, 0.20 m": (PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.5), "duty"),
-        "PID, duty, 0.15 m": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.5), "duty"),
+        "PID, duty, 0.20 m": (PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.8), "duty"),
+        "PID, duty, 0.15 m": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.8), "duty"),
     }
     mc = analysis.closed_loop_monte_carlo(params, controllers, runs=runs, hops=30, seed=seed)
     plt = _pyplot()
