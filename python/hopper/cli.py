@@ -95,6 +95,26 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from . import sweep
+
+    spec = sweep.SweepSpec.from_toml(args.spec)
+    report = sweep.run_sweep(
+        spec, args.out, threads=args.threads, resume=args.resume, scheduler=args.scheduler, quiet=args.quiet
+    )
+    summary = {
+        "out": str(report.out),
+        "runs": report.runs,
+        "chunks_run": report.chunks_run,
+        "chunks_skipped": report.chunks_skipped,
+        "hops_written": report.hops_written,
+        "seconds": round(report.seconds, 3),
+        "hops_per_second": round(report.hops_written / max(report.seconds, 1e-9)),
+    }
+    print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     params = _apply_sets(_load_params(args.params), args.set)
     if args.json:
@@ -138,6 +158,20 @@ def build_parser() -> argparse.ArgumentParser:
     simp.add_argument("--plot", metavar="PNG", help="save a trajectory plot")
     simp.add_argument("--json", action="store_true", help="print the per-hop rows as JSON")
     simp.set_defaults(func=cmd_simulate)
+
+    swp = sub.add_parser(
+        "sweep",
+        help="a parameter sweep from a TOML spec into a Parquet dataset (resumable)",
+        epilog="example: hopper sweep examples/sweep.toml --out sweep-out --threads 2",
+    )
+    swp.add_argument("spec", help="sweep spec (TOML), see examples/sweep.toml")
+    swp.add_argument("--out", required=True, help="output folder (a Parquet dataset)")
+    swp.add_argument("--threads", type=int, default=0, help="threads (0: one per core)")
+    swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    swp.add_argument("--scheduler", help="run on a Dask cluster, e.g. tcp://host:8786")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    swp.set_defaults(func=cmd_sweep)
 
     rep = sub.add_parser(
         "reproduce",

@@ -1,0 +1,66 @@
+"""Sweep throughput: hops/s on 1 and 2 threads (with the speed-up), and a sweep into Parquet with
+its wall time and peak memory.
+
+    python benches/bench_sweep.py                  # 1,000,000 hops into Parquet
+    python benches/bench_sweep.py --hops 200000    # a shorter run
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import hopper
+from hopper import analysis, sweep
+
+
+def batch_rate(threads: int, runs: int, hops: int) -> tuple[float, float]:
+    robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
+    start = time.perf_counter()
+    results = hopper.simulate_many(robots, hops=hops, control=0.13, threads=threads)
+    seconds = time.perf_counter() - start
+    done = sum(r.hops["hop"].size for r in results)
+    return done / seconds, seconds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hops", type=int, default=1_000_000, help="hops in the Parquet sweep")
+    args = ap.parse_args()
+    r1, _ = batch_rate(1, 400, 25)
+    r2, _ = batch_rate(2, 400, 25)
+    print(
+        f"batch, default tolerance: 1 thread {r1:,.0f} hops/s, 2 threads {r2:,.0f} hops/s, "
+        f"speed-up {r2 / r1:.2f}"
+    )
+    hops_per_run = 50
+    runs = args.hops // hops_per_run
+    spec = {
+        "base": "default",
+        "hops": hops_per_run,
+        "seed": 7,
+        "controls": [0.12, 0.125, 0.13, 0.135, 0.14],
+        "samples": max(runs // 5, 1),
+        "chunk_runs": 500,
+        "random": {"body_mass_kg": {"dist": "relative", "width": 0.1}},
+    }
+    out = Path(tempfile.mkdtemp()) / "sweep"
+    start = time.perf_counter()
+    report = sweep.run_sweep(spec, out, quiet=True)
+    seconds = time.perf_counter() - start
+    size = sum(p.stat().st_size for p in out.glob("part-*.parquet"))
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"sweep into Parquet: {report.hops_written:,} hops in {seconds:.1f} s "
+        f"({report.hops_written / seconds:,.0f} hops/s, 2 threads), {size / 1e6:.1f} MB on disk, "
+        f"peak memory {peak_mb:.0f} MB"
+    )
+    shutil.rmtree(out.parent)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,213 @@
+"""Sweeps: validation before work, determinism across threads and chunks, resume after a kill, Dask."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hopper
+from hopper import sweep
+from hopper.errors import ParameterError
+
+SPEC = {
+    "base": "default",
+    "hops": 4,
+    "seed": 9,
+    "controls": [0.125, 0.14],
+    "initial_foot_height_m": [0.0],
+    "samples": 3,
+    "chunk_runs": 5,
+    "grid": {"supply_pressure_pa": [2.2e5, 2.5e5]},
+    "random": {
+        "body_mass_kg": {"dist": "relative", "width": 0.1},
+        "static_friction_n": {"dist": "uniform", "low": 3.5, "high": 4.5},
+    },
+}
+
+
+def rows(path: Path) -> dict[str, np.ndarray]:
+    table = sweep.read(path)
+    return {name: table.column(name).to_numpy() for name in table.column_names if name != "status"}
+
+
+def assert_same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_spec_counts_runs_and_draws_per_run() -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    assert spec.n_runs == 2 * 2 * 1 * 3 and spec.n_chunks == 3
+    params, control, height, values = spec.run(7)
+    # Run 7 = grid point 1, control 0, sample 1.
+    assert values["supply_pressure_pa"] == 2.5e5 and control == 0.125 and height == 0.0
+    assert params.supply_pressure_pa == 2.5e5
+    assert abs(values["body_mass_kg"] / 1.3 - 1.0) <= 0.1
+    assert spec.run(7) == spec.run(7)
+    assert spec.run(7)[3] != spec.run(8)[3]
+
+
+def test_results_do_not_depend_on_threads_or_chunks(tmp_path) -> None:
+    sweep.run_sweep(SPEC, tmp_path / "a", threads=1, quiet=True)
+    sweep.run_sweep(SPEC, tmp_path / "b", threads=2, quiet=True)
+    sweep.run_sweep({**SPEC, "chunk_runs": 12}, tmp_path / "c", threads=2, quiet=True)
+    a = rows(tmp_path / "a")
+    assert a["run"].size == 12 * 4
+    assert_same(a, rows(tmp_path / "b"))
+    assert_same(a, rows(tmp_path / "c"))
+    # And equal to the runs done one by one.
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    params, control, height, _ = spec.run(10)
+    alone = hopper.simulate(params, hops=4, control=control, initial_foot_height_m=height)
+    np.testing.assert_array_equal(a["apex_foot_height_m"][a["run"] == 10], alone.hops["apex_foot_height_m"])
+
+
+def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
+    full = tmp_path / "full"
+    sweep.run_sweep(SPEC, full, quiet=True)
+    part = tmp_path / "part"
+    report = sweep.run_sweep(SPEC, part, quiet=True)
+    (part / "part-000001.parquet").unlink()
+    (part / "part-000002.parquet.tmp-123").write_bytes(b"half a file")
+    with pytest.raises(ParameterError, match="resume"):
+        sweep.run_sweep(SPEC, part, quiet=True)
+    report = sweep.run_sweep(SPEC, part, resume=True, quiet=True)
+    assert report.chunks_run == 1 and report.chunks_skipped == 2
+    assert_same(rows(full), rows(part))
+    assert not list(part.glob("*.tmp-*"))
+    with pytest.raises(ParameterError, match="different sweep"):
+        sweep.run_sweep({**SPEC, "seed": 10}, part, resume=True, quiet=True)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"grid": {"leg_mas_kg": [1.0]}}, "grid.leg_mas_kg"),
+        ({"grid": {"body_mass_kg": []}}, "grid.body_mass_kg"),
+        ({"random": {"body_mass_kg": {"dist": "relative", "width": -0.1}}}, "random.body_mass_kg"),
+        ({"random": {"body_mass_kg": {"dist": "normal", "mean": 1.3, "std": 0.5}}}, "random.body_mass_kg"),
+        (
+            {"random": {"discharge_coefficient": {"dist": "uniform", "low": 0.5, "high": 1.2}}},
+            "discharge_coefficient",
+        ),
+        ({"random": {"body_mass_kg": {"dist": "gamma"}}}, "random.body_mass_kg"),
+        ({"hops": 0}, "hops"),
+        ({"controls": [float("nan")]}, "controls"),
+        ({"colour": "red"}, "colour"),
+    ],
+)
+def test_bad_specs_are_rejected_before_any_work(tmp_path, change, field) -> None:
+    with pytest.raises(ParameterError, match=field.replace(".", r"\.")):
+        sweep.run_sweep({**SPEC, **change}, tmp_path / "never", quiet=True)
+    assert not (tmp_path / "never").exists()
+
+
+LONG_SPEC = textwrap.dedent(
+    """
+    base = "default"
+    hops = 30
+    seed = 4
+    controls = [0.125, 0.13, 0.135, 0.14]
+    samples = 60
+    chunk_runs = 8
+    [random.body_mass_kg]
+    dist = "relative"
+    width = 0.1
+    """
+)
+
+
+def _sweep_process(spec: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "hopper.cli", "sweep", str(spec), "--out", str(out), "--quiet", *extra],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_parts(out: Path, n: int, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(list(out.glob("part-*.parquet"))) < n:
+        assert time.monotonic() < deadline, "the sweep wrote no parts"
+        time.sleep(0.05)
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
+    spec = tmp_path / "spec.toml"
+    spec.write_text(LONG_SPEC)
+    reference = tmp_path / "reference"
+    sweep.run_sweep(sweep.SweepSpec.from_toml(spec), reference, quiet=True)
+    out = tmp_path / "killed"
+    proc = _sweep_process(spec, out)
+    _wait_for_parts(out, 3)
+    time.sleep(np.random.default_rng().uniform(0.0, 0.3))
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert len(list(out.glob("part-*.parquet"))) < 30, "the kill came after the end"
+    resumed = _sweep_process(spec, out, "--resume")
+    _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    assert_same(rows(reference), rows(out))
+
+
+def test_ctrl_c_stops_a_sweep_within_a_second_and_leaves_valid_parts(tmp_path) -> None:
+    spec = tmp_path / "spec.toml"
+    spec.write_text(LONG_SPEC.replace("samples = 60", "samples = 600"))
+    out = tmp_path / "interrupted"
+    proc = _sweep_process(spec, out)
+    _wait_for_parts(out, 2)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 1.5
+    assert proc.returncode != 0, err
+    table = sweep.read(out)
+    assert table.num_rows > 0
+    assert np.all(np.isfinite(table.column("apex_foot_height_m").to_numpy()))
+
+
+@pytest.mark.slow
+def test_a_dask_cluster_gives_the_local_result(tmp_path) -> None:
+    distributed = pytest.importorskip("distributed")
+    local = tmp_path / "local"
+    sweep.run_sweep(SPEC, local, quiet=True)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        with distributed.Client(cluster) as client:
+            assert len(client.scheduler_info()["workers"]) == 2
+            report = sweep.run_sweep(SPEC, tmp_path / "dask", scheduler=cluster.scheduler_address, quiet=True)
+    assert report.chunks_run == 3
+    assert_same(rows(local), rows(tmp_path / "dask"))
+
+
+def test_cli_sweep_prints_a_summary(tmp_path) -> None:
+    spec = tmp_path / "spec.toml"
+    spec.write_text(LONG_SPEC.replace("samples = 60", "samples = 2"))
+    out = subprocess.run(
+        [sys.executable, "-m", "hopper.cli", "sweep", str(spec), "--out", str(tmp_path / "o"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ},
+    )
+    assert out.returncode == 0, out.stderr
+    assert '"hops_written": 240' in out.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "hopper.cli", "sweep", str(spec), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2 and "resume" in bad.stderr
