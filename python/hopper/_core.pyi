@@ -78,6 +78,7 @@ def simulate_batch(
     rtol: float = 1e-6,
     atol: list[float] | None = None,
     initial_foot_height_m: list[float] = ...,
+    exhaust_delay_after_liftoff_s: list[float] = ...,
     hop_timeout_s: float = 5.0,
     threads: int = 0,
 ) -> list[dict[str, Any]]: ...

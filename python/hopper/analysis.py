@@ -246,3 +246,129 @@ def ziegler_nichols(
             setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_pid, ki=kp_pid / ti_pid, kd=kp_pid * td_pid
         ),
     )
+
+
+def _steady(run_hops: dict[str, np.ndarray], hops: int, last: int = 5) -> float:
+    h = run_hops["apex_foot_height_m"]
+    return float(np.median(h[-last:])) if h.size == hops else float("nan")
+
+
+@dataclass(frozen=True)
+class Map2D:
+    """A steady apex height (m, median of the last 5 hops; NaN where the robot stalled) on a grid
+    of two quantities."""
+
+    x_name: str
+    x: np.ndarray
+    y_name: str
+    y: np.ndarray
+    apex_m: np.ndarray
+
+    def best(self) -> tuple[float, float, float]:
+        """(x, y, apex) of the highest steady apex."""
+        i, j = np.unravel_index(np.nanargmax(self.apex_m), self.apex_m.shape)
+        return float(self.x[i]), float(self.y[j]), float(self.apex_m[i, j])
+
+
+def actuator_sizing(
+    params: _core.Params,
+    supply_pressures_pa: npt.ArrayLike,
+    controls: npt.ArrayLike,
+    *,
+    control_variable: str | None = None,
+    hops: int = 30,
+    threads: int = 0,
+) -> Map2D:
+    """Steady apex height against supply pressure and control (section 3: sizing the actuator and
+    the air supply)."""
+    ps = np.asarray(supply_pressures_pa, dtype=np.float64)
+    us = np.asarray(controls, dtype=np.float64)
+    robots = [params.replace(supply_pressure_pa=float(p)) for p in ps for _ in us]
+    runs = simulate_many(
+        robots, hops=hops, control=[[float(u)] for _ in ps for u in us], control_variable=control_variable,
+        threads=threads,
+    )  # fmt: skip
+    apex = np.array([_steady(r.hops, hops) for r in runs]).reshape(ps.size, us.size)
+    return Map2D("supply_pressure_pa", ps, control_variable or "stroke", us, apex)
+
+
+def timing_map(
+    params: _core.Params,
+    pressurise_strokes_m: npt.ArrayLike,
+    exhaust_delays_s: npt.ArrayLike,
+    *,
+    hops: int = 30,
+    threads: int = 0,
+) -> Map2D:
+    """Steady apex height against the moment pressurisation starts (the stroke during the
+    compression) and the moment the chamber exhausts (delay after lift-off): the paper's
+    proposed test bed for the timing of muscle activation in jumping."""
+    xs = np.asarray(pressurise_strokes_m, dtype=np.float64)
+    ds = np.asarray(exhaust_delays_s, dtype=np.float64)
+    # The map explores timings beyond the controllers' operating limits.
+    free = params.replace(control_stroke_min_m=0.0, control_stroke_max_m=float(params.stroke_m))
+    runs = simulate_many(
+        [free] * (xs.size * ds.size),
+        hops=hops,
+        control=[[float(x)] for x in xs for _ in ds],
+        exhaust_delay_after_liftoff_s=[float(d) for _ in xs for d in ds],
+        threads=threads,
+    )
+    apex = np.array([_steady(r.hops, hops) for r in runs]).reshape(xs.size, ds.size)
+    return Map2D("pressurise_stroke_m", xs, "exhaust_delay_after_liftoff_s", ds, apex)
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """Elasticities of the steady apex height, d ln H / d ln p, per parameter (largest first)."""
+
+    names: list[str]
+    elasticities: np.ndarray
+    apex_m: float
+
+    def table(self) -> str:
+        lines = ["| parameter | elasticity |", "|---|---|"]
+        lines += [f"| `{n}` | {e:+.3f} |" for n, e in zip(self.names, self.elasticities, strict=True)]
+        return "\n".join(lines)
+
+
+def sensitivity(
+    params: _core.Params,
+    control: float,
+    *,
+    fields: Sequence[str] | None = None,
+    relative_step: float = 0.05,
+    control_variable: str | None = None,
+    hops: int = 30,
+    threads: int = 0,
+) -> Sensitivity:
+    """Which parameters move the steady apex height most (section 3: choosing the sensors): central
+    differences of ln H against ln p, +-`relative_step`, for every physical parameter that is not
+    zero (the actuator limits and the flow regularisation are settings, left out), or the given
+    `fields`."""
+    base = params.to_dict()
+    settings = ("control_stroke_", "duty_cycle_", "flow_linearisation_ratio")
+    names = [
+        f["name"]
+        for f in _core.param_fields()
+        if (fields is not None and f["name"] in fields)
+        or (fields is None and not f["name"].startswith(settings) and base[f["name"]] != 0.0)
+    ]
+    robots, kept = [], []
+    for name in names:
+        try:
+            pair = [params.replace(**{name: float(base[name]) * (1 + s * relative_step)}) for s in (-1, 1)]
+        except ParameterError:
+            continue  # a step would leave the parameter's range or break a relation
+        robots += pair
+        kept.append(name)
+    runs = simulate_many(
+        [params, *robots], hops=hops, control=control, control_variable=control_variable, threads=threads
+    )
+    h0 = _steady(runs[0].hops, hops)
+    e = []
+    for k in range(len(kept)):
+        lo, hi = _steady(runs[1 + 2 * k].hops, hops), _steady(runs[2 + 2 * k].hops, hops)
+        e.append((np.log(hi) - np.log(lo)) / (np.log1p(relative_step) - np.log1p(-relative_step)))
+    order = np.argsort(-np.abs(np.nan_to_num(np.array(e), nan=0.0)))
+    return Sensitivity([kept[i] for i in order], np.array(e)[order], h0)

@@ -33,6 +33,7 @@ def simulate_many(
     control_variable: str | None = None,
     rtol: float = 1e-6,
     initial_foot_height_m: float | Sequence[float] = 0.0,
+    exhaust_delay_after_liftoff_s: float | Sequence[float] = 0.0,
     hop_timeout_s: float = 5.0,
     threads: int = 0,
 ) -> list[BatchRun]:
@@ -40,7 +41,8 @@ def simulate_many(
 
     `control` is a built-in controller (`hopper.control.PD(...)`; each run gets its own copy)
     or fixed controls: a number, a 1-D sequence of per-hop values for every run, or a 2-D
-    sequence with one row per run. `initial_foot_height_m` is one height or one per run. A run
+    sequence with one row per run. `initial_foot_height_m` and `exhaust_delay_after_liftoff_s`
+    are one value or one per run. A run
     that fails does not stop the batch: its `status` is "failed" and `error` says why. Ctrl-C
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
     """
@@ -75,6 +77,9 @@ def simulate_many(
         control_variable=control_variable,
         rtol=float(rtol),
         initial_foot_height_m=heights,
+        exhaust_delay_after_liftoff_s=np.atleast_1d(
+            np.asarray(exhaust_delay_after_liftoff_s, dtype=np.float64)
+        ).tolist(),
         hop_timeout_s=float(hop_timeout_s),
         threads=threads,
     )

@@ -115,6 +115,36 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from . import analysis, plot
+
+    params = _apply_sets(_load_params(args.params), args.set)
+    if args.kind == "sizing":
+        result = analysis.actuator_sizing(
+            params,
+            np.linspace(1.8e5, 3.0e5, 7),
+            np.linspace(params.control_stroke_min_m, params.control_stroke_max_m, 6),
+        )
+        plot.map2d(result, args.plot, title="actuator sizing: steady apex vs supply pressure and stroke")
+        x, y, h = result.best()
+        summary: dict[str, object] = {"best_supply_pressure_pa": x, "best_control": y, "best_apex_m": h}
+    elif args.kind == "timing":
+        result = analysis.timing_map(params, np.linspace(0.09, 0.145, 12), np.linspace(0.0, 0.06, 7))
+        plot.map2d(result, args.plot, title="timing: steady apex vs pressurisation stroke and exhaust delay")
+        x, y, h = result.best()
+        summary = {"best_pressurise_stroke_m": x, "best_exhaust_delay_s": y, "best_apex_m": h}
+    else:
+        sens = analysis.sensitivity(params, control=args.control)
+        plot.sensitivity(sens, args.plot)
+        summary = {
+            "apex_m": sens.apex_m,
+            "elasticities": dict(zip(sens.names, map(float, sens.elasticities), strict=True)),
+        }
+    print(json.dumps(summary, indent=None if args.json else 1))
+    print(f"plot saved to {args.plot}", file=sys.stderr)
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     params = _apply_sets(_load_params(args.params), args.set)
     if args.json:
@@ -172,6 +202,18 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
     swp.add_argument("--json", action="store_true", help="print the summary as JSON")
     swp.set_defaults(func=cmd_sweep)
+
+    ana = sub.add_parser(
+        "analyze",
+        help="actuator sizing, timing or sensitivity of the apex height, with a plot",
+        epilog="example: hopper analyze sensitivity --plot sensitivity.png",
+    )
+    ana.add_argument("kind", choices=["sizing", "timing", "sensitivity"])
+    common(ana)
+    ana.add_argument("--control", type=float, default=0.13, help="stroke for the sensitivity (m)")
+    ana.add_argument("--plot", default="analysis.png", help="PNG to write (default: analysis.png)")
+    ana.add_argument("--json", action="store_true", help="one-line JSON summary")
+    ana.set_defaults(func=cmd_analyze)
 
     rep = sub.add_parser(
         "reproduce",

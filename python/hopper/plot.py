@@ -77,3 +77,36 @@ def apex_heights(
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig
+
+
+def map2d(result: Any, path: str | Path | None = None, title: str = "") -> Any:
+    """A steady-apex map from `hopper.analysis` (actuator sizing, timing) as contour lines."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 5))
+    x, y, z = result.x, result.y, result.apex_m
+    mesh = ax.pcolormesh(y, x, z, shading="nearest", cmap="viridis")
+    contours = ax.contour(y, x, z, colors="w", linewidths=0.8)
+    ax.clabel(contours, fmt="%.2f", fontsize=8)
+    fig.colorbar(mesh, ax=ax, label="steady apex foot height [m]")
+    ax.set(xlabel=result.y_name, ylabel=result.x_name, title=title or "steady apex height")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def sensitivity(result: Any, path: str | Path | None = None, top: int = 15) -> Any:
+    """Elasticities of the apex height per parameter, largest first (`hopper.analysis.sensitivity`)."""
+    plt = _pyplot()
+    names, e = result.names[:top][::-1], result.elasticities[:top][::-1]
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(names) + 1.2))
+    ax.barh(names, e, color=["C3" if v < 0 else "C0" for v in e])
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set(
+        xlabel="elasticity d ln H / d ln p", title=f"what moves the apex height (H = {result.apex_m:.3f} m)"
+    )
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig

@@ -24,7 +24,8 @@ use crate::run::hop_columns;
 #[pyfunction]
 #[pyo3(signature = (
     params_list, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
-    rtol = 1e-6, atol = None, initial_foot_height_m = vec![0.0], hop_timeout_s = 5.0, threads = 0
+    rtol = 1e-6, atol = None, initial_foot_height_m = vec![0.0], exhaust_delay_after_liftoff_s = vec![0.0],
+    hop_timeout_s = 5.0, threads = 0
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate_batch<'py>(
@@ -38,6 +39,7 @@ pub fn simulate_batch<'py>(
     rtol: f64,
     atol: Option<[f64; STATE_LEN]>,
     initial_foot_height_m: Vec<f64>,
+    exhaust_delay_after_liftoff_s: Vec<f64>,
     hop_timeout_s: f64,
     threads: usize,
 ) -> PyResult<Bound<'py, PyList>> {
@@ -61,6 +63,7 @@ pub fn simulate_batch<'py>(
         }
     };
     per_run("initial_foot_height_m", initial_foot_height_m.len())?;
+    per_run("exhaust_delay_after_liftoff_s", exhaust_delay_after_liftoff_s.len())?;
     if controller.is_none() {
         per_run("control", controls.len())?;
         let fixed = timing != Timing::Closed;
@@ -87,6 +90,8 @@ pub fn simulate_batch<'py>(
             rtol,
             atol,
             initial_foot_height_m: initial_foot_height_m[pick(initial_foot_height_m.len(), i)],
+            exhaust_delay_after_liftoff_s: exhaust_delay_after_liftoff_s
+                [pick(exhaust_delay_after_liftoff_s.len(), i)],
             hop_timeout_s,
             ..RunOptions::default()
         };
