@@ -10,8 +10,10 @@ from __future__ import annotations
 import argparse
 import resource
 import shutil
+import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import hopper
@@ -21,10 +23,31 @@ from hopper import analysis, sweep
 def batch_rate(threads: int, runs: int, hops: int) -> tuple[float, float]:
     robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
     start = time.perf_counter()
-    results = hopper.simulate_many(robots, hops=hops, control=0.13, threads=threads)
+    results = hopper.simulate_many(
+        robots, hops=hops, control=0.13, initial_foot_height_m=0.05, threads=threads
+    )
     seconds = time.perf_counter() - start
     done = sum(r.hops["hop"].size for r in results)
     return done / seconds, seconds
+
+
+def _scipy_run(args: tuple[dict, float]) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from reference_model import simulate_reference
+
+    params, control = args
+    res = simulate_reference(params, 4, control, 1e-6, initial_foot_height_m=0.05)
+    return int(len(res["apex_foot_height_m"]))
+
+
+def scipy_pool_rate(runs: int) -> float:
+    """hops/s of scipy solve_ivp (LSODA, the reference model of tests/) on a pool of 2 processes."""
+    robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
+    jobs = [(p.to_dict(), 0.13) for p in robots]
+    start = time.perf_counter()
+    with ProcessPoolExecutor(2) as pool:
+        done = sum(pool.map(_scipy_run, jobs))
+    return done / (time.perf_counter() - start)
 
 
 def main() -> None:
@@ -36,6 +59,11 @@ def main() -> None:
     print(
         f"batch, default tolerance: 1 thread {r1:,.0f} hops/s, 2 threads {r2:,.0f} hops/s, "
         f"speed-up {r2 / r1:.2f}"
+    )
+    scipy = scipy_pool_rate(8)
+    print(
+        f"scipy LSODA on a pool of 2 processes: {scipy:,.1f} hops/s; "
+        f"hopper on 2 threads is {r2 / scipy:,.0f}x faster"
     )
     hops_per_run = 50
     runs = args.hops // hops_per_run
