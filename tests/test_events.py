@@ -8,16 +8,6 @@ import pytest
 import hopper
 
 
-def conservative() -> hopper.Params:
-    return hopper.Params.default().replace(
-        static_friction_n=0.0,
-        dynamic_friction_n=0.0,
-        viscous_friction_n_s_m=0.0,
-        stop_damping_n_s_m=0.0,
-        ground_damping_n_s_m=0.0,
-    )
-
-
 def test_simultaneous_events_are_all_applied() -> None:
     """With no valve delay, the exhaust command at lift-off switches the valve at that instant."""
     p = hopper.Params.default().replace(valve_delay_s=0.0)
@@ -76,8 +66,8 @@ def test_many_hops_run_without_a_failure() -> None:
 
 
 @pytest.mark.slow
-def test_long_undamped_bouncing_neither_falls_through_nor_drifts() -> None:
-    res = hopper.simulate(conservative(), hops=400, timing="closed", initial_foot_height_m=0.2, rtol=1e-8)
+def test_long_undamped_bouncing_neither_falls_through_nor_drifts(conservative) -> None:
+    res = hopper.simulate(conservative, hops=400, timing="closed", initial_foot_height_m=0.2, rtol=1e-8)
     assert res.status == "completed" and res.n_hops == 400
     e = res.hops["apex_energy_j"]
     assert np.max(np.abs(e - e[0])) / e[0] < 1e-6

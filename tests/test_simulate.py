@@ -13,17 +13,6 @@ from hopper.errors import HopperError, ParameterError, SolverError, TooManySteps
 G = 9.81
 
 
-def conservative() -> hopper.Params:
-    """Nothing dissipates: no friction, no contact damping."""
-    return hopper.Params.default().replace(
-        static_friction_n=0.0,
-        dynamic_friction_n=0.0,
-        viscous_friction_n_s_m=0.0,
-        stop_damping_n_s_m=0.0,
-        ground_damping_n_s_m=0.0,
-    )
-
-
 def test_standing_start_is_static_equilibrium_and_hops() -> None:
     p = hopper.Params.default()
     # Valve closed: a robot standing at rest stays at rest.
@@ -129,9 +118,9 @@ def test_free_fall_and_flight_match_the_closed_form() -> None:
         assert abs(com_v[np.flatnonzero(flight)[-1]]) < 1e-9
 
 
-def test_energy_is_conserved_without_dissipation() -> None:
+def test_energy_is_conserved_without_dissipation(conservative) -> None:
     res = hopper.simulate(
-        conservative(), hops=6, timing="closed", initial_foot_height_m=0.2, record=True, rtol=1e-7
+        conservative, hops=6, timing="closed", initial_foot_height_m=0.2, record=True, rtol=1e-7
     )
     assert res.n_hops == 6, res.status
     e = res.trajectory["energy_j"]
