@@ -1,3 +1,5 @@
+//! Development probe of the hop cycle: per-hop apex table, step profile (PROFILE=1), trajectory dump
+//! (DUMP=1) and error against a tight reference (ERR=1). `cargo run --release --example explore -- default stroke 0.12 10`
 use hopper_core::sim::{simulate, RunOptions, Timing};
 use hopper_core::Params;
 

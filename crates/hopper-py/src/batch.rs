@@ -63,7 +63,10 @@ pub fn simulate_batch<'py>(
         }
     };
     per_run("initial_foot_height_m", initial_foot_height_m.len())?;
-    per_run("exhaust_delay_after_liftoff_s", exhaust_delay_after_liftoff_s.len())?;
+    per_run(
+        "exhaust_delay_after_liftoff_s",
+        exhaust_delay_after_liftoff_s.len(),
+    )?;
     if controller.is_none() {
         per_run("control", controls.len())?;
         let fixed = timing != Timing::Closed;
