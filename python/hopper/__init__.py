@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from . import control, errors
-from ._core import Params, __version__, param_fields, preset_names
+from ._core import Params, Simulator, __version__, param_fields, preset_names
 from .batch import BatchRun, simulate_many
 from .errors import (
     ChatteringError,
@@ -25,6 +25,7 @@ __all__ = [
     "ParameterError",
     "Params",
     "SimulationResult",
+    "Simulator",
     "SolverError",
     "StepSizeTooSmallError",
     "__version__",

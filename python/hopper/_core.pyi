@@ -8,6 +8,7 @@ import numpy.typing as npt
 
 __all__ = [
     "Params",
+    "Simulator",
     "__version__",
     "param_fields",
     "preset_names",
@@ -82,3 +83,38 @@ def simulate_batch(
     hop_timeout_s: float = 5.0,
     threads: int = 0,
 ) -> list[dict[str, Any]]: ...
+
+@final
+class Simulator:
+    """A robot stepped hop by hop or up to a time."""
+
+    def __new__(
+        cls,
+        params: Params,
+        *,
+        timing: str = "stroke",
+        control_variable: str | None = None,
+        rtol: float = 1e-6,
+        initial_foot_height_m: float = 0.0,
+        hop_timeout_s: float = 5.0,
+        sensors: tuple[float, float, float, float] | None = None,
+        seed: int = 0,
+    ) -> Simulator: ...
+    def begin_hop(self, control: float) -> float: ...
+    def advance_to(self, t_s: float) -> tuple[str, dict[str, Any] | None]: ...
+    def finish_hop(self) -> dict[str, Any] | None: ...
+    def hop(self, control: float) -> dict[str, Any] | None: ...
+    @property
+    def time_s(self) -> float: ...
+    @property
+    def state(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def stroke_m(self) -> float: ...
+    @property
+    def foot_height_m(self) -> float: ...
+    @property
+    def valve(self) -> int: ...
+    @property
+    def ground_contact(self) -> bool: ...
+    @property
+    def in_hop(self) -> bool: ...

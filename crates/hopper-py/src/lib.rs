@@ -5,6 +5,7 @@ mod control;
 mod errors;
 mod params;
 mod run;
+mod stepper;
 
 use pyo3::prelude::*;
 
@@ -21,6 +22,8 @@ mod _core {
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]
     use super::run::simulate;
+    #[pymodule_export]
+    use super::stepper::PySimulator;
 
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {

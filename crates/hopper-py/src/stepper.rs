@@ -1,0 +1,167 @@
+//! `Simulator`: a robot stepped hop by hop or up to a time, for control loops, environments and
+//! real-time devices.
+
+use hopper_core::model::{FOOT_Y, STATE_LEN};
+use hopper_core::sim::{ControlVariable, RunOptions, SensorModel, Simulation, Stop, Timing};
+use numpy::IntoPyArray;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::control::hop_dict;
+use crate::errors::to_pyerr;
+use crate::params::PyParams;
+
+/// A simulated robot that the caller steps: `begin_hop(control)` at an apex, then
+/// `advance_to(t_s)` (real-time loops) or `finish_hop()` (hop-level loops). `hop(control)` does
+/// both. Solver failures raise `SolverError`; a robot that stops hopping reports "stalled".
+#[pyclass(name = "Simulator", module = "hopper._core")]
+pub struct PySimulator {
+    sim: Simulation,
+    in_hop: bool,
+}
+
+fn stop_tuple<'py>(py: Python<'py>, stop: Stop) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
+    Ok(match stop {
+        Stop::Hop(record) => ("hop", Some(hop_dict(py, &record)?)),
+        Stop::Time => ("time", None),
+        Stop::Stalled => ("stalled", None),
+        Stop::Interrupted => ("interrupted", None),
+    })
+}
+
+#[pymethods]
+impl PySimulator {
+    #[new]
+    #[pyo3(signature = (
+        params, *, timing = "stroke", control_variable = None, rtol = 1e-6, initial_foot_height_m = 0.0,
+        hop_timeout_s = 5.0, sensors = None, seed = 0
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        params: &PyParams,
+        timing: &str,
+        control_variable: Option<&str>,
+        rtol: f64,
+        initial_foot_height_m: f64,
+        hop_timeout_s: f64,
+        sensors: Option<(f64, f64, f64, f64)>,
+        seed: u64,
+    ) -> PyResult<Self> {
+        let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
+        let control_variable = control_variable
+            .map(ControlVariable::parse)
+            .transpose()
+            .map_err(|e| to_pyerr(py, e))?;
+        let options = RunOptions {
+            timing,
+            control_variable,
+            rtol,
+            initial_foot_height_m,
+            hop_timeout_s,
+            sensors: sensors.map(|(ir_rate_hz, ir_noise_m, ir_cutoff_hz, encoder_resolution_m)| {
+                SensorModel {
+                    ir_rate_hz,
+                    ir_noise_m,
+                    ir_cutoff_hz,
+                    encoder_resolution_m,
+                    seed,
+                }
+            }),
+            ..RunOptions::default()
+        };
+        let sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
+        Ok(PySimulator { sim, in_hop: false })
+    }
+
+    /// Starts the next hop with `control` (clamped to the actuator limits; the applied value is
+    /// returned). Call at an apex: after construction or after a hop ended.
+    fn begin_hop(&mut self, py: Python<'_>, control: f64) -> PyResult<f64> {
+        let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;
+        self.in_hop = true;
+        Ok(applied)
+    }
+
+    /// Integrates until `t_s` or the end of the hop in progress, whichever comes first; returns
+    /// `("time", None)`, `("hop", record)` (begin the next hop before advancing again) or
+    /// `("stalled", None)`.
+    fn advance_to<'py>(
+        &mut self,
+        py: Python<'py>,
+        t_s: f64,
+    ) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
+        if !self.in_hop {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "begin_hop(control) first",
+            ));
+        }
+        if !t_s.is_finite() && t_s != f64::INFINITY {
+            return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                "t_s must be a time, got {t_s}"
+            )));
+        }
+        let sim = &mut self.sim;
+        let stop = py
+            .detach(|| sim.advance(t_s, None))
+            .map_err(|e| to_pyerr(py, e))?;
+        if !matches!(stop, Stop::Time) {
+            self.in_hop = false;
+        }
+        stop_tuple(py, stop)
+    }
+
+    /// Integrates to the end of the hop in progress; returns its record, or None if the robot
+    /// stalled.
+    fn finish_hop<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        Ok(self.advance_to(py, f64::INFINITY)?.1)
+    }
+
+    /// `begin_hop(control)` then `finish_hop()`.
+    fn hop<'py>(&mut self, py: Python<'py>, control: f64) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.begin_hop(py, control)?;
+        self.finish_hop(py)
+    }
+
+    /// Simulated time (s).
+    #[getter]
+    fn time_s(&self) -> f64 {
+        self.sim.time_s()
+    }
+
+    /// State [foot height m, foot velocity m/s, body height m, body velocity m/s, pressure Pa].
+    #[getter]
+    fn state<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<f64>> {
+        let y: [f64; STATE_LEN] = self.sim.state().into();
+        y.to_vec().into_pyarray(py)
+    }
+
+    /// Stroke (m).
+    #[getter]
+    fn stroke_m(&self) -> f64 {
+        self.sim.model().stroke(&self.sim.state())
+    }
+
+    /// Foot height (m).
+    #[getter]
+    fn foot_height_m(&self) -> f64 {
+        self.sim.state()[FOOT_Y]
+    }
+
+    /// Valve state: 0 closed, 1 supply, 2 exhaust.
+    #[getter]
+    fn valve(&self) -> u8 {
+        self.sim.modes().valve.code()
+    }
+
+    /// Whether the foot touches the ground.
+    #[getter]
+    fn ground_contact(&self) -> bool {
+        self.sim.modes().ground
+    }
+
+    /// Whether a hop is in progress (`begin_hop` called, its apex not reached yet).
+    #[getter]
+    fn in_hop(&self) -> bool {
+        self.in_hop
+    }
+}

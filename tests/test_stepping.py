@@ -1,0 +1,82 @@
+"""Stepping a robot yourself (`hopper.Simulator`) and the Gymnasium environment built on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hopper
+
+PARAMS = hopper.Params.default()
+
+
+def test_hop_by_hop_matches_simulate() -> None:
+    sim = hopper.Simulator(PARAMS)
+    heights = [sim.hop(0.12)["apex_foot_height_m"] for _ in range(4)]
+    ref = hopper.simulate(PARAMS, hops=4, control=0.12)
+    np.testing.assert_array_equal(heights, ref.hops["apex_foot_height_m"])
+
+
+def test_real_time_stepping_agrees_within_the_tolerance() -> None:
+    """Advancing in 2 ms slices (a 500 Hz device loop) cuts the steps at the slice ends: the hop
+    agrees with the one-shot run to the integration tolerance."""
+    sim = hopper.Simulator(PARAMS)
+    sim.begin_hop(0.12)
+    t, kinds = 0.0, set()
+    while True:
+        t += 0.002
+        kind, record = sim.advance_to(t)
+        kinds.add(kind)
+        if kind == "time":
+            assert sim.time_s == pytest.approx(t, abs=1e-12)
+            continue
+        break
+    assert kind == "hop" and kinds == {"time", "hop"}
+    ref = hopper.simulate(PARAMS, hops=1, control=0.12)
+    assert abs(record["apex_foot_height_m"] - ref.hops["apex_foot_height_m"][0]) < 1e-5
+    assert not sim.in_hop
+    with pytest.raises(RuntimeError, match="begin_hop"):
+        sim.advance_to(t + 1.0)
+
+
+def test_a_stalled_robot_reports_it() -> None:
+    sim = hopper.Simulator(PARAMS, timing="closed", hop_timeout_s=0.5)
+    assert sim.hop(0.0) is None
+    assert sim.ground_contact and sim.valve == 0
+
+
+def test_the_gym_environment_passes_the_checker() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    from hopper import gym as hopper_gym
+
+    assert hopper_gym.ENV_IDS == ("hopper/Hop-v0",)
+    env = gymnasium.make("hopper/Hop-v0").unwrapped
+    check_env(env, skip_render_check=True)
+
+
+def test_the_gym_environment_is_reproducible_and_rewards_accuracy() -> None:
+    pytest.importorskip("gymnasium")
+    from hopper.control import Sensors
+    from hopper.gym import HopEnv
+
+    env = HopEnv(sensors=Sensors())
+    obs_a, info = env.reset(seed=3)
+    a = [env.step(np.array([0.8], dtype=np.float32)) for _ in range(5)]
+    obs_b, _ = env.reset(seed=3)
+    b = [env.step(np.array([0.8], dtype=np.float32)) for _ in range(5)]
+    np.testing.assert_array_equal(obs_a, obs_b)
+    for (oa, ra, *_), (ob, rb, *_) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
+    # Holding the apex at the set-point earns more than a fixed, wrong control.
+    env.reset(seed=0, options={"setpoint_m": 0.15})
+    law = hopper.control.PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.8)
+    tracked = sum(
+        env.step(np.array([c], dtype=np.float32))[1]
+        for c in hopper.simulate(PARAMS, hops=15, control=law, control_variable="duty").hops["control"]
+    )
+    env.reset(seed=0, options={"setpoint_m": 0.15})
+    fixed = sum(env.step(np.array([1.0], dtype=np.float32))[1] for _ in range(15))
+    assert tracked > fixed
