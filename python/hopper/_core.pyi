@@ -7,9 +7,11 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "FrameDecoder",
     "Params",
     "Simulator",
     "__version__",
+    "encode_frame",
     "param_fields",
     "preset_names",
     "settling_hop",
@@ -118,3 +120,18 @@ class Simulator:
     def ground_contact(self) -> bool: ...
     @property
     def in_hop(self) -> bool: ...
+
+def encode_frame(kind: int, seq: int, payload: bytes) -> bytes: ...
+
+@final
+class FrameDecoder:
+    """Streaming decoder of serial frames."""
+
+    def __new__(cls) -> FrameDecoder: ...
+    def feed(self, data: bytes) -> list[tuple[int, int, bytes]]: ...
+    @property
+    def good(self) -> int: ...
+    @property
+    def bad(self) -> int: ...
+    @property
+    def last_error(self) -> str | None: ...

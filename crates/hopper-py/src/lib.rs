@@ -4,6 +4,7 @@ mod batch;
 mod control;
 mod errors;
 mod params;
+mod protocol;
 mod run;
 mod stepper;
 
@@ -20,6 +21,8 @@ mod _core {
     use super::control::settling_hop;
     #[pymodule_export]
     use super::params::{param_fields, preset_names, PyParams};
+    #[pymodule_export]
+    use super::protocol::{encode_frame, PyFrameDecoder};
     #[pymodule_export]
     use super::run::simulate;
     #[pymodule_export]

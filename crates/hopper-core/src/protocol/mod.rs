@@ -1,0 +1,15 @@
+//! The serial protocol between host and valve controller (v1): COBS framing, CRC-16/CCITT-FALSE,
+//! sequence numbers; allocation-free so that a firmware can use the same code.
+//!
+//! A frame on the wire is `COBS(version, kind, seq_lo, seq_hi, payload..., crc_lo, crc_hi)`
+//! followed by one 0x00 delimiter. The CRC covers everything before it. See `docs/protocol.md`.
+
+mod cobs;
+mod crc;
+mod frame;
+
+pub use cobs::{cobs_decode, cobs_encode, cobs_max_encoded_len};
+pub use crc::crc16_ccitt_false;
+pub use frame::{
+    decode_frame, encode_frame, Frame, FrameDecoder, FrameError, MAX_ENCODED, MAX_PAYLOAD, PROTOCOL_VERSION,
+};
