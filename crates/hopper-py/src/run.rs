@@ -132,6 +132,20 @@ fn result_dict<'py>(py: Python<'py>, result: RunResult) -> PyResult<Bound<'py, P
     Ok(d)
 }
 
+/// The sensor model from its Python tuple `(ir_rate_hz, ir_noise_m, ir_cutoff_hz,
+/// encoder_resolution_m)` (see `hopper.control.Sensors`) and the run's seed.
+pub fn sensor_model(sensors: Option<(f64, f64, f64, f64)>, seed: u64) -> Option<SensorModel> {
+    sensors.map(
+        |(ir_rate_hz, ir_noise_m, ir_cutoff_hz, encoder_resolution_m)| SensorModel {
+            ir_rate_hz,
+            ir_noise_m,
+            ir_cutoff_hz,
+            encoder_resolution_m,
+            seed,
+        },
+    )
+}
+
 /// Runs `hops` hops with the interpreter detached, checking Ctrl-C between hops.
 fn run_detached<C: Controller + Send>(
     py: Python<'_>,
@@ -223,15 +237,7 @@ pub fn simulate<'py>(
         max_time_s: max_time_s.unwrap_or(f64::INFINITY),
         max_steps_per_hop,
         record,
-        sensors: sensors.map(
-            |(ir_rate_hz, ir_noise_m, ir_cutoff_hz, encoder_resolution_m)| SensorModel {
-                ir_rate_hz,
-                ir_noise_m,
-                ir_cutoff_hz,
-                encoder_resolution_m,
-                seed,
-            },
-        ),
+        sensors: sensor_model(sensors, seed),
         ..RunOptions::default()
     };
     let options_variable = options.variable();

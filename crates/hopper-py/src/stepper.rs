@@ -2,7 +2,7 @@
 //! real-time devices.
 
 use hopper_core::model::{FOOT_Y, STATE_LEN};
-use hopper_core::sim::{ControlVariable, RunOptions, SensorModel, Simulation, Stop, Timing};
+use hopper_core::sim::{ControlVariable, RunOptions, Simulation, Stop, Timing};
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -10,6 +10,7 @@ use pyo3::types::PyDict;
 use crate::control::hop_dict;
 use crate::errors::to_pyerr;
 use crate::params::PyParams;
+use crate::run::sensor_model;
 
 /// A simulated robot that the caller steps: `begin_hop(control)` at an apex, then
 /// `advance_to(t_s)` (real-time loops) or `finish_hop()` (hop-level loops). `hop(control)` does
@@ -59,15 +60,7 @@ impl PySimulator {
             rtol,
             initial_foot_height_m,
             hop_timeout_s,
-            sensors: sensors.map(|(ir_rate_hz, ir_noise_m, ir_cutoff_hz, encoder_resolution_m)| {
-                SensorModel {
-                    ir_rate_hz,
-                    ir_noise_m,
-                    ir_cutoff_hz,
-                    encoder_resolution_m,
-                    seed,
-                }
-            }),
+            sensors: sensor_model(sensors, seed),
             ..RunOptions::default()
         };
         let sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
