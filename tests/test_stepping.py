@@ -51,7 +51,7 @@ def test_the_gym_environment_passes_the_checker() -> None:
 
     from hopper import gym as hopper_gym
 
-    assert hopper_gym.ENV_IDS == ("hopper/Hop-v0",)
+    assert hopper_gym.ENV_IDS == ("hopper/Hop-v0", "hopper/VectorHop-v0")
     env = gymnasium.make("hopper/Hop-v0").unwrapped
     check_env(env, skip_render_check=True)
 
@@ -80,3 +80,41 @@ def test_the_gym_environment_is_reproducible_and_rewards_accuracy() -> None:
     env.reset(seed=0, options={"setpoint_m": 0.15})
     fixed = sum(env.step(np.array([1.0], dtype=np.float32))[1] for _ in range(15))
     assert tracked > fixed
+
+
+def test_hop_many_equals_hopping_one_by_one() -> None:
+    robots = [hopper.Params.default().replace(body_mass_kg=m) for m in (1.2, 1.3, 1.4)]
+    together = [hopper.Simulator(p) for p in robots]
+    alone = [hopper.Simulator(p) for p in robots]
+    for _ in range(3):
+        records = hopper._core.hop_many(together, [0.12, 0.13, 0.14], 2)
+        for sim, record, control in zip(alone, records, [0.12, 0.13, 0.14], strict=True):
+            expected = sim.hop(control)
+            assert record is not None and expected is not None
+            np.testing.assert_equal(record, expected)  # NaN fields compare equal here
+    with pytest.raises(ValueError, match="controls"):
+        hopper._core.hop_many(together, [0.12], 1)
+
+
+def test_the_vector_environment_steps_every_robot_and_autoresets() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    from hopper.gym import HopEnv
+
+    env = gymnasium.make_vec(
+        "hopper/VectorHop-v0", num_envs=4, vectorization_mode="vector_entry_point", max_hops=3
+    )
+    obs, info = env.reset(seed=10)
+    assert obs.shape == (4, 4)
+    single = HopEnv(max_hops=3)
+    single_obs, _ = single.reset(seed=12)
+    np.testing.assert_array_equal(obs[2], single_obs)
+    actions = np.full((4, 1), 0.9, dtype=np.float32)
+    for _ in range(3):
+        obs, rewards, terminated, truncated, _ = env.step(actions)
+        expected = single.step(actions[2])
+        np.testing.assert_array_equal(obs[2], expected[0])
+        assert rewards[2] == expected[1]
+    assert truncated.all(), "max_hops=3 truncates every episode"
+    obs, rewards, terminated, truncated, _ = env.step(actions)
+    assert not truncated.any() and np.all(rewards == 0.0), "the next step resets the ended episodes"
+    env.close()

@@ -12,6 +12,7 @@ __all__ = [
     "Simulator",
     "__version__",
     "encode_frame",
+    "hop_many",
     "param_fields",
     "preset_names",
     "settling_hop",
@@ -135,3 +136,7 @@ class FrameDecoder:
     def bad(self) -> int: ...
     @property
     def last_error(self) -> str | None: ...
+
+def hop_many(
+    simulators: list[Simulator], controls: list[float], threads: int = 0
+) -> list[dict[str, Any] | None]: ...

@@ -15,11 +15,13 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from . import _core
 from .control import Sensors
 
-ENV_IDS = ("hopper/Hop-v0",)
+ENV_IDS = ("hopper/Hop-v0", "hopper/VectorHop-v0")
 
 
 class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -88,26 +90,90 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             )
         )
         record = self._sim.hop(control)
+        obs, reward, terminated, truncated = self._after_hop(control, record)
+        if record is None:
+            return obs, reward, terminated, truncated, {"stalled": True}
+        # The record without its NaN fields (events that did not happen in this hop).
+        return obs, reward, terminated, truncated, {k: v for k, v in record.items() if v == v}
+
+    def _after_hop(
+        self, control: float, record: dict[str, Any] | None
+    ) -> tuple[np.ndarray, float, bool, bool]:
+        """Observation, reward, terminated, truncated after a hop run elsewhere (shared with the
+        vector environment)."""
         self._hops += 1
         previous = float(self._last[0])
         if record is None:
-            obs = self._observe(0.0, control, previous)
-            self._last = obs
-            return obs.copy(), -abs(self._setpoint), True, False, {"stalled": True}
-        apex = float(record["measured_apex_m"])
-        obs = self._observe(apex, float(record["control"]), previous)
-        self._last = obs
+            self._last = self._observe(0.0, control, previous)
+            return self._last.copy(), -abs(self._setpoint), True, False
+        self._last = self._observe(float(record["measured_apex_m"]), float(record["control"]), previous)
         reward = -abs(float(record["apex_foot_height_m"]) - self._setpoint)
-        truncated = self._hops >= self.max_hops
-        # The record without its NaN fields (events that did not happen in this hop).
-        info = {k: v for k, v in record.items() if v == v}
-        return obs.copy(), reward, False, truncated, info
+        return self._last.copy(), reward, False, self._hops >= self.max_hops
+
+
+class VectorHopEnv(VectorEnv):
+    """`num_envs` robots, each an independent `HopEnv`, stepped together: one call advances every
+    robot by one hop in parallel in Rust (`hopper._core.hop_many`). Ended episodes restart on
+    the next step (Gymnasium's next-step autoreset)."""
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 8, threads: int = 0, **kwargs: Any) -> None:
+        self.envs = [HopEnv(**kwargs) for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.threads = threads
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._done = np.zeros(num_envs, dtype=bool)
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        seeds = (
+            seed
+            if isinstance(seed, list)
+            else [None if seed is None else seed + i for i in range(self.num_envs)]
+        )
+        obs = np.stack(
+            [env.reset(seed=s, options=options)[0] for env, s in zip(self.envs, seeds, strict=True)]
+        )
+        self._done[:] = False
+        return obs, {"setpoint_m": np.array([env._setpoint for env in self.envs])}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[:, 0]
+        obs = np.zeros((self.num_envs, 4), dtype=np.float32)
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        live = [i for i in range(self.num_envs) if not self._done[i]]
+        for j in np.flatnonzero(self._done):
+            obs[j] = self.envs[j].reset()[0]
+        controls = [
+            float(np.clip(actions[i], self.envs[i]._actions.low[0], self.envs[i]._actions.high[0]))
+            for i in live
+        ]
+        records = _core.hop_many([self.envs[i]._sim for i in live], controls, self.threads)
+        for k, control, record in zip(live, controls, records, strict=True):
+            obs[k], rewards[k], terminated[k], truncated[k] = self.envs[k]._after_hop(control, record)
+        self._done = terminated | truncated
+        return obs, rewards, terminated, truncated, {}
 
 
 def register() -> None:
     """Registers the environments with Gymnasium (done on import of `hopper.gym`)."""
     if "hopper/Hop-v0" not in gymnasium.registry:
         gymnasium.register(id="hopper/Hop-v0", entry_point="hopper.gym:HopEnv")
+    if "hopper/VectorHop-v0" not in gymnasium.registry:
+        gymnasium.register(
+            id="hopper/VectorHop-v0",
+            entry_point="hopper.gym:HopEnv",
+            vector_entry_point="hopper.gym:VectorHopEnv",
+        )
 
 
 register()

@@ -26,7 +26,7 @@ mod _core {
     #[pymodule_export]
     use super::run::simulate;
     #[pymodule_export]
-    use super::stepper::PySimulator;
+    use super::stepper::{hop_many, PySimulator};
 
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {

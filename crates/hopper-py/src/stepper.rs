@@ -158,3 +158,53 @@ impl PySimulator {
         self.in_hop
     }
 }
+
+/// Runs one hop of every simulator, in parallel on `threads` threads (0: one per core), the
+/// interpreter detached; returns each hop's record (None where that robot stalled). For
+/// vectorised environments: many robots advance in one call.
+#[pyfunction]
+#[pyo3(signature = (simulators, controls, threads = 0))]
+pub fn hop_many<'py>(
+    py: Python<'py>,
+    simulators: Vec<PyRefMut<'py, PySimulator>>,
+    controls: Vec<f64>,
+    threads: usize,
+) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
+    use rayon::prelude::*;
+    if controls.len() != simulators.len() {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "{} controls for {} simulators",
+            controls.len(),
+            simulators.len()
+        )));
+    }
+    let mut simulators = simulators;
+    // Each robot's state is moved out for the parallel section and written back after it.
+    let mut states: Vec<Simulation> = simulators.iter().map(|s| s.sim.clone()).collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("threads: {e}")))?;
+    let stops: Vec<hopper_core::Result<Stop>> = py.detach(|| {
+        pool.install(|| {
+            states
+                .par_iter_mut()
+                .zip(controls.par_iter())
+                .map(|(sim, &control)| {
+                    sim.begin_hop(control)?;
+                    sim.advance(f64::INFINITY, None)
+                })
+                .collect()
+        })
+    });
+    let mut out = Vec::with_capacity(stops.len());
+    for ((handle, state), stop) in simulators.iter_mut().zip(states).zip(stops) {
+        handle.sim = state;
+        handle.in_hop = false;
+        match stop.map_err(|e| to_pyerr(py, e))? {
+            Stop::Hop(record) => out.push(Some(hop_dict(py, &record)?)),
+            _ => out.push(None),
+        }
+    }
+    Ok(out)
+}
