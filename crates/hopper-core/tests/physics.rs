@@ -39,3 +39,30 @@ fn the_drop_test_bounces_and_settles() {
     // The trapped air carries the body: above atmospheric pressure at rest.
     assert!(state[PRESSURE] > params.atmospheric_pressure_pa);
 }
+
+/// Events piling up at one instant end the run with a Chattering error carrying time and state,
+/// instead of a hang: with zero valve delay the lift-off and the exhaust switch of the valve happen
+/// at one instant, more than a bound of one event per instant allows.
+#[test]
+fn too_many_events_at_one_instant_is_a_clear_error() {
+    use hopper_core::sim::{simulate, RunOptions};
+    use hopper_core::{HopperError, Params};
+    let params = Params {
+        valve_delay_s: 0.0,
+        ..Params::default()
+    };
+    let options = RunOptions {
+        max_events_per_instant: 1,
+        ..RunOptions::default()
+    };
+    match simulate(&params, options.clone(), 2, &[0.12]) {
+        Err(HopperError::Chattering { t, events, state, .. }) => {
+            assert!(t > 0.0 && events == 2, "t = {t}, events = {events}");
+            assert!(state.iter().all(|v| v.is_finite()));
+        }
+        other => panic!("expected a chattering error, got {other:?}"),
+    }
+    // The default bound lets the same run through.
+    let ok = simulate(&params, RunOptions::default(), 2, &[0.12]).unwrap();
+    assert_eq!(ok.hops.len(), 2);
+}

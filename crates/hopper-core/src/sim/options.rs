@@ -205,10 +205,10 @@ impl RunOptions {
         if self.max_steps_per_hop == 0 {
             return Err(HopperError::invalid("max_steps_per_hop", "must be at least 1"));
         }
-        if self.max_events_per_instant < 4 {
+        if self.max_events_per_instant == 0 {
             return Err(HopperError::invalid(
                 "max_events_per_instant",
-                "must be at least 4",
+                "must be at least 1",
             ));
         }
         Ok(())
