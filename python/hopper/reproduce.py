@@ -26,11 +26,24 @@ def _fmt(n: int | float | None) -> str:
     return f"{n:.0f}"
 
 
+def _save(fig: Any, ax: Any, path: Path) -> None:
+    """The common finish of a report figure: grid, legend, layout, PNG."""
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def duty_map(params: _core.Params) -> analysis.OneHopMap:
+    """The one-hop map on the duty cycle that Figs 3 and 7 share."""
+    return analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0, 1, 21), "duty")
+
+
 def _apex_axes(ax: Any, res: SimulationResult, label: str, style: str = "o-") -> None:
     ax.plot(res.hops["hop"] + 1, res.hops["apex_foot_height_m"], style, ms=4, label=label)
 
 
-def fig3_pid(params: _core.Params, out: Path) -> dict[str, Any]:
+def fig3_pid(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
     """PID on the PWM duty cycle to 0.2 m (Fig 3), with stroke-based pressurisation, and the
     same PID with the paper's touchdown timing."""
     law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.8)
@@ -39,7 +52,6 @@ def fig3_pid(params: _core.Params, out: Path) -> dict[str, Any]:
     touchdown = simulate(
         params, hops=20, control=PID(setpoint=0.2, kp=3.0, ki=2.0, initial=1.0), timing="touchdown"
     )
-    hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0, 1, 21), "duty")
     bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -47,10 +59,7 @@ def fig3_pid(params: _core.Params, out: Path) -> dict[str, Any]:
     _apex_axes(ax, touchdown, "PID on duty, pressurised at touchdown", "s--")
     ax.axhline(0.2, color="k", ls=":", label="set-point 0.2 m")
     ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 3: PID on the PWM duty cycle")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "fig3_pid_duty.png", dpi=110)
+    _save(fig, ax, out / "fig3_pid_duty.png")
     return {
         "settle_stroke": _settle(stroke),
         "settle_touchdown": _settle(touchdown),
@@ -107,9 +116,13 @@ def fig4_vibration(params: _core.Params, out: Path) -> dict[str, Any]:
     }
 
 
-def fig5_p_vs_pd(params: _core.Params, out: Path) -> dict[str, Any]:
+def stroke_tuning(params: _core.Params) -> analysis.ZieglerNichols:
+    """Ziegler-Nichols gains of the stroke laws, shared by Fig 5 and the Monte-Carlo."""
+    return analysis.ziegler_nichols(params, 0.2, 0.14, 0.125)
+
+
+def fig5_p_vs_pd(params: _core.Params, out: Path, zn: analysis.ZieglerNichols) -> dict[str, Any]:
     """P against PD on the pressurisation stroke, Ziegler-Nichols gains (Fig 5)."""
-    zn = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125)
     p_run = simulate(params, hops=30, control=zn.p)
     pd_run = simulate(params, hops=30, control=zn.pd)
     chr_ = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125, rule="chr")
@@ -127,10 +140,7 @@ def fig5_p_vs_pd(params: _core.Params, out: Path) -> dict[str, Any]:
     ax.set(
         xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 5: P vs PD on the stroke (Z-N gains)"
     )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "fig5_p_vs_pd.png", dpi=110)
+    _save(fig, ax, out / "fig5_p_vs_pd.png")
     return {
         "settle_p": _settle(p_run),
         "settle_pd": _settle(pd_run),
@@ -138,15 +148,12 @@ def fig5_p_vs_pd(params: _core.Params, out: Path) -> dict[str, Any]:
         "settle_chr_p": _settle(chr_p),
         "settle_chr_pd": _settle(chr_pd),
         "bound": bound,
-        "zn": zn,
-        "chr": chr_,
     }
 
 
-def fig7_setpoint_steps(params: _core.Params, out: Path) -> dict[str, Any]:
+def fig7_setpoint_steps(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
     """Seven set-point steps on the fly: the predictive inverse-map + PD controller against PD
     alone, on the duty cycle (Fig 7)."""
-    hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0, 1, 21), "duty")
     predictive = InverseMapPD(hop_map, FIG7_SCHEDULE, kp=1.0, kd=0.5, sign=1.0, limits=(0.0, 1.0))
     hops = FIG7_SCHEDULE[-1][0] + 8
     with_map = simulate(params, hops=hops, control=predictive, control_variable="duty")
@@ -162,18 +169,16 @@ def fig7_setpoint_steps(params: _core.Params, out: Path) -> dict[str, Any]:
     _apex_axes(ax, pd_only, "PD alone", "s--")
     ax.step(with_map.hops["hop"] + 1, with_map.hops["setpoint_m"], "k", where="mid", lw=1, label="set-point")
     ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 7: seven set-point steps on the fly")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "fig7_setpoint_steps.png", dpi=110)
+    _save(fig, ax, out / "fig7_setpoint_steps.png")
     a = step_responses(with_map.hops).hops_to_settle
     b = step_responses(pd_only.hops).hops_to_settle
     return {"predictive": a, "pd": b}
 
 
-def monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> analysis.MonteCarloResult:
+def monte_carlo(
+    params: _core.Params, out: Path, runs: int, seed: int, zn: analysis.ZieglerNichols
+) -> analysis.MonteCarloResult:
     """Hops to settle under +-10 % on masses, friction, supply pressure and valve delay."""
-    zn = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125)
     controllers = {
         "P, stroke, 0.20 m": (zn.p, None),
         "PD, stroke, 0.20 m": (zn.pd, None),
@@ -197,10 +202,7 @@ def monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> analys
         ylabel="runs",
         title=f"Closed-loop Monte-Carlo, {runs} robots +-10 %",
     )
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "montecarlo_settling.png", dpi=110)
+    _save(fig, ax, out / "montecarlo_settling.png")
     return mc
 
 
@@ -208,12 +210,13 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
     """Regenerates every figure and `report.md` in `out`; returns the report's path."""
     out.mkdir(parents=True, exist_ok=True)
     params = _core.Params.default()
-    f3 = fig3_pid(params, out)
+    hop_map = duty_map(params)
+    zn = stroke_tuning(params)
+    f3 = fig3_pid(params, out, hop_map)
     f4 = fig4_vibration(params, out)
-    f5 = fig5_p_vs_pd(params, out)
-    f7 = fig7_setpoint_steps(params, out)
-    mc = monte_carlo(params, out, runs, seed)
-    zn = f5["zn"]
+    f5 = fig5_p_vs_pd(params, out, zn)
+    f7 = fig7_setpoint_steps(params, out, hop_map)
+    mc = monte_carlo(params, out, runs, seed, zn)
     pred = [n for n in f7["predictive"] if n is not None]
     pd = [n for n in f7["pd"] if n is not None]
     lines = [

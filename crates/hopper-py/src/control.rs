@@ -10,6 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::errors::to_pyerr;
+use crate::run::HOP_FLOATS;
 
 fn invalid(name: &str, reason: impl Into<String>) -> HopperError {
     HopperError::InvalidParameter {
@@ -102,17 +103,10 @@ pub fn built_in(
 pub fn hop_dict<'py>(py: Python<'py>, h: &HopRecord) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("hop", h.index)?;
-    d.set_item("control", h.control)?;
-    d.set_item("setpoint_m", h.setpoint_m)?;
-    d.set_item("measured_apex_m", h.measured_apex_m)?;
-    d.set_item("apex_foot_height_m", h.apex_foot_height_m)?;
-    d.set_item("apex_body_height_m", h.apex_body_height_m)?;
-    d.set_item("apex_time_s", h.apex_time_s)?;
-    d.set_item("touchdown_time_s", h.touchdown_time_s)?;
-    d.set_item("liftoff_time_s", h.liftoff_time_s)?;
-    d.set_item("min_stroke_m", h.min_stroke_m)?;
-    d.set_item("max_stroke_m", h.max_stroke_m)?;
-    d.set_item("peak_pressure_pa", h.peak_pressure_pa)?;
+    for (name, f) in HOP_FLOATS {
+        d.set_item(name, f(h))?;
+    }
+    d.set_item("events", h.events)?;
     Ok(d)
 }
 

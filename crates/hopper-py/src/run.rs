@@ -44,28 +44,30 @@ impl<C: Controller> Controller for Interruptible<'_, C> {
 /// A per-hop column: its name and how to read it from a record.
 type HopColumn = (&'static str, fn(&HopRecord) -> f64);
 
+/// The numeric fields of a hop record as they appear in Python (besides `hop` and `events`).
+pub const HOP_FLOATS: [HopColumn; 17] = [
+    ("control", |h| h.control),
+    ("setpoint_m", |h| h.setpoint_m),
+    ("measured_apex_m", |h| h.measured_apex_m),
+    ("start_time_s", |h| h.start_time_s),
+    ("touchdown_time_s", |h| h.touchdown_time_s),
+    ("pressurise_time_s", |h| h.pressurise_time_s),
+    ("liftoff_time_s", |h| h.liftoff_time_s),
+    ("exhaust_time_s", |h| h.exhaust_time_s),
+    ("apex_time_s", |h| h.apex_time_s),
+    ("apex_foot_height_m", |h| h.apex_foot_height_m),
+    ("apex_body_height_m", |h| h.apex_body_height_m),
+    ("apex_stroke_m", |h| h.apex_stroke_m),
+    ("min_stroke_m", |h| h.min_stroke_m),
+    ("max_stroke_m", |h| h.max_stroke_m),
+    ("peak_pressure_pa", |h| h.peak_pressure_pa),
+    ("apex_energy_j", |h| h.apex_energy_j),
+    ("steps", |h| h.steps as f64),
+];
+
+/// Hop records as columns: one numpy array per field.
 pub fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    let column = |f: fn(&HopRecord) -> f64| hops.iter().map(f).collect::<Vec<f64>>();
-    let floats: [HopColumn; 17] = [
-        ("control", |h| h.control),
-        ("setpoint_m", |h| h.setpoint_m),
-        ("measured_apex_m", |h| h.measured_apex_m),
-        ("start_time_s", |h| h.start_time_s),
-        ("touchdown_time_s", |h| h.touchdown_time_s),
-        ("pressurise_time_s", |h| h.pressurise_time_s),
-        ("liftoff_time_s", |h| h.liftoff_time_s),
-        ("exhaust_time_s", |h| h.exhaust_time_s),
-        ("apex_time_s", |h| h.apex_time_s),
-        ("apex_foot_height_m", |h| h.apex_foot_height_m),
-        ("apex_body_height_m", |h| h.apex_body_height_m),
-        ("apex_stroke_m", |h| h.apex_stroke_m),
-        ("min_stroke_m", |h| h.min_stroke_m),
-        ("max_stroke_m", |h| h.max_stroke_m),
-        ("peak_pressure_pa", |h| h.peak_pressure_pa),
-        ("apex_energy_j", |h| h.apex_energy_j),
-        ("steps", |h| h.steps as f64),
-    ];
     d.set_item(
         "hop",
         hops.iter()
@@ -73,8 +75,8 @@ pub fn hop_columns<'py>(py: Python<'py>, hops: &[HopRecord]) -> PyResult<Bound<'
             .collect::<Vec<i64>>()
             .into_pyarray(py),
     )?;
-    for (name, f) in floats {
-        d.set_item(name, column(f).into_pyarray(py))?;
+    for (name, f) in HOP_FLOATS {
+        d.set_item(name, hops.iter().map(f).collect::<Vec<f64>>().into_pyarray(py))?;
     }
     d.set_item(
         "events",
