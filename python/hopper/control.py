@@ -124,6 +124,57 @@ class PID(BuiltinController):
 
 
 @dataclass(frozen=True)
+class RLS:
+    """Online adaptation of a Neuro-PD's output layer by recursive least squares: after each
+    hop the net learns, in hindsight, the control that took the robot from where it was to the
+    apex it reached. ``forgetting`` in (0, 1] discounts old hops; ``initial_covariance`` sets
+    how fast the first hops move the weights (normalised units)."""
+
+    forgetting: float = 0.95
+    initial_covariance: float = 1.0
+
+
+@dataclass(frozen=True)
+class NeuroPD(BuiltinController):
+    """The paper's Neuro-PD (section 7), in Rust: ``mode="on_change"`` lets the inverse-dynamics
+    net (`hopper.neural.Network`; ``"default"`` is the shipped one) set the control on each
+    set-point change and, in the next hop, the control that holds the new height, then the
+    incremental PD (eq 20) takes over; ``mode="feedforward"`` adds the net's control every hop
+    to an integrating PD correction. ``adapt=RLS()`` updates the net's output layer from every
+    hop. ``initial_apex_m``: the height the run starts from, if known (lets the net act on the
+    first hop). `band` (default +-5 % or +-1 cm) ends the net's hops after a change."""
+
+    kp: float = 0.3
+    kd: float = 0.1
+    model: Any = "default"
+    mode: str = "on_change"
+    adapt: RLS | None = None
+    initial_apex_m: float | None = None
+    band: Band | None = None
+
+    def network(self) -> Any:
+        from .neural import Network
+
+        return self.model if isinstance(self.model, Network) else Network.load(self.model)
+
+    def _law(self) -> dict[str, Any]:
+        adapt = None
+        if self.adapt is not None:
+            adapt = {"forgetting": self.adapt.forgetting, "initial_covariance": self.adapt.initial_covariance}
+        return {
+            "law": "neuro",
+            "kp": self.kp,
+            "kd": self.kd,
+            "model": self.network().core,
+            "mode": self.mode,
+            "adapt": adapt,
+            "initial_apex_m": self.initial_apex_m,
+            "band_relative": (self.band or DEFAULT_BAND).relative,
+            "band_absolute_m": (self.band or DEFAULT_BAND).absolute_m,
+        }
+
+
+@dataclass(frozen=True)
 class Sensors:
     """The measurement path the controllers see (section 5): an IR sensor on the body height,
     sampled at ``ir_rate_hz`` with Gaussian noise ``ir_noise_m`` and a first-order low-pass at

@@ -20,6 +20,11 @@ class ParameterError(HopperError, ValueError):
         self.name = name
 
 
+class ModelFileError(HopperError, ValueError):
+    """A network weights file is corrupt, of another format, or does not fit its use (wrong
+    inputs, wrong control variable, a mismatched preset)."""
+
+
 class SolverError(HopperError):
     """The integrator failed. `t` is the time (s) and `state` the state
     [foot height m, foot velocity m/s, body height m, body velocity m/s, pressure Pa] at failure."""
@@ -58,6 +63,7 @@ __all__ = [
     "ChatteringError",
     "HopperError",
     "InterruptedRun",
+    "ModelFileError",
     "NonFiniteStateError",
     "ParameterError",
     "SolverError",

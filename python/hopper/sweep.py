@@ -7,7 +7,8 @@ A spec (TOML file or the equivalent dict)::
     seed = 1
     timing = "stroke"         # and optionally control_variable = "duty"
     controls = [0.12, 0.13]   # fixed per-hop controls, one run per value
-    initial_foot_height_m = [0.0]
+    # random_controls = {low = 0.12, high = 0.145}   # or: a new uniform control every hop
+    initial_foot_height_m = [0.0]  # or a distribution, e.g. {dist = "uniform", low = 0, high = 0.3}
     samples = 10              # random draws per grid point
     chunk_runs = 256          # runs per Parquet part (and per task)
 
@@ -111,6 +112,8 @@ class SweepSpec:
     samples: int
     chunk_runs: int
     rtol: float
+    random_controls: tuple[float, float] | None = None
+    random_initial_height: Distribution | None = None
     raw: dict[str, Any] = field(compare=False, repr=False, default_factory=dict)
 
     @staticmethod
@@ -127,7 +130,7 @@ class SweepSpec:
         """Validates everything before any work starts; a bad field is a `ParameterError` naming it."""
         known = {
             "base", "hops", "seed", "timing", "control_variable", "controls", "initial_foot_height_m",
-            "grid", "random", "samples", "chunk_runs", "rtol",
+            "grid", "random", "samples", "chunk_runs", "rtol", "random_controls",
         }  # fmt: skip
         for key in data:
             if key not in known:
@@ -144,8 +147,18 @@ class SweepSpec:
         variable = data.get("control_variable")
         if variable not in (None, "stroke", "duty"):
             raise _bad("control_variable", f"{variable!r} is not stroke or duty")
-        controls = _values(data, "controls", [0.13])
-        heights = _values(data, "initial_foot_height_m", [0.0])
+        random_controls = _random_controls(data.get("random_controls"))
+        if random_controls is not None and "controls" in data:
+            raise _bad("random_controls", "give either controls or random_controls")
+        controls = (float("nan"),) if random_controls else _values(data, "controls", [0.13])
+        random_height = None
+        if isinstance(data.get("initial_foot_height_m"), Mapping):
+            random_height = _distribution("initial_foot_height_m", data["initial_foot_height_m"])
+            heights: tuple[float, ...] = (float("nan"),)
+            if random_height.dist == "relative" or random_height.support(0.0)[0] < 0:
+                raise _bad("initial_foot_height_m", "a height distribution must stay >= 0 (not relative)")
+        else:
+            heights = _values(data, "initial_foot_height_m", [0.0])
         if any(h < 0 for h in heights):
             raise _bad("initial_foot_height_m", "heights must be >= 0")
         rtol = float(data.get("rtol", 1e-6))
@@ -187,6 +200,8 @@ class SweepSpec:
             samples=samples,
             chunk_runs=chunk_runs,
             rtol=rtol,
+            random_controls=random_controls,
+            random_initial_height=random_height,
             raw=json.loads(json.dumps(dict(data))),
         )
         # One draw of the corner runs through Params.replace catches relations between fields.
@@ -213,7 +228,8 @@ class SweepSpec:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def run(self, index: int) -> tuple[_core.Params, float, float, dict[str, float]]:
-        """Run `index`: its parameters, control, initial height and the sampled values."""
+        """Run `index`: its parameters, control (NaN with `random_controls`: see
+        `run_controls`), initial height and the sampled values."""
         rest, sample = divmod(index, self.samples)
         rest, h_index = divmod(rest, len(self.initial_foot_height_m))
         g_index, c_index = divmod(rest, len(self.controls))
@@ -222,15 +238,29 @@ class SweepSpec:
             g_index, k = divmod(g_index, len(vals))
             values[name] = vals[k]
         base = _base_params(self.base)
-        if self.random:
-            rng = np.random.Generator(np.random.Philox(key=[self.seed, index]))
-            for name, dist in self.random:
-                values[name] = dist.draw(rng, float(getattr(base, name)))
+        rng = self._rng(index)
+        for name, dist in self.random:
+            values[name] = dist.draw(rng, float(getattr(base, name)))
+        height = self.initial_foot_height_m[h_index]
+        if self.random_initial_height is not None:
+            height = self.random_initial_height.draw(rng, 0.0)
         try:
             params = base.replace(**values) if values else base
         except ParameterError as err:
             raise _bad(err.name or "random", f"run {index} draws an invalid set: {err}") from err
-        return params, self.controls[c_index], self.initial_foot_height_m[h_index], values
+        return params, self.controls[c_index], height, values
+
+    def _rng(self, index: int) -> np.random.Generator:
+        return np.random.Generator(np.random.Philox(key=[self.seed, index]))
+
+    def run_controls(self, index: int) -> list[float]:
+        """The per-hop controls of run `index`: its fixed control, or with `random_controls` one
+        uniform draw per hop from the run's own stream (independent of the parameter draws)."""
+        if self.random_controls is None:
+            return [self.run(index)[1]]
+        low, high = self.random_controls
+        rng = np.random.Generator(np.random.Philox(key=[self.seed, index]).jumped())
+        return [float(v) for v in rng.uniform(low, high, self.hops)]
 
 
 _BASES: dict[str, _core.Params] = {}
@@ -270,6 +300,20 @@ def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None 
     return values
 
 
+def _random_controls(d: Any) -> tuple[float, float] | None:
+    if d is None:
+        return None
+    if not isinstance(d, Mapping) or set(d) != {"low", "high"}:
+        raise _bad("random_controls", "must be a table {low = .., high = ..}")
+    try:
+        low, high = float(d["low"]), float(d["high"])
+    except (TypeError, ValueError) as err:
+        raise _bad("random_controls", f"low and high must be numbers: {err}") from err
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise _bad("random_controls", f"need finite low < high, got {low} and {high}")
+    return low, high
+
+
 def _distribution(label: str, d: Any) -> Distribution:
     if not isinstance(d, Mapping) or d.get("dist") not in DISTRIBUTIONS:
         raise _bad(label, f"needs dist = one of {DISTRIBUTIONS}")
@@ -304,7 +348,7 @@ def _chunk_table(spec: SweepSpec, chunk: int, threads: int) -> Any:
     results = simulate_many(
         [r[0] for r in runs],
         hops=spec.hops,
-        control=[[r[1]] for r in runs],
+        control=[spec.run_controls(i) for i in range(start, stop)],
         timing=spec.timing,
         control_variable=spec.control_variable,
         rtol=spec.rtol,

@@ -46,6 +46,10 @@ pub enum HopperError {
         state: [f64; STATE_LEN],
     },
 
+    /// A network weights file is corrupt, of another format, or does not fit its use.
+    #[error("bad model file: {reason}")]
+    BadModel { reason: String },
+
     /// The run was cancelled from outside (Ctrl-C); the hops finished so far are kept.
     #[error("interrupted at t = {t} s after {hops_done} hops")]
     Interrupted { t: f64, hops_done: usize },
@@ -55,7 +59,7 @@ impl HopperError {
     /// Time (s) at which a solver failure happened, if it is one.
     pub fn time_s(&self) -> Option<f64> {
         match self {
-            HopperError::InvalidParameter { .. } => None,
+            HopperError::InvalidParameter { .. } | HopperError::BadModel { .. } => None,
             HopperError::StepSizeTooSmall { t, .. }
             | HopperError::TooManySteps { t, .. }
             | HopperError::Chattering { t, .. }
@@ -74,6 +78,12 @@ impl HopperError {
             | HopperError::NonFiniteState { state, .. }
             | HopperError::VolumeCollapsed { state, .. } => Some(*state),
             _ => None,
+        }
+    }
+
+    pub(crate) fn bad_model(reason: impl Into<String>) -> Self {
+        HopperError::BadModel {
+            reason: reason.into(),
         }
     }
 

@@ -5,6 +5,7 @@
 //! * [`solver`]: the Rosenbrock integrator (Rodas5P), its dense output and event location.
 //! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
 //! * [`control`]: hop-to-hop controllers (P, PD, PID), set-point schedules, settling.
+//! * [`neural`]: the inverse-dynamics network (safetensors), evaluated per hop.
 //! * [`protocol`]: the serial frame codec (COBS, CRC-16/CCITT-FALSE), allocation-free.
 //! * [`sweep`]: many independent runs in parallel with rayon.
 //! * [`testing`]: problems with known solutions, shared by tests and benchmarks.
@@ -12,6 +13,7 @@
 pub mod control;
 pub mod error;
 pub mod model;
+pub mod neural;
 pub mod params;
 pub mod protocol;
 pub mod sim;

@@ -3,13 +3,17 @@
 
 use std::sync::Mutex;
 
-use hopper_core::control::{HopController, Law, Schedule, ScheduleBasis, Windup};
+use hopper_core::control::{
+    BuiltIn, HopController, Law, NeuroController, NeuroMode, NeuroSettings, Rls, Schedule, ScheduleBasis,
+    Windup,
+};
 use hopper_core::sim::{ControlVariable, Controller, HopRecord};
 use hopper_core::{HopperError, Params};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::errors::to_pyerr;
+use crate::neural::PyNetwork;
 use crate::run::HOP_FLOATS;
 
 fn invalid(name: &str, reason: impl Into<String>) -> HopperError {
@@ -26,64 +30,50 @@ fn get_f64(spec: &Bound<'_, PyDict>, key: &str, default: Option<f64>) -> PyResul
     }
 }
 
-/// Builds a built-in controller from its spec dict (see `hopper.control`): `law` ("incremental"
-/// or "pid"), gains `kp`, `ki`, `kd`, `windup` ("clamp" or "none"), `setpoints` (a list of
-/// `(from, height_m)`), `basis` ("hop" or "time"), `sign` (+1 or -1), `initial` and `limits`.
+fn get_str(spec: &Bound<'_, PyDict>, key: &str, default: &str) -> PyResult<String> {
+    match spec.get_item(key)? {
+        Some(v) if !v.is_none() => v.extract::<String>(),
+        _ => Ok(default.to_string()),
+    }
+}
+
+fn choice<T: Copy>(py: Python<'_>, key: &str, value: &str, options: &[(&str, T)]) -> PyResult<T> {
+    match options.iter().find(|(name, _)| *name == value) {
+        Some((_, v)) => Ok(*v),
+        None => {
+            let names: Vec<_> = options.iter().map(|(n, _)| format!("{n:?}")).collect();
+            Err(to_pyerr(
+                py,
+                invalid(key, format!("{value:?} is not one of {}", names.join(", "))),
+            ))
+        }
+    }
+}
+
+/// Builds a built-in controller from its spec dict (see `hopper.control`): `law` ("incremental",
+/// "pid" or "neuro"), gains `kp`, `ki`, `kd`, `windup` ("clamp" or "none"), `setpoints` (a list of
+/// `(from, height_m)`), `basis` ("hop" or "time"), `sign` (+1 or -1), `initial` and `limits`; a
+/// "neuro" law adds `model` (a `Network`), `mode` ("on_change" or "feedforward"),
+/// `initial_apex_m` and `adapt` (None or `{"forgetting": .., "initial_covariance": ..}`).
 pub fn built_in(
     py: Python<'_>,
     spec: &Bound<'_, PyDict>,
     params: &Params,
     variable: ControlVariable,
-) -> PyResult<HopController> {
+) -> PyResult<BuiltIn> {
     let law_name: String = match spec.get_item("law")? {
         Some(v) => v.extract()?,
         None => return Err(to_pyerr(py, invalid("law", "is required"))),
     };
     let kp = get_f64(spec, "kp", Some(0.0))?;
     let kd = get_f64(spec, "kd", Some(0.0))?;
-    let law = match law_name.as_str() {
-        "incremental" => Law::Incremental { kp, kd },
-        "pid" => {
-            let windup = match spec.get_item("windup")? {
-                None => Windup::Clamp,
-                Some(v) => match v.extract::<String>()?.as_str() {
-                    "clamp" => Windup::Clamp,
-                    "none" => Windup::None,
-                    other => {
-                        return Err(to_pyerr(
-                            py,
-                            invalid("windup", format!("{other:?} is not \"clamp\" or \"none\"")),
-                        ))
-                    }
-                },
-            };
-            Law::Pid {
-                kp,
-                ki: get_f64(spec, "ki", Some(0.0))?,
-                kd,
-                windup,
-            }
-        }
-        other => {
-            return Err(to_pyerr(
-                py,
-                invalid("law", format!("{other:?} is not \"incremental\" or \"pid\"")),
-            ))
-        }
-    };
-    let basis = match spec.get_item("basis")? {
-        None => ScheduleBasis::Hop,
-        Some(v) => match v.extract::<String>()?.as_str() {
-            "hop" => ScheduleBasis::Hop,
-            "time" => ScheduleBasis::Time,
-            other => {
-                return Err(to_pyerr(
-                    py,
-                    invalid("basis", format!("{other:?} is not \"hop\" or \"time\"")),
-                ))
-            }
-        },
-    };
+    let basis_name = get_str(spec, "basis", "hop")?;
+    let basis = choice(
+        py,
+        "basis",
+        &basis_name,
+        &[("hop", ScheduleBasis::Hop), ("time", ScheduleBasis::Time)],
+    )?;
     let points: Vec<(f64, f64)> = match spec.get_item("setpoints")? {
         Some(v) => v.extract()?,
         None => return Err(to_pyerr(py, invalid("setpoint", "is required"))),
@@ -96,7 +86,91 @@ pub fn built_in(
         _ => default_limits,
     };
     let initial = get_f64(spec, "initial", Some(0.5 * (limits.0 + limits.1)))?;
-    HopController::new(law, schedule, sign, initial, limits).map_err(|e| to_pyerr(py, e))
+    let law = match law_name.as_str() {
+        "incremental" => Law::Incremental { kp, kd },
+        "pid" => {
+            let windup_name = get_str(spec, "windup", "clamp")?;
+            let windup = choice(
+                py,
+                "windup",
+                &windup_name,
+                &[("clamp", Windup::Clamp), ("none", Windup::None)],
+            )?;
+            Law::Pid {
+                kp,
+                ki: get_f64(spec, "ki", Some(0.0))?,
+                kd,
+                windup,
+            }
+        }
+        "neuro" => {
+            return neuro(py, spec, variable, schedule, (kp, kd, sign, initial, limits)).map(Into::into)
+        }
+        other => {
+            let reason = format!("{other:?} is not \"incremental\", \"pid\" or \"neuro\"");
+            return Err(to_pyerr(py, invalid("law", reason)));
+        }
+    };
+    let c = HopController::new(law, schedule, sign, initial, limits).map_err(|e| to_pyerr(py, e))?;
+    Ok(c.into())
+}
+
+fn neuro(
+    py: Python<'_>,
+    spec: &Bound<'_, PyDict>,
+    variable: ControlVariable,
+    schedule: Schedule,
+    (kp, kd, sign, initial, limits): (f64, f64, f64, f64, (f64, f64)),
+) -> PyResult<NeuroController> {
+    let net = match spec.get_item("model")? {
+        Some(v) => v.extract::<PyRef<'_, PyNetwork>>()?.inner.clone(),
+        None => return Err(to_pyerr(py, invalid("model", "is required for a neuro law"))),
+    };
+    let wanted = match variable {
+        ControlVariable::Stroke => "stroke",
+        ControlVariable::Duty => "duty",
+    };
+    if net.control_variable != wanted {
+        let reason = format!(
+            "the net predicts the {}, the run controls the {wanted}",
+            net.control_variable
+        );
+        return Err(to_pyerr(py, HopperError::BadModel { reason }));
+    }
+    let mode_name = get_str(spec, "mode", "on_change")?;
+    let modes = [
+        ("on_change", NeuroMode::OnSetpointChange),
+        ("feedforward", NeuroMode::FeedForward),
+    ];
+    let mode = choice(py, "mode", &mode_name, &modes)?;
+    let adaptation = match spec.get_item("adapt")? {
+        Some(v) if !v.is_none() => {
+            let d = v.cast::<PyDict>()?;
+            let forgetting = get_f64(d, "forgetting", Some(0.95))?;
+            let covariance = get_f64(d, "initial_covariance", Some(1.0))?;
+            Some(Rls::new(forgetting, covariance).map_err(|e| to_pyerr(py, e))?)
+        }
+        _ => None,
+    };
+    let initial_apex_m = match spec.get_item("initial_apex_m")? {
+        Some(v) if !v.is_none() => Some(v.extract::<f64>()?),
+        _ => None,
+    };
+    let settings = NeuroSettings {
+        mode,
+        kp,
+        kd,
+        sign,
+        initial_control: initial,
+        limits,
+        initial_apex_m,
+        band: (
+            get_f64(spec, "band_relative", Some(0.05))?,
+            get_f64(spec, "band_absolute_m", Some(0.01))?,
+        ),
+        adaptation,
+    };
+    NeuroController::new(net, schedule, settings).map_err(|e| to_pyerr(py, e))
 }
 
 /// The record of a hop as the dict a Python controller receives.

@@ -23,6 +23,7 @@ fn build(py: Python<'_>, err: &HopperError) -> PyResult<PyErr> {
         HopperError::NonFiniteState { .. } => "NonFiniteStateError",
         HopperError::VolumeCollapsed { .. } => "VolumeCollapsedError",
         HopperError::Interrupted { .. } => "InterruptedRun",
+        HopperError::BadModel { .. } => "ModelFileError",
     };
     let class = module.getattr(class_name)?;
     let instance = class.call1((err.to_string(),))?;

@@ -3,6 +3,7 @@
 mod batch;
 mod control;
 mod errors;
+mod neural;
 mod params;
 mod protocol;
 mod run;
@@ -19,6 +20,8 @@ mod _core {
     use super::batch::simulate_batch;
     #[pymodule_export]
     use super::control::settling_hop;
+    #[pymodule_export]
+    use super::neural::PyNetwork;
     #[pymodule_export]
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]

@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use rayon::prelude::*;
 
-use crate::control::HopController;
+use crate::control::BuiltIn;
 use crate::error::{HopperError, Result};
 use crate::params::Params;
 use crate::sim::{Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation};
@@ -15,7 +15,7 @@ pub enum ControlSpec {
     /// A fixed control per hop (the last value repeats).
     Fixed(Vec<f64>),
     /// A built-in closed-loop controller (each run gets its own copy of the initial state).
-    Closed(HopController),
+    Closed(BuiltIn),
 }
 
 /// One run of a batch.
@@ -29,7 +29,7 @@ pub struct Job {
 
 enum AnyController {
     Fixed(FixedControls),
-    Closed(HopController),
+    Closed(BuiltIn),
 }
 
 impl Controller for AnyController {
@@ -83,7 +83,7 @@ pub fn run_batch_on(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::{Law, Schedule};
+    use crate::control::{HopController, Law, Schedule};
 
     fn jobs() -> Vec<Job> {
         let base = Params::default();
@@ -97,7 +97,7 @@ mod tests {
                     let law = Law::Incremental { kp: 0.3, kd: 0.2 };
                     let c =
                         HopController::new(law, Schedule::constant(0.2).unwrap(), -1.0, 0.14, (0.12, 0.145));
-                    ControlSpec::Closed(c.unwrap())
+                    ControlSpec::Closed(c.unwrap().into())
                 };
                 Job {
                     params,

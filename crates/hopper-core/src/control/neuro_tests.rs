@@ -1,0 +1,128 @@
+use super::*;
+use crate::neural::Feature;
+use crate::sim::HopRecord;
+use std::collections::BTreeMap;
+
+/// A net whose output is `a * target + b` (no hidden layer, so that the output layer reads the
+/// normalised inputs directly and the expected controls are exact).
+fn linear_net(a: f64, b: f64) -> Arc<Mlp> {
+    let (mean, std) = (0.1, 0.05);
+    Arc::new(Mlp {
+        layers: vec![Layer {
+            weight: vec![0.0, a * std],
+            bias: vec![b + a * mean],
+            inputs: 2,
+        }],
+        inputs: vec![Feature::Apex, Feature::TargetApex],
+        input_mean: vec![mean, mean],
+        input_std: vec![std, std],
+        output_mean: 0.0,
+        output_std: 1.0,
+        control_variable: "stroke".into(),
+        metadata: BTreeMap::new(),
+    })
+}
+
+fn settings(mode: NeuroMode, adaptation: Option<Rls>) -> NeuroSettings {
+    NeuroSettings {
+        mode,
+        kp: 0.5,
+        kd: 0.25,
+        sign: -1.0,
+        initial_control: 0.13,
+        limits: (0.12, 0.145),
+        initial_apex_m: None,
+        band: (0.05, 0.01),
+        adaptation,
+    }
+}
+
+fn hop(index: usize, control: f64, apex: f64) -> HopRecord {
+    let mut r = HopRecord::new(index, index as f64, control);
+    r.measured_apex_m = apex;
+    r.apex_time_s = index as f64 + 1.0;
+    r
+}
+
+fn steps() -> Schedule {
+    Schedule::new(crate::control::ScheduleBasis::Hop, vec![(0.0, 0.2), (4.0, 0.15)]).unwrap()
+}
+
+#[test]
+fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
+    let net = linear_net(0.1, 0.12); // u = 0.1 * target + 0.12
+    let mut c = NeuroController::new(net, steps(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
+    assert_eq!(c.control(0, None), 0.13);
+    let u1 = c.control(1, Some(&hop(0, 0.13, 0.1)));
+    assert!((u1 - 0.14).abs() < 1e-15, "net at the first measured hop: {u1}");
+    // Still 2 cm short: the net again; then in the band: the net's (holding) control once more.
+    let u2 = c.control(2, Some(&hop(1, u1, 0.175)));
+    assert!((u2 - 0.14).abs() < 1e-15, "{u2}");
+    let u2 = c.control(2, Some(&hop(1, u2, 0.195)));
+    assert!((u2 - 0.14).abs() < 1e-15, "{u2}");
+    // PD from there, no derivative kick on the first PD hop.
+    let u3 = c.control(3, Some(&hop(2, u2, 0.19)));
+    assert!((u3 - (u2 - 0.5 * (0.2 - 0.19))).abs() < 1e-15, "{u3}");
+    // The step to 0.15 m at hop 4: the net again.
+    let u4 = c.control(4, Some(&hop(3, u3, 0.2)));
+    assert!((u4 - 0.135).abs() < 1e-15, "{u4}");
+    assert_eq!(c.net_hops(), 4);
+}
+
+#[test]
+fn feed_forward_integrates_the_model_error() {
+    let net = linear_net(0.0, 0.13); // a net that always says 0.13
+    let mut c = NeuroController::new(net, steps(), settings(NeuroMode::FeedForward, None)).unwrap();
+    c.control(0, None);
+    // The first measured hop: the net alone (nothing intended yet).
+    let mut u = c.control(1, Some(&hop(0, 0.13, 0.1)));
+    assert_eq!(u, 0.13);
+    // The plant stays 5 mm below what each hop was meant to reach: the correction keeps
+    // lowering the stroke (sign -1) by kp * 5 mm per hop.
+    for k in 2..4 {
+        let next = c.control(k, Some(&hop(k - 1, u, 0.195)));
+        assert!((next - (u - 0.5 * 0.005)).abs() < 1e-15, "{next} after {u}");
+        u = next;
+    }
+    // Saturation: the correction stops at the lower limit and leaves it when the error turns.
+    for k in 4..40 {
+        u = c.control(k, Some(&hop(k - 1, u, 0.10)));
+    }
+    assert_eq!(u, 0.12);
+    let back = c.control(40, Some(&hop(39, u, 0.2)));
+    assert!(back > 0.12, "leaves the limit as soon as the error turns: {back}");
+}
+
+#[test]
+fn rls_learns_the_inverse_of_a_plant_unlike_the_net() {
+    // The net believes u = 0.12 for every target; the plant needs u = 0.1 * target + 0.12.
+    let net = linear_net(0.0, 0.12);
+    let rls = Rls::new(0.98, 10.0).unwrap();
+    let mut c = NeuroController::new(net, steps(), settings(NeuroMode::OnSetpointChange, Some(rls))).unwrap();
+    c.control(0, None);
+    let mut apex = 0.1;
+    for k in 1..30 {
+        let u = 0.12 + 0.01 * (k % 5) as f64 * 0.5;
+        let reached = (u - 0.12) / 0.1;
+        c.control(k, Some(&hop(k - 1, u, reached)));
+        apex = reached;
+    }
+    for target in [0.05, 0.12, 0.18] {
+        let u = c.net_control(target).unwrap();
+        assert!(
+            (u - (0.1 * target + 0.12)).abs() < 2e-4,
+            "target {target}: {u} from {:?}",
+            c.output_layer()
+        );
+    }
+    assert!(apex.is_finite());
+}
+
+#[test]
+fn bad_settings_are_rejected() {
+    let mut s = settings(NeuroMode::FeedForward, None);
+    s.kp = f64::NAN;
+    assert!(NeuroController::new(linear_net(0.0, 0.1), steps(), s).is_err());
+    assert!(Rls::new(1.5, 1.0).is_err());
+    assert!(Rls::new(0.9, 0.0).is_err());
+}

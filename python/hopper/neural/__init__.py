@@ -1,0 +1,34 @@
+"""The inverse-dynamics network (section 6.1): training data, torch training (LM, Adam, L-BFGS), safetensors files.
+
+Loading and evaluating a net needs only numpy (the Rust core reads the file); training needs
+torch and safetensors, the ``train`` extra (``pip install 'hopper[train]'``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .data import DEFAULT_INPUTS, FEATURES, TrainingData, dataset_spec, make_dataset, training_arrays
+from .network import DEFAULT_MODEL, Network, params_hash
+
+
+def train(data: TrainingData, settings: Any = None, *, progress: bool = True) -> Any:
+    """Trains an inverse model (see `hopper.neural.trainer.train`); imports torch on first use."""
+    from .trainer import TrainSettings
+    from .trainer import train as _train
+
+    return _train(data, settings or TrainSettings(), progress=progress)
+
+
+__all__ = [
+    "DEFAULT_INPUTS",
+    "DEFAULT_MODEL",
+    "FEATURES",
+    "Network",
+    "TrainingData",
+    "dataset_spec",
+    "make_dataset",
+    "params_hash",
+    "train",
+    "training_arrays",
+]

@@ -1,0 +1,170 @@
+"""Training data for the inverse model: hops with random controls from random apexes, via the sweep engine."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from ..analysis import MONTE_CARLO_FIELDS
+from ..errors import ParameterError
+
+#: Inputs an inverse model may take (`h_k` is the apex the hop starts from, the target the apex
+#: it should reach); the Rust controller computes the same ones from the apexes it measures.
+FEATURES = {
+    "apex_m": "h_k, the measured apex foot height the hop starts from (m)",
+    "apex_change_m": "h_k - h_{k-1}, the hop-to-hop change of the apex height (m)",
+    "previous_apex_m": "h_{k-1}, the apex before (m)",
+    "previous_control": "u_{k-1}, the control of the hop that ended at h_k",
+    "target_apex_m": "the apex height the hop should reach (m)",
+}
+
+#: The paper's three inputs s = [x, xdot, y2] read at the apex: the apex height, its
+#: hop-to-hop rate and the desired apex (docs/neural.md says why).
+DEFAULT_INPUTS = ("apex_m", "apex_change_m", "target_apex_m")
+
+
+def dataset_spec(
+    runs: int,
+    *,
+    hops: int = 20,
+    base: str = "default",
+    seed: int = 0,
+    randomise: float = 0.0,
+    fields: Sequence[str] = MONTE_CARLO_FIELDS,
+    control_variable: str | None = None,
+    max_initial_height_m: float = 0.3,
+    chunk_runs: int = 1000,
+) -> dict[str, Any]:
+    """The sweep spec of a training set: `runs` runs of `hops` hops, each hop with a control
+    drawn uniformly within the preset's actuator limits, each run released from a uniform
+    random height in ``[0, max_initial_height_m]``; with ``randomise > 0`` every field in
+    `fields` is drawn within +-randomise of the preset (domain randomisation)."""
+    if runs < 1 or hops < 2:
+        raise ParameterError("a dataset needs runs >= 1 and hops >= 2", "runs")
+    params = _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
+    d = params.to_dict()
+    if control_variable == "duty":
+        low, high = float(d["duty_cycle_min"]), float(d["duty_cycle_max"])
+    else:
+        low, high = float(d["control_stroke_min_m"]), float(d["control_stroke_max_m"])
+    spec: dict[str, Any] = {
+        "base": base,
+        "hops": hops,
+        "seed": seed,
+        "samples": runs,
+        "chunk_runs": chunk_runs,
+        "random_controls": {"low": low, "high": high},
+        "initial_foot_height_m": {"dist": "uniform", "low": 0.0, "high": max_initial_height_m},
+    }
+    if control_variable is not None:
+        spec["control_variable"] = control_variable
+    if randomise > 0:
+        spec["random"] = {name: {"dist": "relative", "width": randomise} for name in fields}
+        if "static_friction_n" in fields and "dynamic_friction_n" in fields:
+            # Keep the sliding friction below the static one whatever the draws.
+            gap = float(d["static_friction_n"]) * (1 - randomise) - float(d["dynamic_friction_n"]) * (
+                1 + randomise
+            )
+            if gap < 0:
+                del spec["random"]["dynamic_friction_n"]
+    return spec
+
+
+def make_dataset(
+    out: str | os.PathLike[str],
+    spec: dict[str, Any],
+    *,
+    threads: int = 0,
+    resume: bool = False,
+    quiet: bool = False,
+) -> Any:
+    """Runs the spec (see `dataset_spec`) into a Parquet dataset folder; resumable like a sweep."""
+    from ..sweep import run_sweep
+
+    return run_sweep(spec, out, threads=threads, resume=resume, quiet=quiet)
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Inputs `x` (one row per hop, columns named by `inputs`), the control applied `y`, and
+    the run each row came from (`run`, for splitting by run)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    run: np.ndarray
+    inputs: tuple[str, ...]
+    control_variable: str
+    base: str
+
+    def __len__(self) -> int:
+        return int(self.y.size)
+
+
+def training_arrays(
+    source: Any,
+    inputs: Sequence[str] = DEFAULT_INPUTS,
+    *,
+    control_variable: str = "stroke",
+    base: str = "default",
+) -> TrainingData:
+    """The inverse model's samples from a dataset (a folder written by `make_dataset`, or a
+    `pyarrow.Table` of its rows): hop ``i`` of a run gives ``inputs -> control`` with the
+    apex it started from (the previous hop's, or the release height for the first hop) and
+    the apex it reached as the target. Rows whose inputs are unknown (e.g. the apex change of
+    a run's first hop) are dropped."""
+    unknown = [name for name in inputs if name not in FEATURES]
+    if unknown or not inputs:
+        raise ParameterError(f"inputs: unknown {unknown} (known: {list(FEATURES)})", "inputs")
+    if isinstance(source, (str, os.PathLike)):
+        from ..sweep import read
+
+        table = read(source)
+        meta = _spec_of(source)
+        control_variable = meta.get("control_variable") or control_variable
+        base = meta.get("base", base)
+    else:
+        table = source.sort_by([("run", "ascending"), ("hop", "ascending")])
+    run = table.column("run").to_numpy()
+    hop = table.column("hop").to_numpy()
+    u = table.column("control").to_numpy()
+    reached = table.column("measured_apex_m").to_numpy()
+    released = table.column("initial_foot_height_m").to_numpy()
+    same_run = np.r_[False, run[1:] == run[:-1]]
+    same_run2 = np.r_[False, False, run[2:] == run[:-2]]
+    start = np.where(hop == 0, released, np.where(same_run, np.r_[np.nan, reached[:-1]], np.nan))
+    before = np.where(
+        hop == 1, released, np.where(same_run2 & (hop >= 2), np.r_[np.nan, np.nan, reached[:-2]], np.nan)
+    )
+    previous_u = np.where(same_run & (hop >= 1), np.r_[np.nan, u[:-1]], np.nan)
+    columns = {
+        "apex_m": start,
+        "apex_change_m": start - before,
+        "previous_apex_m": before,
+        "previous_control": previous_u,
+        "target_apex_m": reached,
+    }
+    x = np.column_stack([columns[name] for name in inputs])
+    keep = np.all(np.isfinite(x), axis=1) & np.isfinite(u)
+    return TrainingData(
+        x=np.ascontiguousarray(x[keep]),
+        y=np.ascontiguousarray(u[keep]),
+        run=run[keep],
+        inputs=tuple(inputs),
+        control_variable=control_variable,
+        base=base,
+    )
+
+
+def _spec_of(folder: Any) -> dict[str, Any]:
+    import json
+    from pathlib import Path
+
+    marker = Path(folder) / "_spec.json"
+    if not marker.exists():
+        return {}
+    return dict(json.loads(marker.read_text()).get("spec", {}))

@@ -1,0 +1,264 @@
+"""Training the inverse model in torch (Levenberg-Marquardt, Adam or L-BFGS) and saving it as safetensors."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .. import __version__, _core
+from ..errors import ParameterError
+from .data import TrainingData
+from .network import Network, params_hash
+
+METHODS = ("lm", "adam", "lbfgs")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """`hidden` widths of the tanh layers (the paper: one of 15); `method` "lm" (MATLAB
+    `trainlm` semantics, `hopper.neural.lm.LMSettings`), "adam" or "lbfgs" (for larger nets);
+    `epochs` (None: 1750 for LM, 300 for Adam, 200 for L-BFGS); the split of the runs into
+    train, validation and test; `seed` fixes the split and the initial weights."""
+
+    hidden: tuple[int, ...] = (15,)
+    method: str = "lm"
+    epochs: int | None = None
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    seed: int = 0
+    learning_rate: float = 3e-3
+    batch_size: int = 8192
+    max_fail: int = 6
+    chunk: int = 16384
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ParameterError(f"method: {self.method!r} is not one of {METHODS}", "method")
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise ParameterError(f"hidden: need widths >= 1, got {self.hidden}", "hidden")
+        if self.epochs is not None and self.epochs < 1:
+            raise ParameterError(f"epochs: must be >= 1, got {self.epochs}", "epochs")
+        if len(self.split) != 3 or any(f < 0 for f in self.split) or not math.isclose(sum(self.split), 1.0):
+            raise ParameterError(f"split: three fractions summing to 1, got {self.split}", "split")
+
+
+@dataclass
+class TrainedModel:
+    """The trained net (`network`, evaluated by the Rust core), the metrics (RMSE of the control
+    on each split, epochs, stop reason, seconds) and the per-epoch history."""
+
+    network: Network
+    metrics: dict[str, Any]
+    history: list[dict[str, float]] = field(default_factory=list)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        self.network.save(path)
+
+
+def split_by_run(runs: np.ndarray, fractions: Sequence[float], seed: int) -> tuple[np.ndarray, ...]:
+    """Boolean masks (train, validation, test) assigning whole runs to one split, seeded."""
+    ids = np.unique(runs)
+    order = np.random.default_rng(seed).permutation(ids)
+    n_train = int(round(fractions[0] * ids.size))
+    n_val = int(round(fractions[1] * ids.size))
+    groups = (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
+    return tuple(np.isin(runs, g) for g in groups)
+
+
+def _init(sizes: list[int], seed: int) -> list[tuple[Any, Any]]:
+    import torch
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
+        bound = math.sqrt(6.0 / (n_in + n_out))  # Glorot
+        w = rng.uniform(-bound, bound, size=(n_out, n_in))
+        out.append((torch.tensor(w, dtype=torch.float64), torch.zeros(n_out, dtype=torch.float64)))
+    return out
+
+
+def _fit_gradient(
+    method: str, weights: list[Any], x: Any, t: Any, xv: Any, tv: Any, s: TrainSettings, bar: Any
+):
+    import torch
+
+    from .lm import forward
+
+    params = [p.clone().requires_grad_(True) for pair in weights for p in pair]
+
+    def pairs() -> list[tuple[Any, Any]]:
+        return [(params[i], params[i + 1]) for i in range(0, len(params), 2)]
+
+    epochs = s.epochs or (300 if method == "adam" else 200)
+    gen = torch.Generator().manual_seed(s.seed)
+    best = [p.detach().clone() for p in params]
+    best_val, fails, history, stop = math.inf, 0, [], "epochs"
+    start = time.perf_counter()
+    opt: torch.optim.Optimizer
+    if method == "adam":
+        opt = torch.optim.Adam(params, lr=s.learning_rate)
+    else:
+        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=20, history_size=20, line_search_fn="strong_wolfe")
+    try:
+        for epoch in range(1, epochs + 1):
+            if method == "adam":
+                for idx in torch.randperm(x.shape[0], generator=gen).split(s.batch_size):
+                    opt.zero_grad()
+                    loss = torch.mean((forward(pairs(), x[idx]) - t[idx]) ** 2)
+                    loss.backward()
+                    opt.step()
+            else:
+
+                def closure() -> Any:
+                    opt.zero_grad()
+                    loss = torch.mean((forward(pairs(), x) - t) ** 2)
+                    loss.backward()
+                    return loss
+
+                opt.step(closure)
+            with torch.no_grad():
+                mse = float(torch.mean((forward(pairs(), x) - t) ** 2))
+                val = float(torch.mean((forward(pairs(), xv) - tv) ** 2)) if xv.shape[0] else mse
+            entry = {
+                "epoch": float(epoch),
+                "mse": mse,
+                "val_mse": val,
+                "seconds": time.perf_counter() - start,
+            }
+            history.append(entry)
+            bar(entry)
+            if val < best_val:
+                best_val, fails, best = val, 0, [p.detach().clone() for p in params]
+            else:
+                fails += 1
+                if fails >= s.max_fail:
+                    stop = "max_fail"
+                    break
+    except KeyboardInterrupt:
+        stop = "interrupted"
+    weights = [(best[i], best[i + 1]) for i in range(0, len(best), 2)]
+    return weights, stop, history
+
+
+def train(
+    data: TrainingData,
+    settings: TrainSettings = TrainSettings(),
+    *,
+    progress: bool = True,
+) -> TrainedModel:
+    """Trains the inverse model on `data` (from `training_arrays`): inputs and output are
+    normalised with the training split's mean and std (stored with the weights), whole runs
+    go to one split, and the weights of the best validation epoch are kept. Needs torch (the
+    `train` extra). Ctrl-C stops training and keeps the best weights so far."""
+    import torch
+    from tqdm import tqdm
+
+    from .lm import LMSettings, levenberg_marquardt
+
+    settings.validate()
+    if len(data) < 10:
+        raise ParameterError(f"data: need at least 10 samples, got {len(data)}", "data")
+    train_m, val_m, test_m = split_by_run(data.run, settings.split, settings.seed)
+    x_mean, x_std = data.x[train_m].mean(axis=0), data.x[train_m].std(axis=0)
+    x_std = np.where(x_std > 0, x_std, 1.0)
+    y_mean, y_std = float(data.y[train_m].mean()), float(data.y[train_m].std()) or 1.0
+
+    def tensors(mask: np.ndarray) -> tuple[Any, Any]:
+        x = torch.from_numpy((data.x[mask] - x_mean) / x_std)
+        return x, torch.from_numpy((data.y[mask] - y_mean) / y_std)
+
+    (x, t), (xv, tv), (xt, tt) = tensors(train_m), tensors(val_m), tensors(test_m)
+    sizes = [data.x.shape[1], *[int(h) for h in settings.hidden], 1]
+    weights = _init(sizes, settings.seed)
+    epochs = settings.epochs or (
+        1750 if settings.method == "lm" else 300 if settings.method == "adam" else 200
+    )
+    bar = tqdm(total=epochs, unit="epoch", disable=not progress, leave=False, dynamic_ncols=True)
+
+    def report(entry: dict[str, float]) -> None:
+        shown = {"mse": f"{entry['mse']:.3g}"}
+        if "val_mse" in entry:
+            shown["val"] = f"{entry['val_mse']:.3g}"
+        if "mu" in entry:
+            shown["mu"] = f"{entry['mu']:.0e}"
+        bar.set_postfix(shown, refresh=False)
+        bar.update(1)
+
+    start = time.perf_counter()
+    try:
+        if settings.method == "lm":
+            lm = LMSettings(epochs=epochs, max_fail=settings.max_fail, chunk=settings.chunk)
+            result = levenberg_marquardt(weights, x, t, xv, tv, lm, callback=report)
+            weights, stop, history = result.weights, result.stop_reason, result.history
+        else:
+            weights, stop, history = _fit_gradient(settings.method, weights, x, t, xv, tv, settings, report)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - start
+    weights = [(w.detach().to(torch.float64), b.detach().to(torch.float64)) for w, b in weights]
+
+    def rmse(xs: Any, ts: Any) -> float:
+        from .lm import forward
+
+        if xs.shape[0] == 0:
+            return math.nan
+        with torch.no_grad():
+            return float(torch.sqrt(torch.mean((forward(weights, xs) - ts) ** 2))) * y_std
+
+    metrics: dict[str, Any] = {
+        "method": settings.method,
+        "hidden": list(settings.hidden),
+        "epochs": len(history),
+        "stop_reason": stop,
+        "seconds": round(seconds, 3),
+        "samples": {"train": int(train_m.sum()), "validation": int(val_m.sum()), "test": int(test_m.sum())},
+        "rmse_train": rmse(x, t),
+        "rmse_validation": rmse(xv, tv),
+        "rmse_test": rmse(xt, tt),
+        "seed": settings.seed,
+    }
+    network = _to_network(weights, data, (x_mean, x_std, y_mean, y_std), metrics)
+    return TrainedModel(network=network, metrics=metrics, history=history)
+
+
+def _to_network(
+    weights: list[Any], data: TrainingData, norm: tuple[Any, ...], metrics: dict[str, Any]
+) -> Network:
+    from safetensors.numpy import save
+
+    x_mean, x_std, y_mean, y_std = norm
+    tensors: dict[str, np.ndarray] = {}
+    for i, (w, b) in enumerate(weights):
+        tensors[f"layers.{i}.weight"] = np.ascontiguousarray(w.numpy(), dtype=np.float64)
+        tensors[f"layers.{i}.bias"] = np.ascontiguousarray(b.numpy(), dtype=np.float64)
+    tensors["input_mean"] = np.asarray(x_mean, dtype=np.float64)
+    tensors["input_std"] = np.asarray(x_std, dtype=np.float64)
+    tensors["output_mean"] = np.array([y_mean], dtype=np.float64)
+    tensors["output_std"] = np.array([y_std], dtype=np.float64)
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        digest.update(name.encode())
+        digest.update(tensors[name].tobytes())
+    base = data.base
+    params = _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
+    metadata = {
+        "format": "hopper-mlp",
+        "format_version": "1",
+        "activation": "tanh",
+        "inputs": ",".join(data.inputs),
+        "output": "control",
+        "control_variable": data.control_variable,
+        "preset": base,
+        "params_hash": params_hash(params),
+        "model_hash": digest.hexdigest()[:16],
+        "hopper_version": __version__,
+        "training": json.dumps(metrics),
+    }
+    return Network.from_bytes(save(tensors, metadata=metadata))
