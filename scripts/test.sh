@@ -3,6 +3,6 @@
 # then the Python suite including the tests marked slow.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python -m pip install -q -e ".[test]"
+python -m pip install -q -e ".[test,train]"
 cargo test -p hopper-core --locked
 python -m pytest -m "slow or not slow"

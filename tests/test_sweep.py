@@ -211,3 +211,43 @@ def test_cli_sweep_prints_a_summary(tmp_path) -> None:
         timeout=120,
     )
     assert bad.returncode == 2 and "resume" in bad.stderr
+
+
+RANDOM_CONTROLS = {
+    "base": "default",
+    "hops": 6,
+    "seed": 4,
+    "samples": 12,
+    "chunk_runs": 5,
+    "random_controls": {"low": 0.12, "high": 0.145},
+    "initial_foot_height_m": {"dist": "uniform", "low": 0.0, "high": 0.3},
+}
+
+
+def test_random_controls_and_heights_are_drawn_per_run_and_reproducible(tmp_path: Path) -> None:
+    spec = sweep.SweepSpec.from_dict(RANDOM_CONTROLS)
+    controls = spec.run_controls(3)
+    assert len(controls) == 6 and len(set(controls)) == 6
+    assert all(0.12 <= u <= 0.145 for u in controls)
+    assert spec.run_controls(3) == controls and spec.run_controls(4) != controls
+    heights = [spec.run(i)[2] for i in range(12)]
+    assert all(0.0 <= h <= 0.3 for h in heights) and len(set(heights)) == 12
+    sweep.run_sweep(spec, tmp_path / "one", threads=1, quiet=True)
+    sweep.run_sweep({**RANDOM_CONTROLS, "chunk_runs": 7}, tmp_path / "two", threads=2, quiet=True)
+    a, b = rows(tmp_path / "one"), rows(tmp_path / "two")
+    assert_same(a, b)
+    np.testing.assert_allclose(a["control"][a["run"] == 3], controls[: int((a["run"] == 3).sum())])
+
+
+@pytest.mark.parametrize(
+    "change, name",
+    [
+        ({"random_controls": {"low": 0.2, "high": 0.1}}, "random_controls"),
+        ({"random_controls": [0.1, 0.2]}, "random_controls"),
+        ({"controls": [0.13]}, "random_controls"),
+        ({"initial_foot_height_m": {"dist": "uniform", "low": -0.1, "high": 0.3}}, "initial_foot_height_m"),
+    ],
+)
+def test_bad_random_controls_are_named(change: dict, name: str) -> None:
+    with pytest.raises(ParameterError, match=name):
+        sweep.SweepSpec.from_dict({**RANDOM_CONTROLS, **change})

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Params, __version__, simulate
+from . import Params, __version__, cli_neural, simulate
 from .errors import HopperError
 
 
@@ -224,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--runs", type=int, default=1000, help="robots in the closed-loop Monte-Carlo")
     rep.add_argument("--seed", type=int, default=0, help="seed of the Monte-Carlo draws")
     rep.set_defaults(func=cmd_reproduce)
+
+    cli_neural.add_subcommands(sub)
 
     par = sub.add_parser(
         "params", help="print a parameter set as TOML", epilog="example: hopper params paper"

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from . import _core, analysis
-from .control import PD, PID, InverseMapPD, step_responses
+from .batch import simulate_many
+from .control import PD, PID, RLS, InverseMapPD, NeuroPD, step_responses
 from .plot import _pyplot
 from .simulate import SimulationResult, simulate
 
@@ -152,27 +153,76 @@ def fig5_p_vs_pd(params: _core.Params, out: Path, zn: analysis.ZieglerNichols) -
 
 
 def fig7_setpoint_steps(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
-    """Seven set-point steps on the fly: the predictive inverse-map + PD controller against PD
-    alone, on the duty cycle (Fig 7)."""
-    predictive = InverseMapPD(hop_map, FIG7_SCHEDULE, kp=1.0, kd=0.5, sign=1.0, limits=(0.0, 1.0))
+    """Seven set-point steps on the fly on the duty cycle (Fig 7): the Neuro-PD with the shipped
+    net, the same with RLS adaptation, the one-hop-map inverse + PD, and PD alone."""
     hops = FIG7_SCHEDULE[-1][0] + 8
-    with_map = simulate(params, hops=hops, control=predictive, control_variable="duty")
-    pd_only = simulate(
-        params,
-        hops=hops,
-        control=PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5),
-        control_variable="duty",
-    )
+    runs = {
+        "Neuro-PD (shipped net)": simulate(params, hops=hops, control=_neuro_pd(), control_variable="duty"),
+        "inverse map + PD": simulate(
+            params,
+            hops=hops,
+            control=InverseMapPD(hop_map, FIG7_SCHEDULE, kp=1.0, kd=0.5, sign=1.0, limits=(0.0, 1.0)),
+            control_variable="duty",
+        ),
+        "PD alone": simulate(params, hops=hops, control=_pd_duty(), control_variable="duty"),
+    }
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4))
-    _apex_axes(ax, with_map, "inverse map + PD (predictive)")
-    _apex_axes(ax, pd_only, "PD alone", "s--")
-    ax.step(with_map.hops["hop"] + 1, with_map.hops["setpoint_m"], "k", where="mid", lw=1, label="set-point")
+    for (name, result), style in zip(runs.items(), ["o-", "^:", "s--"], strict=True):
+        _apex_axes(ax, result, name, style)
+    first = runs["PD alone"]
+    ax.step(first.hops["hop"] + 1, first.hops["setpoint_m"], "k", where="mid", lw=1, label="set-point")
     ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 7: seven set-point steps on the fly")
     _save(fig, ax, out / "fig7_setpoint_steps.png")
-    a = step_responses(with_map.hops).hops_to_settle
-    b = step_responses(pd_only.hops).hops_to_settle
-    return {"predictive": a, "pd": b}
+    return {name: step_responses(r.hops).hops_to_settle for name, r in runs.items()}
+
+
+def _neuro_pd(adapt: RLS | None = None) -> NeuroPD:
+    return NeuroPD(setpoint=FIG7_SCHEDULE, kp=1.0, kd=0.5, initial=0.5, adapt=adapt)
+
+
+def _pd_duty() -> PD:
+    return PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5)
+
+
+def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> dict[str, np.ndarray]:
+    """Hops to settle after each of Fig 7's six set-point changes (the start from rest is left
+    out), on `runs` robots with +-10 % on masses, friction, supply pressure and valve delay."""
+    robots = analysis.perturbed(params, runs, 0.10, seed=seed)
+    hops = FIG7_SCHEDULE[-1][0] + 8
+    controllers = {"Neuro-PD": _neuro_pd(), "Neuro-PD + RLS": _neuro_pd(RLS()), "PD": _pd_duty()}
+    counts: dict[str, np.ndarray] = {}
+    for name, controller in controllers.items():
+        results = simulate_many(robots, hops=hops, control=controller, control_variable="duty")
+        per_step = []
+        for r in results:
+            if r.hops["hop"].size < hops:
+                per_step.extend([np.nan] * (len(FIG7_SCHEDULE) - 1))
+                continue
+            settled = step_responses(r.hops).hops_to_settle[1:]
+            per_step.extend(np.nan if n is None else n for n in settled)
+        counts[name] = np.asarray(per_step, dtype=np.float64)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    bins = np.arange(0.5, 9.5, 1.0)
+    for name, h in counts.items():
+        ax.hist(np.where(np.isfinite(h), h, 8), bins=bins, histtype="step", lw=1.5, label=name)
+    ax.set(
+        xlabel="hops to settle after a set-point step (8: not within the step)",
+        ylabel="steps",
+        title=f"Fig 7 schedule on {runs} robots +-10 %",
+    )
+    _save(fig, ax, out / "montecarlo_steps.png")
+    return counts
+
+
+def _step_table(counts: dict[str, np.ndarray]) -> str:
+    lines = ["| controller | median | 95th percentile | settled within the step |", "|---|---|---|---|"]
+    for name, h in counts.items():
+        filled = np.where(np.isfinite(h), h, np.inf)
+        med, p95 = np.percentile(filled, 50), np.percentile(filled, 95)
+        lines.append(f"| {name} | {_fmt(med)} | {_fmt(p95)} | {np.isfinite(h).mean():.1%} |")
+    return "\n".join(lines)
 
 
 def monte_carlo(
@@ -217,8 +267,10 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
     f5 = fig5_p_vs_pd(params, out, zn)
     f7 = fig7_setpoint_steps(params, out, hop_map)
     mc = monte_carlo(params, out, runs, seed, zn)
-    pred = [n for n in f7["predictive"] if n is not None]
-    pd = [n for n in f7["pd"] if n is not None]
+    steps = step_monte_carlo(params, out, runs, seed)
+    neuro = [n for n in f7["Neuro-PD (shipped net)"][1:] if n is not None]
+    pred = [n for n in f7["inverse map + PD"][1:] if n is not None]
+    pd = [n for n in f7["PD alone"][1:] if n is not None]
     lines = [
         "# The paper's experiments in simulation",
         "",
@@ -241,9 +293,10 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         f"PD {_fmt(f5['settle_pd'])} (PD then cycles by {f5['pd_cycle_cm']:.1f} cm inside the band); "
         f"CHR gains: P {_fmt(f5['settle_chr_p'])}, PD {_fmt(f5['settle_chr_pd'])}; lower bound "
         f"{_fmt(f5['bound'])} |",
-        "| Fig 7: seven set-point steps, predictive + PD vs PD | Neuro-PD faster than PD | inverse map + "
-        f"PD: median {np.median(pred):.0f} hops per step (max {max(pred)}); PD alone: median "
-        f"{np.median(pd):.0f} (max {max(pd)}) |",
+        "| Fig 7: seven set-point steps, Neuro-PD vs PD | Neuro-PD faster than PD | Neuro-PD (shipped "
+        f"3-15-1 net): median {np.median(neuro):.0f} hops per step (max {max(neuro)}); inverse map + PD: "
+        f"median {np.median(pred):.0f} (max {max(pred)}); PD alone: median {np.median(pd):.0f} (max "
+        f"{max(pd)}); {len(neuro)} of 6 steps settled by the Neuro-PD |",
         "",
         "![Fig 3](fig3_pid_duty.png)",
         "![Fig 4](fig4_stroke_vibration.png)",
@@ -265,8 +318,14 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         "",
         "![Monte-Carlo](montecarlo_settling.png)",
         "",
-        "Fig 7 uses the one-hop map of the simulator as the inverse model; the trained network of the",
-        "Neuro-PD controller replaces it once the training part of hopper exists.",
+        f"## Set-point steps on {runs} robots +-10 % (Fig 7's schedule, the six changes after the start)",
+        "",
+        _step_table(steps),
+        "",
+        "![Monte-Carlo steps](montecarlo_steps.png)",
+        "",
+        "The Neuro-PD uses the net shipped with hopper (trained on the nominal `default` robot, see",
+        "docs/neural.md); the inverse-map controller uses the simulator's own one-hop map instead.",
     ]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")

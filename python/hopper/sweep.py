@@ -421,25 +421,26 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
 
 
 class _Progress:
+    """A tqdm bar of hops with the rate and the ETA; silent when stderr is not a terminal or when
+    `quiet`."""
+
     def __init__(self, total_hops: int, quiet: bool) -> None:
-        self.total, self.done = total_hops, 0
-        self.start = time.monotonic()
-        self.show = not quiet and sys.stderr.isatty()
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=total_hops,
+            unit="hop",
+            unit_scale=True,
+            disable=quiet or not sys.stderr.isatty(),
+            dynamic_ncols=True,
+            leave=False,
+        )
 
     def add(self, hops: int) -> None:
-        self.done += hops
-        if self.show:
-            rate = self.done / max(time.monotonic() - self.start, 1e-9)
-            eta = (self.total - self.done) / max(rate, 1e-9)
-            print(
-                f"\r{self.done}/{self.total} hops, {rate:,.0f} hops/s, ETA {eta:,.0f} s ",
-                end="",
-                file=sys.stderr,
-            )
+        self.bar.update(hops)
 
     def close(self) -> None:
-        if self.show:
-            print(file=sys.stderr)
+        self.bar.close()
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The inverse-dynamics network (section 6.1): training data, torch training (LM, Adam, L-BFGS), safetensors files.
+"""The inverse-dynamics network (section 6.1): training data, torch training, safetensors files.
 
 Loading and evaluating a net needs only numpy (the Rust core reads the file); training needs
 torch and safetensors, the ``train`` extra (``pip install 'hopper[train]'``).

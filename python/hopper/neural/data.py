@@ -39,17 +39,22 @@ def dataset_spec(
     control_variable: str | None = None,
     max_initial_height_m: float = 0.3,
     chunk_runs: int = 1000,
+    control_range: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """The sweep spec of a training set: `runs` runs of `hops` hops, each hop with a control
     drawn uniformly within the preset's actuator limits, each run released from a uniform
     random height in ``[0, max_initial_height_m]``; with ``randomise > 0`` every field in
-    `fields` is drawn within +-randomise of the preset (domain randomisation)."""
+    `fields` is drawn within +-randomise of the preset (domain randomisation). `control_range`
+    narrows the controls drawn (default: the actuator limits; for the duty cycle from 0.35,
+    since below about 0.3 the `default` robot stops hopping, which ends the run)."""
     if runs < 1 or hops < 2:
         raise ParameterError("a dataset needs runs >= 1 and hops >= 2", "runs")
     params = _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
     d = params.to_dict()
-    if control_variable == "duty":
-        low, high = float(d["duty_cycle_min"]), float(d["duty_cycle_max"])
+    if control_range is not None:
+        low, high = (float(v) for v in control_range)
+    elif control_variable == "duty":
+        low, high = max(float(d["duty_cycle_min"]), 0.35), float(d["duty_cycle_max"])
     else:
         low, high = float(d["control_stroke_min_m"]), float(d["control_stroke_max_m"])
     spec: dict[str, Any] = {

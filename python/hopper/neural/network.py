@@ -13,7 +13,8 @@ import numpy as np
 from .. import _core
 from ..errors import ModelFileError
 
-#: The net shipped for the `default` preset (3-15-1, stroke timing); `hopper train` recreates it.
+#: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
+#: `hopper train` recreates it (docs/neural.md gives the commands).
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "default.safetensors"
 
 
@@ -33,9 +34,13 @@ class Network:
 
     @classmethod
     def load(cls, source: str | os.PathLike[str] = "default") -> Network:
-        """Reads a weights file; ``"default"`` is the net shipped for the `default` preset. A
-        corrupt or foreign file raises `ModelFileError` saying what is wrong."""
-        path = DEFAULT_MODEL if str(source) == "default" else Path(source)
+        """Reads a weights file, or a shipped net by name: ``"default"`` (duty cycle) or
+        ``"default-stroke"`` (pressurisation stroke), both for the `default` preset. A corrupt
+        or foreign file raises `ModelFileError` saying what is wrong."""
+        shipped = DEFAULT_MODEL.parent / f"{source}.safetensors"
+        path = (
+            shipped if isinstance(source, str) and "/" not in source and shipped.is_file() else Path(source)
+        )
         try:
             data = path.read_bytes()
         except FileNotFoundError as err:

@@ -1,0 +1,113 @@
+"""The `hopper dataset` and `hopper train` subcommands (the inverse-dynamics net)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from . import neural
+
+    spec = neural.dataset_spec(
+        args.runs,
+        hops=args.hops,
+        base=args.params,
+        seed=args.seed,
+        randomise=args.randomise,
+        control_variable=args.control_variable,
+    )
+    report = neural.make_dataset(args.out, spec, threads=args.threads, resume=args.resume, quiet=args.quiet)
+    summary = {
+        "out": str(report.out),
+        "runs": report.runs,
+        "hops": report.hops_written,
+        "seconds": report.seconds,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        rate = report.hops_written / max(report.seconds, 1e-9)
+        print(
+            f"{report.hops_written} hops of {report.runs} runs in {report.seconds:.1f} s ({rate:,.0f} hops/s)"
+        )
+        print(f"dataset in {report.out}; train with: hopper train {report.out} --out model.safetensors")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from . import Params, neural
+    from .neural.evaluate import closed_loop_error
+    from .neural.trainer import TrainSettings
+
+    inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
+    data = neural.training_arrays(args.data, inputs)
+    settings = TrainSettings(
+        hidden=tuple(int(h) for h in args.hidden.split(",")),
+        method=args.method,
+        epochs=args.epochs,
+        seed=args.seed,
+    )
+    model = neural.train(data, settings, progress=not args.quiet)
+    metrics: dict[str, Any] = dict(model.metrics)
+    if set(inputs) <= {"apex_m", "apex_change_m", "target_apex_m"}:
+        base = data.base
+        params = Params.from_toml(base) if base.endswith(".toml") else Params.preset(base)
+        metrics["closed_loop"] = closed_loop_error(model.network, params).summary()
+    model.save(args.out)
+    if args.json:
+        print(json.dumps({"out": args.out, **metrics}))
+    else:
+        print(f"{model.network!r}")
+        print(
+            f"{metrics['method']}: {metrics['epochs']} epochs in {metrics['seconds']:.1f} s, "
+            f"stopped by {metrics['stop_reason']}; control RMSE train {metrics['rmse_train']:.4g}, "
+            f"validation {metrics['rmse_validation']:.4g}, test {metrics['rmse_test']:.4g}"
+        )
+        if "closed_loop" in metrics:
+            c = metrics["closed_loop"]
+            print(
+                "closed loop (one hop, simulator): |apex - target| median "
+                f"{c['median_abs_m'] * 1000:.2f} mm, "
+                f"95th percentile {c['p95_abs_m'] * 1000:.2f} mm over {c['reachable']:.0%} reachable pairs"
+            )
+        print(f"saved {args.out}")
+    return 0
+
+
+def add_subcommands(sub: Any) -> None:
+    """Registers `dataset` and `train` on the `hopper` parser."""
+    ds = sub.add_parser(
+        "dataset",
+        help="training data for the inverse model: hops with random controls, to Parquet",
+        epilog="example: hopper dataset --out hops-data --runs 50000 --control-variable duty --randomise 0.1",
+    )
+    ds.add_argument("--out", required=True, help="output folder (a Parquet dataset, resumable)")
+    ds.add_argument("--runs", type=int, default=10000, help="runs (default 10000)")
+    ds.add_argument("--hops", type=int, default=20, help="hops per run (default 20)")
+    ds.add_argument("--params", default="default", help="preset or parameter file")
+    ds.add_argument("--control-variable", choices=["stroke", "duty"], default=None)
+    ds.add_argument("--randomise", type=float, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%")
+    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--threads", type=int, default=0, help="threads (0: one per core)")
+    ds.add_argument("--resume", action="store_true", help="finish an interrupted dataset in --out")
+    ds.add_argument("--quiet", action="store_true", help="no progress bar")
+    ds.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ds.set_defaults(func=cmd_dataset)
+
+    tr = sub.add_parser(
+        "train",
+        help="train the inverse-dynamics net on a dataset; writes safetensors",
+        epilog="example: hopper train hops-data --out model.safetensors --method lm --hidden 15",
+    )
+    tr.add_argument("data", help="dataset folder written by hopper dataset")
+    tr.add_argument("--out", required=True, help="weights file to write (.safetensors)")
+    tr.add_argument("--inputs", help="comma-separated inputs (default apex_m,apex_change_m,target_apex_m)")
+    tr.add_argument("--hidden", default="15", help="hidden widths, e.g. 15 or 32,32 (default 15)")
+    tr.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm")
+    tr.add_argument("--epochs", type=int, default=None, help="epoch limit (default: 1750 for lm)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the split and the initial weights")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    tr.set_defaults(func=cmd_train)

@@ -1,0 +1,237 @@
+"""The inverse-dynamics net: LM, the file format in Python and Rust, features, Neuro-PD in closed loop."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import torch
+
+import hopper
+from hopper import neural
+from hopper.control import PD, RLS, NeuroPD, step_responses
+from hopper.errors import ModelFileError, ParameterError
+from hopper.neural import lm
+from hopper.neural.trainer import TrainSettings, split_by_run
+from hopper.reproduce import FIG7_SCHEDULE
+
+
+def _net(sizes: list[int], seed: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    g = torch.Generator().manual_seed(seed)
+    return [
+        (
+            torch.randn(o, i, generator=g, dtype=torch.float64),
+            torch.randn(o, generator=g, dtype=torch.float64),
+        )
+        for i, o in zip(sizes[:-1], sizes[1:], strict=True)
+    ]
+
+
+def test_jacobian_matches_autograd_for_two_hidden_layers() -> None:
+    w = _net([3, 7, 5, 1], 1)
+    x = torch.randn(40, 3, dtype=torch.float64)
+    flat = lm._flatten(w)
+    expected = torch.autograd.functional.jacobian(lambda f: lm.forward(lm._unflatten(w, f), x), flat)
+    _, j = lm.jacobian(w, x, torch.empty(64, flat.numel(), dtype=torch.float64))
+    assert torch.max(torch.abs(expected - j)) < 1e-12
+
+
+def test_lm_recovers_a_known_net() -> None:
+    """Data from a 2-3-1 tanh net: LM from another start drives the MSE to round-off."""
+    truth = _net([2, 3, 1], 2)
+    x = torch.rand(400, 2, dtype=torch.float64) * 4 - 2
+    t = lm.forward(truth, x)
+    start = _net([2, 3, 1], 3)
+    before = float(torch.mean((lm.forward(start, x) - t) ** 2))
+    result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=400, goal=1e-20, chunk=128))
+    after = float(torch.mean((lm.forward(result.weights, x) - t) ** 2))
+    assert before > 0.1
+    assert after < 1e-12, (after, result.stop_reason)
+    # trainlm semantics: from mu = 1e-3, x10 per rejected trial and /10 per accepted step, so
+    # each epoch's mu is the last one times 10^j / 10 with j >= 0 rejected trials.
+    mus = [1e-3] + [h["mu"] for h in result.history]
+    steps = np.log10(np.array(mus[1:]) / np.array(mus[:-1]))
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    assert steps.min() == pytest.approx(-1.0)
+
+
+def test_lm_stops_after_six_validation_failures_and_keeps_the_best() -> None:
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(60, 1, dtype=torch.float64, generator=g)
+    t = torch.sin(6 * x[:, 0]) + 0.3 * torch.randn(60, dtype=torch.float64, generator=g)
+    xv = torch.rand(60, 1, dtype=torch.float64, generator=g)
+    tv = torch.sin(6 * xv[:, 0])
+    r = lm.levenberg_marquardt(_net([1, 30, 1], 5), x, t, xv, tv, lm.LMSettings(epochs=500))
+    assert r.stop_reason == "max_fail"
+    vals = [h["val_mse"] for h in r.history]
+    assert len(vals) == r.best_epoch + 6
+    assert min(vals) == vals[r.best_epoch - 1]
+
+
+def _table(runs: int = 3, hops: int = 4) -> pa.Table:
+    rows = {"run": [], "hop": [], "control": [], "measured_apex_m": [], "initial_foot_height_m": []}
+    for r in range(runs):
+        for k in range(hops):
+            rows["run"].append(r)
+            rows["hop"].append(k)
+            rows["control"].append(0.5 + 0.01 * k + r)
+            rows["measured_apex_m"].append(0.1 * (k + 1) + r)
+            rows["initial_foot_height_m"].append(0.05 + r)
+    return pa.table(rows)
+
+
+def test_training_arrays_pair_each_hop_with_its_start_apex() -> None:
+    d = neural.training_arrays(_table(), ("apex_m", "apex_change_m", "previous_control", "target_apex_m"))
+    # Hop 0 of each run has no previous control: dropped; 3 rows per run remain.
+    assert len(d) == 9
+    first = d.x[d.run == 1][0]  # hop 1 of run 1
+    np.testing.assert_allclose(first, [1.1, 1.1 - 1.05, 1.5, 1.2])
+    assert d.y[d.run == 1][0] == pytest.approx(1.51)
+    with pytest.raises(ParameterError, match="unknown"):
+        neural.training_arrays(_table(), ("apex_speed",))
+
+
+def test_split_is_by_run_and_seeded() -> None:
+    runs = np.repeat(np.arange(50), 4)
+    a = split_by_run(runs, (0.6, 0.2, 0.2), seed=1)
+    b = split_by_run(runs, (0.6, 0.2, 0.2), seed=1)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    for mask in a:
+        assert set(runs[mask]).isdisjoint(set(runs[~mask]))
+    assert sum(m.sum() for m in a) == runs.size
+
+
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory: pytest.TempPathFactory) -> neural.Network:
+    out = tmp_path_factory.mktemp("data") / "ds"
+    neural.make_dataset(out, neural.dataset_spec(300, hops=8, control_variable="duty", seed=3), quiet=True)
+    data = neural.training_arrays(out)
+    model = neural.train(data, TrainSettings(epochs=30, seed=1), progress=False)
+    assert model.metrics["epochs"] >= 1
+    return model.network
+
+
+def test_training_is_reproducible(small_model: neural.Network, tmp_path) -> None:
+    neural.make_dataset(
+        tmp_path / "ds", neural.dataset_spec(300, hops=8, control_variable="duty", seed=3), quiet=True
+    )
+    again = neural.train(
+        neural.training_arrays(tmp_path / "ds"), TrainSettings(epochs=30, seed=1), progress=False
+    )
+    # The weights bit for bit (the metadata also holds the training time, which varies).
+    assert again.network.metadata["model_hash"] == small_model.metadata["model_hash"]
+    x = np.random.default_rng(1).uniform(0.0, 0.2, size=(50, 3))
+    np.testing.assert_array_equal(again.network.predict(x), small_model.predict(x))
+
+
+def test_saved_net_gives_the_same_outputs_in_python_and_rust(small_model: neural.Network, tmp_path) -> None:
+    from safetensors.numpy import load_file
+
+    path = tmp_path / "net.safetensors"
+    small_model.save(path)
+    tensors = load_file(str(path))  # the reference safetensors reader
+    back = neural.Network.load(path)
+    x = np.random.default_rng(0).uniform([0.0, -0.1, 0.0], [0.25, 0.1, 0.25], size=(200, 3))
+    a = (x - tensors["input_mean"]) / tensors["input_std"]
+    a = np.tanh(a @ tensors["layers.0.weight"].T + tensors["layers.0.bias"])
+    y = a @ tensors["layers.1.weight"].T + tensors["layers.1.bias"]
+    numpy_u = tensors["output_mean"][0] + tensors["output_std"][0] * y[:, 0]
+    np.testing.assert_allclose(back.predict(x), numpy_u, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(back.predict(x), small_model.predict(x))
+    meta = back.metadata
+    assert meta["inputs"] == "apex_m,apex_change_m,target_apex_m"
+    assert meta["params_hash"] == neural.params_hash(hopper.Params.default())
+    assert json.loads(meta["training"])["method"] == "lm"
+
+
+def test_corrupt_or_mismatched_files_give_a_clear_error(small_model: neural.Network, tmp_path) -> None:
+    good = small_model.to_bytes()
+    (tmp_path / "cut.safetensors").write_bytes(good[: len(good) // 2])
+    with pytest.raises(ModelFileError, match="cut.safetensors"):
+        neural.Network.load(tmp_path / "cut.safetensors")
+    import pickle
+
+    (tmp_path / "pickle.safetensors").write_bytes(pickle.dumps({"weights": [1.0]}))
+    with pytest.raises(ModelFileError, match="safetensors"):
+        neural.Network.load(tmp_path / "pickle.safetensors")
+    with pytest.raises(ModelFileError, match="no model file"):
+        neural.Network.load(tmp_path / "missing.safetensors")
+    from safetensors.numpy import save
+
+    foreign = save({"w": np.zeros(3)}, metadata={"format": "pt"})
+    with pytest.raises(ModelFileError, match="format"):
+        neural.Network.from_bytes(foreign)
+    # A duty-cycle net on a stroke-controlled run.
+    with pytest.raises(ModelFileError, match="duty"):
+        hopper.simulate(hopper.Params.default(), hops=3, control=NeuroPD(setpoint=0.2, model=small_model))
+    with pytest.raises(ValueError, match="columns"):
+        small_model.predict(np.zeros((2, 4)))
+
+
+def _run(params: hopper.Params, control: NeuroPD | PD) -> dict[str, np.ndarray]:
+    hops = FIG7_SCHEDULE[-1][0] + 8
+    return hopper.simulate(params, hops=hops, control=control, control_variable="duty").hops
+
+
+def test_shipped_neuro_pd_settles_faster_than_pd() -> None:
+    params = hopper.Params.default()
+    net = neural.Network.load("default")
+    assert net.layer_sizes == [3, 15, 1] and net.control_variable == "duty"
+    neuro = step_responses(_run(params, NeuroPD(setpoint=FIG7_SCHEDULE, kp=1.0, kd=0.5, initial=0.5)))
+    pd = step_responses(_run(params, PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5)))
+    after_steps = [n for n in neuro.hops_to_settle[1:]]
+    assert None not in after_steps
+    assert np.median(after_steps) <= 2
+    assert np.median(after_steps) < np.median([n for n in pd.hops_to_settle[1:] if n is not None])
+
+
+def test_adaptation_reduces_the_error_on_a_plant_unlike_the_training_one() -> None:
+    p = hopper.Params.default()
+    off = p.replace(body_mass_kg=p.body_mass_kg * 1.2, supply_pressure_pa=p.supply_pressure_pa * 0.9)
+    errors = {}
+    for name, adapt in (("fixed", None), ("rls", RLS())):
+        h = _run(off, NeuroPD(setpoint=FIG7_SCHEDULE, kp=1.0, kd=0.5, initial=0.5, adapt=adapt))
+        errors[name] = float(np.mean(np.abs(h["apex_foot_height_m"] - h["setpoint_m"])[2:]))
+    assert errors["rls"] < errors["fixed"], errors
+
+
+def test_feedforward_mode_has_no_steady_offset_on_a_mismatched_plant() -> None:
+    p = hopper.Params.default()
+    off = p.replace(body_mass_kg=p.body_mass_kg * 1.2)
+    h = hopper.simulate(
+        off,
+        hops=25,
+        control=NeuroPD(setpoint=0.15, kp=0.5, mode="feedforward", initial=0.5),
+        control_variable="duty",
+    ).hops
+    assert abs(h["apex_foot_height_m"][-1] - 0.15) < 2e-3
+
+
+def test_closed_loop_error_of_the_shipped_net_is_small() -> None:
+    from hopper.neural.evaluate import closed_loop_error
+
+    summary = closed_loop_error(neural.Network.load("default"), hopper.Params.default()).summary()
+    assert summary["reachable"] > 0.5
+    assert summary["median_abs_m"] < 2e-3, summary
+
+
+def test_cli_dataset_and_train(tmp_path, capsys) -> None:
+    from hopper.cli import main
+
+    assert (
+        main(["dataset", "--out", str(tmp_path / "d"), "--runs", "60", "--hops", "6", "--quiet", "--json"])
+        == 0
+    )
+    assert json.loads(capsys.readouterr().out)["hops"] == 360
+    out = tmp_path / "m.safetensors"
+    args = ["train", str(tmp_path / "d"), "--out", str(out), "--epochs", "5", "--quiet", "--json"]
+    assert main(args) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["epochs"] == 5 and np.isfinite(metrics["rmse_test"])
+    assert neural.Network.load(out).control_variable == "stroke"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", str(tmp_path / "d"), "--out", str(out), "--method", "sgd"])
+    assert exit_info.value.code == 2
+    assert main(["train", str(tmp_path / "missing"), "--out", str(out)]) == 2
