@@ -1,7 +1,9 @@
-//! Property tests: no parameter set, control or initial height reaches a panic or a silent NaN.
+//! Property tests: no parameter set, control, initial height or slicing of a run reaches a panic or a silent NaN.
 
 use hopper_core::params::{ParamValue, FIELDS};
-use hopper_core::sim::{simulate, RunOptions, RunStatus, Timing};
+use hopper_core::sim::{
+    simulate, ControlVariable, HopRecord, RunOptions, RunStatus, Simulation, Stop, Timing,
+};
 use hopper_core::{HopperError, Params};
 use proptest::prelude::*;
 
@@ -76,4 +78,53 @@ fn nan_controls_are_rejected_not_simulated() {
         matches!(err, HopperError::InvalidParameter { ref name, .. } if name == "control"),
         "{err}"
     );
+}
+
+/// Runs one hop in slices ending at `limits` (then to the apex) and returns its record.
+fn sliced_hop(options: RunOptions, control: f64, limits: impl Iterator<Item = f64>) -> HopRecord {
+    let mut sim = Simulation::new(&Params::default(), options).unwrap();
+    sim.begin_hop(control).unwrap();
+    for t in limits {
+        if let Stop::Hop(record) = sim.advance(t, None).unwrap() {
+            return record;
+        }
+    }
+    match sim.advance(f64::INFINITY, None).unwrap() {
+        Stop::Hop(record) => record,
+        other => panic!("the hop did not end at an apex: {other:?}"),
+    }
+}
+
+#[test]
+fn slices_ending_a_few_ulp_from_an_event_do_not_stall_the_solver() {
+    // The valve opens at 0.012 s (its delay after the command at t = 0): a 2 ms grid shifted so
+    // one slice ends 1e-17 s before it (found by the virtual device).
+    let whole = sliced_hop(RunOptions::default(), 0.1325, std::iter::empty());
+    let grid = (230..1000).map(|k| k as f64 * 0.002 - 0.458);
+    let sliced = sliced_hop(RunOptions::default(), 0.1325, grid);
+    assert!((sliced.apex_foot_height_m - whole.apex_foot_height_m).abs() < 1e-5);
+    // The duty cycle's PWM edges, with slice ends drifting by a few ulp.
+    let duty = RunOptions {
+        control_variable: Some(ControlVariable::Duty),
+        ..RunOptions::default()
+    };
+    let drifting = (1..2000).map(|k| k as f64 * 0.002 - 4e-18 * k as f64);
+    let sliced = sliced_hop(duty.clone(), 0.6, drifting);
+    let whole = sliced_hop(duty, 0.6, std::iter::empty());
+    assert!((sliced.apex_foot_height_m - whole.apex_foot_height_m).abs() < 1e-5);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn any_slicing_gives_the_same_hop(
+        ends in proptest::collection::vec(0.0f64..0.6, 1..60),
+        control in 0.12f64..0.145,
+    ) {
+        let mut ends = ends;
+        ends.sort_by(f64::total_cmp);
+        let whole = sliced_hop(RunOptions::default(), control, std::iter::empty());
+        let sliced = sliced_hop(RunOptions::default(), control, ends.into_iter());
+        prop_assert!((sliced.apex_foot_height_m - whole.apex_foot_height_m).abs() < 1e-5);
+    }
 }

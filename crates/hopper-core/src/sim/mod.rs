@@ -336,6 +336,7 @@ impl Simulation {
             }
             let remaining = t_stop - self.t;
             let mut h = self.h.min(self.step_limit());
+            let untruncated = h;
             let hits_stop = h >= remaining;
             if hits_stop {
                 h = remaining;
@@ -375,7 +376,15 @@ impl Simulation {
                     }
                     self.steps += 1;
                     self.hop.record.steps += 1;
-                    self.h = self.solver.next_step_size(h, error, true);
+                    // A step cut short to land on a stop (an event time, a caller's time limit)
+                    // says nothing against the step size it replaced: keep the larger one, so a
+                    // limit a few ulp before an event does not leave a step of 1e-17 s.
+                    let proposal = self.solver.next_step_size(h, error, true);
+                    self.h = if hits_stop {
+                        proposal.max(untruncated)
+                    } else {
+                        proposal
+                    };
                     if let Some(stop) = self.accept(&dense)? {
                         return Ok(stop);
                     }
