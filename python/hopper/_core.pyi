@@ -8,10 +8,13 @@ import numpy.typing as npt
 
 __all__ = [
     "FrameDecoder",
+    "HopLaw",
     "Params",
     "Simulator",
     "__version__",
+    "decode_message",
     "encode_frame",
+    "encode_message",
     "hop_many",
     "param_fields",
     "preset_names",
@@ -123,6 +126,16 @@ class Simulator:
     def in_hop(self) -> bool: ...
 
 def encode_frame(kind: int, seq: int, payload: bytes) -> bytes: ...
+def encode_message(kind: int, fields_dict: dict[str, int]) -> bytes: ...
+def decode_message(kind: int, payload: bytes) -> dict[str, int]: ...
+
+@final
+class HopLaw:
+    """A built-in controller stepped one hop at a time."""
+
+    def __new__(cls, spec: dict[str, Any], params: Params, control_variable: str = "stroke") -> HopLaw: ...
+    def control(self, index: int, measured_apex_m: float | None = None, apex_time_s: float = 0.0) -> float: ...
+    def setpoint(self, index: int, start_s: float = 0.0) -> float: ...
 
 @final
 class FrameDecoder:

@@ -96,3 +96,71 @@ fn documented_test_vectors() {
     }
     assert_eq!(checked, 4);
 }
+
+/// A million random (kind, payload) pairs through the message decoder: no panic; every accepted
+/// payload has its kind's fixed length and re-encodes to the same bytes.
+#[test]
+fn a_million_random_message_payloads() {
+    use hopper_core::protocol::{payload_len, Message, MessageError};
+    let mut state: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let (mut accepted, mut rejected) = (0u64, 0u64);
+    let mut payload = [0u8; MAX_PAYLOAD];
+    for _ in 0..1_000_000 {
+        let r = next();
+        // Mostly v1 kinds, with lengths near the right one, and some kinds outside v1.
+        let kind = if r % 16 == 0 {
+            (r >> 8) as u8
+        } else {
+            (r % 10) as u8 + 1
+        };
+        let nominal = payload_len(kind).unwrap_or(8);
+        let len = if r % 4 == 0 {
+            ((r >> 16) % (MAX_PAYLOAD as u64 + 1)) as usize
+        } else {
+            nominal
+        };
+        for chunk in payload[..len].chunks_mut(8) {
+            let bytes = next().to_le_bytes();
+            chunk.copy_from_slice(&bytes[..chunk.len()]);
+        }
+        match Message::decode(kind, &payload[..len]) {
+            Ok(message) => {
+                accepted += 1;
+                assert_eq!(message.kind(), kind);
+                let mut out = [0u8; MAX_PAYLOAD];
+                let n = message.encode(&mut out).unwrap();
+                assert_eq!(&out[..n], &payload[..len]);
+            }
+            Err(MessageError::BufferTooSmall) => panic!("decode never reports a buffer"),
+            Err(_) => rejected += 1,
+        }
+    }
+    assert!(accepted > 100_000 && rejected > 100_000, "{accepted} {rejected}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 20_000, ..ProptestConfig::default() })]
+
+    /// Random frames through the whole receive path (framing, then the message decoder).
+    #[test]
+    fn random_frames_decode_to_messages_or_are_rejected(
+        kind in 0u8..=12, seq in any::<u16>(), payload in proptest::collection::vec(any::<u8>(), 0..=32),
+    ) {
+        use hopper_core::protocol::{payload_len, Message, MessageError};
+        let mut out = [0u8; 128];
+        let n = encode_frame(kind, seq, &payload, &mut out).unwrap();
+        let mut decoder = FrameDecoder::default();
+        let frame = out[..n].iter().find_map(|&b| decoder.push(b)).unwrap().unwrap();
+        match Message::decode(frame.kind, frame.payload()) {
+            Ok(m) => prop_assert_eq!(Some(payload.len()), payload_len(m.kind())),
+            Err(MessageError::BadValue { .. }) => prop_assert_eq!(payload_len(kind), Some(payload.len())),
+            Err(_) => prop_assert_ne!(payload_len(kind), Some(payload.len())),
+        }
+    }
+}

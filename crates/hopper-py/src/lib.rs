@@ -3,6 +3,7 @@
 mod batch;
 mod control;
 mod errors;
+mod hil;
 mod params;
 mod protocol;
 mod run;
@@ -20,9 +21,11 @@ mod _core {
     #[pymodule_export]
     use super::control::settling_hop;
     #[pymodule_export]
+    use super::hil::PyHopLaw;
+    #[pymodule_export]
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]
-    use super::protocol::{encode_frame, PyFrameDecoder};
+    use super::protocol::{decode_message, encode_frame, encode_message, PyFrameDecoder};
     #[pymodule_export]
     use super::run::simulate;
     #[pymodule_export]

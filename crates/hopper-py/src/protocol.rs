@@ -1,9 +1,12 @@
-//! The serial frame codec from Python: `encode_frame` and a streaming `FrameDecoder`.
+//! The serial protocol from Python: `encode_frame`, a streaming `FrameDecoder`, and the v1 message
+//! payloads (`encode_message`, `decode_message`).
 
-use hopper_core::protocol::{self, FrameError, MAX_ENCODED};
+use hopper_core::protocol::{
+    self, kind, payload_len, FrameError, Message, MessageError, MAX_ENCODED, MAX_PAYLOAD,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyBytes;
+use pyo3::types::{PyBytes, PyDict};
 
 /// One frame on the wire (COBS-encoded, 0x00-terminated) for a message `kind` (0-255), sequence
 /// number `seq` (0-65535) and `payload` (at most 64 bytes).
@@ -77,4 +80,133 @@ impl PyFrameDecoder {
     fn last_error(&self) -> Option<String> {
         self.last_error.clone()
     }
+}
+
+fn message_error(e: MessageError) -> PyErr {
+    PyValueError::new_err(match e {
+        MessageError::UnknownKind(k) => format!("kind: {k:#04x} is not a v1 message kind"),
+        MessageError::BadLength { kind, len } => format!(
+            "payload: {len} bytes for kind {kind:#04x}, which has {} bytes",
+            payload_len(kind).unwrap_or(0)
+        ),
+        MessageError::BadValue { kind, offset } => {
+            format!("payload: undefined value at byte {offset} of kind {kind:#04x}")
+        }
+        MessageError::BufferTooSmall => "payload: buffer too small".into(),
+    })
+}
+
+/// The fields of each message, in payload order, as (name, width in bytes, signed).
+fn fields(kind: u8) -> &'static [(&'static str, u8, bool)] {
+    match kind {
+        kind::HELLO => &[
+            ("protocol_version", 1, false),
+            ("role", 1, false),
+            ("software_major", 1, false),
+            ("software_minor", 1, false),
+            ("device_id", 4, false),
+        ],
+        kind::CONFIGURE => &[
+            ("telemetry_rate_hz", 2, false),
+            ("watchdog_ms", 2, false),
+            ("control_variable", 1, false),
+            ("control_min", 4, true),
+            ("control_max", 4, true),
+        ],
+        kind::HEARTBEAT => &[("host_time_ms", 4, false)],
+        kind::COMMAND => &[
+            ("hop_index", 2, false),
+            ("control", 4, true),
+            ("setpoint_um", 4, true),
+        ],
+        kind::TELEMETRY => &[
+            ("t_us", 4, false),
+            ("stroke_um", 4, true),
+            ("body_height_um", 4, true),
+            ("valve", 1, false),
+            ("flags", 1, false),
+            ("hop_index", 2, false),
+        ],
+        kind::HOP => &[
+            ("hop_index", 2, false),
+            ("control", 4, true),
+            ("setpoint_um", 4, true),
+            ("measured_apex_um", 4, true),
+            ("apex_t_us", 4, false),
+            ("touchdown_t_us", 4, false),
+            ("liftoff_t_us", 4, false),
+        ],
+        kind::FAULT => &[
+            ("code", 1, false),
+            ("valve", 1, false),
+            ("t_us", 4, false),
+            ("detail", 2, false),
+        ],
+        kind::ACK => &[
+            ("acked_kind", 1, false),
+            ("status", 1, false),
+            ("acked_seq", 2, false),
+        ],
+        _ => &[],
+    }
+}
+
+/// The payload of message `kind` from its fields (a dict of integers named as in
+/// docs/protocol.md), checked by the Rust codec: ranges, enumerated values and the layout.
+#[pyfunction]
+pub fn encode_message<'py>(
+    py: Python<'py>,
+    kind: u8,
+    fields_dict: &Bound<'py, PyDict>,
+) -> PyResult<Bound<'py, PyBytes>> {
+    let len = payload_len(kind).ok_or_else(|| message_error(MessageError::UnknownKind(kind)))?;
+    let mut raw = [0u8; MAX_PAYLOAD];
+    let mut at = 0;
+    for &(name, width, signed) in fields(kind) {
+        let value: i64 = match fields_dict.get_item(name)? {
+            Some(v) => v.extract()?,
+            None => return Err(PyValueError::new_err(format!("{name}: missing field"))),
+        };
+        let bits = 8 * u32::from(width);
+        let (lo, hi) = if signed {
+            (-(1i64 << (bits - 1)), (1i64 << (bits - 1)) - 1)
+        } else {
+            (0, (1i64 << bits) - 1)
+        };
+        if !(lo..=hi).contains(&value) {
+            return Err(PyValueError::new_err(format!(
+                "{name}: {value} does not fit {width} bytes"
+            )));
+        }
+        let bytes = value.to_le_bytes();
+        raw[at..at + usize::from(width)].copy_from_slice(&bytes[..usize::from(width)]);
+        at += usize::from(width);
+    }
+    debug_assert_eq!(at, len);
+    // Round trip through the typed codec: rejects undefined enumerated values.
+    let message = Message::decode(kind, &raw[..len]).map_err(message_error)?;
+    let mut out = [0u8; MAX_PAYLOAD];
+    let n = message.encode(&mut out).map_err(message_error)?;
+    Ok(PyBytes::new(py, &out[..n]))
+}
+
+/// The fields of a message payload as a dict of integers (names as in docs/protocol.md);
+/// ValueError for an unknown kind, a wrong length or an undefined enumerated value.
+#[pyfunction]
+pub fn decode_message<'py>(py: Python<'py>, kind: u8, payload: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    Message::decode(kind, payload).map_err(message_error)?;
+    let d = PyDict::new(py);
+    let mut at = 0;
+    for &(name, width, signed) in fields(kind) {
+        let w = usize::from(width);
+        let mut bytes = [0u8; 8];
+        bytes[..w].copy_from_slice(&payload[at..at + w]);
+        let mut value = i64::from_le_bytes(bytes);
+        if signed && bytes[w - 1] & 0x80 != 0 {
+            value -= 1i64 << (8 * w);
+        }
+        d.set_item(name, value)?;
+        at += w;
+    }
+    Ok(d)
 }
