@@ -44,7 +44,15 @@ MESSAGES: dict[int, tuple[str, tuple[str, ...]]] = {
     0x07: ("<IiiBBH", ("t_us", "stroke_um", "body_height_um", "valve", "flags", "hop_index")),
     0x08: (
         "<HiiiIII",
-        ("hop_index", "control", "setpoint_um", "measured_apex_um", "apex_t_us", "touchdown_t_us", "liftoff_t_us"),
+        (
+            "hop_index",
+            "control",
+            "setpoint_um",
+            "measured_apex_um",
+            "apex_t_us",
+            "touchdown_t_us",
+            "liftoff_t_us",
+        ),
     ),
     0x09: ("<BBIH", ("code", "valve", "t_us", "detail")),
     0x0A: ("<BBH", ("acked_kind", "status", "acked_seq")),

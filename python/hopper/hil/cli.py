@@ -1,0 +1,185 @@
+"""The `hopper hil` (virtual device on a pty) and `hopper control` (one control loop) subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from .. import _core
+from ..control import Sensors
+from ..errors import ParameterError
+from .controllers import CONTROLLERS, make_controller
+from .device import VirtualDevice, make_robot, open_pty
+from .driver import DeviceConfig
+from .log import RunLog
+from .loop import Plant, SerialPlant, SimPlant, plot_apex, run_control
+
+
+def _params(spec: str, sets: list[str]) -> _core.Params:
+    params = _core.Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else None
+    params = params or _core.Params.preset(spec)
+    changes: dict[str, float | str] = {}
+    for item in sets:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}", "set")
+        try:
+            changes[name] = float(value)
+        except ValueError:
+            changes[name] = value
+    return params.replace(**changes) if changes else params
+
+
+def _schedule(text: str) -> float | list[tuple[float, float]]:
+    """`0.2` or `0:0.15,10:0.2` (from hop 0 at 0.15 m, from hop 10 at 0.2 m)."""
+    try:
+        if ":" not in text:
+            return float(text)
+        points = [item.split(":") for item in text.split(",")]
+        return [(float(a), float(h)) for a, h in points]
+    except ValueError:
+        raise ParameterError(f"--setpoint expects 0.2 or 0:0.15,10:0.2, got {text!r}", "setpoint") from None
+
+
+def cmd_hil(args: argparse.Namespace) -> int:
+    if not args.pty:
+        raise ParameterError("only the pseudo-terminal device exists so far: pass --pty", "pty")
+    params = _params(args.params, args.set)
+    robot = make_robot(params, args.control_variable, args.seed, Sensors())
+    master, slave, path = open_pty(args.pty_link)
+    print(path, flush=True)
+    log = RunLog(args.log, source="virtual-device", params_toml=params.to_toml()) if args.log else None
+    device = VirtualDevice(
+        master,
+        robot,
+        rate_hz=args.rate_hz,
+        watchdog_ms=args.watchdog_ms,
+        speed=args.speed,
+        hold_ms=args.hold_ms,
+        log=log,
+    )
+    signal.signal(signal.SIGTERM, lambda *_: device.stop())
+    try:
+        stats = device.run(duration_s=args.duration_s)
+    except KeyboardInterrupt:
+        stats = device.stats
+    finally:
+        if log is not None:
+            log.close()
+    summary = {
+        "rx_frames": stats.rx_frames,
+        "rx_rejected": stats.rx_rejected,
+        "rx_refused": stats.rx_refused,
+        "tx_frames": stats.tx_frames,
+        "tx_dropped": stats.tx_dropped,
+        "hops": stats.hops,
+        "faults": stats.faults,
+    }
+    print(
+        json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()), flush=True
+    )
+    return 0
+
+
+def cmd_control(args: argparse.Namespace) -> int:
+    params = _params(args.params, args.set)
+    options: dict[str, float] = {}
+    for name in ("kp", "ki", "kd", "initial"):
+        value = getattr(args, name)
+        if value is not None:
+            options[name] = value
+    controller = make_controller(
+        args.controller, params, _schedule(args.setpoint), args.control_variable, options
+    )
+    plant: Plant
+    if args.plant == "sim":
+        plant = SimPlant(params, control_variable=args.control_variable, seed=args.seed, rate_hz=args.rate_hz)
+    else:
+        config = DeviceConfig(
+            telemetry_rate_hz=int(args.rate_hz),
+            watchdog_ms=args.watchdog_ms,
+            control_variable=args.control_variable,
+        )
+        plant = SerialPlant(args.plant, config, hop_timeout_s=args.hop_timeout_s)
+    log = None
+    if args.log:
+        source = "sim" if args.plant == "sim" else "serial"
+        log = RunLog(args.log, source=source, params_toml=params.to_toml() if args.plant == "sim" else "")
+    try:
+        run = run_control(plant, controller, args.hops, log=log)
+    finally:
+        if log is not None:
+            log.close()
+    if args.plot:
+        plot_apex(run, args.plot, title=f"{args.controller} on {args.plant}: apex heights")
+    summary: dict[str, Any] = {
+        "status": run.status,
+        "hops": run.n_hops,
+        "samples": run.samples,
+        "measured_apex_m": [round(float(h), 5) for h in run.hops["measured_apex_m"]],
+        "control": [round(float(c), 6) for c in run.hops["control"]],
+        "link": {k: v for k, v in run.stats.items() if k != "faults"},
+        "faults": run.stats.get("faults", []),
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for i, (h, u) in enumerate(zip(summary["measured_apex_m"], summary["control"], strict=True)):
+            print(f"hop {i:3d}  control {u:.5f}  measured apex {h:.4f} m")
+        print(f"status: {run.status}; {run.samples} telemetry samples; link {summary['link']}")
+    if args.plot:
+        print(f"plot saved to {args.plot}", file=sys.stderr if args.json else sys.stdout)
+    return 0 if run.status == "ok" else 1
+
+
+def add_subcommands(sub: Any) -> None:
+    """Registers `hil` and `control` on the `hopper` command's subparsers."""
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--params", default="default", help="preset name or TOML file (default: default)")
+        p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a parameter")
+        p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+        p.add_argument("--control-variable", choices=["stroke", "duty"], default="stroke")
+        p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    hil = sub.add_parser(
+        "hil",
+        help="a virtual valve controller: the simulator in real time behind the serial protocol",
+        epilog="example: hopper hil --pty --speed 1 --log device.csv   (prints the port path first)",
+    )
+    common(hil)
+    hil.add_argument("--pty", action="store_true", help="open a pseudo-terminal (its path is the first line)")
+    hil.add_argument("--pty-link", metavar="PATH", help="also make a symlink PATH to the pty (a stable name)")
+    hil.add_argument("--rate-hz", type=int, default=500, help="telemetry rate (default 500)")
+    hil.add_argument("--watchdog-ms", type=int, default=200, help="watchdog (wall-clock ms, default 200)")
+    hil.add_argument("--speed", type=float, default=1.0, help="device clock / wall clock (default 1)")
+    hil.add_argument("--hold-ms", type=float, default=50.0, help="longest wait at an apex for a command")
+    hil.add_argument("--duration-s", type=float, help="stop after this much device time")
+    hil.add_argument("--log", metavar="FILE", help="the device's own log (.csv or .parquet)")
+    hil.set_defaults(func=cmd_hil)
+
+    ctl = sub.add_parser(
+        "control",
+        help="run a controller for N hops against the simulator or a serial device, logging everything",
+        epilog="example: hopper control --plant serial:///dev/pts/3 --controller pd --setpoint 0.2 "
+        "--hops 20 --log run.parquet --plot apex.png",
+    )
+    common(ctl)
+    ctl.add_argument("--plant", default="sim", help="sim, serial://PORT (any pyserial URL) or a device path")
+    ctl.add_argument("--controller", default="pd", help=f"one of {sorted(CONTROLLERS)} (default pd)")
+    ctl.add_argument("--setpoint", default="0.2", help="apex foot elevation (m), or a schedule 0:0.15,10:0.2")
+    ctl.add_argument("--hops", type=int, default=20)
+    ctl.add_argument("--kp", type=float)
+    ctl.add_argument("--ki", type=float)
+    ctl.add_argument("--kd", type=float)
+    ctl.add_argument("--initial", type=float, help="control of the first hop (m or duty)")
+    ctl.add_argument("--rate-hz", type=float, default=500.0, help="telemetry rate (default 500)")
+    ctl.add_argument("--watchdog-ms", type=int, default=200, help="device watchdog to configure (ms)")
+    ctl.add_argument("--hop-timeout-s", type=float, default=5.0, help="longest wait for an apex report")
+    ctl.add_argument("--log", metavar="FILE", help="telemetry log (.csv or .parquet) and its .hops sibling")
+    ctl.add_argument("--plot", metavar="PNG", help="save the apex heights per hop vs the set-point")
+    ctl.set_defaults(func=cmd_control)

@@ -1,0 +1,345 @@
+"""The virtual device: the simulated robot behind the serial protocol on a pseudo-terminal, with the
+device's semantics (boot to exhaust, arm/disarm, watchdog, clamps) and telemetry in real time."""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import _core
+from ..control import Sensors
+from . import messages as m
+from .log import RunLog
+from .robot import SimulatedRobot
+
+OUT_BUFFER_BYTES = 8192
+
+
+@dataclass
+class DeviceStats:
+    """What the virtual device counted: frames in (good, rejected, refused), frames out, the
+    telemetry frames it dropped because nobody read them, faults."""
+
+    rx_frames: int = 0
+    rx_rejected: int = 0
+    rx_refused: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0
+    telemetry: int = 0
+    hops: int = 0
+    faults: list[int] = field(default_factory=list)
+
+
+class VirtualDevice:
+    """The device side of the protocol on file descriptor `fd` (a pty master, or any byte
+    stream), running `robot` on a clock `speed` times faster than the wall clock. The watchdog
+    counts wall-clock milliseconds (the link's time). `run()` loops until `stop()` or
+    `duration_s` of device time."""
+
+    def __init__(
+        self,
+        fd: int,
+        robot: SimulatedRobot,
+        *,
+        rate_hz: int = 500,
+        watchdog_ms: int = 200,
+        speed: float = 1.0,
+        hold_ms: float = 50.0,
+        device_id: int = 0x0D0E,
+        log: RunLog | None = None,
+    ) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        self.fd = fd
+        self.robot = robot
+        lo, hi = robot.limits
+        self.hard_limits = {"stroke": (m.to_micro(lo), m.to_micro(hi)), "duty": (0, 1_000_000)}
+        dlo, dhi = (m.to_micro(robot.params.duty_cycle_min), m.to_micro(robot.params.duty_cycle_max))
+        self.hard_limits["duty"] = (max(0, dlo), min(1_000_000, dhi))
+        self.config = self._clamp_config(
+            {
+                "telemetry_rate_hz": rate_hz,
+                "watchdog_ms": watchdog_ms,
+                "control_variable": m.CONTROL_VARIABLES.index(robot.control_variable),
+                "control_min": self.hard_limits[robot.control_variable][0],
+                "control_max": self.hard_limits[robot.control_variable][1],
+            }
+        )[0]
+        self.speed = speed
+        self.hold_s = hold_ms * 1e-3
+        self.device_id = device_id
+        self.log = log
+        self.stats = DeviceStats()
+        self.armed = False
+        self.fault: int | None = None
+        self.hop_index = 0
+        self._pending: dict[str, int] | None = None
+        self._last_command: dict[str, int] | None = None
+        self._current: dict[str, int] | None = None
+        self._apex_since: float | None = None
+        self._decoder = _core.FrameDecoder()
+        self._out = bytearray()
+        self._seq = 0
+        self._stop = threading.Event()
+        self._last_frame_wall = time.monotonic()
+        os.set_blocking(fd, False)
+
+    # -- configuration and clamps ---------------------------------------------------------------
+    def _clamp_config(self, c: dict[str, int]) -> tuple[dict[str, int], bool]:
+        out = dict(c)
+        rate = c["telemetry_rate_hz"]
+        out["telemetry_rate_hz"] = 0 if rate == 0 else min(1000, max(10, rate))
+        out["watchdog_ms"] = min(2000, max(50, c["watchdog_ms"]))
+        lo, hi = self.hard_limits[m.CONTROL_VARIABLES[c["control_variable"]]]
+        a, b = (min(hi, max(lo, c["control_min"])), min(hi, max(lo, c["control_max"])))
+        out["control_min"], out["control_max"] = min(a, b), max(a, b)
+        return out, out != c
+
+    @property
+    def period_s(self) -> float:
+        """The device's tick (the telemetry period, 2 ms when telemetry is off)."""
+        rate = self.config["telemetry_rate_hz"]
+        return 1.0 / rate if rate else 0.002
+
+    # -- output ---------------------------------------------------------------------------------
+    def send(self, kind: int, *, droppable: bool = False, **fields: int) -> None:
+        """Queues one frame; a droppable one (telemetry) is dropped while the output is backed up."""
+        seq = self._seq
+        self._seq = (seq + 1) & 0xFFFF
+        if droppable and len(self._out) > OUT_BUFFER_BYTES:
+            self.stats.tx_dropped += 1
+            return
+        self._out += m.frame(kind, seq, **fields)
+        self.stats.tx_frames += 1
+        self._flush()
+
+    def _flush(self) -> None:
+        while self._out:
+            try:
+                n = os.write(self.fd, self._out)
+            except BlockingIOError:
+                return
+            except OSError as err:
+                if err.errno in (errno.EIO, errno.EAGAIN):
+                    return
+                raise
+            del self._out[:n]
+
+    # -- input ----------------------------------------------------------------------------------
+    def _ack(self, kind: int, seq: int, status: int) -> None:
+        if status not in (m.STATUS_OK, m.STATUS_CLAMPED):
+            self.stats.rx_refused += 1
+        self.send(m.ACK, acked_kind=kind, status=status, acked_seq=seq)
+
+    def handle(self, kind: int, seq: int, payload: bytes) -> None:
+        """One valid frame from the host (the watchdog was fed by it)."""
+        try:
+            f = _core.decode_message(kind, payload)
+        except ValueError:
+            unknown = kind not in m.KIND_NAMES
+            self._ack(kind, seq, m.STATUS_UNKNOWN_KIND if unknown else m.STATUS_BAD_PAYLOAD)
+            return
+        if kind == m.HELLO:
+            self.send(
+                m.HELLO,
+                protocol_version=1,
+                role=m.ROLE_DEVICE,
+                software_major=m.SOFTWARE_VERSION[0],
+                software_minor=m.SOFTWARE_VERSION[1],
+                device_id=self.device_id,
+            )
+        elif kind == m.CONFIGURE:
+            if self.armed:
+                self._ack(kind, seq, m.STATUS_BUSY)
+                return
+            config, clamped = self._clamp_config(f)
+            if config["control_variable"] != self.config["control_variable"]:
+                self.robot.set_control_variable(m.CONTROL_VARIABLES[config["control_variable"]])
+            self.config = config
+            self._ack(kind, seq, m.STATUS_CLAMPED if clamped else m.STATUS_OK)
+        elif kind == m.ARM:
+            if self.fault is not None or self.robot.vented:
+                self.robot.reset()  # a fresh robot standing at rest
+            self.fault = None
+            self.armed = True
+            self._ack(kind, seq, m.STATUS_OK)
+        elif kind == m.DISARM:
+            self._safe()
+            self._ack(kind, seq, m.STATUS_OK)
+        elif kind == m.HEARTBEAT:
+            pass
+        elif kind == m.COMMAND:
+            if not self.armed or self.fault is not None:
+                self._ack(kind, seq, m.STATUS_NOT_ARMED)
+                return
+            lo, hi = self.config["control_min"], self.config["control_max"]
+            control = min(hi, max(lo, f["control"]))
+            self._pending = dict(f, control=control)
+            self._ack(kind, seq, m.STATUS_CLAMPED if control != f["control"] else m.STATUS_OK)
+        else:  # a device message sent to the device
+            self._ack(kind, seq, m.STATUS_UNKNOWN_KIND)
+
+    def _read(self) -> None:
+        try:
+            data = os.read(self.fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as err:
+            if err.errno == errno.EIO:  # no host has the port open
+                return
+            raise
+        before_bad = self._decoder.bad
+        frames = self._decoder.feed(data)
+        self.stats.rx_rejected += self._decoder.bad - before_bad
+        for kind, seq, payload in frames:
+            self.stats.rx_frames += 1
+            self._last_frame_wall = time.monotonic()
+            self.handle(kind, seq, payload)
+
+    # -- the device loop ------------------------------------------------------------------------
+    def _safe(self) -> None:
+        """Valve to exhaust, disarmed."""
+        self.armed = False
+        self._pending = None
+        self.robot.vent()
+
+    def _raise_fault(self, code: int, detail: int = 0) -> None:
+        self._safe()
+        self.fault = code
+        self.stats.faults.append(code)
+        self.send(m.FAULT, code=code, valve=m.VALVE_EXHAUST, t_us=m.time_us(self.robot.time_s), detail=detail)
+
+    def _flags(self) -> int:
+        flags = m.FLAG_ARMED if self.armed else 0
+        if self.fault is not None:
+            flags |= m.FLAG_FAULT
+        if self.robot.ground_contact:
+            flags |= m.FLAG_GROUND
+        if self.robot.hopping:
+            flags |= m.FLAG_IN_HOP
+        return flags
+
+    def _begin(self, command: dict[str, int]) -> None:
+        self._current = command
+        self._last_command = command
+        self.hop_index = command["hop_index"]
+        self.robot.begin(m.from_micro(command["control"]))
+        self._apex_since = None
+
+    def tick(self, t_s: float) -> None:
+        """One device tick at device time `t_s`: the hop cycle, then a telemetry sample."""
+        record = self.robot.advance(t_s)
+        if record is not None:
+            if record.get("stalled"):
+                self._raise_fault(m.FAULT_STALLED)
+            else:
+                self._report_hop(record)
+                self._apex_since = t_s
+        if self.armed and not self.robot.hopping:
+            if self._pending is not None:
+                command, self._pending = self._pending, None
+                self._begin(command)
+            elif self._apex_since is not None and self._last_command is not None:
+                if t_s - self._apex_since > self.hold_s * self.speed:
+                    self._begin(dict(self._last_command, hop_index=(self.hop_index + 1) & 0xFFFF))
+        if self.config["telemetry_rate_hz"]:
+            stroke, body = self.robot.measure(self.period_s)
+            valve = self.robot.valve
+            self.send(
+                m.TELEMETRY,
+                droppable=True,
+                t_us=m.time_us(t_s),
+                stroke_um=m.to_micro(stroke),
+                body_height_um=m.to_micro(body),
+                valve=valve,
+                flags=self._flags(),
+                hop_index=self.hop_index,
+            )
+            self.stats.telemetry += 1
+            if self.log is not None:
+                self.log.sample(t_s, stroke, body, valve, self.hop_index, (self._seq - 1) & 0xFFFF)
+
+    def _report_hop(self, record: dict[str, Any]) -> None:
+        command = self._current or {"hop_index": self.hop_index, "setpoint_um": m.MISSING_I32}
+        self.stats.hops += 1
+        self.send(
+            m.HOP,
+            hop_index=command["hop_index"],
+            control=m.to_micro(record["control"]),
+            setpoint_um=command["setpoint_um"],
+            measured_apex_um=m.to_micro(record["measured_apex_m"]),
+            apex_t_us=m.time_us(record["apex_time_s"]),
+            touchdown_t_us=m.time_us(record["touchdown_time_s"]),
+            liftoff_t_us=m.time_us(record["liftoff_time_s"]),
+        )
+        if self.log is not None:
+            self.log.hop(
+                {
+                    "index": command["hop_index"],
+                    "control": record["control"],
+                    "setpoint_m": m.from_micro(command["setpoint_um"]),
+                    "measured_apex_m": record["measured_apex_m"],
+                    "apex_time_s": record["apex_time_s"],
+                    "touchdown_time_s": record["touchdown_time_s"],
+                    "liftoff_time_s": record["liftoff_time_s"],
+                }
+            )
+
+    def stop(self) -> None:
+        """Ends `run()` (from another thread or a signal handler)."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> DeviceStats:
+        """The device loop: boots disarmed with the valve exhausted, then ticks in real time
+        (times `speed`), answering frames between ticks, until `stop()` or `duration_s`."""
+        self.robot.vent()
+        wall0 = time.monotonic()
+        self._last_frame_wall = wall0
+        k = 0
+        while not self._stop.is_set():
+            t_dev = k * self.period_s
+            if duration_s is not None and t_dev > duration_s:
+                break
+            wait = wall0 + t_dev / self.speed - time.monotonic()
+            while wait > 0:
+                readable, writable, _ = select.select([self.fd], [self.fd] if self._out else [], [], wait)
+                if readable:
+                    self._read()
+                if writable:
+                    self._flush()
+                wait = wall0 + t_dev / self.speed - time.monotonic()
+            self._read()
+            silent_ms = (time.monotonic() - self._last_frame_wall) * 1e3
+            if self.armed and silent_ms > self.config["watchdog_ms"]:
+                self._raise_fault(m.FAULT_WATCHDOG, min(65535, int(silent_ms)))
+            self.tick(t_dev)
+            k += 1
+        return self.stats
+
+
+def open_pty(link: str | None = None) -> tuple[int, int, str]:
+    """A raw pseudo-terminal: (master fd, slave fd, slave path); `link` makes a symlink to the
+    slave path (a stable name across restarts)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    if link is not None:
+        target = Path(link)
+        if target.is_symlink() or target.exists():
+            target.unlink()
+        target.symlink_to(path)
+    return master, slave, path
+
+
+def make_robot(
+    params: _core.Params, control_variable: str, seed: int, sensors: Sensors | None = None
+) -> SimulatedRobot:
+    """The robot a virtual device simulates (the same one as the `sim` plant's)."""
+    return SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)

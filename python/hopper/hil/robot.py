@@ -1,0 +1,144 @@
+"""The simulated robot behind a device: the simulator stepped on the device's clock, measured
+through the sensor models, held at each apex until its next command, vented on a fault."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from ..control import Sensors
+
+TIMINGS = {"stroke": "stroke", "duty": "touchdown"}
+
+
+class SimulatedRobot:
+    """A robot for the virtual device and the `sim` plant. `begin(control)` starts a hop (at an
+    apex or from rest), `advance(t_s)` moves the device clock and returns the hop record when an
+    apex passed (times on the device clock), and `measure(dt_s)` gives one telemetry sample:
+    the encoder stroke (quantised) and the IR body height (noise, first-order low-pass). `vent()`
+    drops the robot with the valve vented (disarm, fault): it comes to rest by itself."""
+
+    def __init__(
+        self,
+        params: _core.Params,
+        *,
+        control_variable: str = "stroke",
+        sensors: Sensors | None = None,
+        seed: int = 0,
+    ) -> None:
+        if control_variable not in TIMINGS:
+            raise ValueError(f"control_variable must be 'stroke' or 'duty', got {control_variable!r}")
+        self.params = params
+        self.control_variable = control_variable
+        self.sensors = sensors or Sensors()
+        self.seed = seed
+        self._rng = np.random.default_rng([seed, 7])
+        self.time_s = 0.0
+        self.reset()
+
+    @property
+    def limits(self) -> tuple[float, float]:
+        """The actuator limits of the control variable (the device's hard limits)."""
+        if self.control_variable == "stroke":
+            return (self.params.control_stroke_min_m, self.params.control_stroke_max_m)
+        return (self.params.duty_cycle_min, self.params.duty_cycle_max)
+
+    def reset(self) -> None:
+        """The robot standing at rest, valve vented, no hop in progress."""
+        self._sim = _core.Simulator(
+            self.params,
+            timing=TIMINGS[self.control_variable],
+            control_variable=self.control_variable,
+            sensors=self.sensors.as_tuple(),
+            seed=self.seed,
+        )
+        self._offset_s = self.time_s
+        self._vented = False
+        self._filtered: float | None = None
+        self.hopping = False
+
+    def set_control_variable(self, name: str) -> None:
+        """Switches the control variable (robot at rest afterwards)."""
+        if name not in TIMINGS:
+            raise ValueError(f"control_variable must be 'stroke' or 'duty', got {name!r}")
+        self.control_variable = name
+        self.reset()
+
+    def begin(self, control: float) -> float:
+        """Starts the next hop with `control`; returns the control applied (clamped)."""
+        if self._vented:
+            self.reset()
+        self._offset_s = self.time_s - self._sim.time_s
+        applied = self._sim.begin_hop(control)
+        self.hopping = True
+        return applied
+
+    def vent(self) -> None:
+        """Valve to exhaust: the robot drops from its current foot height and settles."""
+        height = max(0.0, self._sim.foot_height_m)
+        self._sim = _core.Simulator(
+            self.params, timing="closed", initial_foot_height_m=height, hop_timeout_s=1.0
+        )
+        self._sim.begin_hop(0.0)
+        self._offset_s = self.time_s
+        self._vented = True
+        self.hopping = False
+
+    def _target(self, t_s: float) -> float:
+        # Slice ends on a 1 ns grid: a slice that ends a few ulp after an event (the valve
+        # opening 12 ms after a pressurisation at 0) makes the next slice fail with
+        # StepSizeTooSmallError in the core; on the grid the slice lands on the event itself.
+        return round(t_s - self._offset_s, 9)
+
+    def advance(self, t_s: float) -> dict[str, Any] | None:
+        """Moves the device clock to `t_s`; returns the hop record if an apex passed, with its
+        times on the device clock. A robot that stops hopping ends the hop with `stalled`."""
+        self.time_s = t_s
+        if self._vented:
+            if self._sim.in_hop:
+                kind, _ = self._sim.advance_to(self._target(t_s))
+                if kind == "hop":
+                    self._sim.begin_hop(0.0)
+            return None
+        if not self.hopping:
+            return None
+        kind, record = self._sim.advance_to(self._target(t_s))
+        if kind == "time":
+            return None
+        self.hopping = False
+        if record is None:
+            return {"stalled": True}
+        for key in ("start_time_s", "touchdown_time_s", "liftoff_time_s", "apex_time_s"):
+            record[key] = record[key] + self._offset_s
+        return record
+
+    @property
+    def vented(self) -> bool:
+        """Whether the robot was vented (disarm, fault, boot) and has not begun a hop since."""
+        return self._vented
+
+    @property
+    def valve(self) -> int:
+        """The commanded valve: the hop cycle's while hopping or held at an apex, else exhaust."""
+        return 2 if self._vented else int(self._sim.valve)
+
+    @property
+    def ground_contact(self) -> bool:
+        return bool(self._sim.ground_contact)
+
+    def measure(self, dt_s: float) -> tuple[float, float]:
+        """One telemetry sample (stroke m, body height m) `dt_s` after the previous one."""
+        s = self.sensors
+        stroke = float(self._sim.stroke_m)
+        if s.encoder_resolution_m > 0:
+            stroke = round(stroke / s.encoder_resolution_m) * s.encoder_resolution_m
+        body = float(self._sim.state[2]) + s.ir_noise_m * float(self._rng.standard_normal())
+        if self._filtered is None or s.ir_cutoff_hz <= 0:
+            self._filtered = body
+        else:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * s.ir_cutoff_hz * dt_s)
+            self._filtered += alpha * (body - self._filtered)
+        return stroke, self._filtered
