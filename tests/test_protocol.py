@@ -7,9 +7,10 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from protocol_reference import crc16
+from protocol_reference import MESSAGES, crc16, pack_message, unpack_message
 from protocol_reference import encode_frame as reference_encode
 
 from hopper import _core
@@ -61,3 +62,55 @@ def test_garbled_truncated_and_random_input_is_rejected_and_counted() -> None:
     assert frames[-1] == (6, 10, b"\x01\x02\x03")
     assert decoder.bad >= 3 and decoder.good == len(frames)
     assert decoder.last_error is not None
+
+
+def message_vectors() -> list[tuple[str, int, int, bytes, bytes]]:
+    section = DOC.read_text().split("## Message test vectors")[1]
+    rows = re.findall(r"^\| ([^|]+) \| (0x[0-9a-f]+) \| (\d+) \| (\S+) \| `([0-9a-f]+)` \|$", section, re.M)
+    out = []
+    for name, kind, seq, payload, frame in rows:
+        data = b"" if payload == "(empty)" else bytes.fromhex(payload.strip("`"))
+        out.append((name, int(kind, 16), int(seq), data, bytes.fromhex(frame)))
+    return out
+
+
+def test_documented_message_vectors_match_rust_and_python() -> None:
+    vectors = message_vectors()
+    assert sorted(kind for _, kind, *_ in vectors) == list(range(1, 11))
+    for name, kind, seq, payload, frame in vectors:
+        fields = _core.decode_message(kind, payload)
+        assert fields == unpack_message(kind, payload), name
+        assert _core.encode_message(kind, fields) == payload == pack_message(kind, fields), name
+        assert reference_encode(kind, seq, payload) == _core.encode_frame(kind, seq, payload) == frame, name
+        assert _core.FrameDecoder().feed(frame) == [(kind, seq, payload)], name
+
+
+def _fields(kind: int) -> st.SearchStrategy[dict[str, int]]:
+    fmt, names = MESSAGES[kind]
+    ranges = {"B": (0, 255), "H": (0, 65535), "I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1)}
+    enums = {"role": (0, 1), "control_variable": (0, 1), "valve": (0, 2)}
+    return st.fixed_dictionaries(
+        {n: st.integers(*enums.get(n, ranges[c])) for n, c in zip(names, fmt[1:], strict=True)}
+    )
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data(), kind=st.integers(1, 10))
+def test_rust_and_python_message_codecs_agree(data: st.DataObject, kind: int) -> None:
+    fields = data.draw(_fields(kind))
+    payload = pack_message(kind, fields)
+    assert _core.encode_message(kind, fields) == payload
+    assert _core.decode_message(kind, payload) == fields
+
+
+def test_bad_message_payloads_are_rejected_with_the_field_named() -> None:
+    with pytest.raises(ValueError, match="payload: 3 bytes"):
+        _core.decode_message(0x0A, b"\x01\x02\x03")
+    with pytest.raises(ValueError, match="kind: 0x20"):
+        _core.decode_message(0x20, b"")
+    with pytest.raises(ValueError, match="undefined value at byte 12"):
+        _core.decode_message(0x07, bytes(12) + b"\x03" + bytes(3))
+    with pytest.raises(ValueError, match="hop_index: 70000"):
+        _core.encode_message(0x06, {"hop_index": 70000, "control": 0, "setpoint_um": 0})
+    with pytest.raises(ValueError, match="control: missing"):
+        _core.encode_message(0x06, {"hop_index": 1})
