@@ -1,0 +1,238 @@
+/* The valve controller's state machine (see device.h). */
+#include "device.h"
+
+#include <string.h>
+
+static void send_msg(device_t *d, uint8_t kind, const uint8_t *payload, size_t len) {
+    uint8_t frame[PROTO_MAX_FRAME];
+    size_t n = frame_encode(kind, d->tx_seq++, payload, len, frame);
+    if (n) {
+        d->send(d->ctx, frame, n);
+        d->tx_frames++;
+    }
+}
+
+static void ack(device_t *d, uint8_t kind, uint16_t seq, uint8_t status) {
+    msg_ack_t a = {kind, status, seq};
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    send_msg(d, KIND_ACK, buf, msg_pack_ack(&a, buf));
+}
+
+static int32_t clamp32(int32_t v, int32_t lo, int32_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+/* Clamps a configuration to the ranges of docs/protocol.md; returns 1 if a value changed. */
+static int clamp_config(const device_t *d, msg_configure_t *c) {
+    msg_configure_t in = *c;
+    if (c->telemetry_rate_hz) c->telemetry_rate_hz = (uint16_t)clamp32(c->telemetry_rate_hz, 10, d->p.max_telemetry_hz);
+    c->watchdog_ms = (uint16_t)clamp32(c->watchdog_ms, 50, 2000);
+    int32_t lo = c->control_variable ? d->p.duty_min_ppm : d->p.stroke_min_um;
+    int32_t hi = c->control_variable ? d->p.duty_max_ppm : d->p.stroke_max_um;
+    int32_t a = clamp32(c->control_min, lo, hi), b = clamp32(c->control_max, lo, hi);
+    c->control_min = a < b ? a : b;
+    c->control_max = a < b ? b : a;
+    return memcmp(&in, c, sizeof in) != 0;
+}
+
+static void make_safe(device_t *d) {
+    d->armed = 0;
+    d->valve = VALVE_EXHAUST;
+    d->phase = PHASE_IDLE;
+    d->have_pending = 0;
+}
+
+static void raise_fault(device_t *d, uint8_t code, uint32_t now_us, uint16_t detail) {
+    make_safe(d);
+    d->fault = code;
+    msg_fault_t f = {code, VALVE_EXHAUST, now_us, detail};
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    send_msg(d, KIND_FAULT, buf, msg_pack_fault(&f, buf));
+}
+
+void device_init(device_t *d, const device_params_t *p, device_send_fn send, void *ctx, uint32_t now_us) {
+    memset(d, 0, sizeof *d);
+    d->p = *p;
+    d->send = send;
+    d->ctx = ctx;
+    if (d->p.max_telemetry_hz < 10 || d->p.max_telemetry_hz > 1000) d->p.max_telemetry_hz = 1000;
+    d->config.telemetry_rate_hz = d->p.max_telemetry_hz < 500 ? d->p.max_telemetry_hz : 500;
+    d->config.watchdog_ms = 200;
+    d->config.control_variable = 0;
+    d->config.control_min = p->stroke_min_um;
+    d->config.control_max = p->stroke_max_um;
+    d->last_frame_us = now_us;
+    d->next_telemetry_us = now_us;
+    frame_decoder_init(&d->decoder);
+    make_safe(d);
+}
+
+static void begin_hop(device_t *d, uint32_t now_us) {
+    if (d->have_pending) {
+        d->current = d->pending;
+        d->have_pending = 0;
+    } else {
+        d->current.hop_index++;
+    }
+    d->have_current = 1;
+    d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
+    d->touchdown_us = MISSING_U32;
+    d->liftoff_us = MISSING_U32;
+    d->hop_start_us = now_us;
+}
+
+static void handle(device_t *d, const frame_t *f) {
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    switch (f->kind) {
+    case KIND_HELLO: {
+        msg_hello_t h;
+        if (msg_unpack_hello(f->payload, f->len, &h)) break;
+        msg_hello_t me = {PROTO_VERSION, 1, 0, 1, d->p.device_id};
+        send_msg(d, KIND_HELLO, buf, msg_pack_hello(&me, buf));
+        return;
+    }
+    case KIND_CONFIGURE: {
+        msg_configure_t c;
+        if (msg_unpack_configure(f->payload, f->len, &c)) break;
+        if (d->armed) {
+            ack(d, f->kind, f->seq, STATUS_BUSY);
+            return;
+        }
+        int clamped = clamp_config(d, &c);
+        d->config = c;
+        ack(d, f->kind, f->seq, clamped ? STATUS_CLAMPED : STATUS_OK);
+        return;
+    }
+    case KIND_ARM:
+        if (f->len) break;
+        d->fault = 0;
+        d->armed = 1;
+        ack(d, f->kind, f->seq, STATUS_OK);
+        return;
+    case KIND_DISARM:
+        if (f->len) break;
+        make_safe(d);
+        ack(d, f->kind, f->seq, STATUS_OK);
+        return;
+    case KIND_HEARTBEAT: {
+        msg_heartbeat_t h;
+        if (msg_unpack_heartbeat(f->payload, f->len, &h)) break;
+        return;
+    }
+    case KIND_COMMAND: {
+        msg_command_t c;
+        if (msg_unpack_command(f->payload, f->len, &c)) break;
+        if (!d->armed || d->fault) {
+            ack(d, f->kind, f->seq, STATUS_NOT_ARMED);
+            return;
+        }
+        int32_t control = clamp32(c.control, d->config.control_min, d->config.control_max);
+        uint8_t status = control != c.control ? STATUS_CLAMPED : STATUS_OK;
+        c.control = control;
+        d->pending = c;
+        d->have_pending = 1;
+        ack(d, f->kind, f->seq, status);
+        return;
+    }
+    default: /* a kind the device does not handle (or one it only sends) */
+        if (msg_payload_len(f->kind) >= 0 && msg_payload_len(f->kind) != f->len) break;
+        ack(d, f->kind, f->seq, STATUS_UNKNOWN_KIND);
+        return;
+    }
+    ack(d, f->kind, f->seq, STATUS_BAD_PAYLOAD);
+}
+
+void device_receive(device_t *d, uint8_t byte, uint32_t now_us) {
+    frame_t f;
+    frame_result_t r = frame_decoder_push(&d->decoder, byte, &f);
+    if (r == FRAME_OK) {
+        d->last_frame_us = now_us;
+        handle(d, &f);
+    } else if (r == FRAME_BAD) {
+        d->rx_rejected++;
+    }
+}
+
+static void report_hop(device_t *d, uint32_t now_us, const sensors_t *s) {
+    msg_hop_t h;
+    h.hop_index = d->current.hop_index;
+    h.control = d->current.control;
+    h.setpoint_um = d->current.setpoint_um;
+    h.measured_apex_um = d->max_body_um == MISSING_I32 ? MISSING_I32
+                                                       : d->max_body_um - d->p.body_offset_um - s->stroke_um;
+    h.apex_t_us = d->max_body_us;
+    h.touchdown_t_us = d->touchdown_us;
+    h.liftoff_t_us = d->liftoff_us;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    send_msg(d, KIND_HOP, buf, msg_pack_hop(&h, buf));
+    (void)now_us;
+}
+
+static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
+    int32_t contact = d->p.extended_stroke_um - d->p.contact_margin_um;
+    switch (d->phase) {
+    case PHASE_DESCENT:
+        if (s->stroke_um < contact) {
+            d->touchdown_us = now_us;
+            d->phase = PHASE_STANCE;
+        }
+        break;
+    case PHASE_IDLE: /* standing, armed: the first command starts a hop from the ground */
+        if (!(d->armed && d->have_pending)) return;
+        begin_hop(d, now_us);
+        d->phase = PHASE_STANCE;
+        d->touchdown_us = now_us;
+        /* fall through */
+    case PHASE_STANCE:
+        if (d->config.control_variable == 1 || s->stroke_um <= d->current.control) {
+            d->valve = VALVE_SUPPLY;
+            d->phase = PHASE_PRESSURISE;
+        }
+        break;
+    case PHASE_PRESSURISE:
+        if (s->stroke_um >= contact) {
+            d->valve = VALVE_EXHAUST;
+            d->liftoff_us = now_us;
+            d->max_body_um = MISSING_I32;
+            d->phase = PHASE_ASCENT;
+        }
+        break;
+    case PHASE_ASCENT:
+        if (s->body_height_um != MISSING_I32) {
+            if (d->max_body_um == MISSING_I32 || s->body_height_um > d->max_body_um) {
+                d->max_body_um = s->body_height_um;
+                d->max_body_us = now_us;
+            } else if (s->body_height_um < d->max_body_um - d->p.apex_margin_um) {
+                report_hop(d, now_us, s);
+                begin_hop(d, now_us);
+                d->phase = PHASE_DESCENT;
+            }
+        }
+        break;
+    }
+    if (now_us - d->hop_start_us > d->p.hop_timeout_us) raise_fault(d, FAULT_STALLED, now_us, 0);
+}
+
+void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
+    uint32_t silent_us = now_us - d->last_frame_us;
+    if (d->armed && silent_us > (uint32_t)d->config.watchdog_ms * 1000u) {
+        uint32_t ms = silent_us / 1000u;
+        raise_fault(d, FAULT_WATCHDOG, now_us, (uint16_t)(ms > 65535u ? 65535u : ms));
+    }
+    if (d->armed) hop_cycle(d, now_us, s);
+    if (d->config.telemetry_rate_hz && (int32_t)(now_us - d->next_telemetry_us) >= 0) {
+        d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
+        if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
+        msg_telemetry_t t;
+        t.t_us = now_us;
+        t.stroke_um = s->stroke_um;
+        t.body_height_um = s->body_height_um;
+        t.valve = d->valve;
+        t.flags = (uint8_t)((d->armed ? FLAG_ARMED : 0) | (d->fault ? FLAG_FAULT : 0) |
+                            (s->stroke_um < d->p.extended_stroke_um - d->p.contact_margin_um ? FLAG_GROUND : 0) |
+                            (d->phase != PHASE_IDLE ? FLAG_IN_HOP : 0));
+        t.hop_index = d->current.hop_index;
+        uint8_t buf[PROTO_MAX_PAYLOAD];
+        send_msg(d, KIND_TELEMETRY, buf, msg_pack_telemetry(&t, buf));
+    }
+}
+
+int32_t device_supply_duty_ppm(const device_t *d) { return d->valve == VALVE_SUPPLY ? d->duty_ppm : 0; }

@@ -1,0 +1,60 @@
+/* The valve controller's state machine (docs/protocol.md, "Device semantics"): boot to exhaust,
+ * arm/disarm, watchdog, clamps, the hop cycle (pressurise at the commanded stroke, PWM, exhaust
+ * at lift-off, apex detection) and telemetry. Portable: the AVR main and the host test drive it. */
+#ifndef HOPPER_DEVICE_H
+#define HOPPER_DEVICE_H
+
+#include "protocol.h"
+
+typedef struct {
+    int32_t stroke_um;      /* encoder stroke */
+    int32_t body_height_um; /* IR body height (low-passed), or MISSING_I32 */
+} sensors_t;
+
+typedef struct {
+    int32_t stroke_min_um, stroke_max_um; /* hard limits of a stroke command */
+    int32_t duty_min_ppm, duty_max_ppm;   /* hard limits of a duty command */
+    int32_t extended_stroke_um;           /* the leg fully extended (flight) */
+    int32_t contact_margin_um;            /* touchdown: stroke below extended minus this */
+    int32_t apex_margin_um;               /* apex: body this far below its maximum in flight */
+    int32_t body_offset_um;               /* body height minus foot height at zero stroke */
+    int32_t stroke_duty_ppm;              /* PWM duty in stroke mode */
+    uint32_t hop_timeout_us;              /* no apex within this: fault "stalled" */
+    uint16_t max_telemetry_hz;            /* what the serial line carries (<= 1000) */
+    uint32_t device_id;
+} device_params_t;
+
+typedef void (*device_send_fn)(void *ctx, const uint8_t *bytes, size_t len);
+
+typedef enum { PHASE_IDLE, PHASE_DESCENT, PHASE_STANCE, PHASE_PRESSURISE, PHASE_ASCENT } phase_t;
+
+typedef struct {
+    device_params_t p;
+    msg_configure_t config;
+    uint8_t armed, fault, valve;
+    uint16_t tx_seq;
+    uint32_t last_frame_us, next_telemetry_us, hop_start_us;
+    phase_t phase;
+    uint8_t have_pending, have_current;
+    msg_command_t pending, current;
+    int32_t duty_ppm;
+    uint32_t touchdown_us, liftoff_us;
+    int32_t max_body_um;
+    uint32_t max_body_us;
+    uint32_t rx_rejected, tx_frames;
+    device_send_fn send;
+    void *ctx;
+    frame_decoder_t decoder;
+} device_t;
+
+/* Boots: disarmed, valve exhausted, default configuration (500 Hz or the line's limit, 200 ms,
+ * stroke control within the hard limits). */
+void device_init(device_t *d, const device_params_t *p, device_send_fn send, void *ctx, uint32_t now_us);
+/* One received byte (from the UART); frames are handled at their delimiter. */
+void device_receive(device_t *d, uint8_t byte, uint32_t now_us);
+/* The periodic work (call at least every millisecond): watchdog, hop cycle, telemetry. */
+void device_tick(device_t *d, uint32_t now_us, const sensors_t *s);
+/* The PWM duty (ppm) of the supply while the commanded valve is "supply". */
+int32_t device_supply_duty_ppm(const device_t *d);
+
+#endif

@@ -1,0 +1,292 @@
+/* Host unit tests of the firmware's protocol code and device state machine: the test vectors of
+ * docs/protocol.md (path in argv[1]), rejection of bad input, and the device semantics. */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "../src/device.h"
+
+static int failures;
+#define CHECK(cond)                                                                \
+    do {                                                                           \
+        if (!(cond)) {                                                             \
+            fprintf(stderr, "%s:%d: CHECK failed: %s\n", __FILE__, __LINE__, #cond); \
+            failures++;                                                            \
+        }                                                                          \
+    } while (0)
+
+static size_t unhex(const char *s, size_t n, uint8_t *out) {
+    size_t len = 0;
+    for (size_t i = 0; i + 1 < n; i += 2) {
+        unsigned v;
+        sscanf(s + i, "%2x", &v);
+        out[len++] = (uint8_t)v;
+    }
+    return len;
+}
+
+/* A table cell between backticks, or "(empty)"; returns its byte length. */
+static size_t cell_bytes(const char *cell, uint8_t *out) {
+    const char *a = strchr(cell, '`');
+    if (!a) return 0;
+    const char *b = strchr(a + 1, '`');
+    return unhex(a + 1, (size_t)(b - a - 1), out);
+}
+
+/* Re-packs a payload through the typed unpack/pack of its kind. */
+static int repack(uint8_t kind, const uint8_t *p, size_t len, uint8_t *out, size_t *n) {
+    union {
+        msg_hello_t hello; msg_configure_t configure; msg_heartbeat_t heartbeat; msg_command_t command;
+        msg_telemetry_t telemetry; msg_hop_t hop; msg_fault_t fault; msg_ack_t ack;
+    } m;
+    switch (kind) {
+    case KIND_HELLO: if (msg_unpack_hello(p, len, &m.hello)) return -1; *n = msg_pack_hello(&m.hello, out); return 0;
+    case KIND_CONFIGURE:
+        if (msg_unpack_configure(p, len, &m.configure)) return -1;
+        *n = msg_pack_configure(&m.configure, out); return 0;
+    case KIND_ARM: case KIND_DISARM: *n = 0; return len ? -1 : 0;
+    case KIND_HEARTBEAT:
+        if (msg_unpack_heartbeat(p, len, &m.heartbeat)) return -1;
+        *n = msg_pack_heartbeat(&m.heartbeat, out); return 0;
+    case KIND_COMMAND:
+        if (msg_unpack_command(p, len, &m.command)) return -1;
+        *n = msg_pack_command(&m.command, out); return 0;
+    case KIND_TELEMETRY:
+        if (msg_unpack_telemetry(p, len, &m.telemetry)) return -1;
+        *n = msg_pack_telemetry(&m.telemetry, out); return 0;
+    case KIND_HOP: if (msg_unpack_hop(p, len, &m.hop)) return -1; *n = msg_pack_hop(&m.hop, out); return 0;
+    case KIND_FAULT: if (msg_unpack_fault(p, len, &m.fault)) return -1; *n = msg_pack_fault(&m.fault, out); return 0;
+    case KIND_ACK: if (msg_unpack_ack(p, len, &m.ack)) return -1; *n = msg_pack_ack(&m.ack, out); return 0;
+    default: return -1;
+    }
+}
+
+static void check_vectors(const char *path) {
+    FILE *f = fopen(path, "r");
+    if (!f) {
+        perror(path);
+        exit(2);
+    }
+    char line[1024];
+    int framing = 0, messages = 0, in_messages = 0, in_framing = 0;
+    while (fgets(line, sizeof line, f)) {
+        if (strncmp(line, "## ", 3) == 0) {
+            in_messages = strstr(line, "Message test vectors") != NULL;
+            in_framing = strstr(line, "Framing test vectors") != NULL;
+        }
+        if (!(in_messages || in_framing) || line[0] != '|' || !strchr(line, '`')) continue;
+        /* Cells: [name |] kind | seq | payload | frame |. */
+        char *cells[8];
+        int n = 0;
+        for (char *c = strtok(line + 1, "|"); c && n < 8; c = strtok(NULL, "|")) cells[n++] = c;
+        int k = in_messages ? 1 : 0;
+        if (n < k + 4) continue;
+        uint8_t kind = (uint8_t)strtoul(cells[k], NULL, 16);
+        uint16_t seq = (uint16_t)strtoul(cells[k + 1], NULL, 0);
+        uint8_t payload[128], frame[256], out[PROTO_MAX_FRAME];
+        size_t plen = strstr(cells[k + 2], "(empty)") ? 0 : cell_bytes(cells[k + 2], payload);
+        size_t flen = cell_bytes(cells[k + 3], frame);
+        size_t m = frame_encode(kind, seq, payload, plen, out);
+        CHECK(m == flen && memcmp(out, frame, m) == 0);
+        frame_decoder_t d;
+        frame_decoder_init(&d);
+        frame_t got;
+        frame_result_t r = FRAME_NONE;
+        for (size_t i = 0; i < flen; i++) r = frame_decoder_push(&d, frame[i], &got);
+        CHECK(r == FRAME_OK && got.kind == kind && got.seq == seq && got.len == plen);
+        CHECK(memcmp(got.payload, payload, plen) == 0);
+        if (in_messages) {
+            uint8_t again[PROTO_MAX_PAYLOAD];
+            size_t alen = 99;
+            CHECK(msg_payload_len(kind) == (int)plen);
+            CHECK(repack(kind, payload, plen, again, &alen) == 0 && alen == plen);
+            CHECK(memcmp(again, payload, plen) == 0);
+            messages++;
+        } else {
+            framing++;
+        }
+    }
+    fclose(f);
+    CHECK(framing == 4);
+    CHECK(messages == 10);
+    printf("vectors: %d framing, %d message\n", framing, messages);
+}
+
+static void check_rejection(void) {
+    uint8_t crc_input[] = "123456789";
+    CHECK(crc16_ccitt_false(crc_input, 9) == 0x29B1);
+    uint8_t out[PROTO_MAX_FRAME], in[4] = {0x11, 0x22, 0x00, 0x33};
+    CHECK(cobs_encode(in, 4, out, sizeof out) == 5 && out[0] == 3 && out[3] == 2);
+    uint8_t bad_cobs[] = {0x05, 0x11};
+    CHECK(cobs_decode(bad_cobs, 2, out, sizeof out) == -1);
+    uint8_t payload[3] = {1, 2, 3};
+    size_t n = frame_encode(KIND_COMMAND, 7, payload, 3, out);
+    frame_decoder_t d;
+    frame_decoder_init(&d);
+    frame_t f;
+    uint8_t garbled[PROTO_MAX_FRAME];
+    memcpy(garbled, out, n);
+    garbled[2] ^= 0x40;
+    for (size_t i = 0; i < n; i++) frame_decoder_push(&d, garbled[i], &f);
+    for (size_t i = 0; i + 3 < n; i++) frame_decoder_push(&d, out[i], &f);
+    frame_decoder_push(&d, 0, &f); /* truncated */
+    srand(1);
+    for (int i = 0; i < 100000; i++) frame_decoder_push(&d, (uint8_t)(rand() % 37 ? rand() : 0), &f);
+    frame_decoder_push(&d, 0, &f);
+    frame_result_t r = FRAME_NONE;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, out[i], &f);
+    CHECK(r == FRAME_OK && f.seq == 7 && f.len == 3);
+    CHECK(d.bad >= 2);
+    uint8_t t[16] = {0};
+    msg_telemetry_t tm;
+    t[12] = 3;
+    CHECK(msg_unpack_telemetry(t, 16, &tm) == -1);
+    CHECK(msg_unpack_telemetry(t, 15, &tm) == -1);
+    CHECK(msg_payload_len(0x20) == -1);
+}
+
+/* The device under test: its output frames are decoded into a log. */
+typedef struct {
+    frame_decoder_t dec;
+    frame_t frames[256];
+    int n, telemetry;
+    msg_telemetry_t last_telemetry;
+} capture_t;
+
+/* Keeps every frame but telemetry, which is counted (the last one kept). */
+static void capture(void *ctx, const uint8_t *bytes, size_t len) {
+    capture_t *c = ctx;
+    for (size_t i = 0; i < len; i++) {
+        frame_t f;
+        if (frame_decoder_push(&c->dec, bytes[i], &f) != FRAME_OK) continue;
+        if (f.kind == KIND_TELEMETRY) {
+            c->telemetry++;
+            msg_unpack_telemetry(f.payload, f.len, &c->last_telemetry);
+        } else if (c->n < 256) {
+            c->frames[c->n++] = f;
+        }
+    }
+}
+
+static const frame_t *last_of(const capture_t *c, uint8_t kind) {
+    for (int i = c->n - 1; i >= 0; i--)
+        if (c->frames[i].kind == kind) return &c->frames[i];
+    return NULL;
+}
+
+static void host_send(device_t *dev, uint8_t kind, uint16_t seq, const uint8_t *p, size_t len, uint32_t t) {
+    uint8_t frame[PROTO_MAX_FRAME];
+    size_t n = frame_encode(kind, seq, p, len, frame);
+    for (size_t i = 0; i < n; i++) device_receive(dev, frame[i], t);
+}
+
+static uint8_t ack_status(const capture_t *c, uint16_t seq) {
+    for (int i = c->n - 1; i >= 0; i--) {
+        msg_ack_t a;
+        if (c->frames[i].kind == KIND_ACK && msg_unpack_ack(c->frames[i].payload, c->frames[i].len, &a) == 0 &&
+            a.acked_seq == seq)
+            return a.status;
+    }
+    return 0xFF;
+}
+
+static void check_device(void) {
+    static const device_params_t p = {
+        .stroke_min_um = 120000, .stroke_max_um = 145000, .duty_min_ppm = 0, .duty_max_ppm = 1000000,
+        .extended_stroke_um = 150000, .contact_margin_um = 2000, .apex_margin_um = 3000,
+        .body_offset_um = 350000, .stroke_duty_ppm = 1000000, .hop_timeout_us = 5000000,
+        .max_telemetry_hz = 384, .device_id = 7,
+    };
+    capture_t c;
+    memset(&c, 0, sizeof c);
+    device_t dev;
+    device_init(&dev, &p, capture, &c, 0);
+    CHECK(dev.valve == VALVE_EXHAUST && !dev.armed);    /* boot to exhaust */
+    CHECK(dev.config.telemetry_rate_hz == 384);           /* the line's limit */
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_command_t cmd = {0, 200000, 200000};
+    host_send(&dev, KIND_COMMAND, 1, buf, msg_pack_command(&cmd, buf), 1000);
+    CHECK(ack_status(&c, 1) == STATUS_NOT_ARMED);
+    msg_configure_t cfg = {5000, 10, 0, 0, 1000000};
+    host_send(&dev, KIND_CONFIGURE, 2, buf, msg_pack_configure(&cfg, buf), 2000);
+    CHECK(ack_status(&c, 2) == STATUS_CLAMPED);
+    CHECK(dev.config.telemetry_rate_hz == 384 && dev.config.watchdog_ms == 50);
+    CHECK(dev.config.control_min == 120000 && dev.config.control_max == 145000);
+    cfg.watchdog_ms = 200;
+    host_send(&dev, KIND_CONFIGURE, 3, buf, msg_pack_configure(&cfg, buf), 3000);
+    host_send(&dev, KIND_ARM, 4, buf, 0, 4000);
+    CHECK(dev.armed && ack_status(&c, 4) == STATUS_OK);
+    host_send(&dev, KIND_CONFIGURE, 5, buf, msg_pack_configure(&cfg, buf), 5000);
+    CHECK(ack_status(&c, 5) == STATUS_BUSY);
+    host_send(&dev, KIND_COMMAND, 6, buf, msg_pack_command(&cmd, buf), 6000);
+    CHECK(ack_status(&c, 6) == STATUS_CLAMPED && dev.pending.control == 145000);
+    /* A hop from rest: supply at once (stroke below the command), exhaust at lift-off, apex. */
+    uint32_t t = 7000;
+    sensors_t s = {0, 348000};
+    device_tick(&dev, t, &s);
+    CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 1000000);
+    msg_heartbeat_t hb = {0};
+    for (int32_t stroke = 0; stroke <= 150000; stroke += 5000) {
+        t += 2000;
+        s.stroke_um = stroke;
+        host_send(&dev, KIND_HEARTBEAT, 7, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.valve == VALVE_EXHAUST && dev.phase == PHASE_ASCENT);
+    for (int i = 0; i < 200 && !last_of(&c, KIND_HOP); i++) {
+        t += 2000;
+        s.body_height_um = 500000 + 100000 - (i - 50) * (i - 50) * 40; /* up, then down */
+        host_send(&dev, KIND_HEARTBEAT, 8, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+    }
+    const frame_t *hf = last_of(&c, KIND_HOP);
+    msg_hop_t hop;
+    CHECK(hf && msg_unpack_hop(hf->payload, hf->len, &hop) == 0);
+    CHECK(hop.control == 145000 && hop.setpoint_um == 200000);
+    CHECK(hop.measured_apex_um == 600000 - 350000 - 150000);
+    CHECK(dev.phase == PHASE_DESCENT);
+    /* The host goes silent: after the watchdog time the valve exhausts and the fault latches. */
+    uint32_t silent_from = t;
+    while (dev.armed) {
+        t += 1000;
+        device_tick(&dev, t, &s);
+    }
+    const frame_t *ff = last_of(&c, KIND_FAULT);
+    msg_fault_t fault;
+    CHECK(ff && msg_unpack_fault(ff->payload, ff->len, &fault) == 0);
+    CHECK(fault.code == FAULT_WATCHDOG && fault.valve == VALVE_EXHAUST);
+    CHECK(t - silent_from <= 201000u && fault.detail >= 200 && fault.detail <= 201);
+    CHECK(dev.valve == VALVE_EXHAUST && dev.fault == FAULT_WATCHDOG);
+    host_send(&dev, KIND_COMMAND, 9, buf, msg_pack_command(&cmd, buf), t);
+    CHECK(ack_status(&c, 9) == STATUS_NOT_ARMED);
+    host_send(&dev, KIND_ARM, 10, buf, 0, t);
+    CHECK(dev.armed && dev.fault == 0);
+    host_send(&dev, KIND_DISARM, 11, buf, 0, t);
+    CHECK(!dev.armed && dev.valve == VALVE_EXHAUST && ack_status(&c, 11) == STATUS_OK);
+    host_send(&dev, 0x20, 12, buf, 0, t);
+    CHECK(ack_status(&c, 12) == STATUS_UNKNOWN_KIND);
+    host_send(&dev, KIND_ACK, 13, buf, 3, t);
+    CHECK(ack_status(&c, 13) == STATUS_BAD_PAYLOAD);
+    /* Telemetry at the configured rate. */
+    host_send(&dev, KIND_ARM, 14, buf, 0, t);
+    c.telemetry = 0;
+    for (int i = 0; i < 1000; i++) {
+        t += 1000;
+        if (i % 50 == 0) host_send(&dev, KIND_HEARTBEAT, 15, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+    }
+    CHECK(c.telemetry >= 383 && c.telemetry <= 385);
+    CHECK(c.last_telemetry.flags & FLAG_ARMED && c.last_telemetry.valve == VALVE_EXHAUST);
+}
+
+int main(int argc, char **argv) {
+    check_vectors(argc > 1 ? argv[1] : "../docs/protocol.md");
+    check_rejection();
+    check_device();
+    if (failures) {
+        fprintf(stderr, "%d checks failed\n", failures);
+        return 1;
+    }
+    printf("firmware host tests: all passed\n");
+    return 0;
+}
