@@ -104,7 +104,7 @@ def cmd_control(args: argparse.Namespace) -> int:
             watchdog_ms=args.watchdog_ms,
             control_variable=args.control_variable,
         )
-        plant = SerialPlant(args.plant, config, hop_timeout_s=args.hop_timeout_s)
+        plant = SerialPlant(args.plant, config, hop_timeout_s=args.hop_timeout_s, baudrate=args.baud)
     log = None
     if args.log:
         source = "sim" if args.plant == "sim" else "serial"
@@ -179,6 +179,7 @@ def add_subcommands(sub: Any) -> None:
     ctl.add_argument("--initial", type=float, help="control of the first hop (m or duty)")
     ctl.add_argument("--rate-hz", type=float, default=500.0, help="telemetry rate (default 500)")
     ctl.add_argument("--watchdog-ms", type=int, default=200, help="device watchdog to configure (ms)")
+    ctl.add_argument("--baud", type=int, default=115200, help="serial line speed (default 115200)")
     ctl.add_argument("--hop-timeout-s", type=float, default=5.0, help="longest wait for an apex report")
     ctl.add_argument("--log", metavar="FILE", help="telemetry log (.csv or .parquet) and its .hops sibling")
     ctl.add_argument("--plot", metavar="PNG", help="save the apex heights per hop vs the set-point")

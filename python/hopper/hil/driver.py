@@ -90,10 +90,11 @@ class DeviceDriver:
         reconnect_timeout_s: float = 2.0,
         heartbeat_s: float | None = None,
         on_telemetry: Callable[[Telemetry], None] | None = None,
+        baudrate: int = 115200,
     ) -> None:
         self.config = config or DeviceConfig()
         self.config.fields()
-        self.link = Link(url)
+        self.link = Link(url, baudrate=baudrate)
         self.timeout_s = timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
         self.heartbeat_s = self.config.watchdog_ms / 4000.0 if heartbeat_s is None else heartbeat_s

@@ -90,6 +90,7 @@ class SerialPlant:
         timeout_s: float = 1.0,
         hop_timeout_s: float = 5.0,
         reconnect_timeout_s: float = 2.0,
+        baudrate: int = 115200,
     ) -> None:
         self.driver = DeviceDriver(
             url,
@@ -97,6 +98,7 @@ class SerialPlant:
             timeout_s=timeout_s,
             reconnect_timeout_s=reconnect_timeout_s,
             on_telemetry=self._sample,
+            baudrate=baudrate,
         )
         self.hop_timeout_s = hop_timeout_s
         self._sink: SampleSink | None = None
