@@ -10,13 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from .. import _core
-from ..control import Sensors
 from ..errors import ParameterError
 from .controllers import CONTROLLERS, make_controller
-from .device import VirtualDevice, make_robot, open_pty
-from .driver import DeviceConfig
-from .log import RunLog
-from .loop import Plant, SerialPlant, SimPlant, plot_apex, run_control
+
+# The device, driver, log and loop modules (pyserial, pyarrow, ptys) load when a command runs.
 
 
 def _params(spec: str, sets: list[str]) -> _core.Params:
@@ -46,6 +43,10 @@ def _schedule(text: str) -> float | list[tuple[float, float]]:
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
+    from ..control import Sensors
+    from .device import VirtualDevice, make_robot, open_pty
+    from .log import RunLog
+
     if not args.pty:
         raise ParameterError("only the pseudo-terminal device exists so far: pass --pty", "pty")
     params = _params(args.params, args.set)
@@ -86,6 +87,10 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
 
 def cmd_control(args: argparse.Namespace) -> int:
+    from .driver import DeviceConfig
+    from .log import RunLog
+    from .loop import Plant, SerialPlant, SimPlant, plot_apex, run_control
+
     params = _params(args.params, args.set)
     options: dict[str, float] = {}
     for name in ("kp", "ki", "kd", "initial"):

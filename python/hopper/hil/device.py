@@ -8,7 +8,6 @@ import os
 import select
 import threading
 import time
-import tty
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -326,7 +325,9 @@ class VirtualDevice:
 
 def open_pty(link: str | None = None) -> tuple[int, int, str]:
     """A raw pseudo-terminal: (master fd, slave fd, slave path); `link` makes a symlink to the
-    slave path (a stable name across restarts)."""
+    slave path (a stable name across restarts). POSIX only."""
+    import tty
+
     master, slave = os.openpty()
     tty.setraw(slave)
     path = os.ttyname(slave)
