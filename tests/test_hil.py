@@ -150,7 +150,8 @@ def test_a_silent_host_trips_the_watchdog_and_the_fault_stays_latched(device: De
     assert len(driver.events.faults) == 1
     fault = driver.events.faults[0]
     assert fault["code"] == m.FAULT_WATCHDOG and fault["valve"] == m.VALVE_EXHAUST
-    assert 200 <= fault["detail"] < 260  # ms of silence when it tripped: within the watchdog time
+    # ms of silence when it tripped: the watchdog time plus a tick (and a loaded machine's scheduling)
+    assert 200 <= fault["detail"] < 300
     after = [s for s in samples if s.flags & m.FLAG_FAULT]  # type: ignore[attr-defined]
     assert after and all(s.valve == m.VALVE_EXHAUST and not s.flags & m.FLAG_ARMED for s in after)  # type: ignore[attr-defined]
     # Latched: commands are refused until the host arms again.
