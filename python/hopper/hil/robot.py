@@ -12,6 +12,7 @@ from .. import _core
 from ..control import Sensors
 
 TIMINGS = {"stroke": "stroke", "duty": "touchdown"}
+SLICE_SHIFT_S = 3.71e-7
 
 
 class SimulatedRobot:
@@ -88,10 +89,11 @@ class SimulatedRobot:
         self.hopping = False
 
     def _target(self, t_s: float) -> float:
-        # Slice ends on a 1 ns grid: a slice that ends a few ulp after an event (the valve
-        # opening 12 ms after a pressurisation at 0) makes the next slice fail with
-        # StepSizeTooSmallError in the core; on the grid the slice lands on the event itself.
-        return round(t_s - self._offset_s, 9)
+        # A slice that ends within a few ulp of an event (the valve opening 12 ms after a
+        # pressurisation at 0, the PWM edges every 20 ms) makes the next slice fail with
+        # StepSizeTooSmallError in the core. Those events fall on round times, so the slice ends
+        # go on a 1 ns grid shifted 0.371 us off the round times.
+        return round(t_s - self._offset_s, 9) + SLICE_SHIFT_S
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
         """Moves the device clock to `t_s`; returns the hop record if an apex passed, with its
