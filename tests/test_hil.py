@@ -256,3 +256,18 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
     ref = hopper.simulate(PARAMS, hops=12, control=PD(setpoint=0.2), sensors=Sensors(), seed=0)
     np.testing.assert_allclose(run.hops["control"], ref.hops["control"], atol=1e-5)
     np.testing.assert_allclose(run.hops["measured_apex_m"], ref.hops["measured_apex_m"], atol=1e-4)
+
+
+def test_duty_cycle_control_on_the_virtual_device_matches_the_simulator(device: Device) -> None:
+    """Touchdown timing with the PWM duty as the control (its PWM edges fall on round times)."""
+    options = {"kp": 3.0, "ki": 2.0, "initial": 0.8}
+    config = DeviceConfig(control_variable="duty")
+    law = make_controller("pid", PARAMS, 0.08, "duty", options)
+    serial_run = run_control(SerialPlant(device.path, config), law, 6)
+    sim_run = run_control(
+        SimPlant(PARAMS, control_variable="duty"), make_controller("pid", PARAMS, 0.08, "duty", options), 6
+    )
+    assert serial_run.status == "ok" == sim_run.status
+    np.testing.assert_allclose(serial_run.hops["control"], sim_run.hops["control"], atol=1e-5)
+    diff = np.abs(serial_run.hops["measured_apex_m"] - sim_run.hops["measured_apex_m"])
+    assert diff.max() < 0.25 * IR_NOISE_M, diff
