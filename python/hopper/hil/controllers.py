@@ -1,5 +1,5 @@
-"""Controllers by name for `hopper control`: P, PD and PID (the built-in laws, stepped per hop);
-add one with `register_controller(name, factory)`."""
+"""Controllers by name for `hopper control`: P, PD, PID and Neuro-PD (the built-in laws, stepped
+per hop); add one with `register_controller(name, factory)`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .. import _core
-from ..control import PD, PID, P, SetpointLike, _points
+from ..control import PD, PID, NeuroPD, P, SetpointLike, _points
 from ..errors import ParameterError
 
 
@@ -16,7 +16,7 @@ class BuiltinLaw:
     """A built-in law (`hopper.control.P`, `PD`, `PID`) stepped one hop at a time, with the
     same clamps and anti-windup as inside `simulate`: the controller of a real-time loop."""
 
-    def __init__(self, law: P | PD | PID, params: _core.Params, control_variable: str) -> None:
+    def __init__(self, law: P | PD | PID | NeuroPD, params: _core.Params, control_variable: str) -> None:
         self.law = law
         self._inner = _core.HopLaw(law.spec(), params, control_variable)
 
@@ -24,7 +24,13 @@ class BuiltinLaw:
         """The control of hop `index` from the record of the hop that just ended (None first)."""
         if last_hop is None:
             return self._inner.control(index)
-        return self._inner.control(index, float(last_hop["measured_apex_m"]), float(last_hop["apex_time_s"]))
+        applied = last_hop.get("control")
+        return self._inner.control(
+            index,
+            float(last_hop["measured_apex_m"]),
+            float(last_hop["apex_time_s"]),
+            None if applied is None else float(applied),
+        )
 
     def setpoint(self, index: int, start_s: float = 0.0) -> float:
         """The set-point (m) of hop `index`."""
@@ -34,7 +40,9 @@ class BuiltinLaw:
 ControllerFactory = Callable[[_core.Params, SetpointLike, str, dict[str, float]], Any]
 
 
-def _builtin(cls: type[P] | type[PD] | type[PID], gains: tuple[str, ...]) -> ControllerFactory:
+def _builtin(
+    cls: type[P] | type[PD] | type[PID] | type[NeuroPD], gains: tuple[str, ...]
+) -> ControllerFactory:
     def factory(
         params: _core.Params, setpoint: SetpointLike, control_variable: str, options: dict[str, float]
     ) -> BuiltinLaw:
@@ -42,7 +50,10 @@ def _builtin(cls: type[P] | type[PD] | type[PID], gains: tuple[str, ...]) -> Con
         if unknown:
             raise ParameterError(f"{cls.__name__} takes {gains} and initial, not {sorted(unknown)}", "gains")
         _points(setpoint)
-        law = cls(setpoint=setpoint, **options)  # type: ignore[arg-type]
+        extra: dict[str, Any] = {}
+        if cls is NeuroPD:
+            extra["model"] = "default" if control_variable == "duty" else "default-stroke"
+        law = cls(setpoint=setpoint, **options, **extra)  # type: ignore[arg-type]
         return BuiltinLaw(law, params, control_variable)
 
     return factory
@@ -52,6 +63,8 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "p": _builtin(P, ("kp",)),
     "pd": _builtin(PD, ("kp", "kd")),
     "pid": _builtin(PID, ("kp", "ki", "kd")),
+    # The paper's Neuro-PD with the shipped net for the control variable of the loop.
+    "neuro-pd": _builtin(NeuroPD, ("kp", "kd")),
 }
 
 

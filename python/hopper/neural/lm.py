@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 
 Tensor = torch.Tensor
@@ -85,20 +86,39 @@ def jacobian(
     return y, j
 
 
+def _syrk() -> Callable[..., Any] | None:
+    """BLAS `dsyrk` (half the flops of a general product for the symmetric ``J^T J``), if scipy
+    is there."""
+    try:
+        from scipy.linalg.blas import dsyrk
+    except ImportError:  # pragma: no cover - scipy is in the train extra
+        return None
+    return dsyrk  # type: ignore[no-any-return]
+
+
 def _normal_equations(
     weights: list[tuple[Tensor, Tensor]], x: Tensor, t: Tensor, chunk: int
 ) -> tuple[Tensor, Tensor, float]:
     p = sizes_of(weights)
+    syrk = _syrk()
     jtj = torch.zeros(p, p, dtype=torch.float64)
+    upper = np.zeros((p, p), dtype=np.float64, order="F")
     jte = torch.zeros(p, dtype=torch.float64)
     sse = 0.0
     buffer = torch.empty(min(chunk, x.shape[0]), p, dtype=torch.float64)
     for start in range(0, x.shape[0], chunk):
         y, j = jacobian(weights, x[start : start + chunk], buffer)
         e = y - t[start : start + chunk]
-        jtj.addmm_(j.T, j)
+        if syrk is not None:
+            # j is C-ordered (n x p), so j.T is an F-ordered (p x n) view: no copy.
+            upper = syrk(1.0, j.numpy().T, beta=1.0, c=upper, trans=0, lower=0, overwrite_c=1)
+        else:
+            jtj.addmm_(j.T, j)
         jte.addmv_(j.T, e)
         sse += float(e @ e)
+    if syrk is not None:
+        full = np.triu(upper) + np.triu(upper, 1).T
+        jtj = torch.from_numpy(np.ascontiguousarray(full))
     return jtj, jte, sse
 
 
