@@ -104,13 +104,36 @@ def test_split_is_by_run_and_seeded() -> None:
 
 
 @pytest.fixture(scope="module")
-def small_model(tmp_path_factory: pytest.TempPathFactory) -> neural.Network:
+def small_data(tmp_path_factory: pytest.TempPathFactory) -> neural.TrainingData:
     out = tmp_path_factory.mktemp("data") / "ds"
     neural.make_dataset(out, neural.dataset_spec(300, hops=8, control_variable="duty", seed=3), quiet=True)
-    data = neural.training_arrays(out)
-    model = neural.train(data, TrainSettings(epochs=30, seed=1), progress=False)
+    return neural.training_arrays(out)
+
+
+@pytest.fixture(scope="module")
+def small_model(small_data: neural.TrainingData) -> neural.Network:
+    model = neural.train(small_data, TrainSettings(epochs=30, seed=1), progress=False)
     assert model.metrics["epochs"] >= 1
     return model.network
+
+
+@pytest.mark.parametrize("method", ["adam", "lbfgs"])
+def test_gradient_methods_train_wider_nets(small_data: neural.TrainingData, method: str) -> None:
+    model = neural.train(small_data, TrainSettings(method=method, hidden=(16, 16), epochs=4), progress=False)
+    history = [h["mse"] for h in model.history]
+    assert history[-1] < history[0]
+    assert model.network.layer_sizes == [3, 16, 16, 1]
+    assert model.metrics["rmse_test"] < float(np.std(small_data.y))
+
+
+def test_bad_settings_are_named(small_data: neural.TrainingData) -> None:
+    for settings, name in [
+        (TrainSettings(method="sgd"), "method"),
+        (TrainSettings(hidden=()), "hidden"),
+        (TrainSettings(split=(0.5, 0.1, 0.1)), "split"),
+    ]:
+        with pytest.raises(ParameterError, match=name):
+            neural.train(small_data, settings, progress=False)
 
 
 def test_training_is_reproducible(small_model: neural.Network, tmp_path) -> None:
@@ -187,23 +210,31 @@ def test_shipped_neuro_pd_settles_faster_than_pd() -> None:
     assert np.median(after_steps) < np.median([n for n in pd.hops_to_settle[1:] if n is not None])
 
 
-def test_adaptation_reduces_the_error_on_a_plant_unlike_the_training_one() -> None:
+@pytest.mark.parametrize("mode", ["on_change", "feedforward"])
+def test_adaptation_reduces_the_error_on_a_plant_unlike_the_training_one(mode: str) -> None:
+    """A robot 20 % heavier than the net's, a new set-point every 4 hops: over hops 20-40 the
+    RLS-adapted Neuro-PD is off by less than half as much as the fixed one."""
     p = hopper.Params.default()
-    off = p.replace(body_mass_kg=p.body_mass_kg * 1.2, supply_pressure_pa=p.supply_pressure_pa * 0.9)
+    off = p.replace(body_mass_kg=p.body_mass_kg * 1.2)
+    targets = np.random.default_rng(3).uniform(0.08, 0.2, 10)
+    schedule = [(4 * i, float(h)) for i, h in enumerate(targets)]
+    kp, kd = (1.0, 0.5) if mode == "on_change" else (2.0, 0.0)
     errors = {}
     for name, adapt in (("fixed", None), ("rls", RLS())):
-        h = _run(off, NeuroPD(setpoint=FIG7_SCHEDULE, kp=1.0, kd=0.5, initial=0.5, adapt=adapt))
-        errors[name] = float(np.mean(np.abs(h["apex_foot_height_m"] - h["setpoint_m"])[2:]))
-    assert errors["rls"] < errors["fixed"], errors
+        law = NeuroPD(setpoint=schedule, kp=kp, kd=kd, initial=0.5, mode=mode, adapt=adapt)
+        h = hopper.simulate(off, hops=40, control=law, control_variable="duty").hops
+        errors[name] = float(np.mean(np.abs(h["apex_foot_height_m"] - h["setpoint_m"])[20:]))
+    assert errors["rls"] < 0.5 * errors["fixed"], errors
 
 
-def test_feedforward_mode_has_no_steady_offset_on_a_mismatched_plant() -> None:
+@pytest.mark.parametrize("mode", ["feedforward", "on_change"])
+def test_no_steady_offset_on_a_mismatched_plant(mode: str) -> None:
     p = hopper.Params.default()
     off = p.replace(body_mass_kg=p.body_mass_kg * 1.2)
     h = hopper.simulate(
         off,
         hops=25,
-        control=NeuroPD(setpoint=0.15, kp=0.5, mode="feedforward", initial=0.5),
+        control=NeuroPD(setpoint=0.15, kp=2.0, kd=0.0, mode=mode, initial=0.5),
         control_variable="duty",
     ).hops
     assert abs(h["apex_foot_height_m"][-1] - 0.15) < 2e-3

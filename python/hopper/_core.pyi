@@ -9,6 +9,7 @@ import numpy.typing as npt
 __all__ = [
     "FrameDecoder",
     "HopLaw",
+    "Network",
     "Params",
     "Simulator",
     "__version__",

@@ -62,7 +62,7 @@ def closed_loop_error(
         hops=1,
         control=np.clip(u, lo, hi)[:, None],
         control_variable=network.control_variable,
-        initial_foot_height_m=s.ravel(),
+        initial_foot_height_m=s.ravel().tolist(),
         threads=threads,
     )
     reached = np.array([r.hops["apex_foot_height_m"][0] if r.hops["hop"].size else np.nan for r in runs])

@@ -44,7 +44,8 @@ class Network:
         try:
             data = path.read_bytes()
         except FileNotFoundError as err:
-            raise ModelFileError(f"no model file at {path}") from err
+            shipped_names = sorted(p.stem for p in DEFAULT_MODEL.parent.glob("*.safetensors"))
+            raise ModelFileError(f"no model file at {path} (nets shipped: {shipped_names})") from err
         try:
             core = _core.Network(data)
         except ModelFileError as err:

@@ -86,7 +86,7 @@ def _init(sizes: list[int], seed: int) -> list[tuple[Any, Any]]:
 
 def _fit_gradient(
     method: str, weights: list[Any], x: Any, t: Any, xv: Any, tv: Any, s: TrainSettings, bar: Any
-):
+) -> tuple[list[tuple[Any, Any]], str, list[dict[str, float]]]:
     import torch
 
     from .lm import forward
@@ -99,9 +99,10 @@ def _fit_gradient(
     epochs = s.epochs or (300 if method == "adam" else 200)
     gen = torch.Generator().manual_seed(s.seed)
     best = [p.detach().clone() for p in params]
-    best_val, fails, history, stop = math.inf, 0, [], "epochs"
+    best_val, fails, stop = math.inf, 0, "epochs"
+    history: list[dict[str, float]] = []
     start = time.perf_counter()
-    opt: torch.optim.Optimizer
+    opt: Any
     if method == "adam":
         opt = torch.optim.Adam(params, lr=s.learning_rate)
     else:

@@ -6,7 +6,7 @@ mod schedule;
 mod settle;
 
 pub use laws::{HopController, Law, Windup};
-pub use neuro::{NeuroController, NeuroMode, NeuroSettings, Rls};
+pub use neuro::{NeuroController, NeuroMode, NeuroSettings, Rls, NET_HOPS_PER_CHANGE};
 pub use schedule::{Schedule, ScheduleBasis};
 pub use settle::{settling_hop, Band};
 

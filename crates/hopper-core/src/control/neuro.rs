@@ -7,13 +7,17 @@ use crate::error::{HopperError, Result};
 use crate::neural::{output_from, HopHistory, Layer, Mlp};
 use crate::sim::{Controller, HopRecord};
 
+/// Most hops in a row the net sets after a set-point change (the jump, a second jump when the
+/// first was clamped, the hold).
+pub const NET_HOPS_PER_CHANGE: usize = 3;
+
 /// How the net and the PD share the work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NeuroMode {
     /// The paper's Neuro-PD (section 7): on a set-point change the net sets the controls until
     /// the apex is within the settling band (one hop when the jump is within the actuator's
-    /// reach), including that hop's control, which holds the new height; then the incremental
-    /// PD (eq 20) takes over from it. (Taking over from the jump's control, the literal
+    /// reach), including that hop's control, which holds the new height, and for at most
+    /// [`NET_HOPS_PER_CHANGE`] hops; then the incremental PD (eq 20) takes over from it. (Taking over from the jump's control, the literal
     /// reading, overshoots: a jump needs more or less energy than holding the height.)
     OnSetpointChange,
     /// The net every hop as a feed-forward, plus a correction that integrates (gain `kp`) the
@@ -124,6 +128,7 @@ pub struct NeuroController {
     correction: f64,
     last_setpoint: Option<f64>,
     net_active: bool,
+    net_streak: usize,
     derivative_height: Option<f64>,
     /// The apex the last hop aimed at, and +1 / -1 if its control was clamped high / low.
     intended: Option<(f64, f64)>,
@@ -166,6 +171,7 @@ impl NeuroController {
             correction: 0.0,
             last_setpoint: None,
             net_active: true,
+            net_streak: 0,
             derivative_height: None,
             intended: None,
             net_hops: 0,
@@ -217,6 +223,7 @@ impl NeuroController {
         self.history.record(hop.control, height);
         if self.last_setpoint != Some(setpoint) {
             self.net_active = true;
+            self.net_streak = 0;
             self.last_setpoint = Some(setpoint);
         }
         let error = setpoint - height;
@@ -231,7 +238,11 @@ impl NeuroController {
                         // The net until the apex is in the band (the last of its controls is the
                         // one that holds the set-point from there), then the PD from that control.
                         let (relative, absolute) = self.settings.band;
-                        self.net_active = error.abs() > (relative * setpoint.abs()).max(absolute);
+                        self.net_streak += 1;
+                        let outside = error.abs() > (relative * setpoint.abs()).max(absolute);
+                        // At most NET_HOPS_PER_CHANGE: a net that is wrong about this robot must
+                        // not keep it from the PD's correction.
+                        self.net_active = outside && self.net_streak < NET_HOPS_PER_CHANGE;
                         self.net_hops += 1;
                         self.derivative_height = None;
                         u
