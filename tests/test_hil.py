@@ -259,7 +259,7 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
 
 
 def test_duty_cycle_control_on_the_virtual_device_matches_the_simulator(device: Device) -> None:
-    """Touchdown timing with the PWM duty as the control (its PWM edges fall on round times)."""
+    """The PWM duty as the control, pressurised at a stroke (its PWM edges fall on round times)."""
     options = {"kp": 3.0, "ki": 2.0, "initial": 0.8}
     config = DeviceConfig(control_variable="duty")
     law = make_controller("pid", PARAMS, 0.08, "duty", options)

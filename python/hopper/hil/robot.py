@@ -11,7 +11,10 @@ import numpy as np
 from .. import _core
 from ..control import Sensors
 
-TIMINGS = {"stroke": "stroke", "duty": "touchdown"}
+#: Pressurisation starts at a stroke for both control variables (with the duty cycle, at the
+#: preset's `pressurise_stroke_m`), as in `simulate(control_variable=...)`: pressurised at
+#: touchdown the robot cannot hold a height (Fig 3), and the shipped Neuro-PD nets use this timing.
+TIMINGS = {"stroke": "stroke", "duty": "stroke"}
 SLICE_SHIFT_S = 3.71e-7
 
 
@@ -89,10 +92,10 @@ class SimulatedRobot:
         self.hopping = False
 
     def _target(self, t_s: float) -> float:
-        # A slice that ends within a few ulp of an event (the valve opening 12 ms after a
-        # pressurisation at 0, the PWM edges every 20 ms) makes the next slice fail with
-        # StepSizeTooSmallError in the core. Those events fall on round times, so the slice ends
-        # go on a 1 ns grid shifted 0.371 us off the round times.
+        # Slice ends on a 1 ns grid shifted 0.371 us off the round times of the valve events
+        # (the opening 12 ms after a command, the PWM edges): the core handles a slice ending a
+        # few ulp before an event since 0.1 (tests/robustness.rs), this keeps the device's
+        # sample times reproducible whatever the wall clock's jitter.
         return round(t_s - self._offset_s, 9) + SLICE_SHIFT_S
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
