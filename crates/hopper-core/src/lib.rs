@@ -11,6 +11,7 @@
 
 pub mod control;
 pub mod error;
+pub mod identify;
 pub mod model;
 pub mod params;
 pub mod protocol;

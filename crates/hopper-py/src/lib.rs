@@ -5,6 +5,7 @@ mod control;
 mod errors;
 mod params;
 mod protocol;
+mod replay;
 mod run;
 mod stepper;
 
@@ -23,6 +24,8 @@ mod _core {
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]
     use super::protocol::{encode_frame, PyFrameDecoder};
+    #[pymodule_export]
+    use super::replay::{record_experiment, replay};
     #[pymodule_export]
     use super::run::simulate;
     #[pymodule_export]

@@ -1,10 +1,12 @@
 //! The hybrid hop cycle: integrates between events, applies mode changes and valve logic, records hops.
 
+mod manual;
 mod options;
 mod record;
 mod sensors;
 mod valve;
 
+pub use manual::Probe;
 pub use options::{ControlVariable, Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
 pub use record::{HopRecord, RunResult, RunStatus, Stats, Trajectory};
 pub use sensors::{SensorModel, Sensors};
@@ -116,6 +118,8 @@ pub struct Simulation {
     extra_rhs: u64,
     trajectory: Option<Trajectory>,
     sensors: Option<Sensors>,
+    /// Output times requested with [`Simulation::set_probe_times`] and the outputs taken so far.
+    probe: Option<manual::Probe>,
 }
 
 impl Simulation {
@@ -179,6 +183,7 @@ impl Simulation {
             extra_rhs: 1,
             trajectory,
             sensors,
+            probe: None,
             options,
             model,
         };
@@ -341,6 +346,13 @@ impl Simulation {
                 h = remaining;
             }
             let h_min = 1e-14 * self.t.abs().max(1.0);
+            if hits_stop && remaining < h_min {
+                // An event located within rounding of the stop time: a step this short cannot
+                // be factorised, and the motion over it is below rounding. Move to the stop.
+                self.t = t_stop;
+                self.probe_now();
+                continue;
+            }
             if h < h_min && !hits_stop {
                 return Err(HopperError::StepSizeTooSmall {
                     t: self.t,
@@ -464,6 +476,7 @@ impl Simulation {
         let theta_end = located.unwrap_or(1.0);
         self.locate_extremes(dense, theta_end);
         self.sample_sensors(dense, dense.time_at(theta_end));
+        self.sample_probe(dense, dense.time_at(theta_end));
         for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
             if theta < theta_end {

@@ -111,6 +111,21 @@ impl Sensors {
         }
     }
 
+    /// The filtered IR reading (m) after the last sample (the initial body height before any).
+    pub fn reading_m(&self) -> f64 {
+        self.filtered_m
+    }
+
+    /// The encoder's reading of a stroke (m): rounded to the resolution.
+    pub fn encoder_m(&self, stroke_m: f64) -> f64 {
+        let res = self.model.encoder_resolution_m;
+        if res > 0.0 {
+            (stroke_m / res).round() * res
+        } else {
+            stroke_m
+        }
+    }
+
     /// Time of the next IR sample.
     pub fn next_sample_s(&self) -> f64 {
         self.next_index as f64 * self.period_s

@@ -53,6 +53,13 @@ impl ValveDriver {
         self.state
     }
 
+    /// Sets the physical state at once, dropping pending commands and PWM.
+    pub fn set_now(&mut self, state: Valve) {
+        self.pending_len = 0;
+        self.pwm = None;
+        self.state = state;
+    }
+
     /// Issues a command at time `t_s`; it acts at `t_s + delay`. Returns whether the valve
     /// state changed immediately (zero delay).
     pub fn command(&mut self, t_s: f64, command: Command) -> bool {

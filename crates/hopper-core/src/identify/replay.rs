@@ -1,0 +1,203 @@
+//! Replay: the model driven by a logged valve-command schedule, restarted from measured states,
+//! its state returned at the log's sample times.
+
+use rayon::prelude::*;
+
+use crate::error::{HopperError, Result};
+use crate::model::{Valve, STATE_LEN};
+use crate::params::Params;
+use crate::sim::{Command, RunOptions, Simulation, Stop, Timing};
+
+/// A valve command in force from `t_s` on (it acts `valve_delay_s` later).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValveStep {
+    pub t_s: f64,
+    pub valve: Valve,
+}
+
+/// At `t_s` the positions and velocities are reset to `motion` (foot height, foot velocity,
+/// body height, body velocity); the pressure and the valve carry on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Restart {
+    pub t_s: f64,
+    pub motion: [f64; 4],
+}
+
+/// What to replay: the initial state (the robot at rest at t = 0), the logged valve, the
+/// restarts (multiple shooting) and the sample times.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplaySpec {
+    /// Foot height (m) at rest at t = 0; zero with no `initial_stroke_m`: standing.
+    pub initial_foot_height_m: f64,
+    /// Stroke (m) at t = 0; `None`: full stroke in the air, the bottom stop standing.
+    pub initial_stroke_m: Option<f64>,
+    /// Physical valve state at t = 0.
+    pub initial_valve: Valve,
+    /// Valve commands, sorted by time.
+    pub valve_steps: Vec<ValveStep>,
+    /// Restarts, sorted by time.
+    pub restarts: Vec<Restart>,
+    /// Output times (s), sorted, none negative.
+    pub sample_times_s: Vec<f64>,
+    /// Relative tolerance of the integration.
+    pub rtol: f64,
+}
+
+impl ReplaySpec {
+    /// Checks the schedule's times; the error names the field.
+    pub fn validate(&self) -> Result<()> {
+        let sorted = |name: &str, times: &mut dyn Iterator<Item = f64>| -> Result<()> {
+            let mut last = 0.0;
+            for t in times {
+                if !t.is_finite() || t < last {
+                    return Err(HopperError::invalid(
+                        name,
+                        format!("times must be finite, >= 0 and sorted; got {t} after {last}"),
+                    ));
+                }
+                last = t;
+            }
+            Ok(())
+        };
+        sorted("valve_steps", &mut self.valve_steps.iter().map(|s| s.t_s))?;
+        sorted("restarts", &mut self.restarts.iter().map(|r| r.t_s))?;
+        sorted("sample_times_s", &mut self.sample_times_s.iter().copied())?;
+        Ok(())
+    }
+}
+
+fn command_for(valve: Valve) -> Command {
+    match valve {
+        Valve::Closed => Command::Close,
+        Valve::Supply => Command::Supply { duty: 1.0 },
+        Valve::Exhaust => Command::Exhaust,
+    }
+}
+
+/// Integrates to `t_s`, starting a new hop (the hop cycle commands nothing with the valve in
+/// the caller's hands) whenever one ends.
+pub(crate) fn advance_through(sim: &mut Simulation, t_s: f64) -> Result<()> {
+    loop {
+        match sim.advance(t_s, None)? {
+            Stop::Time | Stop::Interrupted => return Ok(()),
+            Stop::Hop(_) | Stop::Stalled => {
+                sim.begin_hop(f64::NAN)?;
+            }
+        }
+    }
+}
+
+/// Options of a simulation whose valve the caller drives: no hop-cycle commands, no timeout.
+pub(crate) fn manual_options(
+    rtol: f64,
+    initial_foot_height_m: f64,
+    initial_stroke_m: Option<f64>,
+) -> RunOptions {
+    RunOptions {
+        timing: Timing::Closed,
+        rtol,
+        initial_foot_height_m,
+        initial_stroke_m,
+        hop_timeout_s: 1e9,
+        max_steps_per_hop: u64::MAX,
+        ..RunOptions::default()
+    }
+}
+
+/// The model's state at every sample time of `spec`, driven by its valve schedule.
+pub fn replay(params: &Params, spec: &ReplaySpec) -> Result<Vec<[f64; STATE_LEN]>> {
+    spec.validate()?;
+    let options = manual_options(spec.rtol, spec.initial_foot_height_m, spec.initial_stroke_m);
+    let mut sim = Simulation::new(params, options)?;
+    sim.set_valve_now(spec.initial_valve)?;
+    sim.set_probe_times(spec.sample_times_s.clone())?;
+    sim.begin_hop(f64::NAN)?;
+    let (mut v, mut r) = (0, 0);
+    loop {
+        let next_valve = spec.valve_steps.get(v).map_or(f64::INFINITY, |s| s.t_s);
+        let next_restart = spec.restarts.get(r).map_or(f64::INFINITY, |s| s.t_s);
+        let t = next_valve.min(next_restart);
+        if !t.is_finite() {
+            break;
+        }
+        advance_through(&mut sim, t)?;
+        if next_restart <= next_valve {
+            sim.reset_motion(spec.restarts[r].motion)?;
+            r += 1;
+        } else {
+            sim.command_valve(command_for(spec.valve_steps[v].valve))?;
+            v += 1;
+        }
+    }
+    if let Some(&end) = spec.sample_times_s.last() {
+        advance_through(&mut sim, end)?;
+    }
+    let probe = sim.take_probe().unwrap_or_default();
+    if probe.states.len() != spec.sample_times_s.len() {
+        return Err(HopperError::invalid(
+            "sample_times_s",
+            format!(
+                "{} of {} samples were reached",
+                probe.states.len(),
+                spec.sample_times_s.len()
+            ),
+        ));
+    }
+    Ok(probe.states)
+}
+
+/// [`replay`] for every parameter set, in parallel on `threads` threads (0: one per core);
+/// results in order, each independent of the thread count.
+pub fn replay_many(
+    params: &[Params],
+    spec: &ReplaySpec,
+    threads: usize,
+) -> Result<Vec<Result<Vec<[f64; STATE_LEN]>>>> {
+    spec.validate()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
+    Ok(pool.install(|| params.par_iter().map(|p| replay(p, spec)).collect()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::BODY_Y;
+    use crate::sim::{simulate, RunOptions, Timing};
+
+    /// A closed-valve replay with no restarts is the drop test of the hop cycle.
+    #[test]
+    fn closed_replay_matches_the_drop_test() {
+        let p = Params::default();
+        let times: Vec<f64> = (0..=500).map(|k| k as f64 * 0.002).collect();
+        let spec = ReplaySpec {
+            initial_foot_height_m: 0.2,
+            initial_stroke_m: None,
+            initial_valve: Valve::Closed,
+            valve_steps: vec![],
+            restarts: vec![],
+            sample_times_s: times.clone(),
+            rtol: 1e-8,
+        };
+        let states = replay(&p, &spec).unwrap();
+        assert_eq!(states.len(), times.len());
+        let options = RunOptions {
+            timing: Timing::Closed,
+            initial_foot_height_m: 0.2,
+            rtol: 1e-8,
+            ..RunOptions::default()
+        };
+        let run = simulate(&p, options, 1, &[]).unwrap();
+        let apex = run.hops[0];
+        let k = (apex.apex_time_s / 0.002).round() as usize;
+        // The sampled body height near the first bounce apex is within the parabola's drop over
+        // one sample interval of the located apex.
+        assert!(
+            (states[k][BODY_Y] - apex.apex_body_height_m).abs() < 2e-5,
+            "{:?}",
+            states[k]
+        );
+    }
+}

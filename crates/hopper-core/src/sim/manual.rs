@@ -1,0 +1,135 @@
+//! Driving a simulation from outside: valve commands issued by the caller, the motion reset to
+//! measured values, and the state taken at requested output times (replay of logged runs).
+
+use crate::error::{HopperError, Result};
+use crate::model::{State, Valve, PRESSURE, STATE_LEN};
+
+use super::{Command, Simulation};
+
+/// States taken at requested times from the dense output (see [`Simulation::set_probe_times`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Probe {
+    times_s: Vec<f64>,
+    /// One state per output time taken so far, in time order.
+    pub states: Vec<[f64; STATE_LEN]>,
+}
+
+impl Probe {
+    /// The requested output times (s).
+    pub fn times_s(&self) -> &[f64] {
+        &self.times_s
+    }
+
+    fn next_time_s(&self) -> Option<f64> {
+        self.times_s.get(self.states.len()).copied()
+    }
+}
+
+impl Simulation {
+    /// Issues a valve command now; it acts `valve_delay_s` later, as the hop cycle's own
+    /// commands do. With [`super::Timing::Closed`] the hop cycle commands nothing, so the valve
+    /// is entirely the caller's (replay of logged valve commands, a device's control loop).
+    pub fn command_valve(&mut self, command: Command) -> Result<()> {
+        if self.valve.command(self.t, command) {
+            self.modes.valve = self.valve.state();
+            self.count_event()?;
+            self.discrete_update()?;
+            self.record_point();
+        }
+        Ok(())
+    }
+
+    /// Sets the physical valve state now, without delay, dropping pending commands and PWM
+    /// (the valve's state at the start of a logged run).
+    pub fn set_valve_now(&mut self, valve: Valve) -> Result<()> {
+        self.valve.set_now(valve);
+        if self.modes.valve != valve {
+            self.modes.valve = valve;
+            self.discrete_update()?;
+            self.record_point();
+        }
+        Ok(())
+    }
+
+    /// Replaces the positions and velocities (foot height, foot velocity, body height, body
+    /// velocity) by `motion`, keeping the time, the chamber pressure and the valve; the modes
+    /// are made consistent with the new state. Used to restart each hop of a replay from the
+    /// measured state (multiple shooting).
+    pub fn reset_motion(&mut self, motion: [f64; 4]) -> Result<()> {
+        if let Some(v) = motion.iter().find(|v| !v.is_finite()) {
+            return Err(HopperError::invalid("motion", format!("must be finite, got {v}")));
+        }
+        let mut y: [f64; STATE_LEN] = self.y.into();
+        y[..4].copy_from_slice(&motion);
+        let mut y = State::from(y);
+        self.modes = self.model.consistent_modes(&mut y, self.modes.valve);
+        self.y = y;
+        self.check_state()?;
+        self.solver.reset_history();
+        self.hop.touched_down |= self.modes.ground;
+        self.hop.apex_armed = !self.modes.ground && self.model.com_velocity(&self.y) > 0.0;
+        self.discrete_update()?;
+        self.record_point();
+        Ok(())
+    }
+
+    /// Requests the state at `times_s` (sorted, none before the current time); the states are
+    /// taken from the dense output as the integration passes them ([`Simulation::take_probe`]).
+    pub fn set_probe_times(&mut self, times_s: Vec<f64>) -> Result<()> {
+        if times_s.iter().any(|t| !t.is_finite()) || times_s.windows(2).any(|w| w[1] < w[0]) {
+            return Err(HopperError::invalid("times_s", "must be finite and sorted"));
+        }
+        if times_s.first().is_some_and(|&t0| t0 < self.t) {
+            return Err(HopperError::invalid(
+                "times_s",
+                format!("{} s lies before the current time {} s", times_s[0], self.t),
+            ));
+        }
+        let mut probe = Probe {
+            times_s,
+            states: Vec::new(),
+        };
+        while probe.next_time_s() == Some(self.t) {
+            probe.states.push(self.y.into());
+        }
+        self.probe = Some(probe);
+        Ok(())
+    }
+
+    /// The probe with the states taken so far (None if no times were requested); stops probing.
+    pub fn take_probe(&mut self) -> Option<Probe> {
+        self.probe.take()
+    }
+
+    /// The filtered IR reading of the body height (m) of the last sensor sample, if the run has
+    /// a sensor model.
+    pub fn ir_reading_m(&self) -> Option<f64> {
+        self.sensors.as_ref().map(|s| s.reading_m())
+    }
+
+    /// Chamber pressure now (Pa).
+    pub fn pressure_pa(&self) -> f64 {
+        self.y[PRESSURE]
+    }
+
+    /// Takes the probe's outputs due at or before the current time from the current state.
+    pub(super) fn probe_now(&mut self) {
+        let Some(probe) = self.probe.as_mut() else {
+            return;
+        };
+        while probe.next_time_s().is_some_and(|t| t <= self.t) {
+            probe.states.push(self.y.into());
+        }
+    }
+
+    /// Takes the probe's outputs due in `(t0, t_end]` of a step from the dense output.
+    pub(super) fn sample_probe(&mut self, dense: &crate::solver::Dense, t_end: f64) {
+        let Some(probe) = self.probe.as_mut() else {
+            return;
+        };
+        while let Some(t) = probe.next_time_s().filter(|t| *t <= t_end) {
+            let theta = ((t - dense.t0) / dense.h).clamp(0.0, 1.0);
+            probe.states.push(dense.at_fraction(theta).into());
+        }
+    }
+}
