@@ -1,0 +1,392 @@
+"""The fit: bounded, scaled, robust least squares of the replayed model against the logs, with
+a parallel finite-difference Jacobian, standard errors, correlations and identifiability."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._core import Params, param_fields
+from ..errors import HopperError, ParameterError
+from .log import RunLog
+from .replay import Replayer, Response
+
+FD_STEP = 1e-3  # forward-difference step in scaled units (0.1 % of the start value)
+MAX_RSE = 0.02  # relative standard error above which a parameter is flagged not identifiable
+MAX_CORRELATION = 0.95  # pairs correlated beyond this are reported as hard to tell apart
+PENALTY = 1e3  # residual (in noise units) of a parameter set that is invalid or fails
+
+
+@dataclass
+class Channel:
+    """One measured signal of one log in the fit, with its noise scale."""
+
+    name: str
+    log_index: int
+    rows: np.ndarray  # sample indices with a valid reading
+    measured: np.ndarray
+    sigma: float
+
+
+@dataclass
+class Identification:
+    """The result of `identify`: fitted values, their standard errors and correlations, and
+    which parameters the logs determine. `params` is the fitted set; `to_toml()` its preset."""
+
+    params: Params
+    start: Params
+    free: list[str]
+    values: np.ndarray
+    start_values: np.ndarray
+    std_errors: np.ndarray
+    correlation: np.ndarray
+    identifiable: list[bool]
+    reasons: list[str]
+    correlated_pairs: list[tuple[str, str, float]]
+    singular_values: np.ndarray
+    cost: float
+    start_cost: float
+    rms: dict[str, float]
+    nfev: int
+    njev: int
+    seconds: float
+    message: str
+    responses: list[Response] = field(default_factory=list, repr=False)
+    start_responses: list[Response] = field(default_factory=list, repr=False)
+    logs: list[RunLog] = field(default_factory=list, repr=False)
+    restart_times: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    @property
+    def relative_std_errors(self) -> np.ndarray:
+        """Standard errors relative to the fitted values."""
+        return np.asarray(self.std_errors / np.maximum(np.abs(self.values), 1e-300))
+
+    def to_toml(self) -> str:
+        """The fitted parameter set as a complete TOML preset, the fit summarised in comments."""
+        lines = ["# identified by hopper identify from " + ", ".join(log.source or "a log" for log in self.logs)]
+        for name, v, se, ok in zip(self.free, self.values, self.std_errors, self.identifiable, strict=True):
+            flag = "" if ok else "  NOT IDENTIFIABLE from these logs"
+            lines.append(f"#   {name} = {v:.6g} +- {se:.3g}{flag}")
+        return "\n".join(lines) + "\n" + self.params.to_toml()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything as plain JSON-ready values."""
+
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            "free": self.free,
+            "start": [float(v) for v in self.start_values],
+            "values": [float(v) for v in self.values],
+            "std_errors": [num(v) for v in self.std_errors],
+            "relative_std_errors": [num(v) for v in self.relative_std_errors],
+            "identifiable": self.identifiable,
+            "reasons": self.reasons,
+            "correlation": [[num(v) for v in row] for row in self.correlation],
+            "correlated_pairs": [list(p) for p in self.correlated_pairs],
+            "singular_values": [float(v) for v in self.singular_values],
+            "cost": self.cost,
+            "start_cost": self.start_cost,
+            "rms": self.rms,
+            "nfev": self.nfev,
+            "njev": self.njev,
+            "seconds": self.seconds,
+            "message": self.message,
+        }
+
+    def table(self) -> str:
+        """A text table of the fitted parameters."""
+        head = f"{'parameter':<26} {'start':>11} {'fitted':>11} {'std err':>10} {'rse':>7}  identifiable"
+        rows = [head]
+        for i, name in enumerate(self.free):
+            rse = self.relative_std_errors[i]
+            rse_text = f"{100 * rse:6.2f}%" if math.isfinite(rse) else "    inf"
+            rows.append(
+                f"{name:<26} {self.start_values[i]:>11.5g} {self.values[i]:>11.5g} "
+                f"{self.std_errors[i]:>10.3g} {rse_text}  {'yes' if self.identifiable[i] else 'NO: '}"
+                f"{'' if self.identifiable[i] else self.reasons[i]}"
+            )
+        for a, b, c in self.correlated_pairs:
+            rows.append(f"correlation {a} / {b}: {c:+.3f} (the logs hardly tell them apart)")
+        return "\n".join(rows)
+
+
+def _bounds(free: list[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    specs = {f["name"]: f for f in param_fields()}
+    lo, hi = np.empty(len(free)), np.empty(len(free))
+    for i, name in enumerate(free):
+        f = specs[name]
+        lo[i] = f["min"] if f["min_inclusive"] else f["min"] + 1e-6 * scale[i]
+        hi[i] = f["max"] if f["max_inclusive"] else f["max"] - 1e-9 * scale[i]
+    return lo / scale, hi / scale
+
+
+def check_free(free: list[str], params: Params) -> list[str]:
+    """The free parameter names, checked: numeric fields of the parameter set, each once."""
+    known = [f["name"] for f in param_fields()]
+    if not free:
+        raise ParameterError("free: name at least one parameter to fit")
+    for name in free:
+        if name not in known:
+            raise ParameterError(f"free: {name!r} is not a numeric parameter; known: {', '.join(known)}")
+    if len(set(free)) != len(free):
+        raise ParameterError(f"free: a parameter is named twice in {free}")
+    return list(free)
+
+
+class _Objective:
+    """Residuals in noise units for a scaled parameter vector, and their Jacobian by forward
+    differences with all perturbed sets replayed in one parallel call."""
+
+    def __init__(self, replayers: list[Replayer], start: Params, free: list[str], scale: np.ndarray) -> None:
+        self.replayers, self.start, self.free, self.scale = replayers, start, free, scale
+        self.channels: list[Channel] = []
+        for k, rp in enumerate(replayers):
+            log = rp.log
+            for name, values, sigma in (
+                ("stroke_m", log.stroke_m, _encoder_sigma(log.stroke_m)),
+                ("body_height_m", log.body_height_m, 1e-3),
+            ):
+                rows = np.flatnonzero(np.isfinite(values))
+                self.channels.append(Channel(name, k, rows, values[rows], sigma))
+        self.cache: dict[bytes, np.ndarray] = {}
+        self.nfev = 0
+
+    def params_at(self, x: np.ndarray) -> Params | None:
+        try:
+            return self.start.replace(**{n: float(v * s) for n, v, s in zip(self.free, x, self.scale, strict=True)})
+        except (ParameterError, ValueError):
+            return None
+
+    def _residuals(self, responses: list[Response] | None) -> np.ndarray:
+        parts = []
+        for ch in self.channels:
+            if responses is None or responses[ch.log_index].error is not None:
+                parts.append(np.full(ch.rows.size, PENALTY))
+                continue
+            sim = getattr(responses[ch.log_index], ch.name)[ch.rows]
+            parts.append((sim - ch.measured) / ch.sigma)
+        r = np.concatenate(parts)
+        return np.where(np.isfinite(r), r, PENALTY)
+
+    def evaluate(self, xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Residual vectors of many points, replayed together (parallel on rayon)."""
+        sets = [self.params_at(x) for x in xs]
+        valid = [p for p in sets if p is not None]
+        per_log: list[list[Response]] = [rp.responses(valid) if valid else [] for rp in self.replayers]
+        self.nfev += len(valid)
+        out, j = [], 0
+        for p in sets:
+            if p is None:
+                out.append(self._residuals(None))
+                continue
+            out.append(self._residuals([per_log[k][j] for k in range(len(self.replayers))]))
+            j += 1
+        return out
+
+    def responses(self, x: np.ndarray) -> list[Response]:
+        p = self.params_at(x)
+        if p is None:
+            raise ParameterError(f"the parameter vector {x * self.scale} is invalid")
+        return [rp.responses([p])[0] for rp in self.replayers]
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        key = x.tobytes()
+        if key not in self.cache:
+            self.cache = {key: self.evaluate([x])[0]}
+        return self.cache[key]
+
+    def jac(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        n = x.size
+        steps = np.full(n, FD_STEP)
+        steps = np.where(x + steps > hi, -steps, steps)
+        points = [x] + [x + steps[i] * np.eye(n)[i] for i in range(n)]
+        key = x.tobytes()
+        base_known = key in self.cache
+        results = self.evaluate(points[1:] if base_known else points)
+        base = self.cache[key] if base_known else results[0]
+        perturbed = results if base_known else results[1:]
+        self.cache = {key: base}
+        J = np.empty((base.size, n))
+        for i in range(n):
+            if np.all(perturbed[i] == PENALTY) and not np.all(base == PENALTY):
+                # Invalid on this side (a relation between fields): difference backwards.
+                back = self.evaluate([x - steps[i] * np.eye(n)[i]])[0]
+                J[:, i] = (base - back) / steps[i]
+            else:
+                J[:, i] = (perturbed[i] - base) / steps[i]
+        return J
+
+
+def _encoder_sigma(stroke: np.ndarray) -> float:
+    """Noise of the encoder: its step (smallest change between readings) over sqrt(12), at
+    least 10 micrometres."""
+    d = np.abs(np.diff(stroke[np.isfinite(stroke)]))
+    d = d[d > 1e-12]
+    step = float(np.min(d)) if d.size else 0.0
+    return max(step / math.sqrt(12.0), 1e-5)
+
+
+def _covariance(J: np.ndarray, r: np.ndarray, channels: list[Channel]) -> tuple[np.ndarray, np.ndarray]:
+    """Covariance of the scaled parameters: the sandwich (J'J)^+ (sum_c f_c s_c^2 J_c'J_c)
+    (J'J)^+, with s_c^2 each channel's residual variance and f_c = (1 + rho)/(1 - rho) its
+    inflation for the lag-one autocorrelation rho of its residuals (the IR low-pass makes them
+    correlated). Also the singular values of J with its columns normalised."""
+    m, n = J.shape
+    A = J.T @ J
+    B = np.zeros_like(A)
+    start = 0
+    for ch in channels:
+        rows = slice(start, start + ch.rows.size)
+        start += ch.rows.size
+        rc, Jc = r[rows], J[rows]
+        if rc.size < 2:
+            continue
+        rho = float(np.dot(rc[:-1], rc[1:]) / max(np.dot(rc, rc), 1e-300))
+        inflation = min(max((1.0 + rho) / (1.0 - rho), 1.0), 100.0) if rho < 1.0 else 100.0
+        s2 = float(np.mean(rc**2)) * m / max(m - n, 1)
+        B += inflation * s2 * (Jc.T @ Jc)
+    A_pinv = np.linalg.pinv(A, rcond=1e-13, hermitian=True)
+    cov = A_pinv @ B @ A_pinv
+    norms = np.linalg.norm(J, axis=0)
+    sv = np.linalg.svd(J / np.where(norms > 0, norms, 1.0), compute_uv=False)
+    # Directions the data do not see at all: infinite variance.
+    cov[np.diag_indices(n)] = np.where(norms > 0, np.diag(cov), np.inf)
+    return cov, sv
+
+
+def identify(
+    logs: list[RunLog],
+    free: list[str],
+    params: Params,
+    *,
+    ir_cutoff_hz: float = 30.0,
+    rtol: float = 1e-8,
+    threads: int = 0,
+    loss: str = "soft_l1",
+    f_scale: float = 3.0,
+    max_nfev: int = 60,
+    max_rse: float = MAX_RSE,
+) -> Identification:
+    """Estimates the `free` parameters from `logs`, starting from `params`. The model replays
+    each log's valve commands and restarts at every measured flight apex (multiple shooting);
+    the residuals are the encoder stroke and the low-passed IR body height at every valid
+    sample, each in its noise units. scipy's bounded trust-region least squares (trf) works on
+    the parameters scaled by their start values, within their physical ranges, with a robust
+    loss; the Jacobian is a forward difference whose perturbed sets are replayed in parallel.
+    The channel noise is re-estimated from the residuals and the fit polished once with it."""
+    from scipy.optimize import least_squares
+
+    t0 = time.perf_counter()
+    free = check_free(free, params)
+    if not logs:
+        raise ValueError("logs: give at least one log")
+    start_values = np.array([float(getattr(params, n)) for n in free])
+    scale = np.where(np.abs(start_values) > 0, np.abs(start_values), 1.0)
+    lo, hi = _bounds(free, scale)
+    replayers = [Replayer(log, params, ir_cutoff_hz=ir_cutoff_hz, rtol=rtol, threads=threads) for log in logs]
+    obj = _Objective(replayers, params, free, scale)
+    x0 = np.clip(start_values / scale, lo, hi)
+    r0 = obj.fun(x0)
+    if np.all(r0 == PENALTY):
+        responses = [rp.responses([params])[0] for rp in replayers]
+        errors = [r.error for r in responses if r.error]
+        raise HopperError(f"the start parameter set cannot replay the log: {errors[0] if errors else 'invalid'}")
+    x, njev, message = x0, 0, ""
+    for _ in range(2):
+        sol = least_squares(
+            obj.fun,
+            x,
+            jac=lambda v: obj.jac(v, lo, hi),
+            bounds=(lo, hi),
+            method="trf",
+            loss=loss,
+            f_scale=f_scale,
+            x_scale=1.0,
+            max_nfev=max_nfev,
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+        )
+        x, njev, message = sol.x, njev + int(sol.njev or 0), str(sol.message)
+        r = obj.fun(x)
+        changed = False
+        start = 0
+        for ch in obj.channels:
+            rc = r[start : start + ch.rows.size]
+            start += ch.rows.size
+            rms = float(np.sqrt(np.mean(rc**2))) * ch.sigma if rc.size else ch.sigma
+            if not 0.7 < rms / ch.sigma < 1.4:
+                changed = True
+            ch.sigma = max(rms, 1e-6)
+        obj.cache = {}
+        if not changed:
+            break
+    r0 = obj.fun(x0)
+    r = obj.fun(x)
+    J = obj.jac(x, lo, hi)
+    cov, sv = _covariance(J, r, obj.channels)
+    values = x * scale
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0)) * scale
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(d, d)
+    corr = np.where(np.isfinite(corr), corr, np.nan)
+    np.fill_diagonal(corr, 1.0)
+    rse = se / np.maximum(np.abs(values), 1e-300)
+    at_bound = (np.abs(x - lo) < 1e-8) | (np.abs(x - hi) < 1e-8)
+    identifiable, reasons = [], []
+    for i, name in enumerate(free):
+        if at_bound[i]:
+            identifiable.append(False)
+            reasons.append("at a bound of its physical range")
+        elif not rse[i] <= max_rse:
+            identifiable.append(False)
+            reasons.append(f"relative standard error {100 * rse[i]:.3g} % > {100 * max_rse:g} %")
+        else:
+            identifiable.append(True)
+            reasons.append("")
+    pairs = [
+        (free[i], free[j], float(corr[i, j]))
+        for i in range(len(free))
+        for j in range(i + 1, len(free))
+        if abs(corr[i, j]) > MAX_CORRELATION
+    ]
+    fitted = obj.params_at(x)
+    assert fitted is not None
+    start_responses = obj.responses(x0)
+    responses = obj.responses(x)
+    rms_out: dict[str, float] = {}
+    for ch in obj.channels:
+        resp = responses[ch.log_index]
+        key = f"log{ch.log_index}.{ch.name}"
+        rms_out[key] = float(np.sqrt(np.mean((getattr(resp, ch.name)[ch.rows] - ch.measured) ** 2)))
+    return Identification(
+        params=fitted,
+        start=params,
+        free=free,
+        values=values,
+        start_values=start_values,
+        std_errors=se,
+        correlation=corr,
+        identifiable=identifiable,
+        reasons=reasons,
+        correlated_pairs=pairs,
+        singular_values=sv,
+        cost=float(0.5 * np.sum(r**2)),
+        start_cost=float(0.5 * np.sum(r0**2)),
+        rms=rms_out,
+        nfev=obj.nfev,
+        njev=njev,
+        seconds=time.perf_counter() - t0,
+        message=message,
+        responses=responses,
+        start_responses=start_responses,
+        logs=list(logs),
+        restart_times=[rp.segments.restart_times_s for rp in replayers],
+    )

@@ -1,0 +1,312 @@
+"""Run logs (format v1): reading Parquet and CSV with validation, writing, and making logs of
+experiments from the simulator with the sensor models (no hardware needed)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from .._core import Params
+from ..control import Sensors
+
+LOG_VERSION = "1"
+REQUIRED_COLUMNS = ("t_s", "stroke_m", "body_height_m", "valve")
+VALVE_CODES = {0: "closed", 1: "supply", 2: "exhaust"}
+EXPERIMENTS = ("drop", "hops")
+
+# Ranges outside which a column is taken to be in the wrong unit (a factor of 1000 off).
+_MAX_INTERVAL_S = 0.5  # a sample interval above this is milliseconds, not seconds
+_MAX_STROKE_M = 5.0  # the stroke's physical range ends at 5 m (params.stroke_m)
+_MAX_HEIGHT_M = 20.0  # a body 20 m above the ground is millimetres
+
+
+@dataclass
+class RunLog:
+    """A telemetry table of one run (log format v1): one sample per row, NaN where a reading is
+    missing. Read one with `read_log`, make one with `record_log`."""
+
+    t_s: np.ndarray
+    stroke_m: np.ndarray
+    body_height_m: np.ndarray
+    valve: np.ndarray
+    metadata: dict[str, str] = field(default_factory=dict)
+    source: str = ""
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last sample (s)."""
+        return float(self.t_s[-1] - self.t_s[0]) if len(self) else 0.0
+
+    @property
+    def interval_s(self) -> float:
+        """Median sample interval (s)."""
+        return float(np.median(np.diff(self.t_s))) if len(self) > 1 else math.nan
+
+    def valve_changes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Times and codes of the commanded valve's transitions after the first sample."""
+        idx = np.flatnonzero(np.diff(self.valve)) + 1
+        return self.t_s[idx], self.valve[idx].astype(np.int64)
+
+    def params(self) -> Params | None:
+        """The simulated plant's parameter set stored in the log's metadata, if any."""
+        text = self.metadata.get("params_toml")
+        return Params.from_toml_str(text) if text else None
+
+
+def validate(log: RunLog) -> RunLog:
+    """Checks a log and returns it; raises ValueError naming the problem: no rows,
+    time not strictly increasing, a column in the wrong unit (a factor of 1000: millimetres,
+    milliseconds), no valid sample of a reading, unknown valve codes. NaN readings are allowed."""
+    where = f" in {log.source}" if log.source else ""
+    n = len(log)
+    if n == 0:
+        raise ValueError(f"the log{where} is empty: no samples")
+    for name in REQUIRED_COLUMNS:
+        if getattr(log, name).shape != (n,):
+            raise ValueError(f"column {name}{where} has {getattr(log, name).shape} rows, t_s has {n}")
+    t = log.t_s
+    if not np.all(np.isfinite(t)):
+        row = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise ValueError(f"t_s{where} is missing or not finite at row {row}")
+    if n < 2:
+        raise ValueError(f"the log{where} has one sample; a fit needs a time series")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        row = int(np.flatnonzero(dt <= 0)[0]) + 1
+        raise ValueError(
+            f"t_s{where} is not strictly increasing: row {row} has t = {t[row]} s after {t[row - 1]} s"
+        )
+    median_dt = float(np.median(dt))
+    if median_dt > _MAX_INTERVAL_S:
+        raise ValueError(
+            f"t_s{where} looks like milliseconds, not seconds: median sample interval {median_dt:g} "
+            f"(a 500 Hz log has 0.002 s); divide by 1000"
+        )
+    for name, limit, unit in (("stroke_m", _MAX_STROKE_M, "stroke"), ("body_height_m", _MAX_HEIGHT_M, "height")):
+        values = getattr(log, name)
+        finite = values[np.isfinite(values)]
+        if finite.size == 0:
+            raise ValueError(f"{name}{where} has no valid sample (all NaN)")
+        top = float(np.max(np.abs(finite)))
+        if top > limit:
+            raise ValueError(
+                f"{name}{where} looks like millimetres, not metres: |{unit}| up to {top:g} "
+                f"(the physical range ends near {limit:g} m); divide by 1000"
+            )
+    codes = np.unique(log.valve)
+    bad = [int(c) for c in codes if int(c) not in VALVE_CODES]
+    if bad:
+        raise ValueError(f"valve{where} has codes {bad}; allowed 0 closed, 1 supply, 2 exhaust")
+    return log
+
+
+def _float_column(table: dict[str, Any], name: str) -> np.ndarray:
+    return np.asarray(table[name], dtype=np.float64)
+
+
+def _from_columns(columns: dict[str, Any], metadata: dict[str, str], source: str) -> RunLog:
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    if missing:
+        raise ValueError(
+            f"the log {source} lacks column(s) {', '.join(missing)}; "
+            f"format v1 needs {', '.join(REQUIRED_COLUMNS)}"
+        )
+    valve_raw = np.asarray(columns["valve"], dtype=np.float64)
+    if valve_raw.size and not np.all(np.isfinite(valve_raw)):
+        row = int(np.flatnonzero(~np.isfinite(valve_raw))[0])
+        raise ValueError(f"valve in {source} is missing at row {row}; the commanded valve must be logged")
+    log = RunLog(
+        t_s=_float_column(columns, "t_s"),
+        stroke_m=_float_column(columns, "stroke_m"),
+        body_height_m=_float_column(columns, "body_height_m"),
+        valve=valve_raw.astype(np.int8),
+        metadata=metadata,
+        source=source,
+    )
+    return validate(log)
+
+
+def _read_csv(path: Path) -> dict[str, list[float]]:
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            return {}
+        names = [h.strip() for h in header]
+        cols: dict[str, list[float]] = {n: [] for n in names}
+        for row in reader:
+            if not row:
+                continue
+            for name, cell in zip(names, row, strict=False):
+                cell = cell.strip()
+                try:
+                    cols[name].append(float(cell) if cell and cell.lower() != "nan" else math.nan)
+                except ValueError:
+                    cols[name].append(math.nan)
+    return cols
+
+
+def read_log(path: str | Path) -> RunLog:
+    """Reads and validates a run log (`.parquet` or `.csv`, format v1). Bad logs raise
+    ValueError naming the problem (see `validate`); a missing file raises OSError."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no log file {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return _from_columns(dict(_read_csv(path)), {}, str(path))
+    if suffix in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path)
+        meta = {
+            k.decode(): v.decode()
+            for k, v in (table.schema.metadata or {}).items()
+            if not k.decode().startswith(("ARROW", "pandas"))
+        }
+        columns = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+        return _from_columns(columns, meta, str(path))
+    raise ValueError(f"log {path}: unknown format {suffix!r}; use .parquet or .csv")
+
+
+def write_log(log: RunLog, path: str | Path, extra: dict[str, np.ndarray] | None = None) -> Path:
+    """Writes a log in format v1 (`.parquet` with its metadata, or `.csv`); `extra` columns
+    (e.g. `hop`) are appended."""
+    path = Path(path)
+    columns: dict[str, np.ndarray] = {
+        "t_s": log.t_s,
+        "stroke_m": log.stroke_m,
+        "body_height_m": log.body_height_m,
+        "valve": log.valve.astype(np.int8),
+        **(extra or {}),
+    }
+    if path.suffix.lower() == ".csv":
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(list(columns))
+            for row in zip(*columns.values(), strict=True):
+                writer.writerow([repr(float(v)) if isinstance(v, np.floating) else int(v) for v in row])
+        return path
+    if path.suffix.lower() not in (".parquet", ".pq"):
+        raise ValueError(f"log {path}: unknown format {path.suffix!r}; use .parquet or .csv")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    meta = {"hopper_log_version": LOG_VERSION, **log.metadata}
+    table = pa.table(columns).replace_schema_metadata({k: str(v) for k, v in meta.items()})
+    pq.write_table(table, path)
+    return path
+
+
+def _write_hops(hops: dict[str, Any], log: RunLog, path: Path, offset_m: float) -> None:
+    """The per-hop sibling file (`run.hops.parquet` / `.csv`) of an open-loop experiment."""
+    n = len(hops["index"])
+    apex = np.full(n, math.nan)
+    apex_t = np.full(n, math.nan)
+    foot = log.body_height_m - offset_m - log.stroke_m
+    lift = np.asarray(hops["liftoff_time_s"], dtype=np.float64)
+    for i in range(n):
+        end = float(hops["touchdown_time_s"][i + 1]) if i + 1 < n else math.inf
+        sel = (log.t_s > lift[i]) & (log.t_s < end) & np.isfinite(foot)
+        if np.isfinite(lift[i]) and sel.any():
+            k = int(np.flatnonzero(sel)[np.argmax(foot[sel])])
+            apex[i], apex_t[i] = foot[k], log.t_s[k]
+    table = {
+        "index": np.asarray(hops["index"], dtype=np.int64),
+        "control": np.asarray(hops["control"], dtype=np.float64),
+        "setpoint_m": np.full(n, math.nan),
+        "measured_apex_m": apex,
+        "apex_time_s": apex_t,
+        "touchdown_time_s": np.asarray(hops["touchdown_time_s"], dtype=np.float64),
+        "liftoff_time_s": lift,
+    }
+    suffix = path.suffix
+    sibling = path.with_name(path.name[: -len(suffix)] + ".hops" + suffix)
+    if suffix.lower() == ".csv":
+        with sibling.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(list(table))
+            for row in zip(*table.values(), strict=True):
+                writer.writerow([repr(float(v)) for v in row])
+    else:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        pq.write_table(pa.table(table), sibling)
+
+
+def record_log(
+    params: Params,
+    experiment: str = "drop",
+    seed: int = 0,
+    path: str | Path | None = None,
+    *,
+    duration_s: float = 5.0,
+    height_m: float = 0.3,
+    controls: list[float] | None = None,
+    sensors: Sensors | None = None,
+    dropout: float = 0.0,
+) -> RunLog:
+    """A log of an experiment on the simulated robot, as the device would write it: a control
+    loop at the IR rate (500 Hz) reads the encoder (quantised) and the IR (noise, low-pass),
+    commands the valve on its ticks and logs the command. `experiment` is "drop" (valve closed,
+    released at rest with the foot at `height_m`) or "hops" (open-loop stroke timing from
+    standing, one `controls` value per hop, the last repeating). `dropout` is the fraction of
+    readings lost (NaN, drawn from `seed`). Written to `path` (with the `.hops` sibling for
+    hops) if given; use it to try `hopper identify` without hardware."""
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"experiment {experiment!r} is not one of {list(EXPERIMENTS)}")
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
+    sensors = sensors or Sensors()
+    raw = _core.record_experiment(
+        params,
+        experiment,
+        duration_s=duration_s,
+        height_m=height_m,
+        controls=list(controls or [0.13]),
+        sensors=sensors.as_tuple(),
+        seed=seed,
+    )
+    stroke = np.array(raw["stroke_m"], dtype=np.float64)
+    body = np.array(raw["body_height_m"], dtype=np.float64)
+    if dropout > 0.0:
+        rng = np.random.default_rng(seed + 0x5EED)
+        stroke[rng.random(stroke.size) < dropout] = math.nan
+        body[rng.random(body.size) < dropout] = math.nan
+    experiment_meta = {"experiment": experiment, "duration_s": duration_s, "seed": seed}
+    if experiment == "drop":
+        experiment_meta["height_m"] = height_m
+    else:
+        experiment_meta["controls"] = list(controls or [0.13])
+    log = RunLog(
+        t_s=np.asarray(raw["t_s"], dtype=np.float64),
+        stroke_m=stroke,
+        body_height_m=body,
+        valve=np.asarray(raw["valve"], dtype=np.int8),
+        metadata={
+            "params_toml": params.to_toml(),
+            "source": "sim",
+            "experiment": json.dumps(experiment_meta),
+            "sensors": json.dumps(dataclasses.asdict(sensors)),
+        },
+        source="sim",
+    )
+    if path is not None:
+        path = Path(path)
+        write_log(log, path, extra={"hop": np.asarray(raw["hop"], dtype=np.int64)})
+        if experiment == "hops":
+            _write_hops(raw["hops"], log, path, float(params.body_cog_offset_m))
+        log.source = str(path)
+    return log

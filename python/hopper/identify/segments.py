@@ -1,0 +1,108 @@
+"""Hop synchronisation of a log: the initial state and the measured state at every flight apex,
+where the replay restarts (multiple shooting), found from the readings alone."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._core import Params
+from .log import RunLog
+
+MIN_FLIGHT_M = 0.01  # foot clearance (m) above which the robot counts as in flight
+MIN_FLIGHT_SAMPLES = 10  # shortest flight (samples) that yields a restart
+STROKE_WINDOW_S = 0.025  # half-width of the encoder fit around an apex
+
+
+def filter_alpha(ir_cutoff_hz: float, interval_s: float) -> float:
+    """Gain of the IR's first-order low-pass per sample (1: unfiltered), as in the sensor model."""
+    if ir_cutoff_hz <= 0.0:
+        return 1.0
+    return 1.0 - math.exp(-2.0 * math.pi * ir_cutoff_hz * interval_s)
+
+
+@dataclass
+class Segments:
+    """Where a replay starts and restarts: the robot at rest at the log's start (standing when
+    `initial_stroke_m` is None and the foot height is 0) and one measured state per apex."""
+
+    initial_foot_height_m: float
+    initial_stroke_m: float | None
+    initial_valve: int
+    restart_times_s: np.ndarray
+    restart_motion: np.ndarray  # (restarts, 4): foot height, foot velocity, body height, body velocity
+
+    @property
+    def standing(self) -> bool:
+        """Whether the log starts with the robot standing on the ground."""
+        return self.initial_stroke_m is None
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [start, end) of the True runs of a boolean array."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def find_segments(log: RunLog, params: Params, ir_cutoff_hz: float, min_flight_m: float = MIN_FLIGHT_M) -> Segments:
+    """The initial state and the apex restarts of `log`. In each flight the height of the centre
+    of mass (IR body height less the leg's share of offset and stroke; the masses and the offset
+    are taken as known) is fitted by the free-fall parabola (curvature -g/2, the IR filter's lag
+    removed), which gives the apex time and height, with the centre of mass at rest there; a
+    quadratic through the encoder around it gives the stroke and its rate, hence both velocities."""
+    g = float(params.gravity_m_s2)
+    offset = float(params.body_cog_offset_m)
+    t, body, stroke = log.t_s, log.body_height_m, log.stroke_m
+    dt = log.interval_s
+    alpha = filter_alpha(ir_cutoff_hz, dt)
+    lag_s = (1.0 - alpha) / alpha * dt
+    foot = body - offset - stroke
+    first = np.flatnonzero(np.isfinite(foot))[:3]
+    foot0 = float(np.median(foot[first]))
+    stroke0 = float(np.median(stroke[first]))
+    if foot0 < min_flight_m:
+        initial_foot, initial_stroke = 0.0, None
+    else:
+        initial_foot = foot0
+        initial_stroke = float(np.clip(stroke0, 0.0, float(params.stroke_m)))
+    m_leg, m_body = float(params.leg_mass_kg), float(params.body_mass_kg)
+    share = m_leg / (m_leg + m_body)
+    # The centre of mass is ballistic in flight whatever the leg does inside; its height from
+    # the IR reading and the encoder (low-passed alike, so the IR's lag applies to the sum).
+    from .replay import lowpass
+
+    filled = np.where(np.isfinite(stroke), stroke, np.interp(t, t[np.isfinite(stroke)], stroke[np.isfinite(stroke)]))
+    com = body - share * (offset + lowpass(filled, alpha))
+    times: list[float] = []
+    motion: list[list[float]] = []
+    flight = np.nan_to_num(foot, nan=-1.0) > min_flight_m
+    for start, end in _runs(flight):
+        sel = np.arange(start, end)
+        sel = sel[np.isfinite(com[sel])]
+        if sel.size < MIN_FLIGHT_SAMPLES:
+            continue
+        tt = t[sel] - t[sel[0]]
+        a, b = np.polynomial.polynomial.polyfit(tt, com[sel] + 0.5 * g * tt**2, 1)
+        vertex = b / g
+        apex_t = t[sel[0]] + vertex - lag_s
+        apex_com = a + 0.5 * g * vertex**2 + 0.5 * g * lag_s**2
+        margin = 3 * dt
+        if not (t[start] + margin < apex_t < t[end - 1] - margin) or apex_t < t[0] + 0.05:
+            continue
+        near = np.flatnonzero((np.abs(t - apex_t) <= STROKE_WINDOW_S) & np.isfinite(stroke) & flight)
+        if near.size < 5:
+            continue
+        s0, rate, _ = np.polynomial.polynomial.polyfit(t[near] - apex_t, stroke[near], 2)
+        body_h = apex_com + share * (offset + s0)
+        body_v = share * rate
+        times.append(float(apex_t))
+        motion.append([float(body_h - offset - s0), float(body_v - rate), float(body_h), float(body_v)])
+    return Segments(
+        initial_foot_height_m=initial_foot,
+        initial_stroke_m=initial_stroke,
+        initial_valve=int(log.valve[0]),
+        restart_times_s=np.asarray(times, dtype=np.float64),
+        restart_motion=np.asarray(motion, dtype=np.float64).reshape(-1, 4),
+    )
