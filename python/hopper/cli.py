@@ -11,6 +11,7 @@ import numpy as np
 
 from . import Params, __version__, simulate
 from .errors import HopperError
+from .identify import cli as identify_cli
 
 
 class UserError(Exception):
@@ -232,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     par.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     par.add_argument("--json", action="store_true")
     par.set_defaults(func=cmd_params)
+    identify_cli.add_subcommands(sub)
     return parser
 
 

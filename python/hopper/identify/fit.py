@@ -19,6 +19,10 @@ FD_STEP = 1e-3  # forward-difference step in scaled units (0.1 % of the start va
 MAX_RSE = 0.02  # relative standard error above which a parameter is flagged not identifiable
 MAX_CORRELATION = 0.95  # pairs correlated beyond this are reported as hard to tell apart
 PENALTY = 1e3  # residual (in noise units) of a parameter set that is invalid or fails
+# The fit grows its horizon: each stage fits this first fraction of every log, starting from
+# the previous stage's result (the late samples of a drop test, where the leg sticks wherever
+# friction leaves it, make the full objective rugged far from the optimum).
+HORIZONS = (0.15, 0.3, 0.5, 1.0)
 
 
 @dataclass
@@ -154,8 +158,19 @@ class _Objective:
             ):
                 rows = np.flatnonzero(np.isfinite(values))
                 self.channels.append(Channel(name, k, rows, values[rows], sigma))
+        self.set_horizon(1.0)
         self.cache: dict[bytes, np.ndarray] = {}
         self.nfev = 0
+
+    def set_horizon(self, fraction: float) -> None:
+        """Fits only the first `fraction` of each log's duration (1: all of it)."""
+        for ch in self.channels:
+            log = self.replayers[ch.log_index].log
+            t_end = log.t_s[0] + fraction * log.duration_s
+            values = getattr(log, ch.name)
+            ch.rows = np.flatnonzero(np.isfinite(values) & (log.t_s <= t_end + 1e-12))
+            ch.measured = values[ch.rows]
+        self.cache = {}
 
     def params_at(self, x: np.ndarray) -> Params | None:
         try:
@@ -272,6 +287,8 @@ def identify(
     f_scale: float = 3.0,
     max_nfev: int = 60,
     max_rse: float = MAX_RSE,
+    horizons: tuple[float, ...] = HORIZONS,
+    valve: str = "commanded",
 ) -> Identification:
     """Estimates the `free` parameters from `logs`, starting from `params`. The model replays
     each log's valve commands and restarts at every measured flight apex (multiple shooting);
@@ -279,11 +296,20 @@ def identify(
     sample, each in its noise units. scipy's bounded trust-region least squares (trf) works on
     the parameters scaled by their start values, within their physical ranges, with a robust
     loss; the Jacobian is a forward difference whose perturbed sets are replayed in parallel.
-    The channel noise is re-estimated from the residuals and the fit polished once with it."""
+    The horizon grows in stages (`horizons`, fractions of each log), each stage starting from
+    the last; the channel noise is then re-estimated from the residuals and the fit polished
+    once with it. `valve="physical"` reads the logs' valve column as the valve's physical state
+    (replayed with no delay) instead of the command (format v1)."""
     from scipy.optimize import least_squares
 
     t0 = time.perf_counter()
     free = check_free(free, params)
+    if valve not in ("commanded", "physical"):
+        raise ParameterError(f"valve: {valve!r} is not one of ['commanded', 'physical']")
+    if valve == "physical":
+        if "valve_delay_s" in free:
+            raise ParameterError("free: valve_delay_s cannot be fitted from a log of the physical valve state")
+        params = params.replace(valve_delay_s=0.0)
     if not logs:
         raise ValueError("logs: give at least one log")
     start_values = np.array([float(getattr(params, n)) for n in free])
@@ -298,10 +324,12 @@ def identify(
         errors = [r.error for r in responses if r.error]
         raise HopperError(f"the start parameter set cannot replay the log: {errors[0] if errors else 'invalid'}")
     x, njev, message = x0, 0, ""
-    for _ in range(2):
+
+    def solve(x_start: np.ndarray) -> np.ndarray:
+        nonlocal njev, message
         sol = least_squares(
             obj.fun,
-            x,
+            x_start,
             jac=lambda v: obj.jac(v, lo, hi),
             bounds=(lo, hi),
             method="trf",
@@ -313,20 +341,25 @@ def identify(
             ftol=1e-10,
             gtol=1e-10,
         )
-        x, njev, message = sol.x, njev + int(sol.njev or 0), str(sol.message)
-        r = obj.fun(x)
-        changed = False
-        start = 0
-        for ch in obj.channels:
-            rc = r[start : start + ch.rows.size]
-            start += ch.rows.size
-            rms = float(np.sqrt(np.mean(rc**2))) * ch.sigma if rc.size else ch.sigma
-            if not 0.7 < rms / ch.sigma < 1.4:
-                changed = True
-            ch.sigma = max(rms, 1e-6)
-        obj.cache = {}
-        if not changed:
-            break
+        njev += int(sol.njev or 0)
+        message = str(sol.message)
+        return np.asarray(sol.x)
+
+    for fraction in horizons:
+        obj.set_horizon(fraction)
+        x = solve(x)
+    # The channel noise from the residuals; polish once if it differs much from the guess.
+    r = obj.fun(x)
+    changed, start = False, 0
+    for ch in obj.channels:
+        rc = r[start : start + ch.rows.size]
+        start += ch.rows.size
+        rms = float(np.sqrt(np.mean(rc**2))) * ch.sigma if rc.size else ch.sigma
+        changed |= not 0.7 < rms / ch.sigma < 1.4
+        ch.sigma = max(rms, 1e-6)
+    obj.cache = {}
+    if changed:
+        x = solve(x)
     r0 = obj.fun(x0)
     r = obj.fun(x)
     J = obj.jac(x, lo, hi)

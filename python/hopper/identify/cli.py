@@ -1,0 +1,172 @@
+"""The `hopper identify` subcommand: fit parameters to logs, print the experiment plan, or make a
+log from the simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from .._core import Params, param_fields
+
+EPILOG = """examples:
+  hopper identify --plan
+  hopper identify --make-log drop.parquet --experiment drop --height 0.3 --duration 5 \\
+      --perturb dynamic_friction_n=+30%,ground_damping_n_s_m=-30%
+  hopper identify drop.parquet --free dynamic_friction_n,viscous_friction_n_s_m,ground_damping_n_s_m \\
+      --params default --out fitted.toml --plot fit.png
+"""
+
+
+def _load_params(spec: str, sets: list[str]) -> Params:
+    params = Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else Params.preset(spec)
+    changes: dict[str, float | str] = {}
+    for item in sets:
+        if "=" not in item:
+            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            changes[name] = float(value)
+        except ValueError:
+            changes[name] = value
+    return params.replace(**changes)
+
+
+def parse_perturb(params: Params, specs: list[str]) -> Params:
+    """`NAME=+30%` (relative) or `NAME=VALUE` (absolute) items, comma-separated, applied at once."""
+    changes: dict[str, float | str] = {}
+    for spec in specs:
+        for item in filter(None, (s.strip() for s in spec.split(","))):
+            if "=" not in item:
+                raise ValueError(f"--perturb expects NAME=+30% or NAME=VALUE, got {item!r}")
+            name, value = (s.strip() for s in item.split("=", 1))
+            try:
+                base = float(getattr(params, name))
+            except AttributeError:
+                raise ValueError(f"--perturb: unknown parameter {name!r}") from None
+            try:
+                changes[name] = base * (1.0 + float(value[:-1]) / 100.0) if value.endswith("%") else float(value)
+            except ValueError:
+                raise ValueError(f"--perturb {name}: {value!r} is not a number or a percentage") from None
+    return params.replace(**changes)
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{name} expects comma-separated numbers, got {text!r}") from None
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Dispatches `hopper identify`: --plan, --make-log, or a fit of LOG..."""
+    from . import plan_text, read_log, record_log
+
+    if args.plan:
+        from .plan import PLAN
+
+        print(json.dumps(PLAN) if args.json else plan_text())
+        return 0
+    params = _load_params(args.params, args.set)
+    if args.make_log:
+        plant = parse_perturb(params, args.perturb)
+        log = record_log(
+            plant,
+            args.experiment,
+            seed=args.seed,
+            path=args.make_log,
+            duration_s=args.duration,
+            height_m=args.height,
+            controls=_floats(args.controls, "--controls"),
+            dropout=args.dropout,
+        )
+        summary = {"log": args.make_log, "samples": len(log), "duration_s": log.duration_s}
+        summary["perturbed"] = {
+            n: float(getattr(plant, n))
+            for n in (f["name"] for f in param_fields())
+            if getattr(plant, n) != getattr(params, n)
+        }
+        print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
+        return 0
+    if not args.logs:
+        raise ValueError("give a LOG to fit (or --plan, or --make-log PATH)")
+    if not args.free:
+        raise ValueError("--free: name the parameters to fit, e.g. --free dynamic_friction_n,ground_damping_n_s_m")
+    if not args.out:
+        raise ValueError("--out: name the TOML file for the fitted parameter set")
+    from .fit import identify
+
+    logs = [read_log(p) for p in args.logs]
+    free = [s.strip() for s in args.free.split(",") if s.strip()]
+    result = identify(
+        logs,
+        free,
+        params,
+        ir_cutoff_hz=args.ir_cutoff_hz,
+        threads=args.threads,
+        max_rse=args.max_rse,
+        valve=args.valve,
+    )
+    Path(args.out).write_text(result.to_toml())
+    if args.plot:
+        from .plot import fit_response
+
+        fit_response(result, args.plot)
+    if args.json:
+        print(json.dumps({**result.to_dict(), "out": args.out, "plot": args.plot}))
+    else:
+        print(result.table())
+        print(
+            f"cost {result.start_cost:.4g} -> {result.cost:.4g} in {result.seconds:.2f} s "
+            f"({result.nfev} replays); fitted set written to {args.out}"
+        )
+        if args.plot:
+            print(f"plot saved to {args.plot}")
+    return 0
+
+
+def add_subcommands(sub: Any) -> None:
+    """Registers `hopper identify` on the CLI's subparsers."""
+    p = sub.add_parser(
+        "identify",
+        help="fit model parameters to logged runs (system identification); --plan, --make-log",
+        description=__doc__,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("logs", nargs="*", metavar="LOG", help="run logs (.parquet or .csv, format v1), fitted together")
+    p.add_argument("--free", help="comma-separated parameter names to fit (names as in `hopper params`)")
+    p.add_argument("--params", default="default", help="start: preset name or TOML file (default: default)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a start parameter")
+    p.add_argument("--out", help="TOML file for the fitted parameter set")
+    p.add_argument("--plot", metavar="PNG", help="save measured versus simulated responses")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--ir-cutoff-hz", type=float, default=30.0, help="the IR sensor's low-pass (Hz, 0: none)")
+    p.add_argument("--max-rse", type=float, default=0.02, help="relative std error above which a parameter is flagged")
+    p.add_argument(
+        "--valve",
+        choices=["commanded", "physical"],
+        default="commanded",
+        help="what the log's valve column holds: the command (replayed with the valve delay, the "
+        "default, log format v1) or the valve's physical state (replayed without delay)",
+    )
+    p.add_argument("--threads", type=int, default=0, help="threads of the parallel replays (0: one per core)")
+    p.add_argument("--plan", action="store_true", help="print the recommended experiments and exit")
+    p.add_argument("--make-log", metavar="PATH", help="write a log of an experiment on the simulator and exit")
+    p.add_argument("--experiment", choices=["drop", "hops"], default="drop", help="for --make-log")
+    p.add_argument("--perturb", action="append", default=[], metavar="NAME=+30%", help="plant changes for --make-log")
+    p.add_argument("--height", type=float, default=0.3, help="drop height of the foot (m), --make-log drop")
+    p.add_argument("--controls", default="0.13", help="comma-separated strokes per hop (m), --make-log hops")
+    p.add_argument("--duration", type=float, default=5.0, help="log length (s), --make-log")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed, --make-log")
+    p.add_argument("--dropout", type=float, default=0.0, help="fraction of readings lost (NaN), --make-log")
+    p.set_defaults(func=cmd_identify)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    parser = argparse.ArgumentParser(prog="hopper")
+    add_subcommands(parser.add_subparsers(dest="command", required=True))
+    ns = parser.parse_args()
+    sys.exit(ns.func(ns))
