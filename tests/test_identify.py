@@ -1,0 +1,209 @@
+"""System identification: recovery of perturbed parameters from simulated logs, identifiability
+flags, clear errors for bad logs, replay consistency, and the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hopper
+from hopper.identify import RunLog, identify, read_log, record_log, write_log
+from hopper.identify.replay import Replayer
+
+START = hopper.Params.default()
+# The plant: friction, damping and contact stiffness 30 % off the start values (the dry
+# friction levels move together so that static >= dynamic holds).
+TRUTH = START.replace(
+    static_friction_n=4.0 * 1.3,
+    dynamic_friction_n=3.0 * 1.3,
+    viscous_friction_n_s_m=2.0 * 0.7,
+    stop_damping_n_s_m=125.0 * 1.3,
+    ground_damping_n_s_m=125.0 * 0.7,
+    ground_stiffness_n_m=15000.0 * 1.3,
+)
+FREE = [
+    "static_friction_n",
+    "dynamic_friction_n",
+    "viscous_friction_n_s_m",
+    "stop_damping_n_s_m",
+    "ground_damping_n_s_m",
+    "ground_stiffness_n_m",
+]
+
+
+@pytest.fixture(scope="module")
+def drop_log() -> RunLog:
+    return record_log(TRUTH, "drop", seed=11, duration_s=5.0, height_m=0.3)
+
+
+@pytest.fixture(scope="module")
+def hops_log() -> RunLog:
+    return record_log(TRUTH, "hops", seed=12, duration_s=20.0, controls=[0.13, 0.12, 0.14])
+
+
+def _errors(result: identify.__globals__["Identification"]) -> dict[str, float]:  # type: ignore[name-defined]
+    return {n: abs(v / float(getattr(TRUTH, n)) - 1.0) for n, v in zip(result.free, result.values, strict=True)}
+
+
+def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(drop_log, hops_log) -> None:
+    result = identify([drop_log, hops_log], FREE, START)
+    errors = _errors(result)
+    flagged = dict(zip(result.free, result.identifiable, strict=True))
+    for name in ("dynamic_friction_n", "stop_damping_n_s_m", "ground_damping_n_s_m", "ground_stiffness_n_m"):
+        assert flagged[name], f"{name} should be identifiable from a drop test and open-loop hops"
+    for name, ok in flagged.items():
+        if ok:
+            assert errors[name] < 0.05, f"{name}: {errors[name]:.3%} off although flagged identifiable"
+    # Static friction only acts while the leg is stuck: these logs cannot pin it down.
+    assert not flagged["static_friction_n"]
+    assert "relative standard error" in result.reasons[FREE.index("static_friction_n")]
+    assert result.cost < 0.05 * result.start_cost
+    fitted = hopper.Params.from_toml_str(result.to_toml())
+    assert fitted.ground_damping_n_s_m == pytest.approx(result.values[FREE.index("ground_damping_n_s_m")])
+
+
+def test_hops_alone_cannot_tell_dry_from_viscous_friction(hops_log) -> None:
+    result = identify([hops_log], FREE, START)
+    flagged = dict(zip(result.free, result.identifiable, strict=True))
+    errors = _errors(result)
+    assert not flagged["static_friction_n"]
+    assert not flagged["dynamic_friction_n"] and not flagged["viscous_friction_n_s_m"]
+    pairs = {(a, b) for a, b, _ in result.correlated_pairs}
+    assert ("dynamic_friction_n", "viscous_friction_n_s_m") in pairs
+    for name in ("stop_damping_n_s_m", "ground_damping_n_s_m", "ground_stiffness_n_m"):
+        assert flagged[name] and errors[name] < 0.05, (name, errors[name])
+    corr = result.correlation
+    assert np.allclose(corr, corr.T, equal_nan=True) and np.allclose(np.diag(corr), 1.0)
+
+
+def test_missing_samples_are_tolerated() -> None:
+    plant = START.replace(dynamic_friction_n=3.9, stop_damping_n_s_m=162.5)
+    log = record_log(plant, "drop", seed=3, duration_s=2.0, dropout=0.05)
+    assert np.isnan(log.stroke_m).sum() > 50 and np.isnan(log.body_height_m).sum() > 50
+    result = identify([log], ["dynamic_friction_n", "stop_damping_n_s_m"], START)
+    assert all(np.isfinite(result.values)) and all(result.identifiable)
+    np.testing.assert_allclose(result.values, [3.9, 162.5], rtol=0.05)
+
+
+@settings(max_examples=6, deadline=None)
+@given(
+    height=st.floats(0.05, 0.5),
+    seed=st.integers(0, 2**32),
+    control=st.floats(0.12, 0.145),
+)
+def test_replaying_a_log_with_its_plant_reproduces_the_encoder(height: float, seed: int, control: float) -> None:
+    """Invariant: the log's own plant, replaying its valve commands from its true initial state,
+    gives the encoder reading to within half an encoder step at every sample (the loop commands
+    on its ticks, and the replay applies each command at its row's time)."""
+    for log, initial_m in (
+        (record_log(TRUTH, "drop", seed=seed, duration_s=1.5, height_m=height), height),
+        (record_log(TRUTH, "hops", seed=seed, duration_s=2.0, controls=[control]), 0.0),
+    ):
+        replayer = Replayer(log, TRUTH, restarts=False)
+        assert replayer.segments.initial_foot_height_m == pytest.approx(initial_m, abs=2e-3)
+        replayer.segments.initial_foot_height_m = initial_m
+        response = replayer.responses([TRUTH])[0]
+        assert response.error is None
+        assert np.max(np.abs(response.stroke_m - log.stroke_m)) <= 0.5e-4 + 1e-6
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_logs_round_trip(tmp_path, suffix: str) -> None:
+    log = record_log(TRUTH, "hops", seed=5, duration_s=1.0, dropout=0.02)
+    back = read_log(write_log(log, tmp_path / f"run{suffix}"))
+    for name in ("t_s", "stroke_m", "body_height_m", "valve"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(log, name))
+    if suffix == ".parquet":
+        assert back.params() == TRUTH
+
+
+def _write(tmp_path, name: str, columns: dict[str, list[float]]):
+    path = tmp_path / name
+    if name.endswith(".csv"):
+        lines = [",".join(columns)] + [",".join(map(str, row)) for row in zip(*columns.values(), strict=True)]
+        path.write_text("\n".join(lines) + "\n")
+    else:
+        pq.write_table(pa.table({k: pa.array(v, type=pa.float64()) for k, v in columns.items()}), path)
+    return path
+
+
+def _good(n: int = 50) -> dict[str, list[float]]:
+    t = [0.002 * k for k in range(n)]
+    return {"t_s": t, "stroke_m": [0.15] * n, "body_height_m": [0.8] * n, "valve": [0.0] * n}
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda c: {k: [] for k in c}, "empty"),
+        (lambda c: {**c, "t_s": c["t_s"][:10] + [c["t_s"][5]] + c["t_s"][11:]}, "not strictly increasing"),
+        (lambda c: {**c, "t_s": [1000 * t for t in c["t_s"]]}, "milliseconds"),
+        (lambda c: {**c, "stroke_m": [1000 * s for s in c["stroke_m"]]}, r"stroke_m .* looks like millimetres"),
+        (lambda c: {**c, "body_height_m": [1000 * s for s in c["body_height_m"]]}, r"body_height_m .* looks like millimetres"),
+        (lambda c: {k: v for k, v in c.items() if k != "valve"}, r"lacks column\(s\) valve"),
+        (lambda c: {**c, "stroke_m": [float("nan")] * len(c["stroke_m"])}, "no valid sample"),
+        (lambda c: {**c, "valve": [7.0] * len(c["valve"])}, "valve"),
+    ],
+    ids=["empty", "non-monotonic", "ms", "stroke-mm", "height-mm", "missing-column", "all-nan", "bad-valve"],
+)
+def test_bad_logs_name_the_problem(tmp_path, suffix: str, change, message: str) -> None:
+    path = _write(tmp_path, "bad" + suffix, change(_good()))
+    with pytest.raises(ValueError, match=message) as info:
+        read_log(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_log_with_a_few_missing_readings_reads(tmp_path) -> None:
+    columns = _good()
+    columns["stroke_m"][7] = float("nan")
+    log = read_log(_write(tmp_path, "gappy.csv", columns))
+    assert np.isnan(log.stroke_m[7]) and len(log) == 50
+
+
+def test_bad_free_names_are_parameter_errors(drop_log) -> None:
+    with pytest.raises(hopper.ParameterError, match="friction_static"):
+        identify([drop_log], ["friction_static"], START)
+    with pytest.raises(ValueError, match="at least one"):
+        identify([drop_log], [], START)
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "hopper.cli", "identify", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_cli_makes_a_log_fits_it_and_plots(tmp_path) -> None:
+    log = tmp_path / "drop.parquet"
+    made = run("--make-log", str(log), "--duration", "2", "--perturb", "dynamic_friction_n=+30%,static_friction_n=+30%")
+    assert made.returncode == 0, made.stderr
+    out, png = tmp_path / "fitted.toml", tmp_path / "fit.png"
+    fit = run(str(log), "--free", "dynamic_friction_n,stop_damping_n_s_m", "--out", str(out), "--plot", str(png), "--json")
+    assert fit.returncode == 0, fit.stderr
+    data = json.loads(fit.stdout)
+    assert data["identifiable"] == [True, True]
+    assert data["values"][0] == pytest.approx(3.9, rel=0.05)
+    assert hopper.Params.from_toml(out).dynamic_friction_n == pytest.approx(data["values"][0])
+    import matplotlib.image
+
+    assert matplotlib.image.imread(png).std() > 0.05
+
+
+def test_cli_plan_and_errors(tmp_path) -> None:
+    plan = run("--plan")
+    assert plan.returncode == 0 and "drop test" in plan.stdout and "open-loop hops" in plan.stdout
+    assert json.loads(run("--plan", "--json").stdout)[0]["name"] == "drop"
+    bad = _write(tmp_path, "bad.csv", {**_good(), "t_s": [1000 * t for t in _good()["t_s"]]})
+    err = run(str(bad), "--free", "dynamic_friction_n", "--out", str(tmp_path / "x.toml"))
+    assert err.returncode == 2 and "milliseconds" in err.stderr and len(err.stderr.splitlines()) == 1
+    err = run(str(bad), "--out", str(tmp_path / "x.toml"))
+    assert err.returncode == 2 and "--free" in err.stderr
