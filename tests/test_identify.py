@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import hopper
-from hopper.identify import RunLog, identify, read_log, record_log, write_log
+from hopper.identify import Identification, RunLog, identify, read_log, record_log, write_log
 from hopper.identify.replay import Replayer
 
 START = hopper.Params.default()
@@ -49,8 +49,10 @@ def hops_log() -> RunLog:
     return record_log(TRUTH, "hops", seed=12, duration_s=20.0, controls=[0.13, 0.12, 0.14])
 
 
-def _errors(result: identify.__globals__["Identification"]) -> dict[str, float]:  # type: ignore[name-defined]
-    return {n: abs(v / float(getattr(TRUTH, n)) - 1.0) for n, v in zip(result.free, result.values, strict=True)}
+def _errors(result: Identification) -> dict[str, float]:
+    return {
+        n: abs(v / float(getattr(TRUTH, n)) - 1.0) for n, v in zip(result.free, result.values, strict=True)
+    }
 
 
 def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(drop_log, hops_log) -> None:
@@ -99,7 +101,9 @@ def test_missing_samples_are_tolerated() -> None:
     seed=st.integers(0, 2**32),
     control=st.floats(0.12, 0.145),
 )
-def test_replaying_a_log_with_its_plant_reproduces_the_encoder(height: float, seed: int, control: float) -> None:
+def test_replaying_a_log_with_its_plant_reproduces_the_encoder(
+    height: float, seed: int, control: float
+) -> None:
     """Invariant: the log's own plant, replaying its valve commands from its true initial state,
     gives the encoder reading to within half an encoder step at every sample (the loop commands
     on its ticks, and the replay applies each command at its row's time)."""
@@ -147,8 +151,14 @@ def _good(n: int = 50) -> dict[str, list[float]]:
         (lambda c: {k: [] for k in c}, "empty"),
         (lambda c: {**c, "t_s": c["t_s"][:10] + [c["t_s"][5]] + c["t_s"][11:]}, "not strictly increasing"),
         (lambda c: {**c, "t_s": [1000 * t for t in c["t_s"]]}, "milliseconds"),
-        (lambda c: {**c, "stroke_m": [1000 * s for s in c["stroke_m"]]}, r"stroke_m .* looks like millimetres"),
-        (lambda c: {**c, "body_height_m": [1000 * s for s in c["body_height_m"]]}, r"body_height_m .* looks like millimetres"),
+        (
+            lambda c: {**c, "stroke_m": [1000 * s for s in c["stroke_m"]]},
+            r"stroke_m .* looks like millimetres",
+        ),
+        (
+            lambda c: {**c, "body_height_m": [1000 * s for s in c["body_height_m"]]},
+            r"body_height_m .* looks like millimetres",
+        ),
         (lambda c: {k: v for k, v in c.items() if k != "valve"}, r"lacks column\(s\) valve"),
         (lambda c: {**c, "stroke_m": [float("nan")] * len(c["stroke_m"])}, "no valid sample"),
         (lambda c: {**c, "valve": [7.0] * len(c["valve"])}, "valve"),
@@ -184,10 +194,26 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_cli_makes_a_log_fits_it_and_plots(tmp_path) -> None:
     log = tmp_path / "drop.parquet"
-    made = run("--make-log", str(log), "--duration", "2", "--perturb", "dynamic_friction_n=+30%,static_friction_n=+30%")
+    made = run(
+        "--make-log",
+        str(log),
+        "--duration",
+        "2",
+        "--perturb",
+        "dynamic_friction_n=+30%,static_friction_n=+30%",
+    )
     assert made.returncode == 0, made.stderr
     out, png = tmp_path / "fitted.toml", tmp_path / "fit.png"
-    fit = run(str(log), "--free", "dynamic_friction_n,stop_damping_n_s_m", "--out", str(out), "--plot", str(png), "--json")
+    fit = run(
+        str(log),
+        "--free",
+        "dynamic_friction_n,stop_damping_n_s_m",
+        "--out",
+        str(out),
+        "--plot",
+        str(png),
+        "--json",
+    )
     assert fit.returncode == 0, fit.stderr
     data = json.loads(fit.stdout)
     assert data["identifiable"] == [True, True]

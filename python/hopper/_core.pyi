@@ -15,6 +15,8 @@ __all__ = [
     "hop_many",
     "param_fields",
     "preset_names",
+    "record_experiment",
+    "replay",
     "settling_hop",
     "simulate",
     "simulate_batch",
@@ -140,3 +142,27 @@ class FrameDecoder:
 def hop_many(
     simulators: list[Simulator], controls: list[float], threads: int = 0
 ) -> list[dict[str, Any] | None]: ...
+def replay(
+    params_list: list[Params],
+    sample_times_s: npt.NDArray[np.float64],
+    valve_times_s: npt.NDArray[np.float64],
+    valve_states: npt.NDArray[np.int64],
+    restart_times_s: npt.NDArray[np.float64],
+    restart_motion: npt.NDArray[np.float64],
+    *,
+    initial_foot_height_m: float = 0.0,
+    initial_stroke_m: float | None = None,
+    initial_valve: int = 0,
+    rtol: float = 1e-8,
+    threads: int = 0,
+) -> tuple[npt.NDArray[np.float64], list[str | None]]: ...
+def record_experiment(
+    params: Params,
+    experiment: str,
+    *,
+    duration_s: float,
+    height_m: float = 0.2,
+    controls: list[float] = ...,
+    sensors: tuple[float, float, float, float],
+    seed: int = 0,
+) -> dict[str, Any]: ...

@@ -47,7 +47,9 @@ def parse_perturb(params: Params, specs: list[str]) -> Params:
             except AttributeError:
                 raise ValueError(f"--perturb: unknown parameter {name!r}") from None
             try:
-                changes[name] = base * (1.0 + float(value[:-1]) / 100.0) if value.endswith("%") else float(value)
+                changes[name] = (
+                    base * (1.0 + float(value[:-1]) / 100.0) if value.endswith("%") else float(value)
+                )
             except ValueError:
                 raise ValueError(f"--perturb {name}: {value!r} is not a number or a percentage") from None
     return params.replace(**changes)
@@ -93,7 +95,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if not args.logs:
         raise ValueError("give a LOG to fit (or --plan, or --make-log PATH)")
     if not args.free:
-        raise ValueError("--free: name the parameters to fit, e.g. --free dynamic_friction_n,ground_damping_n_s_m")
+        raise ValueError(
+            "--free: name the parameters to fit, e.g. --free dynamic_friction_n,ground_damping_n_s_m"
+        )
     if not args.out:
         raise ValueError("--out: name the TOML file for the fitted parameter set")
     from .fit import identify
@@ -136,15 +140,21 @@ def add_subcommands(sub: Any) -> None:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("logs", nargs="*", metavar="LOG", help="run logs (.parquet or .csv, format v1), fitted together")
+    p.add_argument(
+        "logs", nargs="*", metavar="LOG", help="run logs (.parquet or .csv, format v1), fitted together"
+    )
     p.add_argument("--free", help="comma-separated parameter names to fit (names as in `hopper params`)")
     p.add_argument("--params", default="default", help="start: preset name or TOML file (default: default)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a start parameter")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE", help="change a start parameter"
+    )
     p.add_argument("--out", help="TOML file for the fitted parameter set")
     p.add_argument("--plot", metavar="PNG", help="save measured versus simulated responses")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--ir-cutoff-hz", type=float, default=30.0, help="the IR sensor's low-pass (Hz, 0: none)")
-    p.add_argument("--max-rse", type=float, default=0.02, help="relative std error above which a parameter is flagged")
+    p.add_argument(
+        "--max-rse", type=float, default=0.02, help="relative std error above which a parameter is flagged"
+    )
     p.add_argument(
         "--valve",
         choices=["commanded", "physical"],
@@ -154,9 +164,13 @@ def add_subcommands(sub: Any) -> None:
     )
     p.add_argument("--threads", type=int, default=0, help="threads of the parallel replays (0: one per core)")
     p.add_argument("--plan", action="store_true", help="print the recommended experiments and exit")
-    p.add_argument("--make-log", metavar="PATH", help="write a log of an experiment on the simulator and exit")
+    p.add_argument(
+        "--make-log", metavar="PATH", help="write a log of an experiment on the simulator and exit"
+    )
     p.add_argument("--experiment", choices=["drop", "hops"], default="drop", help="for --make-log")
-    p.add_argument("--perturb", action="append", default=[], metavar="NAME=+30%", help="plant changes for --make-log")
+    p.add_argument(
+        "--perturb", action="append", default=[], metavar="NAME=+30%", help="plant changes for --make-log"
+    )
     p.add_argument("--height", type=float, default=0.3, help="drop height of the foot (m), --make-log drop")
     p.add_argument("--controls", default="0.13", help="comma-separated strokes per hop (m), --make-log hops")
     p.add_argument("--duration", type=float, default=5.0, help="log length (s), --make-log")

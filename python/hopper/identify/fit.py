@@ -71,7 +71,9 @@ class Identification:
 
     def to_toml(self) -> str:
         """The fitted parameter set as a complete TOML preset, the fit summarised in comments."""
-        lines = ["# identified by hopper identify from " + ", ".join(log.source or "a log" for log in self.logs)]
+        lines = [
+            "# identified by hopper identify from " + ", ".join(log.source or "a log" for log in self.logs)
+        ]
         for name, v, se, ok in zip(self.free, self.values, self.std_errors, self.identifiable, strict=True):
             flag = "" if ok else "  NOT IDENTIFIABLE from these logs"
             lines.append(f"#   {name} = {v:.6g} +- {se:.3g}{flag}")
@@ -174,7 +176,9 @@ class _Objective:
 
     def params_at(self, x: np.ndarray) -> Params | None:
         try:
-            return self.start.replace(**{n: float(v * s) for n, v, s in zip(self.free, x, self.scale, strict=True)})
+            return self.start.replace(
+                **{n: float(v * s) for n, v, s in zip(self.free, x, self.scale, strict=True)}
+            )
         except (ParameterError, ValueError):
             return None
 
@@ -300,7 +304,10 @@ def identify(
     the last; the channel noise is then re-estimated from the residuals and the fit polished
     once with it. `valve="physical"` reads the logs' valve column as the valve's physical state
     (replayed with no delay) instead of the command (format v1)."""
-    from scipy.optimize import least_squares
+    try:
+        from scipy.optimize import least_squares
+    except ImportError as err:  # pragma: no cover - scipy is in the identify extra
+        raise ImportError('hopper identify needs scipy: pip install "hopper[identify]"') from err
 
     t0 = time.perf_counter()
     free = check_free(free, params)
@@ -308,7 +315,9 @@ def identify(
         raise ParameterError(f"valve: {valve!r} is not one of ['commanded', 'physical']")
     if valve == "physical":
         if "valve_delay_s" in free:
-            raise ParameterError("free: valve_delay_s cannot be fitted from a log of the physical valve state")
+            raise ParameterError(
+                "free: valve_delay_s cannot be fitted from a log of the physical valve state"
+            )
         params = params.replace(valve_delay_s=0.0)
     if not logs:
         raise ValueError("logs: give at least one log")
@@ -322,7 +331,9 @@ def identify(
     if np.all(r0 == PENALTY):
         responses = [rp.responses([params])[0] for rp in replayers]
         errors = [r.error for r in responses if r.error]
-        raise HopperError(f"the start parameter set cannot replay the log: {errors[0] if errors else 'invalid'}")
+        raise HopperError(
+            f"the start parameter set cannot replay the log: {errors[0] if errors else 'invalid'}"
+        )
     x, njev, message = x0, 0, ""
 
     def solve(x_start: np.ndarray) -> np.ndarray:
@@ -374,7 +385,7 @@ def identify(
     rse = se / np.maximum(np.abs(values), 1e-300)
     at_bound = (np.abs(x - lo) < 1e-8) | (np.abs(x - hi) < 1e-8)
     identifiable, reasons = [], []
-    for i, name in enumerate(free):
+    for i in range(len(free)):
         if at_bound[i]:
             identifiable.append(False)
             reasons.append("at a bound of its physical range")

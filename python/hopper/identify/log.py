@@ -93,7 +93,10 @@ def validate(log: RunLog) -> RunLog:
             f"t_s{where} looks like milliseconds, not seconds: median sample interval {median_dt:g} "
             f"(a 500 Hz log has 0.002 s); divide by 1000"
         )
-    for name, limit, unit in (("stroke_m", _MAX_STROKE_M, "stroke"), ("body_height_m", _MAX_HEIGHT_M, "height")):
+    for name, limit, unit in (
+        ("stroke_m", _MAX_STROKE_M, "stroke"),
+        ("body_height_m", _MAX_HEIGHT_M, "height"),
+    ):
         values = getattr(log, name)
         finite = values[np.isfinite(values)]
         if finite.size == 0:

@@ -17,7 +17,9 @@ def fit_response(result: Identification, path: str | Path | None = None, title: 
     if given. Returns the matplotlib figure."""
     plt = _pyplot()
     n = len(result.logs)
-    fig, axes = plt.subplots(3, n, figsize=(7 * n + 2, 8), sharex="col", squeeze=False, height_ratios=[3, 3, 1])
+    fig, axes = plt.subplots(
+        3, n, figsize=(7 * n + 2, 8), sharex="col", squeeze=False, height_ratios=[3, 3, 1]
+    )
     for k, log in enumerate(result.logs):
         t = log.t_s
         fit, start = result.responses[k], result.start_responses[k]

@@ -78,6 +78,4 @@ class Replayer:
         offsets = np.array([float(p.body_cog_offset_m) for p in params_list])[:, None]
         stroke = states[:, :, 2] - states[:, :, 0] - offsets
         body = lowpass(states[:, :, 2], self.alpha)
-        return [
-            Response(stroke[i], body[i], states[i, :, 4], errors[i]) for i in range(len(params_list))
-        ]
+        return [Response(stroke[i], body[i], states[i, :, 4], errors[i]) for i in range(len(params_list))]

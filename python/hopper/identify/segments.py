@@ -46,7 +46,24 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
-def find_segments(log: RunLog, params: Params, ir_cutoff_hz: float, min_flight_m: float = MIN_FLIGHT_M) -> Segments:
+def _release_height(log: RunLog, foot: np.ndarray, alpha: float, g: float, min_flight_m: float) -> float:
+    """Body height at the release of a drop test (the log's start, at rest): in the fall, until
+    the foot is near the ground, the IR reads the low-passed free fall h0 - lowpass(g t^2 / 2),
+    so h0 is the mean of the readings plus that term (the leg hangs still from the top stop)."""
+    from .replay import lowpass
+
+    t = log.t_s - log.t_s[0]
+    clear = np.nan_to_num(foot, nan=1.0) > 2 * min_flight_m
+    end = int(np.argmin(clear)) if not clear.all() else clear.size
+    fall = lowpass(0.5 * g * t[:end] ** 2, alpha)
+    body = log.body_height_m[:end]
+    ok = np.isfinite(body)
+    return float(np.mean(body[ok] + fall[ok])) if ok.any() else float(log.body_height_m[0])
+
+
+def find_segments(
+    log: RunLog, params: Params, ir_cutoff_hz: float, min_flight_m: float = MIN_FLIGHT_M
+) -> Segments:
     """The initial state and the apex restarts of `log`. In each flight the height of the centre
     of mass (IR body height less the leg's share of offset and stroke; the masses and the offset
     are taken as known) is fitted by the free-fall parabola (curvature -g/2, the IR filter's lag
@@ -65,15 +82,17 @@ def find_segments(log: RunLog, params: Params, ir_cutoff_hz: float, min_flight_m
     if foot0 < min_flight_m:
         initial_foot, initial_stroke = 0.0, None
     else:
-        initial_foot = foot0
         initial_stroke = float(np.clip(stroke0, 0.0, float(params.stroke_m)))
+        initial_foot = _release_height(log, foot, alpha, g, min_flight_m) - offset - initial_stroke
     m_leg, m_body = float(params.leg_mass_kg), float(params.body_mass_kg)
     share = m_leg / (m_leg + m_body)
     # The centre of mass is ballistic in flight whatever the leg does inside; its height from
     # the IR reading and the encoder (low-passed alike, so the IR's lag applies to the sum).
     from .replay import lowpass
 
-    filled = np.where(np.isfinite(stroke), stroke, np.interp(t, t[np.isfinite(stroke)], stroke[np.isfinite(stroke)]))
+    filled = np.where(
+        np.isfinite(stroke), stroke, np.interp(t, t[np.isfinite(stroke)], stroke[np.isfinite(stroke)])
+    )
     com = body - share * (offset + lowpass(filled, alpha))
     times: list[float] = []
     motion: list[list[float]] = []
