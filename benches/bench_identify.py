@@ -6,6 +6,7 @@ error of each parameter, on 1 thread and on all cores.
     python benches/bench_identify.py --seeds 5      # recovery over several noise draws
     python benches/bench_identify.py --landscape    # the cost from start to truth, with and
                                                     # without the per-hop restarts
+    python benches/bench_identify.py --recovery 20-25   # 6 free, drop / hops / both, per seed
 """
 
 from __future__ import annotations
@@ -40,11 +41,45 @@ def landscape(start: hopper.Params, truth: hopper.Params, duration_s: float) -> 
         print(f"{lam:8.1f} {costs[False][k]:16.4g} {costs[True][k]:17.4g}")
 
 
+SIX = ["static_friction_n", "dynamic_friction_n", "viscous_friction_n_s_m", *FREE[1:]]
+
+
+def recovery(start: hopper.Params, seeds: range) -> None:
+    """Six free parameters, friction, damping and stiffness 30 % off, from a drop test, open-loop
+    hops and both; prints each error ((?): flagged) and counts flagged-identifiable misses > 5 %."""
+    truth = start.replace(
+        static_friction_n=5.2,
+        dynamic_friction_n=3.9,
+        viscous_friction_n_s_m=1.4,
+        stop_damping_n_s_m=162.5,
+        ground_damping_n_s_m=87.5,
+        ground_stiffness_n_m=19500.0,
+    )
+    print("seed experiment seconds  " + "  ".join(f"{n[:16]:>16}" for n in SIX))
+    misses = 0
+    for seed in seeds:
+        drop = record_log(truth, "drop", seed=seed, duration_s=5.0, height_m=0.3)
+        hops = record_log(truth, "hops", seed=seed + 100, duration_s=20.0, controls=[0.13, 0.12, 0.14])
+        for name, logs in (("drop", [drop]), ("hops", [hops]), ("both", [drop, hops])):
+            result = identify(logs, SIX, start)
+            errors = [v / float(getattr(truth, n)) - 1.0 for n, v in zip(SIX, result.values, strict=True)]
+            misses += any(ok and abs(e) > 0.05 for e, ok in zip(errors, result.identifiable, strict=True))
+            cells = [
+                f"{100 * e:+7.2f}%{'' if ok else ' (?)':>4}"
+                for e, ok in zip(errors, result.identifiable, strict=True)
+            ]
+            print(f"{seed:>4} {name:>10} {result.seconds:7.2f}  " + "  ".join(f"{c:>16}" for c in cells))
+    print(f"fits with a parameter flagged identifiable but more than 5 % off: {misses}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1, help="noise draws (one fit each)")
     parser.add_argument("--duration", type=float, default=20.0, help="log length (s)")
     parser.add_argument("--landscape", action="store_true", help="print the cost along start -> truth")
+    parser.add_argument(
+        "--recovery", metavar="A-B", help="seeds A..B: six free parameters, three experiments"
+    )
     args = parser.parse_args()
     start = hopper.Params.default()
     truth = start.replace(
@@ -56,6 +91,10 @@ def main() -> None:
     )
     if args.landscape:
         landscape(start, truth, args.duration)
+        return
+    if args.recovery:
+        first, _, last = args.recovery.partition("-")
+        recovery(start, range(int(first), int(last or first) + 1))
         return
     print(f"{args.duration:g} s log of open-loop hops at 500 Hz; free: {', '.join(FREE)}")
     print(
