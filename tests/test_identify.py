@@ -86,6 +86,32 @@ def test_hops_alone_cannot_tell_dry_from_viscous_friction(hops_log) -> None:
     assert np.allclose(corr, corr.T, equal_nan=True) and np.allclose(np.diag(corr), 1.0)
 
 
+def test_the_fit_depends_neither_on_the_clock_origin_nor_on_the_thread_count() -> None:
+    plant = START.replace(dynamic_friction_n=3.9, stop_damping_n_s_m=162.5)
+    log = record_log(plant, "drop", seed=4, duration_s=1.5)
+    free = ["dynamic_friction_n", "stop_damping_n_s_m"]
+    base = identify([log], free, START, threads=1)
+    shifted = RunLog(log.t_s + 123.4, log.stroke_m, log.body_height_m, log.valve)
+    np.testing.assert_allclose(identify([shifted], free, START, threads=2).values, base.values, rtol=1e-6)
+    np.testing.assert_array_equal(identify([log], free, START, threads=2).values, base.values)
+    np.testing.assert_allclose(base.values, [3.9, 162.5], rtol=0.05)
+
+
+def test_a_log_of_the_physical_valve_state_is_read_with_valve_physical() -> None:
+    plant = START.replace(ground_damping_n_s_m=87.5)
+    log = record_log(plant, "hops", seed=6, duration_s=4.0)
+    lag = round(plant.valve_delay_s / log.interval_s)
+    # The valve's physical state: the command, `valve_delay_s` (a whole number of rows) later.
+    valve = np.concatenate([np.full(lag, log.valve[0]), log.valve[:-lag]])
+    physical = RunLog(log.t_s, log.stroke_m, log.body_height_m, valve)
+    free = ["ground_damping_n_s_m", "ground_stiffness_n_m"]
+    result = identify([physical], free, START, valve="physical")
+    np.testing.assert_allclose(result.values, [87.5, 15000.0], rtol=0.02)
+    assert result.params.valve_delay_s == START.valve_delay_s, "the fitted set keeps the valve delay"
+    with pytest.raises(hopper.ParameterError, match="valve_delay_s"):
+        identify([physical], ["valve_delay_s"], START, valve="physical")
+
+
 def test_missing_samples_are_tolerated() -> None:
     plant = START.replace(dynamic_friction_n=3.9, stop_damping_n_s_m=162.5)
     log = record_log(plant, "drop", seed=3, duration_s=2.0, dropout=0.05)

@@ -311,6 +311,7 @@ def identify(
 
     t0 = time.perf_counter()
     free = check_free(free, params)
+    given = params
     if valve not in ("commanded", "physical"):
         raise ParameterError(f"valve: {valve!r} is not one of ['commanded', 'physical']")
     if valve == "physical":
@@ -403,6 +404,8 @@ def identify(
     ]
     fitted = obj.params_at(x)
     assert fitted is not None
+    if valve == "physical":
+        fitted = fitted.replace(valve_delay_s=float(given.valve_delay_s))
     start_responses = obj.responses(x0)
     responses = obj.responses(x)
     rms_out: dict[str, float] = {}
@@ -412,7 +415,7 @@ def identify(
         rms_out[key] = float(np.sqrt(np.mean((getattr(resp, ch.name)[ch.rows] - ch.measured) ** 2)))
     return Identification(
         params=fitted,
-        start=params,
+        start=given,
         free=free,
         values=values,
         start_values=start_values,

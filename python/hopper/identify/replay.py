@@ -62,12 +62,14 @@ class Replayer:
     def responses(self, params_list: list[Params]) -> list[Response]:
         """The response of every parameter set, in order."""
         seg = self.segments
+        # The simulation starts at rest at t = 0: the log's clock is shifted to its first sample.
+        t0 = float(self.log.t_s[0])
         states, errors = _core.replay(
             params_list,
-            self.log.t_s,
-            self.valve_times_s,
+            self.log.t_s - t0,
+            self.valve_times_s - t0,
             self.valve_codes,
-            seg.restart_times_s,
+            seg.restart_times_s - t0,
             seg.restart_motion,
             initial_foot_height_m=seg.initial_foot_height_m,
             initial_stroke_m=seg.initial_stroke_m,
