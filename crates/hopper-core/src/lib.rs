@@ -4,6 +4,8 @@
 //! * [`model`]: the equations of motion of leg, body, contacts, friction and chamber.
 //! * [`solver`]: the Rosenbrock integrator (Rodas5P), its dense output and event location.
 //! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
+//! * [`identify`]: replay of logged valve commands (many parameter sets in parallel) and
+//!   experiments logged as a device logs them, for system identification.
 //! * [`control`]: hop-to-hop controllers (P, PD, PID), set-point schedules, settling.
 //! * [`protocol`]: the serial frame codec (COBS, CRC-16/CCITT-FALSE), allocation-free.
 //! * [`sweep`]: many independent runs in parallel with rayon.

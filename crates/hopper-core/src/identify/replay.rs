@@ -200,4 +200,58 @@ mod tests {
             states[k]
         );
     }
+
+    /// Replays of a logged hop experiment: the log's own plant reproduces the encoder, the
+    /// results do not depend on the thread count, and a bad schedule names its field.
+    #[test]
+    fn replays_reproduce_the_log_on_any_thread_count() {
+        use crate::identify::{record_experiment, Experiment};
+        use crate::sim::SensorModel;
+        let plant = Params {
+            ground_damping_n_s_m: 90.0,
+            ..Params::default()
+        };
+        let log = record_experiment(
+            &plant,
+            &Experiment::Hops { controls: vec![0.13] },
+            SensorModel::default(),
+            2.0,
+        )
+        .unwrap();
+        let code = |c: u8| match c {
+            0 => Valve::Closed,
+            1 => Valve::Supply,
+            _ => Valve::Exhaust,
+        };
+        let valve_steps = (1..log.t_s.len())
+            .filter(|&k| log.valve[k] != log.valve[k - 1])
+            .map(|k| ValveStep {
+                t_s: log.t_s[k],
+                valve: code(log.valve[k]),
+            })
+            .collect();
+        let mut spec = ReplaySpec {
+            initial_foot_height_m: 0.0,
+            initial_stroke_m: None,
+            initial_valve: code(log.valve[0]),
+            valve_steps,
+            restarts: vec![],
+            sample_times_s: log.t_s.clone(),
+            rtol: 1e-8,
+        };
+        let sets = [plant.clone(), Params::default(), plant.clone()];
+        let one = replay_many(&sets, &spec, 1).unwrap();
+        let two = replay_many(&sets, &spec, 2).unwrap();
+        assert_eq!(one, two);
+        let model = crate::model::Model::new(&plant);
+        let states = one[0].as_ref().unwrap();
+        for (k, y) in states.iter().enumerate() {
+            let stroke = model.stroke(&crate::model::State::from(*y));
+            assert!((stroke - log.stroke_m[k]).abs() <= 0.5e-4 + 1e-9, "sample {k}");
+        }
+        assert_ne!(one[0], one[1], "another plant gives another response");
+        spec.sample_times_s.swap(3, 4);
+        let err = replay(&plant, &spec).unwrap_err();
+        assert!(err.to_string().contains("sample_times_s"), "{err}");
+    }
 }

@@ -133,3 +133,90 @@ impl Simulation {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{BODY_Y, FOOT_Y};
+    use crate::params::Params;
+    use crate::sim::{RunOptions, Stop, Timing};
+
+    fn manual(height_m: f64) -> Simulation {
+        let options = RunOptions {
+            timing: Timing::Closed,
+            initial_foot_height_m: height_m,
+            hop_timeout_s: 1e9,
+            ..RunOptions::default()
+        };
+        let mut sim = Simulation::new(&Params::default(), options).unwrap();
+        sim.begin_hop(f64::NAN).unwrap();
+        sim
+    }
+
+    fn advance(sim: &mut Simulation, t_s: f64) {
+        while !matches!(sim.advance(t_s, None).unwrap(), Stop::Time) {
+            sim.begin_hop(f64::NAN).unwrap();
+        }
+    }
+
+    #[test]
+    fn commands_act_after_the_valve_delay() {
+        let mut sim = manual(0.0);
+        let delay = sim.model().params.valve_delay_s;
+        sim.set_valve_now(Valve::Exhaust).unwrap();
+        advance(&mut sim, 0.1);
+        sim.command_valve(Command::Supply { duty: 1.0 }).unwrap();
+        advance(&mut sim, 0.1 + 0.5 * delay);
+        assert_eq!(sim.modes().valve, Valve::Exhaust);
+        advance(&mut sim, 0.1 + 1.5 * delay);
+        assert_eq!(sim.modes().valve, Valve::Supply);
+        assert!(sim.pressure_pa() > sim.model().params.atmospheric_pressure_pa);
+    }
+
+    #[test]
+    fn a_motion_reset_keeps_time_and_pressure_and_makes_the_modes_consistent() {
+        let mut sim = manual(0.0);
+        advance(&mut sim, 0.05);
+        assert!(sim.modes().ground);
+        let (t, p) = (sim.time_s(), sim.pressure_pa());
+        let offset = sim.model().params.body_cog_offset_m;
+        sim.reset_motion([0.2, 0.0, 0.2 + offset + 0.1, 0.0]).unwrap();
+        assert_eq!((sim.time_s(), sim.pressure_pa()), (t, p));
+        assert!(!sim.modes().ground, "the foot is 0.2 m up");
+        advance(&mut sim, 0.1);
+        let fall = 0.5 * sim.model().params.gravity_m_s2 * 0.05f64.powi(2);
+        assert!(
+            (sim.state()[FOOT_Y] - (0.2 - fall)).abs() < 1e-6,
+            "{:?}",
+            sim.state()
+        );
+        assert!(sim.reset_motion([f64::NAN, 0.0, 0.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn the_probe_takes_the_state_at_each_requested_time() {
+        let mut sim = manual(0.3);
+        let times: Vec<f64> = (0..=50).map(|k| k as f64 * 0.004).collect();
+        sim.set_probe_times(times.clone()).unwrap();
+        advance(&mut sim, 0.2);
+        let probe = sim.take_probe().unwrap();
+        assert_eq!(probe.states.len(), times.len());
+        let body0 = probe.states[0][BODY_Y];
+        let g = sim.model().params.gravity_m_s2;
+        for (t, y) in times.iter().zip(&probe.states) {
+            // Free fall until the foot lands (about 0.247 s from 0.3 m).
+            assert!(
+                (y[BODY_Y] - (body0 - 0.5 * g * t * t)).abs() < 1e-7,
+                "t = {t}: {y:?}"
+            );
+        }
+        assert!(
+            sim.set_probe_times(vec![0.1]).is_err(),
+            "a time before now is refused"
+        );
+        assert!(
+            sim.set_probe_times(vec![0.3, 0.25]).is_err(),
+            "unsorted times are refused"
+        );
+    }
+}
