@@ -279,6 +279,40 @@ def _covariance(J: np.ndarray, r: np.ndarray, channels: list[Channel]) -> tuple[
     return cov, sv
 
 
+def _restart_covariance(obj: _Objective, x: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Covariance of the scaled parameters that the restart states' measurement errors cause:
+    each restart's centre-of-mass height and velocity (and a drop's release height) is moved by
+    one standard deviation along each principal direction of its covariance, the log replayed,
+    and the residual change D mapped through the least-squares solution, G = (J'J)^+ J' D;
+    the contribution is G G'."""
+    fitted = obj.params_at(x)
+    if fitted is None:
+        return np.zeros((x.size, x.size))
+    base = obj.responses(x)
+    columns = []
+    for k, rp in enumerate(obj.replayers):
+        seg = rp.segments
+        jobs: list[tuple[np.ndarray | None, float | None]] = []
+        for j in range(seg.restart_times_s.size):
+            w, V = np.linalg.eigh(seg.restart_cov[j])
+            for e in range(2):
+                d = V[:, e] * math.sqrt(max(float(w[e]), 0.0))
+                motion = seg.restart_motion.copy()
+                motion[j, [0, 2]] += d[0]
+                motion[j, [1, 3]] += d[1]
+                jobs.append((motion, None))
+        if seg.initial_sigma_m > 0:
+            jobs.append((None, seg.initial_foot_height_m + seg.initial_sigma_m))
+        for moved, initial in jobs:
+            responses = list(base)
+            responses[k] = rp.responses([fitted], moved, initial)[0]
+            columns.append(obj._residuals(responses) - r)
+    if not columns:
+        return np.zeros((x.size, x.size))
+    G = np.linalg.pinv(J.T @ J, rcond=1e-13, hermitian=True) @ J.T @ np.column_stack(columns)
+    return np.asarray(G @ G.T)
+
+
 def identify(
     logs: list[RunLog],
     free: list[str],
@@ -293,6 +327,7 @@ def identify(
     max_rse: float = MAX_RSE,
     horizons: tuple[float, ...] = HORIZONS,
     valve: str = "commanded",
+    restart_uncertainty: bool = True,
 ) -> Identification:
     """Estimates the `free` parameters from `logs`, starting from `params`. The model replays
     each log's valve commands and restarts at every measured flight apex (multiple shooting);
@@ -303,7 +338,9 @@ def identify(
     The horizon grows in stages (`horizons`, fractions of each log), each stage starting from
     the last; the channel noise is then re-estimated from the residuals and the fit polished
     once with it. `valve="physical"` reads the logs' valve column as the valve's physical state
-    (replayed with no delay) instead of the command (format v1)."""
+    (replayed with no delay) instead of the command (format v1). The standard errors include
+    the sensor noise (inflated for its autocorrelation) and, with `restart_uncertainty`, the
+    measurement error of the restart states."""
     try:
         from scipy.optimize import least_squares
     except ImportError as err:  # pragma: no cover - scipy is in the identify extra
@@ -376,6 +413,8 @@ def identify(
     r = obj.fun(x)
     J = obj.jac(x, lo, hi)
     cov, sv = _covariance(J, r, obj.channels)
+    if restart_uncertainty:
+        cov = cov + _restart_covariance(obj, x, J, r)
     values = x * scale
     se = np.sqrt(np.maximum(np.diag(cov), 0.0)) * scale
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -59,9 +59,17 @@ class Replayer:
         self.threads = threads
         self.valve_times_s, self.valve_codes = log.valve_changes()
 
-    def responses(self, params_list: list[Params]) -> list[Response]:
-        """The response of every parameter set, in order."""
+    def responses(
+        self,
+        params_list: list[Params],
+        restart_motion: np.ndarray | None = None,
+        initial_foot_height_m: float | None = None,
+    ) -> list[Response]:
+        """The response of every parameter set, in order; `restart_motion` and
+        `initial_foot_height_m` replace the measured ones (to propagate their uncertainty)."""
         seg = self.segments
+        motion = seg.restart_motion if restart_motion is None else restart_motion
+        initial = seg.initial_foot_height_m if initial_foot_height_m is None else initial_foot_height_m
         # The simulation starts at rest at t = 0: the log's clock is shifted to its first sample.
         t0 = float(self.log.t_s[0])
         states, errors = _core.replay(
@@ -70,8 +78,8 @@ class Replayer:
             self.valve_times_s - t0,
             self.valve_codes,
             seg.restart_times_s - t0,
-            seg.restart_motion,
-            initial_foot_height_m=seg.initial_foot_height_m,
+            motion,
+            initial_foot_height_m=initial,
             initial_stroke_m=seg.initial_stroke_m,
             initial_valve=seg.initial_valve,
             rtol=self.rtol,

@@ -4,7 +4,7 @@ where the replay restarts (multiple shooting), found from the readings alone."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,10 @@ class Segments:
     initial_valve: int
     restart_times_s: np.ndarray
     restart_motion: np.ndarray  # (restarts, 4): foot height, foot velocity, body height, body velocity
+    # Covariance (restarts, 2, 2) of each restart's centre-of-mass height and velocity, and the
+    # standard error of the release height (0 when standing), from the fits' residuals.
+    restart_cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    initial_sigma_m: float = 0.0
 
     @property
     def standing(self) -> bool:
@@ -46,10 +50,21 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
 
 
-def _release_height(log: RunLog, foot: np.ndarray, alpha: float, g: float, min_flight_m: float) -> float:
+def _inflation(e: np.ndarray) -> float:
+    """(1 + rho) / (1 - rho) for the lag-one autocorrelation rho of residuals (at least 1)."""
+    if e.size < 3:
+        return 1.0
+    rho = float(np.dot(e[:-1], e[1:]) / max(float(np.dot(e, e)), 1e-300))
+    return float(np.clip((1.0 + rho) / max(1.0 - rho, 1e-3), 1.0, 100.0))
+
+
+def _release_height(
+    log: RunLog, foot: np.ndarray, alpha: float, g: float, min_flight_m: float
+) -> tuple[float, float]:
     """Body height at the release of a drop test (the log's start, at rest): in the fall, until
     the foot is near the ground, the IR reads the low-passed free fall h0 - lowpass(g t^2 / 2),
-    so h0 is the mean of the readings plus that term (the leg hangs still from the top stop)."""
+    so h0 is the mean of the readings plus that term (the leg hangs still from the top stop).
+    Returns h0 and its standard error."""
     from .replay import lowpass
 
     t = log.t_s - log.t_s[0]
@@ -58,7 +73,12 @@ def _release_height(log: RunLog, foot: np.ndarray, alpha: float, g: float, min_f
     fall = lowpass(0.5 * g * t[:end] ** 2, alpha)
     body = log.body_height_m[:end]
     ok = np.isfinite(body)
-    return float(np.mean(body[ok] + fall[ok])) if ok.any() else float(log.body_height_m[0])
+    if not ok.any():
+        return float(log.body_height_m[0]), 0.0
+    values = body[ok] + fall[ok]
+    e = values - values.mean()
+    sigma = float(np.sqrt(np.mean(e**2) * _inflation(e) / max(e.size - 1, 1)))
+    return float(values.mean()), sigma
 
 
 def find_segments(
@@ -79,11 +99,13 @@ def find_segments(
     first = np.flatnonzero(np.isfinite(foot))[:3]
     foot0 = float(np.median(foot[first]))
     stroke0 = float(np.median(stroke[first]))
+    initial_sigma = 0.0
     if foot0 < min_flight_m:
         initial_foot, initial_stroke = 0.0, None
     else:
         initial_stroke = float(np.clip(stroke0, 0.0, float(params.stroke_m)))
-        initial_foot = _release_height(log, foot, alpha, g, min_flight_m) - offset - initial_stroke
+        release_m, initial_sigma = _release_height(log, foot, alpha, g, min_flight_m)
+        initial_foot = release_m - offset - initial_stroke
     m_leg, m_body = float(params.leg_mass_kg), float(params.body_mass_kg)
     share = m_leg / (m_leg + m_body)
     # The centre of mass is ballistic in flight whatever the leg does inside; its height from
@@ -96,6 +118,7 @@ def find_segments(
     com = body - share * (offset + lowpass(filled, alpha))
     times: list[float] = []
     motion: list[list[float]] = []
+    covs: list[np.ndarray] = []
     flight = np.nan_to_num(foot, nan=-1.0) > min_flight_m
     for start, end in _runs(flight):
         sel = np.arange(start, end)
@@ -103,8 +126,17 @@ def find_segments(
         if sel.size < MIN_FLIGHT_SAMPLES:
             continue
         tt = t[sel] - t[sel[0]]
-        a, b = np.polynomial.polynomial.polyfit(tt, com[sel] + 0.5 * g * tt**2, 1)
+        y = com[sel] + 0.5 * g * tt**2
+        a, b = np.polynomial.polynomial.polyfit(tt, y, 1)
         vertex = b / g
+        e = y - (a + b * tt)
+        X = np.column_stack([np.ones_like(tt), tt])
+        cov_ab = (
+            np.linalg.inv(X.T @ X) * float(np.mean(e**2)) * sel.size / max(sel.size - 2, 1) * _inflation(e)
+        )
+        # Height h = a + b^2 / (2 g) at the apex; the velocity error at the apex taken is the
+        # slope's error b (the apex time is b / g).
+        D = np.array([[1.0, vertex], [0.0, 1.0]])
         apex_t = t[sel[0]] + vertex - lag_s
         apex_com = a + 0.5 * g * vertex**2 + 0.5 * g * lag_s**2
         margin = 3 * dt
@@ -117,6 +149,7 @@ def find_segments(
         body_h = apex_com + share * (offset + s0)
         body_v = share * rate
         times.append(float(apex_t))
+        covs.append(D @ cov_ab @ D.T)
         motion.append([float(body_h - offset - s0), float(body_v - rate), float(body_h), float(body_v)])
     return Segments(
         initial_foot_height_m=initial_foot,
@@ -124,4 +157,6 @@ def find_segments(
         initial_valve=int(log.valve[0]),
         restart_times_s=np.asarray(times, dtype=np.float64),
         restart_motion=np.asarray(motion, dtype=np.float64).reshape(-1, 4),
+        restart_cov=np.asarray(covs, dtype=np.float64).reshape(-1, 2, 2),
+        initial_sigma_m=initial_sigma,
     )
