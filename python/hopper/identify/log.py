@@ -240,8 +240,8 @@ def _write_hops(hops: dict[str, Any], log: RunLog, path: Path, offset_m: float) 
         with sibling.open("w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(list(table))
-            for row in zip(*table.values(), strict=True):
-                writer.writerow([repr(float(v)) for v in row])
+            for index, *row in zip(*table.values(), strict=True):
+                writer.writerow([int(index), *(repr(float(v)) for v in row)])
     else:
         import pyarrow as pa
         import pyarrow.parquet as pq

@@ -13,17 +13,17 @@ from .fit import Identification
 
 def fit_response(result: Identification, path: str | Path | None = None, title: str = "") -> Any:
     """Measured (grey) versus simulated stroke and IR body height of every log, at the start
-    values (dotted) and fitted (coloured), the restart instants marked; saved to `path` as PNG
-    if given. Returns the matplotlib figure."""
+    values (dotted) and fitted (coloured), the stroke error over time and the valve, the
+    restart instants marked; saved to `path` as PNG if given. Returns the matplotlib figure."""
     plt = _pyplot()
     n = len(result.logs)
     fig, axes = plt.subplots(
-        3, n, figsize=(7 * n + 2, 8), sharex="col", squeeze=False, height_ratios=[3, 3, 1]
+        4, n, figsize=(7 * n + 2, 10), sharex="col", squeeze=False, height_ratios=[3, 3, 2, 1]
     )
     for k, log in enumerate(result.logs):
         t = log.t_s
         fit, start = result.responses[k], result.start_responses[k]
-        ax_s, ax_b, ax_v = axes[0, k], axes[1, k], axes[2, k]
+        ax_s, ax_b, ax_r, ax_v = axes[0, k], axes[1, k], axes[2, k], axes[3, k]
         ax_s.plot(t, log.stroke_m * 100, ".", color="0.55", ms=2, label="measured (encoder)")
         ax_s.plot(t, start.stroke_m * 100, ":", color="C1", lw=1, label="start")
         ax_s.plot(t, fit.stroke_m * 100, color="C0", lw=1, label="fitted")
@@ -35,11 +35,17 @@ def fit_response(result: Identification, path: str | Path | None = None, title: 
         ax_b.plot(t, fit.body_height_m, color="C3", lw=1, label="fitted")
         ax_b.set_ylabel("body height [m]")
         ax_b.legend(loc="lower right", fontsize=8)
+        ax_r.plot(t, (start.stroke_m - log.stroke_m) * 1e3, ":", color="C1", lw=0.8, label="start")
+        ax_r.plot(t, (fit.stroke_m - log.stroke_m) * 1e3, color="C0", lw=0.8, label="fitted")
+        ax_r.set_ylabel("stroke error [mm]")
+        fitted_rms = float(np.sqrt(np.nanmean((fit.stroke_m - log.stroke_m) ** 2))) * 1e3
+        ax_r.set_ylim(-max(5 * fitted_rms, 0.5), max(5 * fitted_rms, 0.5))
+        ax_r.legend(loc="lower right", fontsize=8, title=f"fitted rms {fitted_rms:.3f} mm", title_fontsize=8)
         ax_v.step(t, log.valve, where="post", color="C4")
         ax_v.set_yticks([0, 1, 2], ["closed", "supply", "exhaust"])
         ax_v.set_xlabel("time [s]")
         restarts = result.restart_times[k] if k < len(result.restart_times) else np.zeros(0)
-        for a in (ax_s, ax_b, ax_v):
+        for a in (ax_s, ax_b, ax_r, ax_v):
             a.grid(alpha=0.3)
             for tr in restarts:
                 a.axvline(tr, color="0.8", lw=0.6, zorder=0)
