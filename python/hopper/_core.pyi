@@ -155,6 +155,8 @@ def replay(
     initial_valve: int = 0,
     rtol: float = 1e-8,
     threads: int = 0,
+    motion_each: npt.NDArray[np.float64] | None = None,
+    initial_heights_m: list[float] | None = None,
 ) -> tuple[npt.NDArray[np.float64], list[str | None]]: ...
 def record_experiment(
     params: Params,

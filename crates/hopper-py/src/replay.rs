@@ -4,7 +4,7 @@
 use hopper_core::identify::{self, Experiment, ReplaySpec, Restart, ValveStep};
 use hopper_core::model::{Valve, STATE_LEN};
 use hopper_core::HopperError;
-use numpy::{IntoPyArray, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -39,13 +39,16 @@ fn valve_from_code(code: i64) -> Result<Valve, HopperError> {
 /// (`initial_foot_height_m` 0 with no `initial_stroke_m`: standing), the physical valve in
 /// `initial_valve`; `valve_states[i]` is commanded at `valve_times_s[i]` (it acts
 /// `valve_delay_s` later); at `restart_times_s[j]` the positions and velocities are reset to
-/// `restart_motion[j]` (foot height, foot velocity, body height, body velocity). Returns the
-/// states at `sample_times_s`, shape (parameter sets, samples, 5), NaN for a failed set, and
-/// one error message (or None) per set.
+/// `restart_motion[j]` (foot height, foot velocity, body height, body velocity). `motion_each`
+/// (parameter sets, restarts, 4) and `initial_heights_m` (one per set) give each set its own
+/// restart states and initial foot height instead. Returns the states at `sample_times_s`,
+/// shape (parameter sets, samples, 5), NaN for a failed set, and one error message (or None)
+/// per set.
 #[pyfunction]
 #[pyo3(signature = (
     params_list, sample_times_s, valve_times_s, valve_states, restart_times_s, restart_motion, *,
-    initial_foot_height_m = 0.0, initial_stroke_m = None, initial_valve = 0, rtol = 1e-8, threads = 0
+    initial_foot_height_m = 0.0, initial_stroke_m = None, initial_valve = 0, rtol = 1e-8, threads = 0,
+    motion_each = None, initial_heights_m = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn replay<'py>(
@@ -61,6 +64,8 @@ pub fn replay<'py>(
     initial_valve: i64,
     rtol: f64,
     threads: usize,
+    motion_each: Option<PyReadonlyArray3<'py, f64>>,
+    initial_heights_m: Option<Vec<f64>>,
 ) -> PyResult<Replayed<'py>> {
     let err = |e| to_pyerr(py, e);
     let valve_times = valve_times_s.as_slice()?;
@@ -89,7 +94,7 @@ pub fn replay<'py>(
             ),
         )));
     }
-    let restarts = restart_times
+    let restarts: Vec<Restart> = restart_times
         .iter()
         .enumerate()
         .map(|(j, &t_s)| Restart {
@@ -107,8 +112,12 @@ pub fn replay<'py>(
         rtol,
     };
     let params: Vec<_> = params_list.iter().map(|p| p.inner.clone()).collect();
+    let variants = variant_specs(&spec, params.len(), motion_each, initial_heights_m).map_err(err)?;
     let results = py
-        .detach(|| identify::replay_many(&params, &spec, threads))
+        .detach(|| match &variants {
+            None => identify::replay_many(&params, &spec, threads),
+            Some(specs) => identify::replay_each(&params, specs, threads),
+        })
         .map_err(err)?;
     let n = spec.sample_times_s.len();
     let mut flat = Vec::with_capacity(results.len() * n * STATE_LEN);
@@ -127,6 +136,52 @@ pub fn replay<'py>(
     }
     let array = flat.into_pyarray(py).reshape([results.len(), n, STATE_LEN])?;
     Ok((array, errors))
+}
+
+/// One spec per parameter set when the sets have their own restart states or initial heights.
+fn variant_specs(
+    spec: &ReplaySpec,
+    sets: usize,
+    motion_each: Option<PyReadonlyArray3<'_, f64>>,
+    initial_heights_m: Option<Vec<f64>>,
+) -> Result<Option<Vec<ReplaySpec>>, HopperError> {
+    if motion_each.is_none() && initial_heights_m.is_none() {
+        return Ok(None);
+    }
+    let restarts = spec.restarts.len();
+    let motion = motion_each.as_ref().map(|m| m.as_array());
+    if let Some(m) = &motion {
+        if m.shape() != [sets, restarts, 4] {
+            return Err(invalid(
+                "motion_each",
+                format!("needs shape ({sets}, {restarts}, 4), got {:?}", m.shape()),
+            ));
+        }
+    }
+    if let Some(h) = &initial_heights_m {
+        if h.len() != sets {
+            return Err(invalid(
+                "initial_heights_m",
+                format!("needs {sets} heights (one per parameter set), got {}", h.len()),
+            ));
+        }
+    }
+    Ok(Some(
+        (0..sets)
+            .map(|k| {
+                let mut own = spec.clone();
+                if let Some(m) = &motion {
+                    for (j, r) in own.restarts.iter_mut().enumerate() {
+                        r.motion = std::array::from_fn(|i| m[[k, j, i]]);
+                    }
+                }
+                if let Some(h) = &initial_heights_m {
+                    own.initial_foot_height_m = h[k];
+                }
+                own
+            })
+            .collect(),
+    ))
 }
 
 /// Runs an experiment as a device logs it: a loop at the IR rate reads the encoder, commands

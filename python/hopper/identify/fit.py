@@ -282,9 +282,9 @@ def _covariance(J: np.ndarray, r: np.ndarray, channels: list[Channel]) -> tuple[
 def _restart_covariance(obj: _Objective, x: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Covariance of the scaled parameters that the restart states' measurement errors cause:
     each restart's centre-of-mass height and velocity (and a drop's release height) is moved by
-    one standard deviation along each principal direction of its covariance, the log replayed,
-    and the residual change D mapped through the least-squares solution, G = (J'J)^+ J' D;
-    the contribution is G G'."""
+    one standard deviation along each principal direction of its covariance, the log replayed
+    (all moves in one parallel call), and the residual change D mapped through the
+    least-squares solution, G = (J'J)^+ J' D; the contribution is G G'."""
     fitted = obj.params_at(x)
     if fitted is None:
         return np.zeros((x.size, x.size))
@@ -292,7 +292,7 @@ def _restart_covariance(obj: _Objective, x: np.ndarray, J: np.ndarray, r: np.nda
     columns = []
     for k, rp in enumerate(obj.replayers):
         seg = rp.segments
-        jobs: list[tuple[np.ndarray | None, float | None]] = []
+        motions, heights = [], []
         for j in range(seg.restart_times_s.size):
             w, V = np.linalg.eigh(seg.restart_cov[j])
             for e in range(2):
@@ -300,12 +300,17 @@ def _restart_covariance(obj: _Objective, x: np.ndarray, J: np.ndarray, r: np.nda
                 motion = seg.restart_motion.copy()
                 motion[j, [0, 2]] += d[0]
                 motion[j, [1, 3]] += d[1]
-                jobs.append((motion, None))
+                motions.append(motion)
+                heights.append(seg.initial_foot_height_m)
         if seg.initial_sigma_m > 0:
-            jobs.append((None, seg.initial_foot_height_m + seg.initial_sigma_m))
-        for moved, initial in jobs:
+            motions.append(seg.restart_motion)
+            heights.append(seg.initial_foot_height_m + seg.initial_sigma_m)
+        if not motions:
+            continue
+        moved = rp.responses([fitted] * len(motions), np.stack(motions).reshape(len(motions), -1, 4), heights)
+        for response in moved:
             responses = list(base)
-            responses[k] = rp.responses([fitted], moved, initial)[0]
+            responses[k] = response
             columns.append(obj._residuals(responses) - r)
     if not columns:
         return np.zeros((x.size, x.size))

@@ -62,14 +62,13 @@ class Replayer:
     def responses(
         self,
         params_list: list[Params],
-        restart_motion: np.ndarray | None = None,
-        initial_foot_height_m: float | None = None,
+        motion_each: np.ndarray | None = None,
+        initial_heights_m: list[float] | None = None,
     ) -> list[Response]:
-        """The response of every parameter set, in order; `restart_motion` and
-        `initial_foot_height_m` replace the measured ones (to propagate their uncertainty)."""
+        """The response of every parameter set, in order. `motion_each` (sets, restarts, 4) and
+        `initial_heights_m` (one per set) replace the measured restart states and initial foot
+        height set by set (to propagate their uncertainty)."""
         seg = self.segments
-        motion = seg.restart_motion if restart_motion is None else restart_motion
-        initial = seg.initial_foot_height_m if initial_foot_height_m is None else initial_foot_height_m
         # The simulation starts at rest at t = 0: the log's clock is shifted to its first sample.
         t0 = float(self.log.t_s[0])
         states, errors = _core.replay(
@@ -78,12 +77,14 @@ class Replayer:
             self.valve_times_s - t0,
             self.valve_codes,
             seg.restart_times_s - t0,
-            motion,
-            initial_foot_height_m=initial,
+            seg.restart_motion,
+            initial_foot_height_m=seg.initial_foot_height_m,
             initial_stroke_m=seg.initial_stroke_m,
             initial_valve=seg.initial_valve,
             rtol=self.rtol,
             threads=self.threads,
+            motion_each=motion_each,
+            initial_heights_m=initial_heights_m,
         )
         offsets = np.array([float(p.body_cog_offset_m) for p in params_list])[:, None]
         stroke = states[:, :, 2] - states[:, :, 0] - offsets

@@ -5,4 +5,4 @@ mod experiment;
 mod replay;
 
 pub use experiment::{record_experiment, Experiment, ExperimentLog, LoggedHop};
-pub use replay::{replay, replay_many, ReplaySpec, Restart, ValveStep};
+pub use replay::{replay, replay_each, replay_many, ReplaySpec, Restart, ValveStep};

@@ -161,6 +161,35 @@ pub fn replay_many(
     Ok(pool.install(|| params.par_iter().map(|p| replay(p, spec)).collect()))
 }
 
+/// [`replay`] of each parameter set with its own spec (e.g. restart states moved to propagate
+/// their uncertainty), in parallel on `threads` threads (0: one per core); results in order.
+pub fn replay_each(
+    params: &[Params],
+    specs: &[ReplaySpec],
+    threads: usize,
+) -> Result<Vec<Result<Vec<[f64; STATE_LEN]>>>> {
+    if params.len() != specs.len() {
+        return Err(HopperError::invalid(
+            "specs",
+            format!("{} specs for {} parameter sets", specs.len(), params.len()),
+        ));
+    }
+    for spec in specs {
+        spec.validate()?;
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
+    Ok(pool.install(|| {
+        params
+            .par_iter()
+            .zip(specs.par_iter())
+            .map(|(p, spec)| replay(p, spec))
+            .collect()
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
