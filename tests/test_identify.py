@@ -68,6 +68,7 @@ def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(drop
     assert not flagged["static_friction_n"]
     assert "relative standard error" in result.reasons[FREE.index("static_friction_n")]
     assert result.cost < 0.05 * result.start_cost
+    assert result.warnings == [], result.warnings
     fitted = hopper.Params.from_toml_str(result.to_toml())
     assert fitted.ground_damping_n_s_m == pytest.approx(result.values[FREE.index("ground_damping_n_s_m")])
 
@@ -119,6 +120,14 @@ def test_missing_samples_are_tolerated() -> None:
     result = identify([log], ["dynamic_friction_n", "stop_damping_n_s_m"], START)
     assert all(np.isfinite(result.values)) and all(result.identifiable)
     np.testing.assert_allclose(result.values, [3.9, 162.5], rtol=0.05)
+
+
+def test_a_fit_that_does_not_follow_the_log_is_reported() -> None:
+    # Ground damping 30 % off but held fixed: the free parameters cannot make up for it.
+    log = record_log(START.replace(ground_damping_n_s_m=87.5), "hops", seed=8, duration_s=3.0)
+    result = identify([log], ["dynamic_friction_n"], START)
+    assert result.warnings and "times the encoder's noise" in result.warnings[0]
+    assert "warning:" in result.table()
 
 
 @settings(max_examples=6, deadline=None)

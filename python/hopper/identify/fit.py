@@ -18,6 +18,10 @@ from .replay import Replayer, Response
 FD_STEP = 1e-3  # forward-difference step in scaled units (0.1 % of the start value)
 MAX_RSE = 0.02  # relative standard error above which a parameter is flagged not identifiable
 MAX_CORRELATION = 0.95  # pairs correlated beyond this are reported as hard to tell apart
+# A stroke residual rms this many times the encoder's noise is reported as a misfit (simulated
+# logs fitted near the truth reach 2-5 times, from the restart states' errors; the local minima
+# seen in drop tests 13-26 times).
+MISFIT = 8.0
 PENALTY = 1e3  # residual (in noise units) of a parameter set that is invalid or fails
 # The fit grows its horizon: each stage fits this first fraction of every log, starting from
 # the previous stage's result (the late samples of a drop test, where the leg sticks wherever
@@ -59,6 +63,7 @@ class Identification:
     njev: int
     seconds: float
     message: str
+    warnings: list[str] = field(default_factory=list)
     responses: list[Response] = field(default_factory=list, repr=False)
     start_responses: list[Response] = field(default_factory=list, repr=False)
     logs: list[RunLog] = field(default_factory=list, repr=False)
@@ -103,6 +108,7 @@ class Identification:
             "njev": self.njev,
             "seconds": self.seconds,
             "message": self.message,
+            "warnings": self.warnings,
         }
 
     def table(self) -> str:
@@ -119,6 +125,7 @@ class Identification:
             )
         for a, b, c in self.correlated_pairs:
             rows.append(f"correlation {a} / {b}: {c:+.3f} (the logs hardly tell them apart)")
+        rows += [f"warning: {w}" for w in self.warnings]
         return "\n".join(rows)
 
 
@@ -453,10 +460,20 @@ def identify(
     start_responses = obj.responses(x0)
     responses = obj.responses(x)
     rms_out: dict[str, float] = {}
+    warnings: list[str] = []
     for ch in obj.channels:
         resp = responses[ch.log_index]
         key = f"log{ch.log_index}.{ch.name}"
         rms_out[key] = float(np.sqrt(np.mean((getattr(resp, ch.name)[ch.rows] - ch.measured) ** 2)))
+        floor = _encoder_sigma(ch.measured) if ch.name == "stroke_m" else math.nan
+        if rms_out[key] > MISFIT * floor:
+            source = obj.replayers[ch.log_index].log.source or f"log {ch.log_index}"
+            ratio = rms_out[key] / floor
+            warnings.append(
+                f"{source}: stroke residual rms {1e3 * rms_out[key]:.3g} mm is {ratio:.0f} times "
+                "the encoder's noise: the model does not follow the log (a local minimum, fixed "
+                "parameters that are off, or effects the model lacks); see the plot"
+            )
     return Identification(
         params=fitted,
         start=given,
@@ -476,6 +493,7 @@ def identify(
         njev=njev,
         seconds=time.perf_counter() - t0,
         message=message,
+        warnings=warnings,
         responses=responses,
         start_responses=start_responses,
         logs=list(logs),
