@@ -12,6 +12,7 @@ import numpy as np
 from . import Params, __version__, cli_neural, simulate
 from .errors import HopperError
 from .hil import cli as hil_cli
+from .identify import cli as identify_cli
 
 
 class UserError(Exception):
@@ -236,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     par.add_argument("--json", action="store_true")
     par.set_defaults(func=cmd_params)
     hil_cli.add_subcommands(sub)
+    identify_cli.add_subcommands(sub)
     return parser
 
 

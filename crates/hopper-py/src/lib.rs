@@ -7,6 +7,7 @@ mod hil;
 mod neural;
 mod params;
 mod protocol;
+mod replay;
 mod run;
 mod stepper;
 
@@ -29,6 +30,8 @@ mod _core {
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]
     use super::protocol::{decode_message, encode_frame, encode_message, PyFrameDecoder};
+    #[pymodule_export]
+    use super::replay::{record_experiment, replay};
     #[pymodule_export]
     use super::run::simulate;
     #[pymodule_export]

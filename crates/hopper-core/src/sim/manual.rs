@@ -1,0 +1,222 @@
+//! Driving a simulation from outside: valve commands issued by the caller, the motion reset to
+//! measured values, and the state taken at requested output times (replay of logged runs).
+
+use crate::error::{HopperError, Result};
+use crate::model::{State, Valve, PRESSURE, STATE_LEN};
+
+use super::{Command, Simulation};
+
+/// States taken at requested times from the dense output (see [`Simulation::set_probe_times`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Probe {
+    times_s: Vec<f64>,
+    /// One state per output time taken so far, in time order.
+    pub states: Vec<[f64; STATE_LEN]>,
+}
+
+impl Probe {
+    /// The requested output times (s).
+    pub fn times_s(&self) -> &[f64] {
+        &self.times_s
+    }
+
+    fn next_time_s(&self) -> Option<f64> {
+        self.times_s.get(self.states.len()).copied()
+    }
+}
+
+impl Simulation {
+    /// Issues a valve command now; it acts `valve_delay_s` later, as the hop cycle's own
+    /// commands do. With [`super::Timing::Closed`] the hop cycle commands nothing, so the valve
+    /// is entirely the caller's (replay of logged valve commands, a device's control loop).
+    pub fn command_valve(&mut self, command: Command) -> Result<()> {
+        if self.valve.command(self.t, command) {
+            self.modes.valve = self.valve.state();
+            self.count_event()?;
+            self.discrete_update()?;
+            self.record_point();
+        }
+        Ok(())
+    }
+
+    /// Sets the physical valve state now, without delay, dropping pending commands and PWM
+    /// (the valve's state at the start of a logged run).
+    pub fn set_valve_now(&mut self, valve: Valve) -> Result<()> {
+        self.valve.set_now(valve);
+        if self.modes.valve != valve {
+            self.modes.valve = valve;
+            self.discrete_update()?;
+            self.record_point();
+        }
+        Ok(())
+    }
+
+    /// Replaces the positions and velocities (foot height, foot velocity, body height, body
+    /// velocity) by `motion`, keeping the time, the chamber pressure and the valve; the modes
+    /// are made consistent with the new state. Used to restart each hop of a replay from the
+    /// measured state (multiple shooting).
+    pub fn reset_motion(&mut self, motion: [f64; 4]) -> Result<()> {
+        if let Some(v) = motion.iter().find(|v| !v.is_finite()) {
+            return Err(HopperError::invalid("motion", format!("must be finite, got {v}")));
+        }
+        let mut y: [f64; STATE_LEN] = self.y.into();
+        y[..4].copy_from_slice(&motion);
+        let mut y = State::from(y);
+        self.modes = self.model.consistent_modes(&mut y, self.modes.valve);
+        self.y = y;
+        self.check_state()?;
+        self.solver.reset_history();
+        self.hop.touched_down |= self.modes.ground;
+        self.hop.apex_armed = !self.modes.ground && self.model.com_velocity(&self.y) > 0.0;
+        self.discrete_update()?;
+        self.record_point();
+        Ok(())
+    }
+
+    /// Requests the state at `times_s` (sorted, none before the current time); the states are
+    /// taken from the dense output as the integration passes them ([`Simulation::take_probe`]).
+    pub fn set_probe_times(&mut self, times_s: Vec<f64>) -> Result<()> {
+        if times_s.iter().any(|t| !t.is_finite()) || times_s.windows(2).any(|w| w[1] < w[0]) {
+            return Err(HopperError::invalid("times_s", "must be finite and sorted"));
+        }
+        if times_s.first().is_some_and(|&t0| t0 < self.t) {
+            return Err(HopperError::invalid(
+                "times_s",
+                format!("{} s lies before the current time {} s", times_s[0], self.t),
+            ));
+        }
+        let mut probe = Probe {
+            times_s,
+            states: Vec::new(),
+        };
+        while probe.next_time_s() == Some(self.t) {
+            probe.states.push(self.y.into());
+        }
+        self.probe = Some(probe);
+        Ok(())
+    }
+
+    /// The probe with the states taken so far (None if no times were requested); stops probing.
+    pub fn take_probe(&mut self) -> Option<Probe> {
+        self.probe.take()
+    }
+
+    /// The filtered IR reading of the body height (m) of the last sensor sample, if the run has
+    /// a sensor model.
+    pub fn ir_reading_m(&self) -> Option<f64> {
+        self.sensors.as_ref().map(|s| s.reading_m())
+    }
+
+    /// Chamber pressure now (Pa).
+    pub fn pressure_pa(&self) -> f64 {
+        self.y[PRESSURE]
+    }
+
+    /// Takes the probe's outputs due at or before the current time from the current state.
+    pub(super) fn probe_now(&mut self) {
+        let Some(probe) = self.probe.as_mut() else {
+            return;
+        };
+        while probe.next_time_s().is_some_and(|t| t <= self.t) {
+            probe.states.push(self.y.into());
+        }
+    }
+
+    /// Takes the probe's outputs due in `(t0, t_end]` of a step from the dense output.
+    pub(super) fn sample_probe(&mut self, dense: &crate::solver::Dense, t_end: f64) {
+        let Some(probe) = self.probe.as_mut() else {
+            return;
+        };
+        while let Some(t) = probe.next_time_s().filter(|t| *t <= t_end) {
+            let theta = ((t - dense.t0) / dense.h).clamp(0.0, 1.0);
+            probe.states.push(dense.at_fraction(theta).into());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{BODY_Y, FOOT_Y};
+    use crate::params::Params;
+    use crate::sim::{RunOptions, Stop, Timing};
+
+    fn manual(height_m: f64) -> Simulation {
+        let options = RunOptions {
+            timing: Timing::Closed,
+            initial_foot_height_m: height_m,
+            hop_timeout_s: 1e9,
+            ..RunOptions::default()
+        };
+        let mut sim = Simulation::new(&Params::default(), options).unwrap();
+        sim.begin_hop(f64::NAN).unwrap();
+        sim
+    }
+
+    fn advance(sim: &mut Simulation, t_s: f64) {
+        while !matches!(sim.advance(t_s, None).unwrap(), Stop::Time) {
+            sim.begin_hop(f64::NAN).unwrap();
+        }
+    }
+
+    #[test]
+    fn commands_act_after_the_valve_delay() {
+        let mut sim = manual(0.0);
+        let delay = sim.model().params.valve_delay_s;
+        sim.set_valve_now(Valve::Exhaust).unwrap();
+        advance(&mut sim, 0.1);
+        sim.command_valve(Command::Supply { duty: 1.0 }).unwrap();
+        advance(&mut sim, 0.1 + 0.5 * delay);
+        assert_eq!(sim.modes().valve, Valve::Exhaust);
+        advance(&mut sim, 0.1 + 1.5 * delay);
+        assert_eq!(sim.modes().valve, Valve::Supply);
+        assert!(sim.pressure_pa() > sim.model().params.atmospheric_pressure_pa);
+    }
+
+    #[test]
+    fn a_motion_reset_keeps_time_and_pressure_and_makes_the_modes_consistent() {
+        let mut sim = manual(0.0);
+        advance(&mut sim, 0.05);
+        assert!(sim.modes().ground);
+        let (t, p) = (sim.time_s(), sim.pressure_pa());
+        let offset = sim.model().params.body_cog_offset_m;
+        sim.reset_motion([0.2, 0.0, 0.2 + offset + 0.1, 0.0]).unwrap();
+        assert_eq!((sim.time_s(), sim.pressure_pa()), (t, p));
+        assert!(!sim.modes().ground, "the foot is 0.2 m up");
+        advance(&mut sim, 0.1);
+        let fall = 0.5 * sim.model().params.gravity_m_s2 * 0.05f64.powi(2);
+        assert!(
+            (sim.state()[FOOT_Y] - (0.2 - fall)).abs() < 1e-6,
+            "{:?}",
+            sim.state()
+        );
+        assert!(sim.reset_motion([f64::NAN, 0.0, 0.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn the_probe_takes_the_state_at_each_requested_time() {
+        let mut sim = manual(0.3);
+        let times: Vec<f64> = (0..=50).map(|k| k as f64 * 0.004).collect();
+        sim.set_probe_times(times.clone()).unwrap();
+        advance(&mut sim, 0.2);
+        let probe = sim.take_probe().unwrap();
+        assert_eq!(probe.states.len(), times.len());
+        let body0 = probe.states[0][BODY_Y];
+        let g = sim.model().params.gravity_m_s2;
+        for (t, y) in times.iter().zip(&probe.states) {
+            // Free fall until the foot lands (about 0.247 s from 0.3 m).
+            assert!(
+                (y[BODY_Y] - (body0 - 0.5 * g * t * t)).abs() < 1e-7,
+                "t = {t}: {y:?}"
+            );
+        }
+        assert!(
+            sim.set_probe_times(vec![0.1]).is_err(),
+            "a time before now is refused"
+        );
+        assert!(
+            sim.set_probe_times(vec![0.3, 0.25]).is_err(),
+            "unsorted times are refused"
+        );
+    }
+}
