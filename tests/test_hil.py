@@ -271,3 +271,22 @@ def test_duty_cycle_control_on_the_virtual_device_matches_the_simulator(device: 
     np.testing.assert_allclose(serial_run.hops["control"], sim_run.hops["control"], atol=1e-5)
     diff = np.abs(serial_run.hops["measured_apex_m"] - sim_run.hops["measured_apex_m"])
     assert diff.max() < 0.25 * IR_NOISE_M, diff
+
+
+def test_the_log_records_the_commanded_valve_a_delay_before_the_valve(tmp_path: Path) -> None:
+    """Log format v1: the valve column is the command (the device's output pin), which the valve
+    follows `valve_delay_s` later. Under stroke timing the supply is commanded when the stroke
+    reaches the hop's control, so at the logged rising edge the stroke is at the control (the
+    valve itself opens 12 ms later, when the leg has moved on by centimetres)."""
+    from hopper.hil import RunLog, read_log
+
+    path = tmp_path / "run.csv"
+    with RunLog(path, source="sim") as log:
+        run = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 4, log=log)
+    telemetry, _, _ = read_log(path)
+    valve, stroke = telemetry["valve"], telemetry["stroke_m"]
+    rises = np.flatnonzero((valve[1:] == 1) & (valve[:-1] != 1)) + 1
+    # The first hop starts from rest with the leg below its control: supplied from the start.
+    assert valve[0] == 1 and rises.size == 3
+    # A sample every 2 ms at up to ~1.5 m/s of stroke rate: within 4 mm of the commanded stroke.
+    np.testing.assert_allclose(stroke[rises], run.hops["control"][1:], atol=4e-3)

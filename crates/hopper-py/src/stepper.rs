@@ -146,6 +146,12 @@ impl PySimulator {
         self.sim.modes().valve.code()
     }
 
+    /// The commanded valve state (the controller's output; the valve follows after its delay).
+    #[getter]
+    fn commanded_valve(&self) -> u8 {
+        self.sim.commanded_valve().code()
+    }
+
     /// Whether the foot touches the ground.
     #[getter]
     fn ground_contact(&self) -> bool {

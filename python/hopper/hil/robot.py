@@ -127,8 +127,10 @@ class SimulatedRobot:
 
     @property
     def valve(self) -> int:
-        """The commanded valve: the hop cycle's while hopping or held at an apex, else exhaust."""
-        return 2 if self._vented else int(self._sim.valve)
+        """The commanded valve (the device's output pin, which the log records; the valve
+        follows it after its delay): the hop cycle's while hopping or held at an apex, else
+        exhaust."""
+        return 2 if self._vented else int(self._sim.commanded_valve)
 
     @property
     def ground_contact(self) -> bool:

@@ -211,6 +211,12 @@ impl Simulation {
         self.modes
     }
 
+    /// The valve state the controller commands now (its output pin, PWM included); the valve
+    /// in [`Simulation::modes`] follows it after the actuation delay. What a device logs.
+    pub fn commanded_valve(&self) -> Valve {
+        self.valve.commanded_at(self.t)
+    }
+
     /// Starts the next hop with a control (clamped to the actuator limits); call at an apex.
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
         let control = self.options.clamp_control(&self.model.params, control)?;

@@ -33,6 +33,8 @@ pub struct ValveDriver {
     pending_len: usize,
     pwm: Option<Pwm>,
     state: Valve,
+    /// The last command and when it was issued (the output pin of a controller's valve driver).
+    last_command: Option<(f64, Command)>,
 }
 
 impl ValveDriver {
@@ -45,6 +47,27 @@ impl ValveDriver {
             pending_len: 0,
             pwm: None,
             state: initial,
+            last_command: None,
+        }
+    }
+
+    /// The state the controller commands at `t_s` (PWM included): what its output pin says,
+    /// which the valve follows a delay later. Before any command, the physical state.
+    pub fn commanded_at(&self, t_s: f64) -> Valve {
+        match self.last_command {
+            None => self.state,
+            Some((_, Command::Exhaust)) => Valve::Exhaust,
+            Some((_, Command::Close)) => Valve::Closed,
+            Some((_, Command::Supply { duty })) if duty >= 1.0 => Valve::Supply,
+            Some((_, Command::Supply { duty })) if duty <= 0.0 => self.off_state,
+            Some((at, Command::Supply { duty })) => {
+                let phase = ((t_s - at) / self.period_s).rem_euclid(1.0);
+                if phase < duty {
+                    Valve::Supply
+                } else {
+                    self.off_state
+                }
+            }
         }
     }
 
@@ -55,6 +78,7 @@ impl ValveDriver {
 
     /// Sets the physical state at once, dropping pending commands and PWM.
     pub fn set_now(&mut self, state: Valve) {
+        self.last_command = None;
         self.pending_len = 0;
         self.pwm = None;
         self.state = state;
@@ -63,6 +87,7 @@ impl ValveDriver {
     /// Issues a command at time `t_s`; it acts at `t_s + delay`. Returns whether the valve
     /// state changed immediately (zero delay).
     pub fn command(&mut self, t_s: f64, command: Command) -> bool {
+        self.last_command = Some((t_s, command));
         if self.delay_s == 0.0 {
             let before = self.state;
             self.apply(t_s, command);
@@ -163,6 +188,20 @@ impl ValveDriver {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_commanded_state_leads_the_valve_by_the_delay() {
+        let mut v = ValveDriver::new(Valve::Exhaust, 0.01, 50.0, Valve::Exhaust);
+        assert_eq!(v.commanded_at(0.5), Valve::Exhaust);
+        v.command(1.0, Command::Supply { duty: 0.25 });
+        for k in 0..200 {
+            let t = 1.0 + k as f64 * 0.0003 + 1e-6;
+            v.advance(t + 0.01);
+            assert_eq!(v.commanded_at(t), v.state(), "at {t}");
+        }
+        v.command(1.1, Command::Exhaust);
+        assert_eq!(v.commanded_at(1.1), Valve::Exhaust);
+    }
 
     #[test]
     fn delay_and_pwm_edges() {
