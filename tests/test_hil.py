@@ -290,3 +290,31 @@ def test_the_log_records_the_commanded_valve_a_delay_before_the_valve(tmp_path: 
     assert valve[0] == 1 and rises.size == 3
     # A sample every 2 ms at up to ~1.5 m/s of stroke rate: within 4 mm of the commanded stroke.
     np.testing.assert_allclose(stroke[rises], run.hops["control"][1:], atol=4e-3)
+
+
+def test_live_apex_plot_redraws_after_every_hop(tmp_path: Path) -> None:
+    from hopper.hil.live import LiveApexPlot
+
+    png = tmp_path / "live.png"
+    live = LiveApexPlot(png)
+    seen: list[int] = []
+
+    def on_hop(record: dict) -> None:
+        live(record)
+        seen.append(png.stat().st_size if png.exists() else 0)
+
+    run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 4, on_hop=on_hop)
+    live.close()
+    assert len(seen) == 4 and all(size > 0 for size in seen)
+    assert len(live.heights) == 4 and live.setpoints == [0.2] * 4
+
+
+def test_a_live_window_without_a_display_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
+    import matplotlib
+
+    from hopper.cli import main
+
+    matplotlib.use("Agg")  # what a headless machine has
+
+    assert main(["control", "--plant", "sim", "--hops", "2", "--live"]) == 2
+    assert "no display" in capsys.readouterr().err

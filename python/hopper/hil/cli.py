@@ -114,11 +114,21 @@ def cmd_control(args: argparse.Namespace) -> int:
     if args.log:
         source = "sim" if args.plant == "sim" else "serial"
         log = RunLog(args.log, source=source, params_toml=params.to_toml() if args.plant == "sim" else "")
+    live = None
+    if args.live:
+        from .live import LiveApexPlot
+
+        try:
+            live = LiveApexPlot(args.plot, window=True, title=f"{args.controller} on {args.plant} (live)")
+        except RuntimeError as err:
+            raise ValueError(str(err)) from None
     try:
-        run = run_control(plant, controller, args.hops, log=log)
+        run = run_control(plant, controller, args.hops, log=log, on_hop=live)
     finally:
         if log is not None:
             log.close()
+        if live is not None:
+            live.close()
     if args.plot:
         plot_apex(run, args.plot, title=f"{args.controller} on {args.plant}: apex heights")
     summary: dict[str, Any] = {
@@ -188,4 +198,7 @@ def add_subcommands(sub: Any) -> None:
     ctl.add_argument("--hop-timeout-s", type=float, default=5.0, help="longest wait for an apex report")
     ctl.add_argument("--log", metavar="FILE", help="telemetry log (.csv or .parquet) and its .hops sibling")
     ctl.add_argument("--plot", metavar="PNG", help="save the apex heights per hop vs the set-point")
+    ctl.add_argument(
+        "--live", action="store_true", help="a live window of the apex heights (needs a display)"
+    )
     ctl.set_defaults(func=cmd_control)

@@ -8,7 +8,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 
 Tensor = torch.Tensor
@@ -45,6 +44,7 @@ class LMResult:
 
 
 def sizes_of(weights: list[tuple[Tensor, Tensor]]) -> int:
+    """Number of parameters of a net given as ``[(W, b), ...]``."""
     return sum(w.numel() + b.numel() for w, b in weights)
 
 
@@ -57,92 +57,125 @@ def forward(weights: list[tuple[Tensor, Tensor]], x: Tensor) -> Tensor:
     return torch.addmm(b, a, w.T)[:, 0]
 
 
+def _augmented(weights: list[tuple[Tensor, Tensor]]) -> list[Tensor]:
+    """Each layer as one matrix ``[W | b]`` (the order of the flat parameter vector)."""
+    return [torch.cat([w, b[:, None]], dim=1) for w, b in weights]
+
+
+def _with_ones(a: Tensor) -> Tensor:
+    return torch.cat([a, torch.ones(a.shape[0], 1, dtype=a.dtype)], dim=1)
+
+
+def _hidden(mats: list[Tensor], xa: Tensor) -> list[Tensor]:
+    """The hidden activations, each with a column of ones (the next layer's bias input)."""
+    acts = [xa]
+    for m in mats[:-1]:
+        acts.append(_with_ones(torch.tanh(acts[-1] @ m.T)))
+    return acts[1:]
+
+
+def _jacobian_aug(mats: list[Tensor], xa: Tensor, hidden: list[Tensor], j: Tensor) -> Tensor:
+    """Writes the Jacobian into `j` from the augmented inputs `xa` and the hidden activations;
+    returns the output. One outer product per layer: the columns of layer ``l`` are
+    ``delta_l (x) [a_{l-1}, 1]``, row-major over ``[W | b]``."""
+    inputs = [xa, *hidden]
+    n = xa.shape[0]
+    y = inputs[-1] @ mats[-1][0]
+    col = j.shape[1]
+    delta: Tensor | None = None  # None: the output layer, delta = 1
+    for layer in range(len(mats) - 1, -1, -1):
+        a_in = inputs[layer]
+        n_out, n_in = mats[layer].shape
+        col -= n_out * n_in
+        block = j[:, col : col + n_out * n_in]
+        if delta is None:
+            block.copy_(a_in)
+        else:
+            torch.mul(delta[:, :, None], a_in[:, None, :], out=block.view(n, n_out, n_in))
+        if layer > 0:
+            a = a_in[:, :-1]
+            back = mats[layer][:, :-1]
+            delta = (back.expand(n, -1) if delta is None else delta @ back) * (1.0 - a * a)
+    return y
+
+
 def jacobian(
     weights: list[tuple[Tensor, Tensor]], x: Tensor, out: Tensor | None = None
 ) -> tuple[Tensor, Tensor]:
     """The output and its Jacobian with respect to every weight (rows: samples; columns: each
-    layer's weight row-major, then its bias), by one batched backward pass written straight
-    into `out` (shape ``(n, parameters)``) when given."""
-    acts = [x]
-    for w, b in weights[:-1]:
-        acts.append(torch.tanh(torch.addmm(b, acts[-1], w.T)))
-    w_out, b_out = weights[-1]
-    y = torch.addmm(b_out, acts[-1], w_out.T)[:, 0]
-    n = x.shape[0]
-    j = torch.empty(n, sizes_of(weights), dtype=x.dtype) if out is None else out[:n]
-    col = j.shape[1]
-    delta = torch.ones(n, 1, dtype=x.dtype)
-    for layer in range(len(weights) - 1, -1, -1):
-        a_in = acts[layer]
-        n_out, n_in = weights[layer][0].shape
-        col -= n_out
-        j[:, col : col + n_out] = delta  # bias
-        col -= n_out * n_in
-        torch.mul(
-            delta[:, :, None], a_in[:, None, :], out=j[:, col : col + n_out * n_in].view(n, n_out, n_in)
-        )
-        if layer > 0:
-            delta = (delta @ weights[layer][0]).mul_(1.0 - acts[layer] ** 2)
+    layer's ``[W | b]`` row-major, the order of `_flatten`), by one batched backward pass
+    written straight into `out` (shape ``(n, parameters)``) when given."""
+    mats = _augmented(weights)
+    xa = _with_ones(x)
+    j = torch.empty(x.shape[0], sizes_of(weights), dtype=x.dtype) if out is None else out[: x.shape[0]]
+    y = _jacobian_aug(mats, xa, _hidden(mats, xa), j)
     return y, j
 
 
-def _syrk() -> Callable[..., Any] | None:
-    """BLAS `dsyrk` (half the flops of a general product for the symmetric ``J^T J``), if scipy
-    is there."""
-    try:
-        from scipy.linalg.blas import dsyrk
-    except ImportError:  # pragma: no cover - scipy is in the train extra
-        return None
-    return dsyrk  # type: ignore[no-any-return]
+Cache = list[list[Tensor]]
 
 
 def _normal_equations(
-    weights: list[tuple[Tensor, Tensor]], x: Tensor, t: Tensor, chunk: int
-) -> tuple[Tensor, Tensor, float]:
-    p = sizes_of(weights)
-    syrk = _syrk()
+    mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, cache: Cache | None
+) -> tuple[Tensor, Tensor]:
+    """``J^T J`` and ``J^T e`` summed over chunks in float64 (hidden activations from `cache`
+    when the last accepted trial kept them)."""
+    p = sum(m.numel() for m in mats)
     jtj = torch.zeros(p, p, dtype=torch.float64)
-    upper = np.zeros((p, p), dtype=np.float64, order="F")
     jte = torch.zeros(p, dtype=torch.float64)
-    sse = 0.0
-    buffer = torch.empty(min(chunk, x.shape[0]), p, dtype=torch.float64)
-    for start in range(0, x.shape[0], chunk):
-        y, j = jacobian(weights, x[start : start + chunk], buffer)
-        e = y - t[start : start + chunk]
-        if syrk is not None:
-            # j is C-ordered (n x p), so j.T is an F-ordered (p x n) view: no copy.
-            upper = syrk(1.0, j.numpy().T, beta=1.0, c=upper, trans=0, lower=0, overwrite_c=1)
-        else:
-            jtj.addmm_(j.T, j)
-        jte.addmv_(j.T, e)
-        sse += float(e @ e)
-    if syrk is not None:
-        full = np.triu(upper) + np.triu(upper, 1).T
-        jtj = torch.from_numpy(np.ascontiguousarray(full))
-    return jtj, jte, sse
+    buffer = torch.empty(min(chunk, xa.shape[0]), p, dtype=torch.float64)
+    for k, start in enumerate(range(0, xa.shape[0], chunk)):
+        xc = xa[start : start + chunk]
+        hidden = cache[k] if cache is not None else _hidden(mats, xc)
+        j = buffer[: xc.shape[0]]
+        y = _jacobian_aug(mats, xc, hidden, j)
+        jtj.addmm_(j.T, j)
+        jte.addmv_(j.T, y - t[start : start + chunk])
+    return jtj, jte
 
 
-def _mse(weights: list[tuple[Tensor, Tensor]], x: Tensor, t: Tensor, chunk: int) -> float:
-    if x.shape[0] == 0:
-        return math.nan
+def _evaluate(
+    mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, keep: bool
+) -> tuple[float, Cache | None]:
+    """The MSE, and the hidden activations per chunk if `keep` (reused by the next epoch)."""
+    if xa.shape[0] == 0:
+        return math.nan, None
     sse = 0.0
-    for start in range(0, x.shape[0], 4 * chunk):
-        e = forward(weights, x[start : start + 4 * chunk]) - t[start : start + 4 * chunk]
+    cache: Cache = []
+    for start in range(0, xa.shape[0], chunk):
+        xc = xa[start : start + chunk]
+        hidden = _hidden(mats, xc)
+        e = (
+            hidden[-1] @ mats[-1][0] - t[start : start + chunk]
+            if hidden
+            else xc @ mats[-1][0] - t[start : start + chunk]
+        )
         sse += float(e @ e)
-    return sse / x.shape[0]
+        if keep:
+            cache.append(hidden)
+    return sse / xa.shape[0], (cache if keep else None)
 
 
 def _unflatten(weights: list[tuple[Tensor, Tensor]], flat: Tensor) -> list[tuple[Tensor, Tensor]]:
     out, i = [], 0
-    for w, b in weights:
-        nw, nb = w.numel(), b.numel()
-        out.append((flat[i : i + nw].reshape(w.shape), flat[i + nw : i + nw + nb].reshape(b.shape)))
-        i += nw + nb
+    for w, _ in weights:
+        n_out, n_in = w.shape
+        m = flat[i : i + n_out * (n_in + 1)].reshape(n_out, n_in + 1)
+        out.append((m[:, :-1].clone(), m[:, -1].clone()))
+        i += n_out * (n_in + 1)
     return out
 
 
 def _flatten(weights: list[tuple[Tensor, Tensor]]) -> Tensor:
-    return torch.cat([torch.cat([w.reshape(-1), b.reshape(-1)]) for w, b in weights])
+    return torch.cat([m.reshape(-1) for m in _augmented(weights)])
+
+
+def _mats_of(flat: Tensor, shapes: list[tuple[int, int]]) -> list[Tensor]:
+    out, i = [], 0
+    for n_out, n_in in shapes:
+        out.append(flat[i : i + n_out * n_in].reshape(n_out, n_in))
+        i += n_out * n_in
+    return out
 
 
 def levenberg_marquardt(
@@ -162,33 +195,37 @@ def levenberg_marquardt(
     weights so far (``stop_reason == "interrupted"``)."""
     s = settings
     w = [(a.detach().to(torch.float64).clone(), b.detach().to(torch.float64).clone()) for a, b in weights]
-    mu = s.mu
-    mse = _mse(w, x, t, s.chunk)
+    shapes = [(m.shape[0], m.shape[1]) for m in _augmented(w)]
+    flat = _flatten(w)
+    xa = _with_ones(x.to(torch.float64))
     have_val = x_val is not None and t_val is not None and x_val.shape[0] > 0
-    best_val = _mse(w, x_val, t_val, s.chunk) if have_val else math.inf  # type: ignore[arg-type]
-    best, best_epoch, fails = w, 0, 0
+    xva = _with_ones(x_val.to(torch.float64)) if have_val else None  # type: ignore[union-attr]
+    # Keeping the accepted trial's activations saves the next epoch's forward pass.
+    keep = x.shape[0] * sum(n for n, _ in shapes[:-1]) * 8 < 1 << 30
+    mu = s.mu
+    mse, cache = _evaluate(_mats_of(flat, shapes), xa, t, s.chunk, keep)
+    best_val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, False)[0] if have_val else math.inf  # type: ignore[arg-type]
+    best, best_epoch, fails = flat, 0, 0
     history: list[dict[str, float]] = []
     stop = "epochs"
-    eye = torch.eye(sizes_of(w), dtype=torch.float64)
+    eye = torch.eye(flat.numel(), dtype=torch.float64)
     start = time.perf_counter()
     try:
         for epoch in range(1, s.epochs + 1):
             if mse <= s.goal:
                 stop = "goal"
                 break
-            jtj, jte, sse = _normal_equations(w, x, t, s.chunk)
+            jtj, jte = _normal_equations(_mats_of(flat, shapes), xa, t, s.chunk, cache)
             gradient = 2.0 * float(torch.linalg.vector_norm(jte)) / x.shape[0]
             if gradient < s.min_grad:
                 stop = "min_grad"
                 break
-            flat = _flatten(w)
             improved = False
             while mu <= s.mu_max:
-                step = torch.linalg.solve(jtj + mu * eye, -jte)
-                trial = _unflatten(w, flat + step)
-                trial_mse = _mse(trial, x, t, s.chunk)
+                trial = flat + torch.linalg.solve(jtj + mu * eye, -jte)
+                trial_mse, trial_cache = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, keep)
                 if trial_mse < mse:
-                    w, mse, improved = trial, trial_mse, True
+                    flat, mse, cache, improved = trial, trial_mse, trial_cache, True
                     mu *= s.mu_dec
                     break
                 mu *= s.mu_inc
@@ -197,14 +234,14 @@ def levenberg_marquardt(
                 break
             entry = {"epoch": float(epoch), "mse": mse, "mu": mu, "seconds": time.perf_counter() - start}
             if have_val:
-                val = _mse(w, x_val, t_val, s.chunk)  # type: ignore[arg-type]
+                val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, False)[0]  # type: ignore[arg-type]
                 entry["val_mse"] = val
                 if val < best_val:
-                    best_val, best, best_epoch, fails = val, w, epoch, 0
+                    best_val, best, best_epoch, fails = val, flat, epoch, 0
                 else:
                     fails += 1
             else:
-                best, best_epoch = w, epoch
+                best, best_epoch = flat, epoch
             history.append(entry)
             if callback is not None:
                 callback(entry)
@@ -213,4 +250,4 @@ def levenberg_marquardt(
                 break
     except KeyboardInterrupt:
         stop = "interrupted"  # Ctrl-C keeps the best weights so far
-    return LMResult(weights=best, stop_reason=stop, best_epoch=best_epoch, history=history)
+    return LMResult(weights=_unflatten(w, best), stop_reason=stop, best_epoch=best_epoch, history=history)
