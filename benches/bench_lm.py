@@ -49,7 +49,11 @@ def epoch_time(x: torch.Tensor, t: torch.Tensor, epochs: int) -> tuple[float, fl
     return per_epoch, r.history[-1]["mse"]
 
 
-def race(x: torch.Tensor, t: torch.Tensor, epochs: int) -> None:
+class _OutOfTime(Exception):
+    pass
+
+
+def race(x: torch.Tensor, t: torch.Tensor, epochs: int, limit_s: float) -> None:
     t0 = time.perf_counter()
     ours = lm.levenberg_marquardt(start(), x, t, settings=lm.LMSettings(epochs=epochs))
     ours_s = time.perf_counter() - t0
@@ -60,6 +64,8 @@ def race(x: torch.Tensor, t: torch.Tensor, epochs: int) -> None:
     t0 = time.perf_counter()
 
     def residual(p: np.ndarray) -> np.ndarray:
+        if time.perf_counter() - t0 > limit_s or np.isfinite(evals["reached_s"]):
+            raise _OutOfTime
         w = lm._unflatten(w0, torch.from_numpy(p))
         e = (lm.forward(w, x) - t).numpy()
         mse = float(e @ e) / e.size
@@ -74,7 +80,12 @@ def race(x: torch.Tensor, t: torch.Tensor, epochs: int) -> None:
         return j.numpy()
 
     budget = 30 * epochs
-    least_squares(residual, flat0, jac=jac, method="lm", max_nfev=budget, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    try:
+        least_squares(
+            residual, flat0, jac=jac, method="lm", max_nfev=budget, xtol=1e-15, ftol=1e-15, gtol=1e-15
+        )
+    except _OutOfTime:
+        pass
     scipy_s = time.perf_counter() - t0
     reached = evals["reached_s"]
     print(f"race on {x.shape[0]:,} samples from the same start to MSE {target:.4g} (normalised):")
@@ -95,12 +106,13 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=1_000_000, help="samples for the epoch time")
     ap.add_argument("--race-samples", type=int, default=200_000, help="samples for the race against scipy")
     ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--scipy-limit-s", type=float, default=300.0, help="stop scipy after this long")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     x, t = data(max(args.samples, args.race_samples))
     per_epoch, mse = epoch_time(x[: args.samples], t[: args.samples], 8)
     print(f"LM epoch, 3-15-1 net, {args.samples:,} samples: {per_epoch:.3f} s (median of 8; MSE {mse:.4g})")
-    race(x[: args.race_samples], t[: args.race_samples], args.epochs)
+    race(x[: args.race_samples], t[: args.race_samples], args.epochs, args.scipy_limit_s)
 
 
 if __name__ == "__main__":

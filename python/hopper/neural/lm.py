@@ -112,7 +112,26 @@ def jacobian(
     return y, j
 
 
-Cache = list[list[Tensor]]
+#: The hidden activations of every sample, one ``(n, width + 1)`` tensor per hidden layer (the
+#: last column ones): kept from the accepted trial for the next epoch's Jacobian.
+Cache = list[Tensor]
+
+
+def _new_cache(n: int, shapes: list[tuple[int, int]]) -> Cache:
+    out = []
+    for n_out, _ in shapes[:-1]:
+        a = torch.empty(n, n_out + 1, dtype=torch.float64)
+        a[:, -1] = 1.0
+        out.append(a)
+    return out
+
+
+def _hidden_into(mats: list[Tensor], xc: Tensor, outs: list[Tensor]) -> list[Tensor]:
+    a = xc
+    for m, o in zip(mats[:-1], outs, strict=True):
+        torch.tanh(a @ m.T, out=o[:, :-1])
+        a = o
+    return outs
 
 
 def _normal_equations(
@@ -124,9 +143,12 @@ def _normal_equations(
     jtj = torch.zeros(p, p, dtype=torch.float64)
     jte = torch.zeros(p, dtype=torch.float64)
     buffer = torch.empty(min(chunk, xa.shape[0]), p, dtype=torch.float64)
-    for k, start in enumerate(range(0, xa.shape[0], chunk)):
+    for start in range(0, xa.shape[0], chunk):
         xc = xa[start : start + chunk]
-        hidden = cache[k] if cache is not None else _hidden(mats, xc)
+        if cache is not None:
+            hidden = [a[start : start + chunk] for a in cache]
+        else:
+            hidden = _hidden(mats, xc)
         j = buffer[: xc.shape[0]]
         y = _jacobian_aug(mats, xc, hidden, j)
         jtj.addmm_(j.T, j)
@@ -134,26 +156,21 @@ def _normal_equations(
     return jtj, jte
 
 
-def _evaluate(
-    mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, keep: bool
-) -> tuple[float, Cache | None]:
-    """The MSE, and the hidden activations per chunk if `keep` (reused by the next epoch)."""
+def _evaluate(mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, into: Cache | None) -> float:
+    """The MSE; with `into`, the hidden activations are written there (for the next epoch)."""
     if xa.shape[0] == 0:
-        return math.nan, None
+        return math.nan
     sse = 0.0
-    cache: Cache = []
     for start in range(0, xa.shape[0], chunk):
         xc = xa[start : start + chunk]
-        hidden = _hidden(mats, xc)
-        e = (
-            hidden[-1] @ mats[-1][0] - t[start : start + chunk]
-            if hidden
-            else xc @ mats[-1][0] - t[start : start + chunk]
-        )
+        if into is not None:
+            hidden = _hidden_into(mats, xc, [a[start : start + chunk] for a in into])
+        else:
+            hidden = _hidden(mats, xc)
+        last = hidden[-1] if hidden else xc
+        e = last @ mats[-1][0] - t[start : start + chunk]
         sse += float(e @ e)
-        if keep:
-            cache.append(hidden)
-    return sse / xa.shape[0], (cache if keep else None)
+    return sse / xa.shape[0]
 
 
 def _unflatten(weights: list[tuple[Tensor, Tensor]], flat: Tensor) -> list[tuple[Tensor, Tensor]]:
@@ -201,10 +218,12 @@ def levenberg_marquardt(
     have_val = x_val is not None and t_val is not None and x_val.shape[0] > 0
     xva = _with_ones(x_val.to(torch.float64)) if have_val else None  # type: ignore[union-attr]
     # Keeping the accepted trial's activations saves the next epoch's forward pass.
-    keep = x.shape[0] * sum(n for n, _ in shapes[:-1]) * 8 < 1 << 30
+    keep = 2 * x.shape[0] * sum(n + 1 for n, _ in shapes[:-1]) * 8 < 1 << 30
+    cache = _new_cache(x.shape[0], shapes) if keep else None
+    spare = _new_cache(x.shape[0], shapes) if keep else None
     mu = s.mu
-    mse, cache = _evaluate(_mats_of(flat, shapes), xa, t, s.chunk, keep)
-    best_val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, False)[0] if have_val else math.inf  # type: ignore[arg-type]
+    mse = _evaluate(_mats_of(flat, shapes), xa, t, s.chunk, cache)
+    best_val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, None) if have_val else math.inf  # type: ignore[arg-type]
     best, best_epoch, fails = flat, 0, 0
     history: list[dict[str, float]] = []
     stop = "epochs"
@@ -223,9 +242,10 @@ def levenberg_marquardt(
             improved = False
             while mu <= s.mu_max:
                 trial = flat + torch.linalg.solve(jtj + mu * eye, -jte)
-                trial_mse, trial_cache = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, keep)
+                trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare)
                 if trial_mse < mse:
-                    flat, mse, cache, improved = trial, trial_mse, trial_cache, True
+                    flat, mse, improved = trial, trial_mse, True
+                    cache, spare = spare, cache  # the trial's activations are the new ones
                     mu *= s.mu_dec
                     break
                 mu *= s.mu_inc
@@ -234,7 +254,7 @@ def levenberg_marquardt(
                 break
             entry = {"epoch": float(epoch), "mse": mse, "mu": mu, "seconds": time.perf_counter() - start}
             if have_val:
-                val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, False)[0]  # type: ignore[arg-type]
+                val = _evaluate(_mats_of(flat, shapes), xva, t_val, s.chunk, None)  # type: ignore[arg-type]
                 entry["val_mse"] = val
                 if val < best_val:
                     best_val, best, best_epoch, fails = val, flat, epoch, 0
