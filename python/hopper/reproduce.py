@@ -9,7 +9,7 @@ import numpy as np
 
 from . import _core, analysis
 from .batch import simulate_many
-from .control import PD, PID, RLS, InverseMapPD, NeuroPD, step_responses
+from .control import DEFAULT_BAND, PD, PID, RLS, InverseMapPD, NeuroPD, step_responses
 from .plot import _pyplot
 from .simulate import SimulationResult, simulate
 
@@ -185,23 +185,39 @@ def _pd_duty() -> PD:
     return PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5)
 
 
-def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> dict[str, np.ndarray]:
+def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> dict[str, Any]:
     """Hops to settle after each of Fig 7's six set-point changes (the start from rest is left
-    out), on `runs` robots with +-10 % on masses, friction, supply pressure and valve delay."""
+    out), on `runs` robots with +-10 % on masses, friction, supply pressure and valve delay. A
+    step whose set-point lies above what the robot reaches at full duty (less the band) can be
+    settled by no controller: it is counted apart, not as a failure of the controllers."""
     robots = analysis.perturbed(params, runs, 0.10, seed=seed)
+    full = simulate_many(robots, hops=25, control=1.0, control_variable="duty")
+    reach = np.array([r.hops["apex_foot_height_m"][-1] if r.hops["hop"].size == 25 else 0.0 for r in full])
+    setpoints = [h for _, h in FIG7_SCHEDULE][1:]
+    band = DEFAULT_BAND
+    reachable = np.array(
+        [[sp <= m - max(band.relative * sp, band.absolute_m) for sp in setpoints] for m in reach]
+    ).ravel()
     hops = FIG7_SCHEDULE[-1][0] + 8
-    controllers = {"Neuro-PD": _neuro_pd(), "Neuro-PD + RLS": _neuro_pd(RLS()), "PD": _pd_duty()}
+    controllers = {
+        "Neuro-PD (paper)": _neuro_pd(),
+        "Neuro-PD + RLS": _neuro_pd(RLS()),
+        "net feed-forward + PD": NeuroPD(
+            setpoint=FIG7_SCHEDULE, kp=2.0, kd=0.0, initial=0.5, mode="feedforward"
+        ),
+        "PD": _pd_duty(),
+    }
     counts: dict[str, np.ndarray] = {}
     for name, controller in controllers.items():
         results = simulate_many(robots, hops=hops, control=controller, control_variable="duty")
         per_step = []
         for r in results:
             if r.hops["hop"].size < hops:
-                per_step.extend([np.nan] * (len(FIG7_SCHEDULE) - 1))
+                per_step.extend([np.nan] * len(setpoints))
                 continue
             settled = step_responses(r.hops).hops_to_settle[1:]
             per_step.extend(np.nan if n is None else n for n in settled)
-        counts[name] = np.asarray(per_step, dtype=np.float64)
+        counts[name] = np.asarray(per_step, dtype=np.float64)[reachable]
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     bins = np.arange(0.5, 9.5, 1.0)
@@ -210,10 +226,10 @@ def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> d
     ax.set(
         xlabel="hops to settle after a set-point step (8: not within the step)",
         ylabel="steps",
-        title=f"Fig 7 schedule on {runs} robots +-10 %",
+        title=f"Fig 7 schedule on {runs} robots +-10 %: the {int(reachable.sum())} reachable steps",
     )
     _save(fig, ax, out / "montecarlo_steps.png")
-    return counts
+    return {"counts": counts, "reachable": int(reachable.sum()), "steps": int(reachable.size)}
 
 
 def _step_table(counts: dict[str, np.ndarray]) -> str:
@@ -320,7 +336,10 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         "",
         f"## Set-point steps on {runs} robots +-10 % (Fig 7's schedule, the six changes after the start)",
         "",
-        _step_table(steps),
+        f"{steps['reachable']} of the {steps['steps']} steps are within reach (the set-point at least a band "
+        "below the apex the robot reaches at full duty); the others no controller can settle.",
+        "",
+        _step_table(steps["counts"]),
         "",
         "![Monte-Carlo steps](montecarlo_steps.png)",
         "",
