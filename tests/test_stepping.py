@@ -118,3 +118,17 @@ def test_the_vector_environment_steps_every_robot_and_autoresets() -> None:
     obs, rewards, terminated, truncated, _ = env.step(actions)
     assert not truncated.any() and np.all(rewards == 0.0), "the next step resets the ended episodes"
     env.close()
+
+
+def test_stalling_never_pays_in_the_gym_environment() -> None:
+    from hopper.gym import HopEnv
+
+    env = HopEnv(max_hops=10)
+    env.reset(seed=1, options={"setpoint_m": 0.15})
+    total, terminated = 0.0, False
+    while not terminated:
+        _, reward, terminated, truncated, _ = env.step(np.array([0.0], dtype=np.float32))
+        total += reward
+        assert not truncated
+    # A stall at hop k costs the set-point for each of the hops left: as bad as 0 m to the end.
+    assert total <= -0.15 * 10 + 1e-9

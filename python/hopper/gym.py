@@ -4,8 +4,11 @@
 duty cycle with stroke-based pressurisation, which spans apex heights from 0 to 0.22 m); the
 observation is [measured apex height m, set-point m, last control, previous apex m]; the reward is
 minus the absolute height error (m) of the hop. An episode ends (terminated) when the robot stops
-hopping, and is truncated after `max_hops` hops. `reset(seed=...)` draws the set-point and seeds
-the sensor noise, so episodes are reproducible.
+hopping, with the reward of staying on the ground for the rest of the episode (minus the set-point
+times the hops left, so that stalling never pays), and is truncated after `max_hops` hops.
+`reset(seed=...)` draws the set-point and seeds the sensor noise, so episodes are reproducible.
+`examples/rl_sb3.py` trains SAC on it (15,000 hops, about 3 minutes: 10.4 mm mean apex error,
+against 0.7 mm for a tuned PD).
 """
 
 from __future__ import annotations
@@ -105,7 +108,8 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         previous = float(self._last[0])
         if record is None:
             self._last = self._observe(0.0, control, previous)
-            return self._last.copy(), -abs(self._setpoint), True, False
+            hops_left = max(self.max_hops - self._hops, 0) + 1
+            return self._last.copy(), -abs(self._setpoint) * hops_left, True, False
         self._last = self._observe(float(record["measured_apex_m"]), float(record["control"]), previous)
         reward = -abs(float(record["apex_foot_height_m"]) - self._setpoint)
         return self._last.copy(), reward, False, self._hops >= self.max_hops

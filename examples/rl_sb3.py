@@ -1,10 +1,12 @@
-"""Train a hop-to-hop policy with PPO (stable-baselines3) on `hopper/Hop-v0` and compare it with PD
-and the shipped Neuro-PD on the same random set-points.
+"""Train a hop-to-hop policy with stable-baselines3 (SAC, or PPO) on `hopper/Hop-v0` and compare it
+with PD and the shipped Neuro-PD on the same 50 random set-points.
 
     pip install ".[train,gym]" stable-baselines3
-    python examples/rl_ppo.py --steps 60000          # a few minutes on 2 cores
+    python examples/rl_sb3.py                        # SAC, 15,000 hops: about 3 minutes on 2 cores
+    python examples/rl_sb3.py --algo ppo --steps 60000
 
-The result is printed as a table: the mean absolute apex error (mm) over hops 5-30 of 50 episodes.
+The result is a table of the mean absolute apex error (mm) over hops 5-30. Measured here:
+SAC 15,000 hops (183 s) 10.4 mm, PPO 60,000 hops (48 s) 43.7 mm, PD 0.7 mm, Neuro-PD 1.5 mm.
 """
 
 from __future__ import annotations
@@ -14,15 +16,15 @@ import time
 
 import gymnasium
 import numpy as np
-from stable_baselines3 import PPO
+from stable_baselines3 import PPO, SAC
 
 import hopper
 import hopper.gym  # noqa: F401  (registers the environments)
 from hopper.control import PD, NeuroPD
 
 
-def evaluate_policy(model: PPO, setpoints: np.ndarray) -> float:
-    env = gymnasium.make("hopper/Hop-v0")
+def evaluate_policy(model: PPO | SAC, setpoints: np.ndarray) -> float:
+    env = gymnasium.wrappers.RescaleAction(gymnasium.make("hopper/Hop-v0"), np.float32(-1), np.float32(1))
     errors = []
     for i, sp in enumerate(setpoints):
         obs, _ = env.reset(seed=1000 + i, options={"setpoint_m": float(sp)})
@@ -50,17 +52,24 @@ def evaluate_law(make, setpoints: np.ndarray) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=60000, help="PPO environment steps (hops)")
+    ap.add_argument("--steps", type=int, default=15000, help="environment steps (hops) of training")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--algo", choices=["ppo", "sac"], default="sac")
     args = ap.parse_args()
-    env = gymnasium.make("hopper/Hop-v0")
-    model = PPO("MlpPolicy", env, seed=args.seed, n_steps=1024, batch_size=256, gamma=0.9, verbose=0)
+    # PPO's Gaussian policy works in [-1, 1]: rescale the duty cycle's [0, 1] to it.
+    env = gymnasium.wrappers.RescaleAction(gymnasium.make("hopper/Hop-v0"), np.float32(-1), np.float32(1))
+    if args.algo == "sac":
+        model = SAC("MlpPolicy", env, seed=args.seed, gamma=0.9, learning_starts=1000, verbose=0)
+    else:
+        model = PPO("MlpPolicy", env, seed=args.seed, n_steps=1024, batch_size=256, gamma=0.9, verbose=0)
     start = time.perf_counter()
     model.learn(total_timesteps=args.steps)
     seconds = time.perf_counter() - start
     setpoints = np.random.default_rng(7).uniform(0.05, 0.21, 50)
     rows = {
-        f"PPO, {args.steps} hops of training ({seconds:.0f} s)": evaluate_policy(model, setpoints),
+        f"{args.algo.upper()}, {args.steps} hops of training ({seconds:.0f} s)": evaluate_policy(
+            model, setpoints
+        ),
         "PD (kp 2, kd 2)": evaluate_law(lambda sp: PD(setpoint=sp, kp=2.0, kd=2.0, initial=0.5), setpoints),
         "Neuro-PD (shipped net)": evaluate_law(
             lambda sp: NeuroPD(setpoint=sp, kp=1.0, kd=0.5, initial=0.5), setpoints
