@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import matplotlib.image
+import pytest
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
@@ -70,3 +71,12 @@ def test_reproduce_writes_every_figure_and_the_report(tmp_path) -> None:
     report = (tmp_path / "report.md").read_text()
     assert "| Fig 5: P vs PD" in report and "| PID, duty, 0.15 m |" in report
     assert "nan" not in report.lower()
+
+
+def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) -> None:
+    from hopper.cli import main
+
+    assert main(["bench", "--runs", "4", "--hops", "3", "--threads", "1", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert row["hops"] == 12 and row["hops_per_s"] > 0
+    assert 0 < row["max_apex_error_m"] < 1e-4

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Params, __version__, cli_neural, simulate
+from . import Params, __version__, cli_bench, cli_neural, simulate
 from .errors import HopperError
 from .hil import cli as hil_cli
 from .identify import cli as identify_cli
@@ -228,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
 
     cli_neural.add_subcommands(sub)
+    cli_bench.add_subcommands(sub)
 
     par = sub.add_parser(
         "params", help="print a parameter set as TOML", epilog="example: hopper params paper"

@@ -1,0 +1,66 @@
+"""The `hopper bench` subcommand: simulator speed beside its accuracy, on this machine."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+
+def measure(runs: int, hops: int, rtol: float, threads: int) -> dict[str, Any]:
+    """Hops/s of `runs` robots of the `default` preset (stroke controls 0.12-0.145 m) at `rtol`,
+    and the largest apex error against the same runs at rtol 1e-10."""
+    from . import Params, simulate_many
+
+    params = Params.default()
+    controls = np.linspace(0.12, 0.145, runs)[:, None]
+    robots = [params] * runs
+    simulate_many(robots[:2], hops=2, control=controls[:2])  # warm-up
+    start = time.perf_counter()
+    fast = simulate_many(robots, hops=hops, control=controls, rtol=rtol, threads=threads)
+    seconds = time.perf_counter() - start
+    tight = simulate_many(robots, hops=hops, control=controls, rtol=1e-10, threads=threads)
+    error = max(
+        float(np.max(np.abs(a.hops["apex_foot_height_m"] - b.hops["apex_foot_height_m"])))
+        for a, b in zip(fast, tight, strict=True)
+    )
+    return {
+        "threads": threads or os.cpu_count(),
+        "rtol": rtol,
+        "hops": runs * hops,
+        "seconds": seconds,
+        "hops_per_s": runs * hops / seconds,
+        "max_apex_error_m": error,
+    }
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    rows = [measure(args.runs, args.hops, rtol, threads) for rtol in args.rtol for threads in args.threads]
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print(f"default preset, {args.runs} runs x {args.hops} hops; error against rtol 1e-10")
+    print("| threads | rtol | hops/s | max apex error |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['threads']} | {r['rtol']:g} | {r['hops_per_s']:,.0f} | {r['max_apex_error_m']:.1e} m |")
+    return 0
+
+
+def add_subcommands(sub: Any) -> None:
+    """Registers `bench` on the `hopper` parser."""
+    b = sub.add_parser(
+        "bench",
+        help="simulator speed (hops/s) beside its accuracy, on this machine",
+        epilog="example: hopper bench --threads 1 2 --rtol 1e-6 1e-5 --json",
+    )
+    b.add_argument("--runs", type=int, default=200, help="robots (default 200)")
+    b.add_argument("--hops", type=int, default=20, help="hops per robot (default 20)")
+    b.add_argument("--rtol", type=float, nargs="+", default=[1e-6], help="tolerances to time (default 1e-6)")
+    b.add_argument("--threads", type=int, nargs="+", default=[1, 0], help="thread counts (0: one per core)")
+    b.add_argument("--json", action="store_true", help="print the rows as JSON")
+    b.set_defaults(func=cmd_bench)
