@@ -274,16 +274,30 @@ def monte_carlo(
 
 def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
     """Regenerates every figure and `report.md` in `out`; returns the report's path."""
+    import sys
+
+    from tqdm import tqdm
+
     out.mkdir(parents=True, exist_ok=True)
     params = _core.Params.default()
-    hop_map = duty_map(params)
-    zn = stroke_tuning(params)
-    f3 = fig3_pid(params, out, hop_map)
-    f4 = fig4_vibration(params, out)
-    f5 = fig5_p_vs_pd(params, out, zn)
-    f7 = fig7_setpoint_steps(params, out, hop_map)
-    mc = monte_carlo(params, out, runs, seed, zn)
-    steps = step_monte_carlo(params, out, runs, seed)
+    bar = tqdm(total=8, unit="stage", disable=not sys.stderr.isatty(), leave=False)
+
+    def stage(name: str, value: Any) -> Any:
+        bar.set_description(name)
+        bar.update(1)
+        return value
+
+    try:
+        hop_map = stage("duty map", duty_map(params))
+        zn = stage("Ziegler-Nichols", stroke_tuning(params))
+        f3 = stage("Fig 3", fig3_pid(params, out, hop_map))
+        f4 = stage("Fig 4", fig4_vibration(params, out))
+        f5 = stage("Fig 5", fig5_p_vs_pd(params, out, zn))
+        f7 = stage("Fig 7", fig7_setpoint_steps(params, out, hop_map))
+        mc = stage("Monte-Carlo", monte_carlo(params, out, runs, seed, zn))
+        steps = stage("step Monte-Carlo", step_monte_carlo(params, out, runs, seed))
+    finally:
+        bar.close()
     neuro = [n for n in f7["Neuro-PD (shipped net)"][1:] if n is not None]
     pred = [n for n in f7["inverse map + PD"][1:] if n is not None]
     pd = [n for n in f7["PD alone"][1:] if n is not None]
