@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Params, __version__, cli_bench, cli_neural, simulate
+from . import __version__, cli_bench, cli_neural, simulate
+from ._cli_common import load_params
 from .errors import HopperError
 from .hil import cli as hil_cli
 from .identify import cli as identify_cli
@@ -19,30 +20,11 @@ class UserError(Exception):
     """A mistake on the command line: one line on stderr, exit status 2."""
 
 
-def _load_params(spec: str) -> Params:
-    if spec.endswith(".toml") or Path(spec).is_file():
-        return Params.from_toml(spec)
-    return Params.preset(spec)
-
-
-def _apply_sets(params: Params, sets: list[str]) -> Params:
-    changes: dict[str, float | str] = {}
-    for item in sets:
-        if "=" not in item:
-            raise UserError(f"--set expects NAME=VALUE, got {item!r}")
-        name, value = item.split("=", 1)
-        try:
-            changes[name] = float(value)
-        except ValueError:
-            changes[name] = value
-    return params.replace(**changes)
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     from . import plot
     from .control import PID, settling_hops
 
-    params = _apply_sets(_load_params(args.params), args.set)
+    params = load_params(args.params, args.set)
     law = PID(setpoint=args.setpoint, kp=3.0, ki=2.0, initial=0.8)
     result = simulate(params, hops=args.hops, control=law, control_variable="duty", record=True)
     out = Path(args.out)
@@ -61,7 +43,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    params = _apply_sets(_load_params(args.params), args.set)
+    params = load_params(args.params, args.set)
     control = None if args.timing == "closed" else args.control
     result = simulate(
         params,
@@ -120,7 +102,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_analyze(args: argparse.Namespace) -> int:
     from . import analysis, plot
 
-    params = _apply_sets(_load_params(args.params), args.set)
+    params = load_params(args.params, args.set)
     if args.kind == "sizing":
         result = analysis.actuator_sizing(
             params,
@@ -148,7 +130,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_params(args: argparse.Namespace) -> int:
-    params = _apply_sets(_load_params(args.params), args.set)
+    params = load_params(args.params, args.set)
     if args.json:
         print(json.dumps(params.to_dict()))
     else:

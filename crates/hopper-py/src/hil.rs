@@ -50,7 +50,7 @@ impl PyHopLaw {
         let next = match measured_apex_m {
             None => self.inner.control(index, None),
             Some(h) => {
-                let mut record = empty_record(index.saturating_sub(1));
+                let mut record = HopRecord::new(index.saturating_sub(1), f64::NAN, f64::NAN);
                 record.measured_apex_m = h;
                 record.apex_time_s = apex_time_s;
                 record.control = applied_control.unwrap_or(self.last_control);
@@ -65,29 +65,5 @@ impl PyHopLaw {
     #[pyo3(signature = (index, start_s = 0.0))]
     fn setpoint(&self, index: usize, start_s: f64) -> f64 {
         self.inner.setpoint(index, start_s)
-    }
-}
-
-fn empty_record(index: usize) -> HopRecord {
-    HopRecord {
-        index,
-        control: f64::NAN,
-        setpoint_m: f64::NAN,
-        measured_apex_m: f64::NAN,
-        start_time_s: f64::NAN,
-        touchdown_time_s: f64::NAN,
-        pressurise_time_s: f64::NAN,
-        liftoff_time_s: f64::NAN,
-        exhaust_time_s: f64::NAN,
-        apex_time_s: f64::NAN,
-        apex_foot_height_m: f64::NAN,
-        apex_body_height_m: f64::NAN,
-        apex_stroke_m: f64::NAN,
-        min_stroke_m: f64::NAN,
-        max_stroke_m: f64::NAN,
-        peak_pressure_pa: f64::NAN,
-        apex_energy_j: f64::NAN,
-        steps: 0,
-        events: 0,
     }
 }

@@ -6,29 +6,13 @@ import argparse
 import json
 import signal
 import sys
-from pathlib import Path
 from typing import Any
 
-from .. import _core
+from .._cli_common import load_params
 from ..errors import ParameterError
 from .controllers import CONTROLLERS, make_controller
 
 # The device, driver, log and loop modules (pyserial, pyarrow, ptys) load when a command runs.
-
-
-def _params(spec: str, sets: list[str]) -> _core.Params:
-    params = _core.Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else None
-    params = params or _core.Params.preset(spec)
-    changes: dict[str, float | str] = {}
-    for item in sets:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}", "set")
-        try:
-            changes[name] = float(value)
-        except ValueError:
-            changes[name] = value
-    return params.replace(**changes) if changes else params
 
 
 def _schedule(text: str) -> float | list[tuple[float, float]]:
@@ -49,7 +33,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
     if not args.pty:
         raise ParameterError("only the pseudo-terminal device exists so far: pass --pty", "pty")
-    params = _params(args.params, args.set)
+    params = load_params(args.params, args.set)
     robot = make_robot(params, args.control_variable, args.seed, Sensors())
     master, slave, path = open_pty(args.pty_link)
     print(path, flush=True)
@@ -91,7 +75,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     from .log import RunLog
     from .loop import Plant, SerialPlant, SimPlant, plot_apex, run_control
 
-    params = _params(args.params, args.set)
+    params = load_params(args.params, args.set)
     options: dict[str, float] = {}
     for name in ("kp", "ki", "kd", "initial"):
         value = getattr(args, name)

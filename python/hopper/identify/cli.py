@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .._cli_common import load_params
 from .._core import Params, param_fields
 
 EPILOG = """examples:
@@ -18,20 +19,6 @@ EPILOG = """examples:
   hopper identify drop.parquet --free dynamic_friction_n,viscous_friction_n_s_m,ground_damping_n_s_m \\
       --params default --out fitted.toml --plot fit.png
 """
-
-
-def _load_params(spec: str, sets: list[str]) -> Params:
-    params = Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else Params.preset(spec)
-    changes: dict[str, float | str] = {}
-    for item in sets:
-        if "=" not in item:
-            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
-        name, value = item.split("=", 1)
-        try:
-            changes[name] = float(value)
-        except ValueError:
-            changes[name] = value
-    return params.replace(**changes)
 
 
 def parse_perturb(params: Params, specs: list[str]) -> Params:
@@ -71,7 +58,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 
         print(json.dumps(PLAN) if args.json else plan_text())
         return 0
-    params = _load_params(args.params, args.set)
+    params = load_params(args.params, args.set)
     if args.make_log:
         plant = parse_perturb(params, args.perturb)
         log = record_log(

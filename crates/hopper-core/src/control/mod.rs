@@ -10,11 +10,13 @@ pub use neuro::{NeuroController, NeuroMode, NeuroSettings, Rls, NET_HOPS_PER_CHA
 pub use schedule::{Schedule, ScheduleBasis};
 pub use settle::{settling_hop, Band};
 
-use crate::sim::{Controller, HopRecord};
+use crate::sim::{Controller, FixedControls, HopRecord};
 
-/// Any built-in controller, so a batch can mix them and keep the simulator's speed.
+/// Any built-in controller (fixed controls too), so a batch can mix them and keep the
+/// simulator's speed.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BuiltIn {
+    Fixed(FixedControls),
     Law(HopController),
     Neuro(Box<NeuroController>),
 }
@@ -34,6 +36,7 @@ impl From<NeuroController> for BuiltIn {
 impl Controller for BuiltIn {
     fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
         match self {
+            BuiltIn::Fixed(c) => c.control(index, last),
             BuiltIn::Law(c) => c.control(index, last),
             BuiltIn::Neuro(c) => c.control(index, last),
         }
@@ -41,6 +44,7 @@ impl Controller for BuiltIn {
 
     fn setpoint(&self, index: usize, start_s: f64) -> f64 {
         match self {
+            BuiltIn::Fixed(c) => c.setpoint(index, start_s),
             BuiltIn::Law(c) => c.setpoint(index, start_s),
             BuiltIn::Neuro(c) => c.setpoint(index, start_s),
         }

@@ -36,7 +36,8 @@ pub struct HopRecord {
 }
 
 impl HopRecord {
-    pub(crate) fn new(index: usize, start_time_s: f64, control: f64) -> Self {
+    /// A record of hop `index` before anything happened in it (NaN events, empty extremes).
+    pub fn new(index: usize, start_time_s: f64, control: f64) -> Self {
         HopRecord {
             index,
             control,

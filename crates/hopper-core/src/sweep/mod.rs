@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use crate::control::BuiltIn;
 use crate::error::{HopperError, Result};
 use crate::params::Params;
-use crate::sim::{Controller, FixedControls, HopRecord, RunOptions, RunResult, Simulation};
+use crate::sim::{FixedControls, RunOptions, RunResult, Simulation};
 
 /// How a run of a batch chooses its per-hop controls.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,27 +27,6 @@ pub struct Job {
     pub control: ControlSpec,
 }
 
-enum AnyController {
-    Fixed(FixedControls),
-    Closed(BuiltIn),
-}
-
-impl Controller for AnyController {
-    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
-        match self {
-            AnyController::Fixed(c) => c.control(index, last),
-            AnyController::Closed(c) => c.control(index, last),
-        }
-    }
-
-    fn setpoint(&self, index: usize, start_s: f64) -> f64 {
-        match self {
-            AnyController::Fixed(c) => c.setpoint(index, start_s),
-            AnyController::Closed(c) => c.setpoint(index, start_s),
-        }
-    }
-}
-
 /// Runs one job (a run that was cancelled before it started reports `Interrupted`).
 pub fn run_job(job: &Job, cancel: Option<&AtomicBool>) -> Result<RunResult> {
     if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
@@ -55,8 +34,8 @@ pub fn run_job(job: &Job, cancel: Option<&AtomicBool>) -> Result<RunResult> {
     }
     let mut sim = Simulation::new(&job.params, job.options.clone())?;
     let mut controller = match &job.control {
-        ControlSpec::Fixed(values) => AnyController::Fixed(FixedControls(values.clone())),
-        ControlSpec::Closed(c) => AnyController::Closed(c.clone()),
+        ControlSpec::Fixed(values) => BuiltIn::Fixed(FixedControls(values.clone())),
+        ControlSpec::Closed(c) => c.clone(),
     };
     sim.run(job.hops, &mut controller, cancel)
 }

@@ -1,0 +1,26 @@
+"""What the command-line modules share: a parameter set from `--params` and `--set` options."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import _core
+from .errors import ParameterError
+
+
+def load_params(spec: str, sets: Sequence[str] = ()) -> _core.Params:
+    """A preset name or a TOML file, then the `NAME=VALUE` changes (numbers, or a choice's name);
+    a malformed change is a `ParameterError` naming `--set`."""
+    params = _core.Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else None
+    params = params or _core.Params.preset(spec)
+    changes: dict[str, float | str] = {}
+    for item in sets:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ParameterError(f"--set expects NAME=VALUE, got {item!r}", "set")
+        try:
+            changes[name] = float(value)
+        except ValueError:
+            changes[name] = value
+    return params.replace(**changes) if changes else params
