@@ -80,3 +80,10 @@ def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) 
     (row,) = json.loads(capsys.readouterr().out)
     assert row["hops"] == 12 and row["hops_per_s"] > 0
     assert 0 < row["max_apex_error_m"] < 1e-4
+
+
+def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
+    from hopper.cli import main
+
+    assert main(["bench", "--runs", "0"]) == 2
+    assert "--runs must be at least 1" in capsys.readouterr().err

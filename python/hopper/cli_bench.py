@@ -39,6 +39,13 @@ def measure(runs: int, hops: int, rtol: float, threads: int) -> dict[str, Any]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from .errors import ParameterError
+
+    for name in ("runs", "hops"):
+        if getattr(args, name) < 1:
+            raise ParameterError(f"--{name} must be at least 1, got {getattr(args, name)}", name)
+    if any(t < 0 for t in args.threads):
+        raise ParameterError(f"--threads must be >= 0 (0: one per core), got {args.threads}", "threads")
     rows = [measure(args.runs, args.hops, rtol, threads) for rtol in args.rtol for threads in args.threads]
     if args.json:
         print(json.dumps(rows))
