@@ -266,3 +266,15 @@ def test_cli_dataset_and_train(tmp_path, capsys) -> None:
         main(["train", str(tmp_path / "d"), "--out", str(out), "--method", "sgd"])
     assert exit_info.value.code == 2
     assert main(["train", str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def test_dataset_control_range(tmp_path) -> None:
+    from hopper import sweep
+    from hopper.cli import main
+
+    out = tmp_path / "d"
+    args = ["dataset", "--out", str(out), "--runs", "10", "--hops", "3", "--control-variable", "duty"]
+    assert main([*args, "--control-range", "0.5,0.9", "--quiet"]) == 0
+    controls = sweep.read(out).column("control").to_numpy()
+    assert controls.min() >= 0.5 and controls.max() <= 0.9
+    assert main([*args, "--control-range", "0.5", "--quiet"]) == 2

@@ -17,6 +17,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         seed=args.seed,
         randomise=args.randomise,
         control_variable=args.control_variable,
+        control_range=_range(args.control_range),
     )
     report = neural.make_dataset(args.out, spec, threads=args.threads, resume=args.resume, quiet=args.quiet)
     summary = {
@@ -34,6 +35,16 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         )
         print(f"dataset in {report.out}; train with: hopper train {report.out} --out model.safetensors")
     return 0
+
+
+def _range(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--control-range expects LOW,HIGH, got {text!r}") from None
+    return low, high
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -88,6 +99,9 @@ def add_subcommands(sub: Any) -> None:
     ds.add_argument("--hops", type=int, default=20, help="hops per run (default 20)")
     ds.add_argument("--params", default="default", help="preset or parameter file")
     ds.add_argument("--control-variable", choices=["stroke", "duty"], default=None)
+    ds.add_argument(
+        "--control-range", metavar="LOW,HIGH", help="controls drawn in this range (default: limits)"
+    )
     ds.add_argument("--randomise", type=float, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%")
     ds.add_argument("--seed", type=int, default=0)
     ds.add_argument("--threads", type=int, default=0, help="threads (0: one per core)")
