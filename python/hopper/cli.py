@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, cli_bench, cli_neural, simulate
-from ._cli_common import load_params
+from ._loading import load_params
 from .errors import HopperError
 from .hil import cli as hil_cli
 from .identify import cli as identify_cli

@@ -48,8 +48,9 @@ def _range(text: str | None) -> tuple[float, float] | None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from . import Params, neural
-    from .neural.evaluate import closed_loop_error
+    from . import neural
+    from ._loading import load_params
+    from .neural.evaluate import RELEASE_INPUTS, closed_loop_error
     from .neural.trainer import TrainSettings
 
     inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
@@ -62,9 +63,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     model = neural.train(data, settings, progress=not args.quiet)
     metrics: dict[str, Any] = dict(model.metrics)
-    if set(inputs) <= {"apex_m", "apex_change_m", "target_apex_m"}:
-        base = data.base
-        params = Params.from_toml(base) if base.endswith(".toml") else Params.preset(base)
+    if set(inputs) <= RELEASE_INPUTS:
+        params = load_params(data.base)
         metrics["closed_loop"] = closed_loop_error(model.network, params).summary()
     model.save(args.out)
     if args.json:

@@ -42,6 +42,17 @@ class HopControllerProtocol(Protocol):
     def control(self, index: int, last_hop: dict[str, float] | None) -> float: ...
 
 
+def control_limits(params: _core.Params, control_variable: str) -> tuple[float, float]:
+    """The actuator limits of a control variable: ``"stroke"`` (m, eq 19) or ``"duty"`` (eq 16)."""
+    if control_variable == "duty":
+        return float(params.duty_cycle_min), float(params.duty_cycle_max)
+    if control_variable == "stroke":
+        return float(params.control_stroke_min_m), float(params.control_stroke_max_m)
+    raise ParameterError(
+        f"control_variable must be 'stroke' or 'duty', got {control_variable!r}", "control_variable"
+    )
+
+
 def _points(setpoint: SetpointLike) -> list[tuple[float, float]]:
     if isinstance(setpoint, (int, float)):
         return [(0.0, float(setpoint))]

@@ -22,7 +22,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from .control import Sensors
+from .control import Sensors, control_limits
 
 ENV_IDS = ("hopper/Hop-v0", "hopper/VectorHop-v0")
 
@@ -43,10 +43,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     ) -> None:
         self.params = params or _core.Params.default()
         self.control_variable = control_variable
-        if control_variable == "duty":
-            lo, hi = self.params.duty_cycle_min, self.params.duty_cycle_max
-        else:
-            lo, hi = self.params.control_stroke_min_m, self.params.control_stroke_max_m
+        lo, hi = control_limits(self.params, control_variable)
         self._actions = spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
         high = np.array([1.0, 1.0, max(hi, 1.0), 1.0], dtype=np.float32)
         self._observations = spaces.Box(-high, high, dtype=np.float32)

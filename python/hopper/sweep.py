@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from ._loading import load_params
 from .batch import simulate_many
 from .errors import InterruptedRun, ParameterError
 
@@ -269,9 +270,7 @@ _BASES: dict[str, _core.Params] = {}
 def _base_params(base: str) -> _core.Params:
     if base not in _BASES:
         try:
-            _BASES[base] = (
-                _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
-            )
+            _BASES[base] = load_params(base)
         except ParameterError as err:
             raise _bad("base", str(err)) from err
     return _BASES[base]
@@ -348,7 +347,10 @@ def _chunk_table(spec: SweepSpec, chunk: int, threads: int) -> Any:
     results = simulate_many(
         [r[0] for r in runs],
         hops=spec.hops,
-        control=[spec.run_controls(i) for i in range(start, stop)],
+        control=[
+            [run[1]] if spec.random_controls is None else spec.run_controls(i)
+            for i, run in enumerate(runs, start)
+        ],
         timing=spec.timing,
         control_variable=spec.control_variable,
         rtol=spec.rtol,

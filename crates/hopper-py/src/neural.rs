@@ -38,9 +38,10 @@ impl PyNetwork {
                 view.ncols()
             )));
         }
-        let rows: Vec<Vec<f64>> = view.rows().into_iter().map(|r| r.to_vec()).collect();
+        // One row-major copy (the array may be strided), then the work without the GIL.
+        let flat: Vec<f64> = view.iter().copied().collect();
         let net = Arc::clone(&self.inner);
-        let out: Vec<f64> = py.detach(move || rows.iter().map(|r| net.predict(r)).collect());
+        let out: Vec<f64> = py.detach(move || flat.chunks_exact(n_in).map(|r| net.predict(r)).collect());
         Ok(out.into_pyarray(py))
     }
 

@@ -8,7 +8,7 @@ import signal
 import sys
 from typing import Any
 
-from .._cli_common import load_params
+from .._loading import load_params
 from ..errors import ParameterError
 from .controllers import CONTROLLERS, make_controller
 

@@ -9,13 +9,12 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from ..control import Sensors
+from ..control import Sensors, control_limits
 
 #: Pressurisation starts at a stroke for both control variables (with the duty cycle, at the
 #: preset's `pressurise_stroke_m`), as in `simulate(control_variable=...)`: pressurised at
 #: touchdown the robot cannot hold a height (Fig 3), and the shipped Neuro-PD nets use this timing.
 TIMINGS = {"stroke": "stroke", "duty": "stroke"}
-SLICE_SHIFT_S = 3.71e-7
 
 
 class SimulatedRobot:
@@ -46,9 +45,7 @@ class SimulatedRobot:
     @property
     def limits(self) -> tuple[float, float]:
         """The actuator limits of the control variable (the device's hard limits)."""
-        if self.control_variable == "stroke":
-            return (self.params.control_stroke_min_m, self.params.control_stroke_max_m)
-        return (self.params.duty_cycle_min, self.params.duty_cycle_max)
+        return control_limits(self.params, self.control_variable)
 
     def reset(self) -> None:
         """The robot standing at rest, valve vented, no hop in progress."""
@@ -92,11 +89,9 @@ class SimulatedRobot:
         self.hopping = False
 
     def _target(self, t_s: float) -> float:
-        # Slice ends on a 1 ns grid shifted 0.371 us off the round times of the valve events
-        # (the opening 12 ms after a command, the PWM edges): the core handles a slice ending a
-        # few ulp before an event since 0.1 (tests/robustness.rs), this keeps the device's
-        # sample times reproducible whatever the wall clock's jitter.
-        return round(t_s - self._offset_s, 9) + SLICE_SHIFT_S
+        # Any slice end will do: the core steps onto it even a few ulp before a valve event
+        # (tests/robustness.rs).
+        return t_s - self._offset_s
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
         """Moves the device clock to `t_s`; returns the hop record if an apex passed, with its

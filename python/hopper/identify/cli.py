@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .._cli_common import load_params
 from .._core import Params, param_fields
+from .._loading import load_params
 
 EPILOG = """examples:
   hopper identify --plan

@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import _core
+from .._loading import load_params
 from ..analysis import MONTE_CARLO_FIELDS
+from ..control import control_limits
 from ..errors import ParameterError
 
 #: Inputs an inverse model may take (`h_k` is the apex the hop starts from, the target the apex
@@ -49,14 +50,14 @@ def dataset_spec(
     since below about 0.3 the `default` robot stops hopping, which ends the run)."""
     if runs < 1 or hops < 2:
         raise ParameterError("a dataset needs runs >= 1 and hops >= 2", "runs")
-    params = _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
+    params = load_params(base)
     d = params.to_dict()
     if control_range is not None:
         low, high = (float(v) for v in control_range)
-    elif control_variable == "duty":
-        low, high = max(float(d["duty_cycle_min"]), 0.35), float(d["duty_cycle_max"])
     else:
-        low, high = float(d["control_stroke_min_m"]), float(d["control_stroke_max_m"])
+        low, high = control_limits(params, control_variable or "stroke")
+        if control_variable == "duty":
+            low = max(low, 0.35)
     spec: dict[str, Any] = {
         "base": base,
         "hops": hops,

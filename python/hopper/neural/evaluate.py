@@ -8,7 +8,11 @@ import numpy as np
 
 from .. import _core
 from ..batch import simulate_many
+from ..control import control_limits
 from .network import Network
+
+#: The inputs known when a robot is released at an apex: the rest of the history is not.
+RELEASE_INPUTS = frozenset({"apex_m", "apex_change_m", "target_apex_m"})
 
 
 @dataclass(frozen=True)
@@ -47,15 +51,11 @@ def closed_loop_error(
     targets = np.linspace(0.05, 0.22, 9) if targets_m is None else np.asarray(targets_m, dtype=np.float64)
     s, t = np.meshgrid(starts, targets, indexing="ij")
     values = {"apex_m": s.ravel(), "apex_change_m": np.zeros(s.size), "target_apex_m": t.ravel()}
-    unknown = [name for name in network.inputs if name not in values]
+    unknown = [name for name in network.inputs if name not in RELEASE_INPUTS]
     if unknown:
         raise ValueError(f"closed_loop_error: the inputs {unknown} are not known at a release")
     u = network.predict(values)
-    d = params.to_dict()
-    if network.control_variable == "duty":
-        lo, hi = float(d["duty_cycle_min"]), float(d["duty_cycle_max"])
-    else:
-        lo, hi = float(d["control_stroke_min_m"]), float(d["control_stroke_max_m"])
+    lo, hi = control_limits(params, network.control_variable)
     inside = (u > lo) & (u < hi)
     runs = simulate_many(
         [params] * s.size,

@@ -174,13 +174,8 @@ def _evaluate(mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, into: Cache
 
 
 def _unflatten(weights: list[tuple[Tensor, Tensor]], flat: Tensor) -> list[tuple[Tensor, Tensor]]:
-    out, i = [], 0
-    for w, _ in weights:
-        n_out, n_in = w.shape
-        m = flat[i : i + n_out * (n_in + 1)].reshape(n_out, n_in + 1)
-        out.append((m[:, :-1].clone(), m[:, -1].clone()))
-        i += n_out * (n_in + 1)
-    return out
+    shapes = [(w.shape[0], w.shape[1] + 1) for w, _ in weights]
+    return [(m[:, :-1].clone(), m[:, -1].clone()) for m in _mats_of(flat, shapes)]
 
 
 def _flatten(weights: list[tuple[Tensor, Tensor]]) -> Tensor:

@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__, _core
+from .. import __version__
+from .._loading import load_params
 from ..errors import ParameterError
 from .data import TrainingData
 from .network import Network, params_hash
@@ -37,6 +38,11 @@ class TrainSettings:
     batch_size: int = 8192
     max_fail: int = 6
     chunk: int = 16384
+
+    @property
+    def epoch_limit(self) -> int:
+        """`epochs`, or the method's default."""
+        return self.epochs or {"lm": 1750, "adam": 300, "lbfgs": 200}[self.method]
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -96,7 +102,7 @@ def _fit_gradient(
     def pairs() -> list[tuple[Any, Any]]:
         return [(params[i], params[i + 1]) for i in range(0, len(params), 2)]
 
-    epochs = s.epochs or (300 if method == "adam" else 200)
+    epochs = s.epoch_limit
     gen = torch.Generator().manual_seed(s.seed)
     best = [p.detach().clone() for p in params]
     best_val, fails, stop = math.inf, 0, "epochs"
@@ -178,9 +184,7 @@ def train(
     (x, t), (xv, tv), (xt, tt) = tensors(train_m), tensors(val_m), tensors(test_m)
     sizes = [data.x.shape[1], *[int(h) for h in settings.hidden], 1]
     weights = _init(sizes, settings.seed)
-    epochs = settings.epochs or (
-        1750 if settings.method == "lm" else 300 if settings.method == "adam" else 200
-    )
+    epochs = settings.epoch_limit
     bar = tqdm(total=epochs, unit="epoch", disable=not progress, leave=False, dynamic_ncols=True)
 
     def report(entry: dict[str, float]) -> None:
@@ -248,7 +252,7 @@ def _to_network(
         digest.update(name.encode())
         digest.update(tensors[name].tobytes())
     base = data.base
-    params = _core.Params.from_toml(base) if base.endswith(".toml") else _core.Params.preset(base)
+    params = load_params(base)
     metadata = {
         "format": "hopper-mlp",
         "format_version": "1",

@@ -43,16 +43,46 @@ impl Law {
             Law::Incremental { kp, kd } => &[("kp", *kp), ("kd", *kd)],
             Law::Pid { kp, ki, kd, .. } => &[("kp", *kp), ("ki", *ki), ("kd", *kd)],
         };
-        for &(name, gain) in gains {
-            if !(gain.is_finite() && gain >= 0.0) {
-                return Err(HopperError::invalid(
-                    name,
-                    format!("a gain must be finite and >= 0 (the sign convention is separate), got {gain}"),
-                ));
-            }
-        }
-        Ok(())
+        check_gains(gains)
     }
+}
+
+/// Every gain finite and >= 0 (the sign convention is separate).
+pub(super) fn check_gains(gains: &[(&str, f64)]) -> Result<()> {
+    for &(name, gain) in gains {
+        if !(gain.is_finite() && gain >= 0.0) {
+            return Err(HopperError::invalid(
+                name,
+                format!("a gain must be finite and >= 0 (the sign convention is separate), got {gain}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks a controller's plant sign (+1 or -1) and actuator limits; returns its first control
+/// clamped to them.
+pub(super) fn check_actuator(sign: f64, initial_control: f64, limits: (f64, f64)) -> Result<f64> {
+    if sign != 1.0 && sign != -1.0 {
+        return Err(HopperError::invalid(
+            "sign",
+            format!("must be +1 or -1, got {sign}"),
+        ));
+    }
+    let (lo, hi) = limits;
+    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+        return Err(HopperError::invalid(
+            "limits",
+            format!("need finite lo <= hi, got ({lo}, {hi})"),
+        ));
+    }
+    if !initial_control.is_finite() {
+        return Err(HopperError::invalid(
+            "initial_control",
+            format!("must be finite, got {initial_control}"),
+        ));
+    }
+    Ok(initial_control.clamp(lo, hi))
 }
 
 /// A built-in hop-to-hop controller: a law, a set-point schedule and the actuator limits.
@@ -80,26 +110,7 @@ impl HopController {
         limits: (f64, f64),
     ) -> Result<Self> {
         law.validate()?;
-        if sign != 1.0 && sign != -1.0 {
-            return Err(HopperError::invalid(
-                "sign",
-                format!("must be +1 or -1, got {sign}"),
-            ));
-        }
-        let (lo, hi) = limits;
-        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-            return Err(HopperError::invalid(
-                "limits",
-                format!("need finite lo <= hi, got ({lo}, {hi})"),
-            ));
-        }
-        if !initial_control.is_finite() {
-            return Err(HopperError::invalid(
-                "initial_control",
-                format!("must be finite, got {initial_control}"),
-            ));
-        }
-        let initial_control = initial_control.clamp(lo, hi);
+        let initial_control = check_actuator(sign, initial_control, limits)?;
         Ok(HopController {
             law,
             schedule,

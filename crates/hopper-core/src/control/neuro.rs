@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use super::laws::{check_actuator, check_gains};
 use super::schedule::Schedule;
 use crate::error::{HopperError, Result};
 use crate::neural::{output_from, HopHistory, Layer, Mlp};
@@ -138,31 +139,8 @@ pub struct NeuroController {
 
 impl NeuroController {
     pub fn new(net: Arc<Mlp>, schedule: Schedule, settings: NeuroSettings) -> Result<Self> {
-        for (name, gain) in [("kp", settings.kp), ("kd", settings.kd)] {
-            if !(gain.is_finite() && gain >= 0.0) {
-                return Err(HopperError::invalid(
-                    name,
-                    format!("must be finite and >= 0, got {gain}"),
-                ));
-            }
-        }
-        if settings.sign != 1.0 && settings.sign != -1.0 {
-            return Err(HopperError::invalid(
-                "sign",
-                format!("must be +1 or -1, got {}", settings.sign),
-            ));
-        }
-        let (lo, hi) = settings.limits;
-        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-            return Err(HopperError::invalid(
-                "limits",
-                format!("need finite lo <= hi, got ({lo}, {hi})"),
-            ));
-        }
-        if !settings.initial_control.is_finite() {
-            return Err(HopperError::invalid("initial_control", "must be finite"));
-        }
-        let control = settings.initial_control.clamp(lo, hi);
+        check_gains(&[("kp", settings.kp), ("kd", settings.kd)])?;
+        let control = check_actuator(settings.sign, settings.initial_control, settings.limits)?;
         let output = net.layers.last().expect("a net has a layer").clone();
         Ok(NeuroController {
             output,

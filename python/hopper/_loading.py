@@ -1,4 +1,4 @@
-"""What the command-line modules share: a parameter set from `--params` and `--set` options."""
+"""Parameter sets from a preset name or a TOML file, with `NAME=VALUE` changes (`--params`, `--set`)."""
 
 from __future__ import annotations
 
