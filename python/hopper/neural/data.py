@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -13,6 +15,7 @@ from .._loading import load_params
 from ..analysis import MONTE_CARLO_FIELDS
 from ..control import control_limits
 from ..errors import ParameterError
+from ..sweep import SPEC_FILE
 
 #: Inputs an inverse model may take (`h_k` is the apex the hop starts from, the target the apex
 #: it should reach); the Rust controller computes the same ones from the apexes it measures.
@@ -167,10 +170,8 @@ def training_arrays(
 
 
 def _spec_of(folder: Any) -> dict[str, Any]:
-    import json
-    from pathlib import Path
-
-    marker = Path(folder) / "_spec.json"
+    """The spec a dataset folder was made from (its `_spec.json`), or {}."""
+    marker = Path(folder) / SPEC_FILE
     if not marker.exists():
         return {}
     return dict(json.loads(marker.read_text()).get("spec", {}))
