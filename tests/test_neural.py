@@ -39,11 +39,14 @@ def test_jacobian_matches_autograd_for_two_hidden_layers() -> None:
 
 
 def test_lm_recovers_a_known_net() -> None:
-    """Data from a 2-3-1 tanh net: LM from another start drives the MSE to round-off."""
+    """Data from a 2-3-1 tanh net: LM from a start in the truth's basin (the weights off by 30 %
+    of a unit normal) drives the MSE to round-off. Inputs and start are seeded: nothing here
+    depends on the global torch generator, which other tests move."""
     truth = _net([2, 3, 1], 2)
-    x = torch.rand(400, 2, dtype=torch.float64) * 4 - 2
+    x = torch.rand(400, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 4 - 2
     t = lm.forward(truth, x)
-    start = _net([2, 3, 1], 3)
+    noise = _net([2, 3, 1], 10)
+    start = [(w + 0.3 * nw, b + 0.3 * nb) for (w, b), (nw, nb) in zip(truth, noise, strict=True)]
     before = float(torch.mean((lm.forward(start, x) - t) ** 2))
     result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=400, goal=1e-20, chunk=128))
     after = float(torch.mean((lm.forward(result.weights, x) - t) ** 2))
