@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 import hopper
 from hopper.errors import HopperError, ParameterError, SolverError, TooManyStepsError
+from hopper.simulate import METHODS
 
 G = 9.81
 
@@ -74,6 +75,7 @@ def test_trajectory_is_recorded_in_time_order() -> None:
         ({"control": 0.1, "initial_stroke_m": 0.9}, "initial_stroke_m"),
         ({"control": 0.1, "hop_timeout_s": 0.0}, "hop_timeout_s"),
         ({"control": 0.1, "seed": "seven"}, "seed"),
+        ({"control": 0.1, "method": "euler"}, "method"),
         ({}, "control"),
     ],
 )
@@ -166,6 +168,20 @@ def test_apex_heights_converge_with_tolerance() -> None:
     tight = hopper.simulate(p, hops=8, control=0.13, rtol=1e-10)
     diff = np.abs(loose.hops["apex_foot_height_m"] - tight.hops["apex_foot_height_m"])
     assert np.max(diff) < 1e-5, diff
+
+
+@pytest.mark.parametrize("timing", ["stroke", "touchdown"])
+def test_every_method_agrees_with_a_tight_rodas5p_reference(timing: str) -> None:
+    p = hopper.Params.default()
+    control = 0.13 if timing == "stroke" else 0.8
+    reference = hopper.simulate(p, hops=8, control=control, timing=timing, method="rodas5p", rtol=1e-11)
+    runs = {m: hopper.simulate(p, hops=8, control=control, timing=timing, method=m) for m in METHODS}
+    for method, run in runs.items():
+        diff = np.abs(run.hops["apex_foot_height_m"] - reference.hops["apex_foot_height_m"])
+        assert np.max(diff) < 1e-5, (method, diff)
+    # auto runs the explicit method on most steps: far fewer Jacobians than Rodas5P alone.
+    assert runs["auto"].stats["jacobian_evaluations"] < runs["rodas5p"].stats["jacobian_evaluations"] / 4
+    assert runs["dopri5"].stats["jacobian_evaluations"] == 0
 
 
 def test_touchdown_timing_runs_the_pwm_duty_cycle() -> None:

@@ -67,6 +67,7 @@ def simulate(
     control_variable: str | None = None,
     rtol: float = 1e-6,
     atol: list[float] | None = None,
+    method: str = "auto",
     initial_foot_height_m: float = 0.0,
     initial_stroke_m: float | None = None,
     exhaust_delay_after_liftoff_s: float = 0.0,

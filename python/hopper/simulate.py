@@ -14,6 +14,7 @@ from .errors import InterruptedRun, ParameterError
 
 #: Timing strategies: what the per-hop control means.
 TIMINGS = ("stroke", "touchdown", "closed")
+METHODS = ("auto", "rodas5p", "dopri5")
 
 #: Columns of `SimulationResult.hops` (one row per hop).
 HOP_COLUMNS = (
@@ -115,6 +116,7 @@ def simulate(
     control_variable: str | None = None,
     rtol: float = 1e-6,
     atol: npt.ArrayLike | None = None,
+    method: str = "auto",
     record: bool = False,
     seed: int | None = None,
     initial_foot_height_m: float = 0.0,
@@ -143,12 +145,17 @@ def simulate(
     robot and the controller: `hops["measured_apex_m"]` is what it reads. `seed` seeds the
     sensor noise (each sample's draw depends only on the seed and the sample's index); the
     simulator itself is deterministic.
+    `method` picks the integrator: `"auto"` (Dormand-Prince 5(4) on the non-stiff stretches and
+    Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"` or `"dopri5"`
+    (docs/solver.md).
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`.
     """
     if not isinstance(params, _core.Params):
         raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")
     if timing not in TIMINGS:
         raise ParameterError(f"timing must be one of {TIMINGS}, got {timing!r}", "timing")
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {METHODS}, got {method!r}", "method")
     if isinstance(hops, bool) or not isinstance(hops, (int, np.integer)) or hops < 0:
         raise ParameterError(f"hops must be a non-negative integer, got {hops!r}", "hops")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
@@ -177,6 +184,7 @@ def simulate(
         "control_variable": control_variable,
         "rtol": float(rtol),
         "atol": atol_values,
+        "method": method,
         "initial_foot_height_m": float(initial_foot_height_m),
         "initial_stroke_m": None if initial_stroke_m is None else float(initial_stroke_m),
         "exhaust_delay_after_liftoff_s": float(exhaust_delay_after_liftoff_s),

@@ -2,7 +2,7 @@
 
 use hopper_core::model::State;
 use hopper_core::sim::{simulate, RunOptions, Timing};
-use hopper_core::solver::{Rosenbrock, StepOutcome, System, Tolerance};
+use hopper_core::solver::{dopri5, MethodChoice, Rosenbrock, StepOutcome, System, Tolerance};
 use hopper_core::testing::LinearTestProblem;
 use hopper_core::Params;
 
@@ -102,4 +102,97 @@ fn apex_heights_converge_as_the_tolerance_tightens() {
         "rtol 1e-4: {loose:e} m, rtol 1e-7: {tight:e} m"
     );
     assert!(tight < 1e-6, "rtol 1e-7: {tight:e} m");
+}
+
+/// Fixed-step Dormand–Prince integration, as [`fixed_steps`] does for Rodas5P.
+fn fixed_explicit_steps(n: usize) -> (f64, f64) {
+    let tolerance = Tolerance {
+        rtol: 1e30,
+        atol: [1e30; 5],
+    };
+    let h = T_END / n as f64;
+    let mut y = PROBLEM.initial();
+    let mut dense_error = 0.0_f64;
+    for i in 0..n {
+        let f0 = PROBLEM.rhs(&y);
+        let taken = dopri5::step(&PROBLEM, &tolerance, i as f64 * h, &y, &f0, h);
+        let StepOutcome::Accepted { dense, .. } = taken.outcome else {
+            panic!("a step failed an infinite tolerance");
+        };
+        // First same as last: the last stage is f at the new point.
+        assert!((taken.f1 - PROBLEM.rhs(&dense.y1)).amax() < 1e-12);
+        for theta in [0.25, 0.5, 0.75] {
+            let e: State = dense.at_fraction(theta) - PROBLEM.exact(dense.time_at(theta));
+            dense_error = dense_error.max(e.amax());
+        }
+        y = dense.y1;
+    }
+    ((y - PROBLEM.exact(T_END)).amax(), dense_error)
+}
+
+#[test]
+fn dopri5_converges_with_order_five_and_dense_output_order_four() {
+    let ns = [64, 128, 256, 512];
+    let errors: Vec<(f64, f64)> = ns.iter().map(|&n| fixed_explicit_steps(n)).collect();
+    for w in errors.windows(2) {
+        let order = (w[0].0 / w[1].0).log2();
+        let dense_order = (w[0].1 / w[1].1).log2();
+        assert!(order > 4.6, "observed order {order:.2} (errors {errors:?})");
+        assert!(
+            dense_order > 3.6,
+            "observed dense-output order {dense_order:.2} (errors {errors:?})"
+        );
+    }
+    assert!(errors[3].0 < 1e-11, "{errors:?}");
+}
+
+fn run_with(params: &Params, method: MethodChoice, rtol: f64) -> hopper_core::sim::RunResult {
+    let options = RunOptions {
+        method,
+        rtol,
+        ..RunOptions::default()
+    };
+    simulate(params, options, 8, &[0.14]).unwrap()
+}
+
+#[test]
+fn auto_switches_to_rodas5p_where_the_explicit_method_would_crawl() {
+    // Heavily damped end stops (c / m ~ 9000 1/s): stiff wherever a stop is closed.
+    let mut params = Params::preset("default").unwrap();
+    params.stop_damping_n_s_m = 5000.0;
+    let reference = run_with(&params, MethodChoice::Rodas5P, 1e-11);
+    let steps = |m: MethodChoice| run_with(&params, m, 1e-6).stats.steps as f64;
+    let (auto, rodas, explicit) = (
+        steps(MethodChoice::Auto),
+        steps(MethodChoice::Rodas5P),
+        steps(MethodChoice::Dopri5),
+    );
+    assert!(
+        explicit > 5.0 * rodas,
+        "dopri5 {explicit} vs rodas5p {rodas} steps"
+    );
+    assert!(auto < 1.5 * rodas, "auto {auto} vs rodas5p {rodas} steps");
+    for method in [MethodChoice::Auto, MethodChoice::Dopri5] {
+        let run = run_with(&params, method, 1e-6);
+        for (a, b) in run.hops.iter().zip(&reference.hops) {
+            let diff = (a.apex_foot_height_m - b.apex_foot_height_m).abs();
+            assert!(diff < 1e-5, "{method:?}: apex off by {diff:e} m");
+        }
+    }
+}
+
+#[test]
+fn auto_runs_mostly_explicit_on_the_default_robot_and_rodas5p_when_tight() {
+    let params = Params::preset("default").unwrap();
+    let auto = run_with(&params, MethodChoice::Auto, 1e-6).stats;
+    assert!(
+        auto.jacobian_evaluations * 10 < auto.steps,
+        "{} Jacobians in {} steps",
+        auto.jacobian_evaluations,
+        auto.steps
+    );
+    let tight = run_with(&params, MethodChoice::Auto, 1e-8).stats;
+    assert!(tight.jacobian_evaluations >= tight.steps, "{tight:?}");
+    assert_eq!(MethodChoice::from_name("rodas5p"), Some(MethodChoice::Rodas5P));
+    assert_eq!(MethodChoice::from_name("bdf"), None);
 }

@@ -8,6 +8,7 @@ use hopper_core::sim::{
     ControlVariable, Controller, FixedControls, HopRecord, RunOptions, RunResult, SensorModel, Simulation,
     Timing,
 };
+use hopper_core::solver::MethodChoice;
 use hopper_core::HopperError;
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::prelude::*;
@@ -175,7 +176,7 @@ fn run_detached<C: Controller + Send>(
 #[pyfunction]
 #[pyo3(signature = (
     params, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
-    rtol = 1e-6, atol = None,
+    rtol = 1e-6, atol = None, method = "auto",
     initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
     hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false,
     sensors = None, seed = 0
@@ -191,6 +192,7 @@ pub fn simulate<'py>(
     control_variable: Option<&str>,
     rtol: f64,
     atol: Option<[f64; STATE_LEN]>,
+    method: &str,
     initial_foot_height_m: f64,
     initial_stroke_m: Option<f64>,
     exhaust_delay_after_liftoff_s: f64,
@@ -203,6 +205,15 @@ pub fn simulate<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let controls = controls.as_slice()?.to_vec();
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
+    let method = MethodChoice::from_name(method).ok_or_else(|| {
+        to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "method".into(),
+                reason: format!("must be 'auto', 'rodas5p' or 'dopri5', got {method:?}"),
+            },
+        )
+    })?;
     let control_variable = control_variable
         .map(ControlVariable::parse)
         .transpose()
@@ -232,6 +243,7 @@ pub fn simulate<'py>(
         control_variable,
         rtol,
         atol,
+        method,
         initial_foot_height_m,
         initial_stroke_m,
         exhaust_delay_after_liftoff_s,

@@ -19,7 +19,7 @@ use crate::model::{
     Friction, Jacobian, Model, Modes, State, Valve, BODY_Y, FOOT_Y, PHYSICAL_GUARDS, PRESSURE,
 };
 use crate::params::Params;
-use crate::solver::{locate_first, refine_root, Dense, Rosenbrock, StepOutcome, System, Tolerance};
+use crate::solver::{locate_first, refine_root, Dense, Integrator, StepOutcome, System, Tolerance};
 
 /// Guards: the physical ones, then the stroke trigger and the apex.
 const GUARDS: usize = PHYSICAL_GUARDS + 2;
@@ -99,7 +99,7 @@ pub enum Stop {
 pub struct Simulation {
     model: Model,
     options: RunOptions,
-    solver: Rosenbrock,
+    solver: Integrator,
     t: f64,
     y: State,
     f0: State,
@@ -165,7 +165,7 @@ impl Simulation {
         let sensors = options.sensors.map(|m| Sensors::new(m, y[BODY_Y]));
         let f0 = model.rhs(&modes, &y);
         let mut sim = Simulation {
-            solver: Rosenbrock::new(tolerance),
+            solver: Integrator::new(tolerance, options.method),
             t: 0.0,
             y,
             f0,
@@ -286,8 +286,8 @@ impl Simulation {
         Stats {
             steps: self.steps,
             rejected_steps: self.rejected,
-            rhs_evaluations: self.solver.rhs_evaluations + self.extra_rhs,
-            jacobian_evaluations: self.solver.jacobian_evaluations,
+            rhs_evaluations: self.solver.rhs_evaluations() + self.extra_rhs,
+            jacobian_evaluations: self.solver.jacobian_evaluations(),
             events: self.events,
         }
     }
@@ -371,7 +371,8 @@ impl Simulation {
                 model: &self.model,
                 modes: self.modes,
             };
-            match self.solver.step(&system, self.t, &self.y, &self.f0, h) {
+            let attempt = self.solver.step(&system, self.t, &self.y, &self.f0, h);
+            match attempt.outcome {
                 StepOutcome::Rejected { error } => {
                     self.rejected += 1;
                     self.h = self.solver.next_step_size(h, error, false);
@@ -403,7 +404,7 @@ impl Simulation {
                     } else {
                         proposal
                     };
-                    if let Some(stop) = self.accept(&dense)? {
+                    if let Some(stop) = self.accept(&dense, attempt.f1)? {
                         return Ok(stop);
                     }
                 }
@@ -471,7 +472,7 @@ impl Simulation {
     }
 
     /// Moves to the end of an accepted step or to the first event inside it.
-    fn accept(&mut self, dense: &Dense) -> Result<Option<Stop>> {
+    fn accept(&mut self, dense: &Dense, f1: Option<State>) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
         let tol = EVENT_TIME_TOL_S / dense.h;
         // The interior sample states, kept for the extremes of the hop record.
@@ -509,8 +510,14 @@ impl Simulation {
             self.record_point();
             Ok(record.map(Stop::Hop))
         } else {
-            self.f0 = self.model.rhs(&self.modes, &self.y);
-            self.extra_rhs += 1;
+            // The explicit method's last stage is f at the step end (first same as last).
+            self.f0 = match f1 {
+                Some(f1) => f1,
+                None => {
+                    self.extra_rhs += 1;
+                    self.model.rhs(&self.modes, &self.y)
+                }
+            };
             self.record_point();
             if self.hop.touched_down && !self.hop.compressing && self.model.stroke_rate(&self.y) < 0.0 {
                 self.hop.compressing = true;

@@ -3,6 +3,7 @@
 use crate::error::{HopperError, Result};
 use crate::model::STATE_LEN;
 use crate::params::Params;
+use crate::solver::MethodChoice;
 
 use super::record::HopRecord;
 
@@ -93,6 +94,8 @@ pub struct RunOptions {
     pub control_variable: Option<ControlVariable>,
     /// Relative tolerance of the local error.
     pub rtol: f64,
+    /// The integration method (`Auto`: explicit while not stiff, Rodas5P when stiff).
+    pub method: MethodChoice,
     /// Absolute tolerances per state component; `None` gives rtol * [`ATOL_SCALE`].
     pub atol: Option<[f64; STATE_LEN]>,
     /// Foot height (m) of the initial state, at rest. Zero (with no `initial_stroke_m`) is the
@@ -126,6 +129,7 @@ impl Default for RunOptions {
             timing: Timing::Stroke,
             control_variable: None,
             rtol: 1e-6,
+            method: MethodChoice::Auto,
             atol: None,
             initial_foot_height_m: 0.0,
             initial_stroke_m: None,

@@ -1,9 +1,12 @@
-//! The integrator: a Rosenbrock method (Rodas5P) with error control, its dense output and event location.
+//! The integrator: Rodas5P and Dormand–Prince with stiffness switching, dense output, event location.
 
+pub mod dopri5;
 pub mod events;
+pub mod integrator;
 pub mod rosenbrock;
 
 pub use events::{locate_first, refine_root};
+pub use integrator::{Attempt, Integrator, MethodChoice};
 pub use rosenbrock::{Dense, Method, Rosenbrock, StepOutcome, Tableau, Tolerance, RODAS5P, ROS34PW2};
 
 use crate::model::{Jacobian, State};
