@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     run_hopper()  # warm up
     h_time, h_res = best_of(run_hopper, args.repeats, budget_s=20.0)
     h_hops = len(h_res.hops["apex_time_s"])
-    rows = [("hopper (Rust Rodas5P)", h_hops, h_time, *apex_errors(h_res.hops, tight, n_err), None)]
+    rows = [("hopper (Rust, auto)", h_hops, h_time, *apex_errors(h_res.hops, tight, n_err), None)]
 
     for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
 
