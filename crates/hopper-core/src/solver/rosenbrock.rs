@@ -418,8 +418,8 @@ pub struct Rosenbrock {
     pub tolerance: Tolerance,
     pub rhs_evaluations: u64,
     pub jacobian_evaluations: u64,
-    /// Error norm of the previous accepted step (for the PI step-size controller).
-    previous_error: Option<f64>,
+    /// ln of the error norm of the previous accepted step (for the PI step-size controller).
+    previous_log_error: Option<f64>,
 }
 
 impl Rosenbrock {
@@ -431,13 +431,13 @@ impl Rosenbrock {
             tolerance,
             rhs_evaluations: 0,
             jacobian_evaluations: 0,
-            previous_error: None,
+            previous_log_error: None,
         }
     }
 
     /// Forgets the step history (after a discontinuity the previous error says nothing).
     pub fn reset_history(&mut self) {
-        self.previous_error = None;
+        self.previous_log_error = None;
     }
 
     /// Attempts one step of size `h` from `y0` at time `t0`, with `f0 = f(y0)` already known.
@@ -564,11 +564,14 @@ impl Rosenbrock {
             let factor = (0.9 * error.powf(-1.0 / k)).clamp(0.1, 0.9);
             return h * factor;
         }
-        let factor = match self.previous_error {
-            Some(prev) => 0.9 * error.powf(-0.7 / k) * prev.powf(0.4 / k),
-            None => 0.9 * error.powf(-1.0 / k),
+        // error^(-0.7/k) prev^(0.4/k) from one logarithm per step (the controller runs at
+        // every step; two powers cost as much as a right-hand side).
+        let log_error = error.ln();
+        let factor = match self.previous_log_error {
+            Some(log_prev) => 0.9 * ((-0.7 * log_error + 0.4 * log_prev) / k).exp(),
+            None => 0.9 * (-log_error / k).exp(),
         };
-        self.previous_error = Some(error);
+        self.previous_log_error = Some(log_error);
         h * factor.clamp(0.2, 6.0)
     }
 }
