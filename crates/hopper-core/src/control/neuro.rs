@@ -8,8 +8,10 @@ use crate::error::{HopperError, Result};
 use crate::neural::{output_from, HopHistory, Layer, Mlp};
 use crate::sim::{Controller, HopRecord};
 
-/// Most hops in a row the net sets after a set-point change (the jump, a second jump when the
-/// first was clamped, the hold).
+/// Most hops in a row the net sets after a set-point change with a control inside the limits (the
+/// jump, a correction, the hold). Hops whose control is at the limit toward the set-point (a jump
+/// beyond one hop's reach) do not count: any law would apply that limit, and a weak robot needs
+/// as many of them as it needs.
 pub const NET_HOPS_PER_CHANGE: usize = 3;
 
 /// How the net and the PD share the work.
@@ -18,8 +20,10 @@ pub enum NeuroMode {
     /// The paper's Neuro-PD (section 7): on a set-point change the net sets the controls until
     /// the apex is within the settling band (one hop when the jump is within the actuator's
     /// reach), including that hop's control, which holds the new height, and for at most
-    /// [`NET_HOPS_PER_CHANGE`] hops; then the incremental PD (eq 20) takes over from it. (Taking over from the jump's control, the literal
-    /// reading, overshoots: a jump needs more or less energy than holding the height.)
+    /// [`NET_HOPS_PER_CHANGE`] hops inside the limits; then the incremental PD (eq 20) takes over
+    /// from it, its first derivative term the apex change over that holding hop (the jump's change
+    /// is never one). (Taking over from the jump's control, the literal reading, overshoots: a
+    /// jump needs more or less energy than holding the height.)
     OnSetpointChange,
     /// The net every hop as a feed-forward, plus a correction that integrates (gain `kp`) the
     /// model's error, the apex each unclamped hop was meant to reach minus the one it reached,
@@ -216,13 +220,23 @@ impl NeuroController {
                         // The net until the apex is in the band (the last of its controls is the
                         // one that holds the set-point from there), then the PD from that control.
                         let (relative, absolute) = self.settings.band;
-                        self.net_streak += 1;
-                        let outside = error.abs() > (relative * setpoint.abs()).max(absolute);
-                        // At most NET_HOPS_PER_CHANGE: a net that is wrong about this robot must
-                        // not keep it from the PD's correction.
-                        self.net_active = outside && self.net_streak < NET_HOPS_PER_CHANGE;
+                        let inside = error.abs() <= (relative * setpoint.abs()).max(absolute);
+                        // At most NET_HOPS_PER_CHANGE inside the limits: a net that is wrong about
+                        // this robot must not keep it from the PD's correction. A control at the
+                        // limit toward the set-point is what the PD would apply too (a jump out of
+                        // one hop's reach takes a weak robot several such hops): it does not count.
+                        let sign = self.settings.sign;
+                        let (raise, lower) = if sign > 0.0 { (hi, lo) } else { (lo, hi) };
+                        let at_limit = (error > 0.0 && sign * (u - raise) >= 0.0)
+                            || (error < 0.0 && sign * (u - lower) <= 0.0);
+                        if !at_limit {
+                            self.net_streak += 1;
+                        }
+                        self.net_active = !inside && self.net_streak < NET_HOPS_PER_CHANGE;
                         self.net_hops += 1;
-                        self.derivative_height = None;
+                        // A hop from inside the band holds the set-point: the apex change over it
+                        // is the PD's first derivative term. The change over a jump is not.
+                        self.derivative_height = inside.then_some(height);
                         u
                     }
                     None => {

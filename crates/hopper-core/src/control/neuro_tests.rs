@@ -48,6 +48,10 @@ fn steps() -> Schedule {
     Schedule::new(crate::control::ScheduleBasis::Hop, vec![(0.0, 0.2), (4.0, 0.15)]).unwrap()
 }
 
+fn constant() -> Schedule {
+    Schedule::new(crate::control::ScheduleBasis::Hop, vec![(0.0, 0.2)]).unwrap()
+}
+
 #[test]
 fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
     let net = linear_net(0.1, 0.12); // u = 0.1 * target + 0.12
@@ -60,13 +64,75 @@ fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
     assert!((u2 - 0.14).abs() < 1e-15, "{u2}");
     let u2 = c.control(2, Some(&hop(1, u2, 0.195)));
     assert!((u2 - 0.14).abs() < 1e-15, "{u2}");
-    // PD from there, no derivative kick on the first PD hop.
+    // PD from there. Its first derivative term is the apex change over the net's holding hop
+    // (0.195 -> 0.19), never the jump's.
     let u3 = c.control(3, Some(&hop(2, u2, 0.19)));
-    assert!((u3 - (u2 - 0.5 * (0.2 - 0.19))).abs() < 1e-15, "{u3}");
+    assert!(
+        (u3 - (u2 - (0.5 * (0.2 - 0.19) + 0.25 * 0.005))).abs() < 1e-15,
+        "{u3}"
+    );
     // The step to 0.15 m at hop 4: the net again.
     let u4 = c.control(4, Some(&hop(3, u3, 0.2)));
     assert!((u4 - 0.135).abs() < 1e-15, "{u4}");
     assert_eq!(c.net_hops(), 4);
+}
+
+/// A net whose output is `u0 + gain * (target - apex)`.
+fn jump_net(u0: f64, gain: f64) -> Arc<Mlp> {
+    let (mean, std) = (0.1, 0.05);
+    Arc::new(Mlp {
+        layers: vec![Layer {
+            weight: vec![-gain * std, gain * std],
+            bias: vec![u0],
+            inputs: 2,
+        }],
+        inputs: vec![Feature::Apex, Feature::TargetApex],
+        input_mean: vec![mean, mean],
+        input_std: vec![std, std],
+        output_mean: 0.0,
+        output_std: 1.0,
+        control_variable: "stroke".into(),
+        metadata: BTreeMap::new(),
+    })
+}
+
+#[test]
+fn hops_at_the_limit_toward_the_set_point_do_not_use_up_the_net() {
+    // A weak robot: the jump from 0.1 m to 0.2 m takes four hops at the limit that raises the
+    // apex (the smallest stroke), then the net holds the set-point from inside the band.
+    let net = jump_net(0.13, -0.5); // u = 0.13 - 0.5 (target - apex)
+    let mut c = NeuroController::new(net, constant(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
+    c.control(0, None);
+    let mut u = 0.13;
+    for (k, apex) in [0.1, 0.13, 0.15, 0.17].into_iter().enumerate() {
+        u = c.control(k + 1, Some(&hop(k, u, apex)));
+        assert_eq!(u, 0.12, "hop {k}: at the limit");
+    }
+    let hold = c.control(5, Some(&hop(4, u, 0.195)));
+    assert!(
+        (hold - (0.13 - 0.5 * 0.005)).abs() < 1e-15,
+        "the net's hold: {hold}"
+    );
+    assert_eq!(c.net_hops(), 5);
+    // Then the PD, from the hold.
+    let next = c.control(6, Some(&hop(5, hold, 0.2)));
+    assert!((next - (hold - 0.25 * -0.005)).abs() < 1e-15, "{next}");
+    assert_eq!(c.net_hops(), 5);
+}
+
+#[test]
+fn a_net_at_the_limit_away_from_the_set_point_is_cut_off() {
+    // The apex is below the set-point but the net keeps asking for the stroke that lowers it:
+    // after NET_HOPS_PER_CHANGE such hops the PD takes over.
+    let net = jump_net(0.2, 0.0);
+    let mut c = NeuroController::new(net, constant(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
+    c.control(0, None);
+    let mut u = 0.13;
+    for k in 0..6 {
+        u = c.control(k + 1, Some(&hop(k, u, 0.1)));
+    }
+    assert_eq!(c.net_hops(), NET_HOPS_PER_CHANGE);
+    assert!(u < 0.145, "the PD lowers the stroke: {u}");
 }
 
 #[test]
