@@ -204,13 +204,30 @@ def _run(params: hopper.Params, control: NeuroPD | PD) -> dict[str, np.ndarray]:
 def test_shipped_neuro_pd_settles_faster_than_pd() -> None:
     params = hopper.Params.default()
     net = neural.Network.load("default")
-    assert net.layer_sizes == [3, 15, 1] and net.control_variable == "duty"
+    assert net.layer_sizes == [4, 15, 1] and net.control_variable == "duty"
+    assert net.inputs == ["apex_m", "previous_apex_m", "previous_control", "target_apex_m"]
     neuro = step_responses(_run(params, NeuroPD(setpoint=FIG7_SCHEDULE, kp=1.0, kd=0.5, initial=0.5)))
     pd = step_responses(_run(params, PD(setpoint=FIG7_SCHEDULE, kp=2.0, kd=2.0, initial=0.5)))
     after_steps = [n for n in neuro.hops_to_settle[1:]]
     assert None not in after_steps
     assert np.median(after_steps) <= 2
     assert np.median(after_steps) < np.median([n for n in pd.hops_to_settle[1:] if n is not None])
+
+
+@pytest.mark.slow
+def test_neuro_pd_settles_perturbed_robots_within_three_hops(tmp_path) -> None:
+    """Fig 7's steps on 200 robots +-10 % (the step Monte-Carlo of `hopper reproduce`): the
+    paper's Neuro-PD settles within 3 hops at the 95th percentile (it took 8 with the net of the
+    nominal robot alone, which cannot tell a strong robot from a weak one, and a PD hand-off that
+    counted a weak robot's hops at full duty against the net)."""
+    from hopper.reproduce import step_monte_carlo
+
+    counts = step_monte_carlo(hopper.Params.default(), tmp_path, 200, 0)["counts"]
+    p95 = {name: np.percentile(np.where(np.isfinite(h), h, np.inf), 95) for name, h in counts.items()}
+    assert np.median(counts["Neuro-PD (paper)"]) <= 2, p95
+    assert p95["Neuro-PD (paper)"] <= 3, p95
+    assert p95["Neuro-PD + RLS"] <= 3 and p95["net feed-forward + PD"] <= 3, p95
+    assert p95["PD"] >= 4, p95
 
 
 @pytest.mark.parametrize("mode", ["on_change", "feedforward"])

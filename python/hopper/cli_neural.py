@@ -50,7 +50,7 @@ def _range(text: str | None) -> tuple[float, float] | None:
 def cmd_train(args: argparse.Namespace) -> int:
     from . import neural
     from ._loading import load_params
-    from .neural.evaluate import RELEASE_INPUTS, closed_loop_error
+    from .neural.evaluate import HOLD_INPUTS, closed_loop_error
     from .neural.trainer import TrainSettings
 
     inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
@@ -63,7 +63,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     model = neural.train(data, settings, progress=not args.quiet)
     metrics: dict[str, Any] = dict(model.metrics)
-    if set(inputs) <= RELEASE_INPUTS:
+    if set(inputs) <= HOLD_INPUTS:
         params = load_params(data.base)
         metrics["closed_loop"] = closed_loop_error(model.network, params).summary()
     model.save(args.out)

@@ -299,6 +299,7 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
     finally:
         bar.close()
     neuro = [n for n in f7["Neuro-PD (shipped net)"][1:] if n is not None]
+    net_sizes = "-".join(map(str, _neuro_pd().network().layer_sizes))
     pred = [n for n in f7["inverse map + PD"][1:] if n is not None]
     pd = [n for n in f7["PD alone"][1:] if n is not None]
     lines = [
@@ -324,8 +325,8 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         f"CHR gains: P {_fmt(f5['settle_chr_p'])}, PD {_fmt(f5['settle_chr_pd'])}; lower bound "
         f"{_fmt(f5['bound'])} |",
         "| Fig 7: seven set-point steps, Neuro-PD vs PD | Neuro-PD faster than PD | Neuro-PD (shipped "
-        f"3-15-1 net): median {np.median(neuro):.0f} hops per step (max {max(neuro)}); inverse map + PD: "
-        f"median {np.median(pred):.0f} (max {max(pred)}); PD alone: median {np.median(pd):.0f} (max "
+        f"{net_sizes} net): median {np.median(neuro):.0f} hops per step (max {max(neuro)}); inverse map "
+        f"+ PD: median {np.median(pred):.0f} (max {max(pred)}); PD alone: median {np.median(pd):.0f} (max "
         f"{max(pd)}); {len(neuro)} of 6 steps settled by the Neuro-PD |",
         "",
         "![Fig 3](fig3_pid_duty.png)",
@@ -357,8 +358,9 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         "",
         "![Monte-Carlo steps](montecarlo_steps.png)",
         "",
-        "The Neuro-PD uses the net shipped with hopper (trained on the nominal `default` robot, see",
-        "docs/neural.md); the inverse-map controller uses the simulator's own one-hop map instead.",
+        "The Neuro-PD uses the net shipped with hopper (trained on `default` robots +-10 %, reading the",
+        "last hop's control and apex, see docs/neural.md); the inverse-map controller uses the simulator's",
+        "own one-hop map instead.",
     ]
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")

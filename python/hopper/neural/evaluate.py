@@ -13,12 +13,36 @@ from .network import Network
 
 #: The inputs known when a robot is released at an apex: the rest of the history is not.
 RELEASE_INPUTS = frozenset({"apex_m", "apex_change_m", "target_apex_m"})
+#: The inputs `closed_loop_error` can give a net: those of a robot that has held its start apex.
+HOLD_INPUTS = RELEASE_INPUTS | {"previous_apex_m", "previous_control"}
+
+
+def _hold_and_reach(
+    params: _core.Params, heights_m: np.ndarray, control_variable: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From the one-hop map over 201 controls within the limits: the control that keeps each
+    apex height (the first crossing with the diagonal, interpolated; NaN where none does) and the
+    lowest and highest apex one hop reaches from it."""
+    from ..analysis import one_hop_map
+
+    lo, hi = control_limits(params, control_variable)
+    controls = np.linspace(lo, hi, 201)
+    hop_map = one_hop_map(params, heights_m, controls, control_variable)
+    hold = np.full(len(heights_m), np.nan)
+    for i, h in enumerate(hop_map.heights_m):
+        g = hop_map.next_m[i] - h
+        cross = np.nonzero(np.isfinite(g[:-1]) & np.isfinite(g[1:]) & (np.sign(g[:-1]) != np.sign(g[1:])))[0]
+        if cross.size:
+            j = cross[0]
+            hold[i] = controls[j] - g[j] * (controls[j + 1] - controls[j]) / (g[j + 1] - g[j])
+    return hold, np.nanmin(hop_map.next_m, axis=1), np.nanmax(hop_map.next_m, axis=1)
 
 
 @dataclass(frozen=True)
 class ClosedLoopError:
     """One hop from each start apex to each target with the net's control: the reached apex
-    minus the target (m), NaN where the control was clamped (the target out of one hop's reach)."""
+    minus the target (m), NaN where the target is out of one hop's reach from the start (and,
+    for a net that reads the last hop, where no control holds the start)."""
 
     starts_m: np.ndarray
     targets_m: np.ndarray
@@ -45,18 +69,26 @@ def closed_loop_error(
 ) -> ClosedLoopError:
     """Applies the net's control for each (start apex, target) pair in the simulator, the robot
     released from the start apex (the state at an apex: leg at full stroke, chamber exhausted),
-    and measures the reached apex. Needs a net whose inputs are known at a release
-    (`apex_m`, `apex_change_m` taken as 0, `target_apex_m`)."""
+    and measures the reached apex. The net sees a robot that has held the start apex: apex
+    change 0 and, for a net that reads the last hop, previous apex = start and previous control
+    = the control that holds it (from the one-hop map). The error is NaN for a target out of one
+    hop's reach from its start (per the one-hop map at 201 controls) and for a start no control
+    holds."""
     starts = np.linspace(0.05, 0.22, 9) if starts_m is None else np.asarray(starts_m, dtype=np.float64)
     targets = np.linspace(0.05, 0.22, 9) if targets_m is None else np.asarray(targets_m, dtype=np.float64)
-    s, t = np.meshgrid(starts, targets, indexing="ij")
-    values = {"apex_m": s.ravel(), "apex_change_m": np.zeros(s.size), "target_apex_m": t.ravel()}
-    unknown = [name for name in network.inputs if name not in RELEASE_INPUTS]
+    unknown = [name for name in network.inputs if name not in HOLD_INPUTS]
     if unknown:
         raise ValueError(f"closed_loop_error: the inputs {unknown} are not known at a release")
+    s, t = np.meshgrid(starts, targets, indexing="ij")
+    values = {"apex_m": s.ravel(), "apex_change_m": np.zeros(s.size), "target_apex_m": t.ravel()}
+    hold, lowest, highest = _hold_and_reach(params, starts, network.control_variable)
+    inside = ((t >= lowest[:, None]) & (t <= highest[:, None])).ravel()
+    if not set(network.inputs) <= RELEASE_INPUTS:
+        inside &= np.repeat(np.isfinite(hold), targets.size)
+        values["previous_apex_m"] = s.ravel()
+        values["previous_control"] = np.repeat(np.nan_to_num(hold), targets.size)
     u = network.predict(values)
     lo, hi = control_limits(params, network.control_variable)
-    inside = (u > lo) & (u < hi)
     runs = simulate_many(
         [params] * s.size,
         hops=1,
