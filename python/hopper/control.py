@@ -152,8 +152,9 @@ class NeuroPD(BuiltinController):
     set-point change and, in the next hop, the control that holds the new height, then the
     incremental PD (eq 20) takes over; ``mode="feedforward"`` adds the net's control every hop
     to an integrating PD correction. ``adapt=RLS()`` updates the net's output layer from every
-    hop. ``initial_apex_m``: the height the run starts from, if known (lets the net act on the
-    first hop). `band` (default +-5 % or +-1 cm) ends the net's hops after a change."""
+    hop. ``initial_apex_m``: the height the run starts from, if known (lets a net that does not
+    read the last hop act on the first hop). `band` (default +-5 % or +-1 cm) ends the net's
+    hops after a change."""
 
     kp: float = 0.3
     kd: float = 0.1
