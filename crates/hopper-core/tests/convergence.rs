@@ -41,10 +41,9 @@ fn fixed_steps(n: usize) -> (f64, f64) {
     ((y - PROBLEM.exact(T_END)).amax(), dense_error)
 }
 
-#[test]
-fn rodas5p_converges_with_order_five_and_dense_output_order_four() {
-    let ns = [16, 32, 64, 128];
-    let errors: Vec<(f64, f64)> = ns.iter().map(|&n| fixed_steps(n)).collect();
+/// Checks the observed orders between successive halvings of the step: above 4.6 for the
+/// solution (order 5) and 3.6 for the dense output (order 4).
+fn assert_orders(errors: &[(f64, f64)]) {
     for w in errors.windows(2) {
         let order = (w[0].0 / w[1].0).log2();
         let dense_order = (w[0].1 / w[1].1).log2();
@@ -54,6 +53,13 @@ fn rodas5p_converges_with_order_five_and_dense_output_order_four() {
             "observed dense-output order {dense_order:.2} (errors {errors:?})"
         );
     }
+}
+
+#[test]
+fn rodas5p_converges_with_order_five_and_dense_output_order_four() {
+    let ns = [16, 32, 64, 128];
+    let errors: Vec<(f64, f64)> = ns.iter().map(|&n| fixed_steps(n)).collect();
+    assert_orders(&errors);
     assert!(errors[3].0 < 1e-9, "{errors:?}");
 }
 
@@ -134,15 +140,7 @@ fn fixed_explicit_steps(n: usize) -> (f64, f64) {
 fn dopri5_converges_with_order_five_and_dense_output_order_four() {
     let ns = [64, 128, 256, 512];
     let errors: Vec<(f64, f64)> = ns.iter().map(|&n| fixed_explicit_steps(n)).collect();
-    for w in errors.windows(2) {
-        let order = (w[0].0 / w[1].0).log2();
-        let dense_order = (w[0].1 / w[1].1).log2();
-        assert!(order > 4.6, "observed order {order:.2} (errors {errors:?})");
-        assert!(
-            dense_order > 3.6,
-            "observed dense-output order {dense_order:.2} (errors {errors:?})"
-        );
-    }
+    assert_orders(&errors);
     assert!(errors[3].0 < 1e-11, "{errors:?}");
 }
 
