@@ -107,6 +107,9 @@ pub struct Simulation {
     valve: ValveDriver,
     h: f64,
     h_max: f64,
+    /// Largest spacing (s) of the guard samples inside a step: half the shortest contact
+    /// half-period.
+    sample_spacing_s: f64,
     hop: HopState,
     hops_done: usize,
     last_event_t: f64,
@@ -151,9 +154,8 @@ impl Simulation {
             std::f64::consts::PI * (params.leg_mass_kg / params.ground_stiffness_n_m).sqrt(),
             std::f64::consts::PI * (reduced_mass / params.stop_stiffness_n_m).sqrt(),
         ];
-        let h_max = options
-            .max_step_s
-            .min(0.5 * SAMPLES as f64 * half_periods[0].min(half_periods[1]));
+        let sample_spacing_s = 0.5 * half_periods[0].min(half_periods[1]);
+        let h_max = options.max_step_s.min(SAMPLES as f64 * sample_spacing_s);
         let tolerance = Tolerance {
             rtol: options.rtol,
             atol: options.atol(),
@@ -173,6 +175,7 @@ impl Simulation {
             valve,
             h: 1e-4_f64.min(h_max),
             h_max,
+            sample_spacing_s,
             hop: HopState::new(HopRecord::new(0, 0.0, f64::NAN), false),
             hops_done: 0,
             last_event_t: f64::NEG_INFINITY,
@@ -475,26 +478,29 @@ impl Simulation {
     fn accept(&mut self, dense: &Dense, f1: Option<State>) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
         let tol = EVENT_TIME_TOL_S / dense.h;
-        // The interior sample states, kept for the extremes of the hop record.
+        // As many samples as keep their spacing within the contact bound (a step shorter than
+        // the spacing needs only its end), at most SAMPLES; the interior sample states are kept
+        // for the extremes of the hop record.
+        let samples = ((dense.h / self.sample_spacing_s).ceil() as usize).clamp(1, SAMPLES);
         let mut sampled = [None; SAMPLES];
         let located = locate_first::<GUARDS, _>(
             |theta, out| {
                 let y = dense.at_fraction(theta);
-                let index = theta * SAMPLES as f64;
-                if index.fract() == 0.0 && index >= 1.0 && index < SAMPLES as f64 {
+                let index = theta * samples as f64;
+                if index.fract() == 0.0 && index >= 1.0 && index < samples as f64 {
                     sampled[index as usize] = Some(y);
                 }
                 *out = Self::all_guards(model, &modes, hop, timing, &y);
             },
-            SAMPLES,
+            samples,
             tol,
         );
         let theta_end = located.unwrap_or(1.0);
         self.locate_extremes(dense, theta_end);
         self.sample_sensors(dense, dense.time_at(theta_end));
         self.sample_probe(dense, dense.time_at(theta_end));
-        for (s, y) in sampled.iter().enumerate().skip(1) {
-            let theta = s as f64 / SAMPLES as f64;
+        for (s, y) in sampled.iter().enumerate().take(samples).skip(1) {
+            let theta = s as f64 / samples as f64;
             if theta < theta_end {
                 let y = y.unwrap_or_else(|| dense.at_fraction(theta));
                 self.update_extremes(&y);

@@ -59,8 +59,9 @@ pub fn locate_first<const N: usize, G: FnMut(f64, &mut [f64; N])>(
     samples: usize,
     tol_fraction: f64,
 ) -> Option<f64> {
-    let mut prev = [0.0; N];
-    guards(0.0, &mut prev);
+    // The guards at theta = 0 are needed only to start a refinement: most steps see no
+    // crossing, so they are evaluated when the first interval shows one.
+    let mut prev: Option<[f64; N]> = None;
     let mut current = [0.0; N];
     let mut prev_theta = 0.0;
     for s in 1..=samples {
@@ -71,6 +72,11 @@ pub fn locate_first<const N: usize, G: FnMut(f64, &mut [f64; N])>(
         };
         guards(theta, &mut current);
         if current.iter().any(|v| *v > 0.0) {
+            let prev = prev.unwrap_or_else(|| {
+                let mut start = [0.0; N];
+                guards(0.0, &mut start);
+                start
+            });
             let mut earliest = theta;
             for i in 0..N {
                 if current[i] > 0.0 {
@@ -91,7 +97,7 @@ pub fn locate_first<const N: usize, G: FnMut(f64, &mut [f64; N])>(
             }
             return Some(earliest);
         }
-        prev = current;
+        prev = Some(current);
         prev_theta = theta;
     }
     None
