@@ -182,6 +182,7 @@ def test_every_method_agrees_with_a_tight_rodas5p_reference(timing: str) -> None
     # auto runs the explicit method on most steps: far fewer Jacobians than Rodas5P alone.
     assert runs["auto"].stats["jacobian_evaluations"] < runs["rodas5p"].stats["jacobian_evaluations"] / 4
     assert runs["dopri5"].stats["jacobian_evaluations"] == 0
+    assert runs["tsit5"].stats["jacobian_evaluations"] == 0
 
 
 def test_touchdown_timing_runs_the_pwm_duty_cycle() -> None:

@@ -14,7 +14,7 @@ from .errors import InterruptedRun, ParameterError
 
 #: Timing strategies: what the per-hop control means.
 TIMINGS = ("stroke", "touchdown", "closed")
-METHODS = ("auto", "rodas5p", "dopri5")
+METHODS = ("auto", "rodas5p", "dopri5", "tsit5")
 
 #: Columns of `SimulationResult.hops` (one row per hop).
 HOP_COLUMNS = (
@@ -145,9 +145,9 @@ def simulate(
     robot and the controller: `hops["measured_apex_m"]` is what it reads. `seed` seeds the
     sensor noise (each sample's draw depends only on the seed and the sample's index); the
     simulator itself is deterministic.
-    `method` picks the integrator: `"auto"` (Dormand-Prince 5(4) on the non-stiff stretches and
-    Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"` or `"dopri5"`
-    (docs/solver.md).
+    `method` picks the integrator: `"auto"` (Tsitouras 5(4) on the non-stiff stretches and
+    Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"`, `"tsit5"` or
+    `"dopri5"` (docs/solver.md).
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`.
     """
     if not isinstance(params, _core.Params):

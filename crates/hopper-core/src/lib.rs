@@ -2,7 +2,7 @@
 //!
 //! * [`params`]: the physical parameter set, its presets, validation and TOML form.
 //! * [`model`]: the equations of motion of leg, body, contacts, friction and chamber.
-//! * [`solver`]: the integrators (Dormand-Prince, Rodas5P, automatic switching), dense output, events.
+//! * [`solver`]: the integrators (Tsitouras, Dormand-Prince, Rodas5P, automatic switching), dense output, events.
 //! * [`sim`]: the hybrid hop cycle (valve logic, hop records) built on the two.
 //! * [`identify`]: replay of logged valve commands (many parameter sets in parallel) and
 //!   experiments logged as a device logs them, for system identification.

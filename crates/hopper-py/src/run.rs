@@ -210,7 +210,7 @@ pub fn simulate<'py>(
             py,
             HopperError::InvalidParameter {
                 name: "method".into(),
-                reason: format!("must be 'auto', 'rodas5p' or 'dopri5', got {method:?}"),
+                reason: format!("must be 'auto', 'rodas5p', 'dopri5' or 'tsit5', got {method:?}"),
             },
         )
     })?;

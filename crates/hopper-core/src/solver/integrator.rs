@@ -1,13 +1,13 @@
-//! The stepper a run uses: Rodas5P, Dormand–Prince, or the two with automatic stiffness switching.
+//! The stepper a run uses: Rodas5P, an explicit 5(4) pair, or both with automatic stiffness switching.
 
-use super::dopri5::{self, STIFFNESS_LIMIT};
+use super::explicit::{self, ExplicitMethod, DOPRI5, STIFFNESS_LIMIT, TSIT5};
 use super::{Rosenbrock, StepOutcome, System, Tolerance};
 use crate::model::State;
 
 /// Which method integrates the smooth stretches between events.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MethodChoice {
-    /// Dormand–Prince 5(4) while the stretch is not stiff, Rodas5P once it is, at
+    /// Tsitouras 5(4) while the stretch is not stiff, Rodas5P once it is, at
     /// `rtol >= 1e-6`; Rodas5P throughout at tighter tolerances, where the explicit method's
     /// order-4 interpolant, from which the integration restarts at every event, limits the
     /// accuracy (the default).
@@ -17,6 +17,8 @@ pub enum MethodChoice {
     Rodas5P,
     /// Dormand–Prince 5(4) throughout: for checks; stiff stretches take tiny steps.
     Dopri5,
+    /// Tsitouras 5(4) throughout: for checks; stiff stretches take tiny steps.
+    Tsit5,
 }
 
 impl MethodChoice {
@@ -26,16 +28,25 @@ impl MethodChoice {
             MethodChoice::Auto => "auto",
             MethodChoice::Rodas5P => "rodas5p",
             MethodChoice::Dopri5 => "dopri5",
+            MethodChoice::Tsit5 => "tsit5",
         }
     }
 
     /// Parses [`MethodChoice::name`].
     pub fn from_name(name: &str) -> Option<Self> {
-        [MethodChoice::Auto, MethodChoice::Rodas5P, MethodChoice::Dopri5]
-            .into_iter()
-            .find(|m| m.name() == name)
+        [
+            MethodChoice::Auto,
+            MethodChoice::Rodas5P,
+            MethodChoice::Dopri5,
+            MethodChoice::Tsit5,
+        ]
+        .into_iter()
+        .find(|m| m.name() == name)
     }
 }
+
+/// The explicit method `Auto` runs on non-stiff stretches.
+pub const AUTO_EXPLICIT: ExplicitMethod = TSIT5;
 
 /// Tightest `rtol` at which `Auto` uses the explicit method.
 pub const AUTO_EXPLICIT_MIN_RTOL: f64 = 1e-6;
@@ -111,7 +122,7 @@ impl Integrator {
         match self.choice {
             MethodChoice::Auto => !self.stiff,
             MethodChoice::Rodas5P => false,
-            MethodChoice::Dopri5 => true,
+            MethodChoice::Dopri5 | MethodChoice::Tsit5 => true,
         }
     }
 
@@ -123,7 +134,12 @@ impl Integrator {
                 f1: None,
             };
         }
-        let taken = dopri5::step(system, &self.rosenbrock.tolerance, t0, y0, f0, h);
+        let method = match self.choice {
+            MethodChoice::Dopri5 => &DOPRI5,
+            MethodChoice::Tsit5 => &TSIT5,
+            _ => &AUTO_EXPLICIT,
+        };
+        let taken = explicit::step(method, system, &self.rosenbrock.tolerance, t0, y0, f0, h);
         self.explicit_steps += 1;
         self.explicit_rhs += 6;
         if self.choice == MethodChoice::Auto {

@@ -1,7 +1,7 @@
-//! The integrator: Rodas5P and Dormand–Prince with stiffness switching, dense output, event location.
+//! The integrator: Rodas5P and explicit 5(4) pairs with stiffness switching, dense output, event location.
 
-pub mod dopri5;
 pub mod events;
+pub mod explicit;
 pub mod integrator;
 pub mod rosenbrock;
 
