@@ -60,6 +60,32 @@ def test_lm_recovers_a_known_net() -> None:
     assert steps.min() == pytest.approx(-1.0)
 
 
+def test_stopping_failed_trials_early_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A trial is abandoned once its partial sum of squares passes the current error; the
+    weights, errors and mu of every epoch are those of trials evaluated to the end."""
+    truth = _net([3, 6, 1], 4)
+    x = torch.rand(3000, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) * 4 - 2
+    t = lm.forward(truth, x) + 0.01 * torch.randn(
+        3000, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+    )
+    settings = lm.LMSettings(epochs=40, chunk=256)
+    early = lm.levenberg_marquardt(_net([3, 6, 1], 5), x, t, settings=settings)
+    full_evaluate = lm._evaluate
+    stopped = []
+
+    def to_the_end(mats, xa, tt, chunk, into, above=float("inf")):  # type: ignore[no-untyped-def]
+        stopped.append(full_evaluate(mats, xa, tt, chunk, into, above) == float("inf"))
+        return full_evaluate(mats, xa, tt, chunk, into)
+
+    monkeypatch.setattr(lm, "_evaluate", to_the_end)
+    full = lm.levenberg_marquardt(_net([3, 6, 1], 5), x, t, settings=settings)
+    assert any(stopped), "no trial was stopped early: the test shows nothing"
+    assert [h["mse"] for h in early.history] == [h["mse"] for h in full.history]
+    assert [h["mu"] for h in early.history] == [h["mu"] for h in full.history]
+    for (a, b), (c, d) in zip(early.weights, full.weights, strict=True):
+        assert torch.equal(a, c) and torch.equal(b, d)
+
+
 def test_lm_stops_after_six_validation_failures_and_keeps_the_best() -> None:
     g = torch.Generator().manual_seed(4)
     x = torch.rand(60, 1, dtype=torch.float64, generator=g)

@@ -156,10 +156,15 @@ def _normal_equations(
     return jtj, jte
 
 
-def _evaluate(mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, into: Cache | None) -> float:
-    """The MSE; with `into`, the hidden activations are written there (for the next epoch)."""
+def _evaluate(
+    mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, into: Cache | None, above: float = math.inf
+) -> float:
+    """The MSE; with `into`, the hidden activations are written there (for the next epoch).
+    Stops with ``inf`` as soon as the partial sum shows the MSE cannot be below `above` (the
+    sum of squares only grows, so the answer to ``mse < above`` is the same)."""
     if xa.shape[0] == 0:
         return math.nan
+    limit = above * xa.shape[0]
     sse = 0.0
     for start in range(0, xa.shape[0], chunk):
         xc = xa[start : start + chunk]
@@ -170,6 +175,8 @@ def _evaluate(mats: list[Tensor], xa: Tensor, t: Tensor, chunk: int, into: Cache
         last = hidden[-1] if hidden else xc
         e = last @ mats[-1][0] - t[start : start + chunk]
         sse += float(e @ e)
+        if sse >= limit:
+            return math.inf
     return sse / xa.shape[0]
 
 
@@ -237,7 +244,8 @@ def levenberg_marquardt(
             improved = False
             while mu <= s.mu_max:
                 trial = flat + torch.linalg.solve(jtj + mu * eye, -jte)
-                trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare)
+                # A trial that fails is stopped as soon as its partial error exceeds the current one.
+                trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare, above=mse)
                 if trial_mse < mse:
                     flat, mse, improved = trial, trial_mse, True
                     cache, spare = spare, cache  # the trial's activations are the new ones
