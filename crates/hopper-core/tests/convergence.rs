@@ -199,3 +199,42 @@ fn auto_runs_mostly_explicit_on_the_default_robot_and_rodas5p_when_tight() {
     assert_eq!(MethodChoice::from_name("rodas5p"), Some(MethodChoice::Rodas5P));
     assert_eq!(MethodChoice::from_name("bdf"), None);
 }
+
+#[test]
+fn a_millisecond_ground_bounce_inside_a_step_is_not_missed() {
+    // Found by comparing methods on random robots: with a stiffer, more damped ground the foot
+    // leaves the ground for 1.2 ms during the compression and lands again. A step that sampled
+    // only its end skipped that bounce and put the first apex at 0.246 m instead of 0.083 m.
+    let mut params = Params::preset("default").unwrap();
+    params.stop_damping_n_s_m = 221.451_270_180_878_94;
+    params.ground_stiffness_n_m = 30_746.104_521_490_9;
+    params.viscous_friction_n_s_m = 2.598_660_836_155_642_7;
+    params.polytropic_chamber = 1.324_217_483_689_479_8;
+    params.valve_delay_s = 0.021_113_928_654_948_48;
+    params.validate().unwrap();
+    let run = |method: MethodChoice, rtol: f64| {
+        let options = RunOptions {
+            method,
+            rtol,
+            initial_foot_height_m: 0.335,
+            hop_timeout_s: 2.0,
+            ..RunOptions::default()
+        };
+        simulate(&params, options, 3, &[1.676]).unwrap()
+    };
+    let reference = run(MethodChoice::Rodas5P, 1e-10);
+    assert_eq!(reference.hops.len(), 3);
+    for method in [MethodChoice::Auto, MethodChoice::Rodas5P, MethodChoice::Tsit5] {
+        let hops = run(method, 1e-6).hops;
+        assert_eq!(hops.len(), 3, "{method:?}");
+        for (a, b) in hops.iter().zip(&reference.hops) {
+            let diff = (a.apex_foot_height_m - b.apex_foot_height_m).abs();
+            assert!(
+                diff < 1e-4,
+                "{method:?}: apex {} m against {} m",
+                a.apex_foot_height_m,
+                b.apex_foot_height_m
+            );
+        }
+    }
+}

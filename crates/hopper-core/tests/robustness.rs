@@ -1,9 +1,10 @@
-//! Property tests: no parameter set, control, initial height or slicing of a run reaches a panic or a silent NaN.
+//! Property tests: no parameter set, control, initial height or slicing of a run reaches a panic or a silent NaN, and the methods agree.
 
 use hopper_core::params::{ParamValue, FIELDS};
 use hopper_core::sim::{
     simulate, ControlVariable, HopRecord, RunOptions, RunStatus, Simulation, Stop, Timing,
 };
+use hopper_core::solver::MethodChoice;
 use hopper_core::{HopperError, Params};
 use proptest::prelude::*;
 
@@ -55,6 +56,31 @@ proptest! {
             Err(solver_error) => {
                 prop_assert!(solver_error.time_s().is_some_and(f64::is_finite));
                 prop_assert!(solver_error.state().is_some());
+            }
+        }
+    }
+
+    /// The explicit and the stiff method agree on random robots (the comparison that found a
+    /// missed ground bounce when short steps were sampled at their end only). Runs where the
+    /// two end with different hop counts are near-ties of an apex and a touchdown, and skipped.
+    #[test]
+    fn auto_and_rodas5p_agree_on_random_robots(
+        params in perturbed_params(),
+        control in 0.0f64..1.5,
+        height in 0.0f64..0.6,
+    ) {
+        let run = |method: MethodChoice| {
+            let options = RunOptions { initial_foot_height_m: height, hop_timeout_s: 2.0, method, ..RunOptions::default() };
+            simulate(&params, options, 3, &[control])
+        };
+        if let (Ok(auto), Ok(rodas)) = (run(MethodChoice::Auto), run(MethodChoice::Rodas5P)) {
+            if auto.hops.len() == rodas.hops.len() {
+                for (a, r) in auto.hops.iter().zip(&rodas.hops) {
+                    prop_assert!(
+                        (a.apex_foot_height_m - r.apex_foot_height_m).abs() < 1e-3,
+                        "apex {} m (auto) against {} m (rodas5p)", a.apex_foot_height_m, r.apex_foot_height_m
+                    );
+                }
             }
         }
     }

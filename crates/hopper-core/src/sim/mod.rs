@@ -107,9 +107,6 @@ pub struct Simulation {
     valve: ValveDriver,
     h: f64,
     h_max: f64,
-    /// Largest spacing (s) of the guard samples inside a step: half the shortest contact
-    /// half-period.
-    sample_spacing_s: f64,
     hop: HopState,
     hops_done: usize,
     last_event_t: f64,
@@ -154,8 +151,9 @@ impl Simulation {
             std::f64::consts::PI * (params.leg_mass_kg / params.ground_stiffness_n_m).sqrt(),
             std::f64::consts::PI * (reduced_mass / params.stop_stiffness_n_m).sqrt(),
         ];
-        let sample_spacing_s = 0.5 * half_periods[0].min(half_periods[1]);
-        let h_max = options.max_step_s.min(SAMPLES as f64 * sample_spacing_s);
+        let h_max = options
+            .max_step_s
+            .min(0.5 * SAMPLES as f64 * half_periods[0].min(half_periods[1]));
         let tolerance = Tolerance {
             rtol: options.rtol,
             atol: options.atol(),
@@ -175,7 +173,6 @@ impl Simulation {
             valve,
             h: 1e-4_f64.min(h_max),
             h_max,
-            sample_spacing_s,
             hop: HopState::new(HopRecord::new(0, 0.0, f64::NAN), false),
             hops_done: 0,
             last_event_t: f64::NEG_INFINITY,
@@ -478,10 +475,11 @@ impl Simulation {
     fn accept(&mut self, dense: &Dense, f1: Option<State>) -> Result<Option<Stop>> {
         let (model, modes, hop, timing) = (&self.model, self.modes, &self.hop, self.options.timing);
         let tol = EVENT_TIME_TOL_S / dense.h;
-        // As many samples as keep their spacing within the contact bound (a step shorter than
-        // the spacing needs only its end), at most SAMPLES; the interior sample states are kept
-        // for the extremes of the hop record.
-        let samples = ((dense.h / self.sample_spacing_s).ceil() as usize).clamp(1, SAMPLES);
+        // Every step is sampled at SAMPLES points, however short: the contact bound covers
+        // contacts that close and open, not a brief separation (a foot bouncing off the ground
+        // for a millisecond), which fewer samples of a short step miss. The interior sample
+        // states are kept for the extremes of the hop record.
+        let samples = SAMPLES;
         let mut sampled = [None; SAMPLES];
         let located = locate_first::<GUARDS, _>(
             |theta, out| {
