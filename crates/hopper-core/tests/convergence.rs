@@ -14,32 +14,36 @@ const PROBLEM: LinearTestProblem = LinearTestProblem {
 };
 const T_END: f64 = 1.0;
 
-/// Fixed-step integration over [0, T_END] with `n` steps; returns the end error and the largest
-/// error of the dense output at the step quarter points.
-fn fixed_steps(n: usize) -> (f64, f64) {
-    // A tolerance no step can fail: every step is accepted as it is.
-    let mut stepper = Rosenbrock::new(Tolerance {
-        rtol: 1e30,
-        atol: [1e30; 5],
-    });
+/// A tolerance no step can fail: every step is accepted as it is.
+const ANY_ERROR: Tolerance = Tolerance {
+    rtol: 1e30,
+    atol: [1e30; 5],
+};
+
+/// Fixed-step integration over [0, T_END] with `n` steps of `step(t0, y0, f0, h)`; returns
+/// the end error and the largest error of the dense output at the step quarter points.
+fn fixed_steps_of(n: usize, mut step: impl FnMut(f64, &State, &State, f64) -> StepOutcome) -> (f64, f64) {
     let h = T_END / n as f64;
     let mut y = PROBLEM.initial();
     let mut dense_error = 0.0_f64;
     for i in 0..n {
-        let t0 = i as f64 * h;
         let f0 = PROBLEM.rhs(&y);
-        match stepper.step(&PROBLEM, t0, &y, &f0, h) {
-            StepOutcome::Accepted { dense, .. } => {
-                for theta in [0.25, 0.5, 0.75] {
-                    let e: State = dense.at_fraction(theta) - PROBLEM.exact(dense.time_at(theta));
-                    dense_error = dense_error.max(e.amax());
-                }
-                y = dense.y1;
-            }
-            StepOutcome::Rejected { error } => panic!("step rejected with error {error}"),
+        let StepOutcome::Accepted { dense, .. } = step(i as f64 * h, &y, &f0, h) else {
+            panic!("a step failed an infinite tolerance");
+        };
+        for theta in [0.25, 0.5, 0.75] {
+            let e: State = dense.at_fraction(theta) - PROBLEM.exact(dense.time_at(theta));
+            dense_error = dense_error.max(e.amax());
         }
+        y = dense.y1;
     }
     ((y - PROBLEM.exact(T_END)).amax(), dense_error)
+}
+
+/// Fixed-step Rodas5P.
+fn fixed_steps(n: usize) -> (f64, f64) {
+    let mut stepper = Rosenbrock::new(ANY_ERROR);
+    fixed_steps_of(n, |t0, y, f0, h| stepper.step(&PROBLEM, t0, y, f0, h))
 }
 
 /// Checks the observed orders between successive halvings of the step: above `min_order` for
@@ -111,30 +115,15 @@ fn apex_heights_converge_as_the_tolerance_tightens() {
     assert!(tight < 1e-6, "rtol 1e-7: {tight:e} m");
 }
 
-/// Fixed-step Dormand–Prince integration, as [`fixed_steps`] does for Rodas5P.
+/// Fixed-step integration with an explicit pair, checking its first-same-as-last stage.
 fn fixed_explicit_steps(method: &ExplicitMethod, n: usize) -> (f64, f64) {
-    let tolerance = Tolerance {
-        rtol: 1e30,
-        atol: [1e30; 5],
-    };
-    let h = T_END / n as f64;
-    let mut y = PROBLEM.initial();
-    let mut dense_error = 0.0_f64;
-    for i in 0..n {
-        let f0 = PROBLEM.rhs(&y);
-        let taken = explicit::step(method, &PROBLEM, &tolerance, i as f64 * h, &y, &f0, h);
-        let StepOutcome::Accepted { dense, .. } = taken.outcome else {
-            panic!("a step failed an infinite tolerance");
-        };
-        // First same as last: the last stage is f at the new point.
-        assert!((taken.f1 - PROBLEM.rhs(&dense.y1)).amax() < 1e-12);
-        for theta in [0.25, 0.5, 0.75] {
-            let e: State = dense.at_fraction(theta) - PROBLEM.exact(dense.time_at(theta));
-            dense_error = dense_error.max(e.amax());
+    fixed_steps_of(n, |t0, y, f0, h| {
+        let taken = explicit::step(method, &PROBLEM, &ANY_ERROR, t0, y, f0, h);
+        if let StepOutcome::Accepted { dense, .. } = &taken.outcome {
+            assert!((taken.f1 - PROBLEM.rhs(&dense.y1)).amax() < 1e-12);
         }
-        y = dense.y1;
-    }
-    ((y - PROBLEM.exact(T_END)).amax(), dense_error)
+        taken.outcome
+    })
 }
 
 #[test]

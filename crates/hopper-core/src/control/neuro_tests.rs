@@ -3,14 +3,15 @@ use crate::neural::Feature;
 use crate::sim::HopRecord;
 use std::collections::BTreeMap;
 
-/// A net whose output is `a * target + b` (no hidden layer, so that the output layer reads the
-/// normalised inputs directly and the expected controls are exact).
-fn linear_net(a: f64, b: f64) -> Arc<Mlp> {
+/// A net without a hidden layer on the normalised inputs `[apex, target]` (mean 0.1 m,
+/// std 0.05 m), so that its output, `weight . normalised + bias`, and the expected controls are
+/// exact.
+fn net_on_apex_and_target(weight: [f64; 2], bias: f64) -> Arc<Mlp> {
     let (mean, std) = (0.1, 0.05);
     Arc::new(Mlp {
         layers: vec![Layer {
-            weight: vec![0.0, a * std],
-            bias: vec![b + a * mean],
+            weight: weight.to_vec(),
+            bias: vec![bias],
             inputs: 2,
         }],
         inputs: vec![Feature::Apex, Feature::TargetApex],
@@ -21,6 +22,12 @@ fn linear_net(a: f64, b: f64) -> Arc<Mlp> {
         control_variable: "stroke".into(),
         metadata: BTreeMap::new(),
     })
+}
+
+/// A net whose output is `a * target + b`.
+fn linear_net(a: f64, b: f64) -> Arc<Mlp> {
+    let (mean, std) = (0.1, 0.05);
+    net_on_apex_and_target([0.0, a * std], b + a * mean)
 }
 
 fn settings(mode: NeuroMode, adaptation: Option<Rls>) -> NeuroSettings {
@@ -79,21 +86,8 @@ fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
 
 /// A net whose output is `u0 + gain * (target - apex)`.
 fn jump_net(u0: f64, gain: f64) -> Arc<Mlp> {
-    let (mean, std) = (0.1, 0.05);
-    Arc::new(Mlp {
-        layers: vec![Layer {
-            weight: vec![-gain * std, gain * std],
-            bias: vec![u0],
-            inputs: 2,
-        }],
-        inputs: vec![Feature::Apex, Feature::TargetApex],
-        input_mean: vec![mean, mean],
-        input_std: vec![std, std],
-        output_mean: 0.0,
-        output_std: 1.0,
-        control_variable: "stroke".into(),
-        metadata: BTreeMap::new(),
-    })
+    let std = 0.05;
+    net_on_apex_and_target([-gain * std, gain * std], u0)
 }
 
 #[test]
