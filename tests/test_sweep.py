@@ -103,6 +103,7 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         ({"hops": 0}, "hops"),
         ({"controls": [float("nan")]}, "controls"),
         ({"colour": "red"}, "colour"),
+        ({"method": "euler"}, "method"),
     ],
 )
 def test_bad_specs_are_rejected_before_any_work(tmp_path, change, field) -> None:
@@ -143,6 +144,19 @@ def _wait_for_parts(out: Path, n: int, timeout: float = 60.0) -> None:
 
 
 @pytest.mark.slow
+def test_the_spec_picks_the_integration_method(tmp_path) -> None:
+    by_method = {}
+    for method in ("auto", "rodas5p"):
+        sweep.run_sweep({**SPEC, "method": method}, tmp_path / method, quiet=True)
+        by_method[method] = sweep.read(tmp_path / method).column("apex_foot_height_m").to_numpy()
+    # The same robots to within the tolerance, by different methods (not bit for bit).
+    diff = np.abs(by_method["auto"] - by_method["rodas5p"])
+    assert 0 < diff.max() < 1e-4, diff.max()
+    many = hopper.simulate_many([hopper.Params.default()] * 2, hops=3, control=0.13, method="rodas5p")
+    one = hopper.simulate(hopper.Params.default(), hops=3, control=0.13, method="rodas5p")
+    np.testing.assert_array_equal(many[1].hops["apex_foot_height_m"], one.hops["apex_foot_height_m"])
+
+
 def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
     spec = tmp_path / "spec.toml"
     spec.write_text(LONG_SPEC)

@@ -88,6 +88,7 @@ def simulate_batch(
     control_variable: str | None = None,
     rtol: float = 1e-6,
     atol: list[float] | None = None,
+    method: str = "auto",
     initial_foot_height_m: list[float] = ...,
     exhaust_delay_after_liftoff_s: list[float] = ...,
     hop_timeout_s: float = 5.0,

@@ -32,6 +32,7 @@ def simulate_many(
     timing: str = "stroke",
     control_variable: str | None = None,
     rtol: float = 1e-6,
+    method: str = "auto",
     initial_foot_height_m: float | Sequence[float] = 0.0,
     exhaust_delay_after_liftoff_s: float | Sequence[float] = 0.0,
     hop_timeout_s: float = 5.0,
@@ -42,7 +43,7 @@ def simulate_many(
     `control` is a built-in controller (`hopper.control.PD(...)`; each run gets its own copy)
     or fixed controls: a number, a 1-D sequence of per-hop values for every run, or a 2-D
     sequence with one row per run. `initial_foot_height_m` and `exhaust_delay_after_liftoff_s`
-    are one value or one per run. A run
+    are one value or one per run; `method` is the integrator, as in `hopper.simulate`. A run
     that fails does not stop the batch: its `status` is "failed" and `error` says why. Ctrl-C
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
     """
@@ -76,6 +77,7 @@ def simulate_many(
         timing=timing,
         control_variable=control_variable,
         rtol=float(rtol),
+        method=method,
         initial_foot_height_m=heights,
         exhaust_delay_after_liftoff_s=np.atleast_1d(
             np.asarray(exhaust_delay_after_liftoff_s, dtype=np.float64)

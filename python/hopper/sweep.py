@@ -45,6 +45,7 @@ from . import _core
 from ._loading import load_params
 from .batch import simulate_many
 from .errors import InterruptedRun, ParameterError
+from .simulate import METHODS
 
 SPEC_FILE = "_spec.json"
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
@@ -114,6 +115,7 @@ class SweepSpec:
     chunk_runs: int
     rtol: float
     random_controls: tuple[float, float] | None = None
+    method: str = "auto"
     random_initial_height: Distribution | None = None
     raw: dict[str, Any] = field(compare=False, repr=False, default_factory=dict)
 
@@ -131,7 +133,7 @@ class SweepSpec:
         """Validates everything before any work starts; a bad field is a `ParameterError` naming it."""
         known = {
             "base", "hops", "seed", "timing", "control_variable", "controls", "initial_foot_height_m",
-            "grid", "random", "samples", "chunk_runs", "rtol", "random_controls",
+            "grid", "random", "samples", "chunk_runs", "rtol", "random_controls", "method",
         }  # fmt: skip
         for key in data:
             if key not in known:
@@ -165,6 +167,9 @@ class SweepSpec:
         rtol = float(data.get("rtol", 1e-6))
         if not (1e-14 <= rtol <= 0.1):
             raise _bad("rtol", f"must lie in [1e-14, 0.1], got {rtol}")
+        method = str(data.get("method", "auto"))
+        if method not in METHODS:
+            raise _bad("method", f"{method!r} is not one of {METHODS}")
         grid_in = data.get("grid", {})
         if not isinstance(grid_in, Mapping):
             raise _bad("grid", "must be a table of name = [values]")
@@ -201,6 +206,7 @@ class SweepSpec:
             samples=samples,
             chunk_runs=chunk_runs,
             rtol=rtol,
+            method=method,
             random_controls=random_controls,
             random_initial_height=random_height,
             raw=json.loads(json.dumps(dict(data))),
@@ -354,6 +360,7 @@ def _chunk_table(spec: SweepSpec, chunk: int, threads: int) -> Any:
         timing=spec.timing,
         control_variable=spec.control_variable,
         rtol=spec.rtol,
+        method=spec.method,
         initial_foot_height_m=[r[2] for r in runs],
         threads=threads,
     )

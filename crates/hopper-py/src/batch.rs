@@ -24,8 +24,8 @@ use crate::run::hop_columns;
 #[pyfunction]
 #[pyo3(signature = (
     params_list, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
-    rtol = 1e-6, atol = None, initial_foot_height_m = vec![0.0], exhaust_delay_after_liftoff_s = vec![0.0],
-    hop_timeout_s = 5.0, threads = 0
+    rtol = 1e-6, atol = None, method = "auto", initial_foot_height_m = vec![0.0],
+    exhaust_delay_after_liftoff_s = vec![0.0], hop_timeout_s = 5.0, threads = 0
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate_batch<'py>(
@@ -38,12 +38,14 @@ pub fn simulate_batch<'py>(
     control_variable: Option<&str>,
     rtol: f64,
     atol: Option<[f64; STATE_LEN]>,
+    method: &str,
     initial_foot_height_m: Vec<f64>,
     exhaust_delay_after_liftoff_s: Vec<f64>,
     hop_timeout_s: f64,
     threads: usize,
 ) -> PyResult<Bound<'py, PyList>> {
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
+    let method = crate::run::parse_method(py, method)?;
     let control_variable = control_variable
         .map(ControlVariable::parse)
         .transpose()
@@ -92,6 +94,7 @@ pub fn simulate_batch<'py>(
             control_variable,
             rtol,
             atol,
+            method,
             initial_foot_height_m: initial_foot_height_m[pick(initial_foot_height_m.len(), i)],
             exhaust_delay_after_liftoff_s: exhaust_delay_after_liftoff_s
                 [pick(exhaust_delay_after_liftoff_s.len(), i)],

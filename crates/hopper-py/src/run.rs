@@ -168,6 +168,20 @@ fn run_detached<C: Controller + Send>(
     })
 }
 
+/// The integration method named `name` (`auto`, `rodas5p`, `tsit5` or `dopri5`), or a
+/// `ParameterError` naming `method`.
+pub(crate) fn parse_method(py: Python<'_>, name: &str) -> PyResult<MethodChoice> {
+    MethodChoice::from_name(name).ok_or_else(|| {
+        to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "method".into(),
+                reason: format!("must be 'auto', 'rodas5p', 'tsit5' or 'dopri5', got {name:?}"),
+            },
+        )
+    })
+}
+
 /// Runs one simulation of `hops` hops; returns a dict with `hops` (columns), `trajectory` (or
 /// None), `status`, `stats`. The per-hop control comes from `controller` if given (a dict
 /// describing a built-in law, which runs in Rust, or an object with a
@@ -205,15 +219,7 @@ pub fn simulate<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let controls = controls.as_slice()?.to_vec();
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
-    let method = MethodChoice::from_name(method).ok_or_else(|| {
-        to_pyerr(
-            py,
-            HopperError::InvalidParameter {
-                name: "method".into(),
-                reason: format!("must be 'auto', 'rodas5p', 'dopri5' or 'tsit5', got {method:?}"),
-            },
-        )
-    })?;
+    let method = parse_method(py, method)?;
     let control_variable = control_variable
         .map(ControlVariable::parse)
         .transpose()
