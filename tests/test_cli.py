@@ -78,8 +78,11 @@ def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) 
 
     assert main(["bench", "--runs", "4", "--hops", "3", "--threads", "1", "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)
-    assert row["hops"] == 12 and row["hops_per_s"] > 0
+    assert row["hops"] == 12 and row["hops_per_s"] > 0 and row["method"] == "auto"
     assert 0 < row["max_apex_error_m"] < 1e-4
+    args = ["bench", "--runs", "2", "--hops", "2", "--threads", "1", "--method", "rodas5p", "tsit5", "--json"]
+    assert main(args) == 0
+    assert [r["method"] for r in json.loads(capsys.readouterr().out)] == ["rodas5p", "tsit5"]
 
 
 def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
@@ -87,3 +90,5 @@ def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
 
     assert main(["bench", "--runs", "0"]) == 2
     assert "--runs must be at least 1" in capsys.readouterr().err
+    assert main(["bench", "--method", "euler"]) == 2
+    assert "--method must be among" in capsys.readouterr().err

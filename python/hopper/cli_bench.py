@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 
-def measure(runs: int, hops: int, rtol: float, threads: int) -> dict[str, Any]:
-    """Hops/s of `runs` robots of the `default` preset (stroke controls 0.12-0.145 m) at `rtol`,
-    and the largest apex error against the same runs at rtol 1e-10."""
+def measure(runs: int, hops: int, rtol: float, threads: int, method: str = "auto") -> dict[str, Any]:
+    """Hops/s of `runs` robots of the `default` preset (stroke controls 0.12-0.145 m) at `rtol`
+    with `method`, and the largest apex error against the same runs by Rodas5P at rtol 1e-10."""
     from . import Params, simulate_many
 
     params = Params.default()
@@ -21,15 +21,16 @@ def measure(runs: int, hops: int, rtol: float, threads: int) -> dict[str, Any]:
     robots = [params] * runs
     simulate_many(robots[:2], hops=2, control=controls[:2])  # warm-up
     start = time.perf_counter()
-    fast = simulate_many(robots, hops=hops, control=controls, rtol=rtol, threads=threads)
+    fast = simulate_many(robots, hops=hops, control=controls, rtol=rtol, threads=threads, method=method)
     seconds = time.perf_counter() - start
-    tight = simulate_many(robots, hops=hops, control=controls, rtol=1e-10, threads=threads)
+    tight = simulate_many(robots, hops=hops, control=controls, rtol=1e-10, threads=threads, method="rodas5p")
     error = max(
         float(np.max(np.abs(a.hops["apex_foot_height_m"] - b.hops["apex_foot_height_m"])))
         for a, b in zip(fast, tight, strict=True)
     )
     return {
         "threads": threads or os.cpu_count(),
+        "method": method,
         "rtol": rtol,
         "hops": runs * hops,
         "seconds": seconds,
@@ -46,15 +47,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
             raise ParameterError(f"--{name} must be at least 1, got {getattr(args, name)}", name)
     if any(t < 0 for t in args.threads):
         raise ParameterError(f"--threads must be >= 0 (0: one per core), got {args.threads}", "threads")
-    rows = [measure(args.runs, args.hops, rtol, threads) for rtol in args.rtol for threads in args.threads]
+    from .simulate import METHODS
+
+    for method in args.method:
+        if method not in METHODS:
+            raise ParameterError(f"--method must be among {METHODS}, got {method!r}", "method")
+    rows = [
+        measure(args.runs, args.hops, rtol, threads, method)
+        for method in args.method
+        for rtol in args.rtol
+        for threads in args.threads
+    ]
     if args.json:
         print(json.dumps(rows))
         return 0
-    print(f"default preset, {args.runs} runs x {args.hops} hops; error against rtol 1e-10")
-    print("| threads | rtol | hops/s | max apex error |")
-    print("|---|---|---|---|")
+    print(f"default preset, {args.runs} runs x {args.hops} hops; error against Rodas5P at rtol 1e-10")
+    print("| method | threads | rtol | hops/s | max apex error |")
+    print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['threads']} | {r['rtol']:g} | {r['hops_per_s']:,.0f} | {r['max_apex_error_m']:.1e} m |")
+        print(
+            f"| {r['method']} | {r['threads']} | {r['rtol']:g} | {r['hops_per_s']:,.0f} "
+            f"| {r['max_apex_error_m']:.1e} m |"
+        )
     return 0
 
 
@@ -63,11 +77,17 @@ def add_subcommands(sub: Any) -> None:
     b = sub.add_parser(
         "bench",
         help="simulator speed (hops/s) beside its accuracy, on this machine",
-        epilog="example: hopper bench --threads 1 2 --rtol 1e-6 1e-5 --json",
+        epilog="example: hopper bench --threads 1 2 --rtol 1e-6 1e-5 --method auto rodas5p --json",
     )
     b.add_argument("--runs", type=int, default=200, help="robots (default 200)")
     b.add_argument("--hops", type=int, default=20, help="hops per robot (default 20)")
     b.add_argument("--rtol", type=float, nargs="+", default=[1e-6], help="tolerances to time (default 1e-6)")
     b.add_argument("--threads", type=int, nargs="+", default=[1, 0], help="thread counts (0: one per core)")
+    b.add_argument(
+        "--method",
+        nargs="+",
+        default=["auto"],
+        help="integration methods to time (default auto; docs/solver.md)",
+    )
     b.add_argument("--json", action="store_true", help="print the rows as JSON")
     b.set_defaults(func=cmd_bench)
