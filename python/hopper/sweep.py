@@ -45,7 +45,7 @@ from . import _core
 from ._loading import load_params
 from .batch import simulate_many
 from .errors import InterruptedRun, ParameterError
-from .simulate import METHODS
+from .simulate import METHODS, TIMINGS
 
 SPEC_FILE = "_spec.json"
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
@@ -145,7 +145,7 @@ class SweepSpec:
         samples = _integer(data, "samples", 1, 1)
         chunk_runs = _integer(data, "chunk_runs", 256, 1)
         timing = str(data.get("timing", "stroke"))
-        if timing not in ("stroke", "touchdown", "closed"):
+        if timing not in TIMINGS:
             raise _bad("timing", f"{timing!r} is not stroke, touchdown or closed")
         variable = data.get("control_variable")
         if variable not in (None, "stroke", "duty"):

@@ -30,6 +30,17 @@ fn get_f64(spec: &Bound<'_, PyDict>, key: &str, default: Option<f64>) -> PyResul
     }
 }
 
+/// `spec[key]`, or a `ParameterError` naming `name` with `reason` when it is missing.
+fn required<'py>(
+    spec: &Bound<'py, PyDict>,
+    key: &str,
+    name: &str,
+    reason: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    spec.get_item(key)?
+        .ok_or_else(|| to_pyerr(spec.py(), invalid(name, reason)))
+}
+
 fn get_str(spec: &Bound<'_, PyDict>, key: &str, default: &str) -> PyResult<String> {
     match spec.get_item(key)? {
         Some(v) if !v.is_none() => v.extract::<String>(),
@@ -61,10 +72,7 @@ pub fn built_in(
     params: &Params,
     variable: ControlVariable,
 ) -> PyResult<BuiltIn> {
-    let law_name: String = match spec.get_item("law")? {
-        Some(v) => v.extract()?,
-        None => return Err(to_pyerr(py, invalid("law", "is required"))),
-    };
+    let law_name: String = required(spec, "law", "law", "is required")?.extract()?;
     let kp = get_f64(spec, "kp", Some(0.0))?;
     let kd = get_f64(spec, "kd", Some(0.0))?;
     let basis_name = get_str(spec, "basis", "hop")?;
@@ -74,10 +82,7 @@ pub fn built_in(
         &basis_name,
         &[("hop", ScheduleBasis::Hop), ("time", ScheduleBasis::Time)],
     )?;
-    let points: Vec<(f64, f64)> = match spec.get_item("setpoints")? {
-        Some(v) => v.extract()?,
-        None => return Err(to_pyerr(py, invalid("setpoint", "is required"))),
-    };
+    let points: Vec<(f64, f64)> = required(spec, "setpoints", "setpoint", "is required")?.extract()?;
     let schedule = Schedule::new(basis, points).map_err(|e| to_pyerr(py, e))?;
     let (default_sign, default_limits) = (variable.plant_sign(), variable.limits(params));
     let sign = get_f64(spec, "sign", Some(default_sign))?;
@@ -122,10 +127,10 @@ fn neuro(
     schedule: Schedule,
     (kp, kd, sign, initial, limits): (f64, f64, f64, f64, (f64, f64)),
 ) -> PyResult<NeuroController> {
-    let net = match spec.get_item("model")? {
-        Some(v) => v.extract::<PyRef<'_, PyNetwork>>()?.inner.clone(),
-        None => return Err(to_pyerr(py, invalid("model", "is required for a neuro law"))),
-    };
+    let net = required(spec, "model", "model", "is required for a neuro law")?
+        .extract::<PyRef<'_, PyNetwork>>()?
+        .inner
+        .clone();
     let wanted = match variable {
         ControlVariable::Stroke => "stroke",
         ControlVariable::Duty => "duty",

@@ -148,13 +148,19 @@ impl HopController {
             }
         };
         // A NaN height (a sensor dropout) keeps the last control rather than poisoning the law.
-        let next = if raw.is_finite() {
-            raw.clamp(lo, hi)
-        } else {
-            self.control
-        };
+        let next = clamped_or_last(raw, (lo, hi), self.control);
         self.control = next;
         next
+    }
+}
+
+/// `raw` clamped to the actuator `limits`, or `last` when `raw` is not finite (a law fed a
+/// sensor dropout keeps its last control).
+pub(crate) fn clamped_or_last(raw: f64, (lo, hi): (f64, f64), last: f64) -> f64 {
+    if raw.is_finite() {
+        raw.clamp(lo, hi)
+    } else {
+        last
     }
 }
 

@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use super::laws::{check_actuator, check_gains};
+use super::laws::{check_actuator, check_gains, clamped_or_last};
 use super::schedule::Schedule;
 use crate::error::{HopperError, Result};
 use crate::neural::{output_from, HopHistory, Layer, Mlp};
@@ -276,11 +276,7 @@ impl NeuroController {
                 }
             }
         };
-        let next = if next.is_finite() {
-            next.clamp(lo, hi)
-        } else {
-            self.control
-        };
+        let next = clamped_or_last(next, (lo, hi), self.control);
         self.control = next;
         next
     }

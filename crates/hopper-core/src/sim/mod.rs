@@ -479,26 +479,25 @@ impl Simulation {
         // contacts that close and open, not a brief separation (a foot bouncing off the ground
         // for a millisecond), which fewer samples of a short step miss. The interior sample
         // states are kept for the extremes of the hop record.
-        let samples = SAMPLES;
         let mut sampled = [None; SAMPLES];
         let located = locate_first::<GUARDS, _>(
             |theta, out| {
                 let y = dense.at_fraction(theta);
-                let index = theta * samples as f64;
-                if index.fract() == 0.0 && index >= 1.0 && index < samples as f64 {
+                let index = theta * SAMPLES as f64;
+                if index.fract() == 0.0 && index >= 1.0 && index < SAMPLES as f64 {
                     sampled[index as usize] = Some(y);
                 }
                 *out = Self::all_guards(model, &modes, hop, timing, &y);
             },
-            samples,
+            SAMPLES,
             tol,
         );
         let theta_end = located.unwrap_or(1.0);
         self.locate_extremes(dense, theta_end);
         self.sample_sensors(dense, dense.time_at(theta_end));
         self.sample_probe(dense, dense.time_at(theta_end));
-        for (s, y) in sampled.iter().enumerate().take(samples).skip(1) {
-            let theta = s as f64 / samples as f64;
+        for (s, y) in sampled.iter().enumerate().skip(1) {
+            let theta = s as f64 / SAMPLES as f64;
             if theta < theta_end {
                 let y = y.unwrap_or_else(|| dense.at_fraction(theta));
                 self.update_extremes(&y);

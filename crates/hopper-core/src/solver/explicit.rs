@@ -18,6 +18,9 @@ use crate::model::{State, STATE_LEN};
 
 const STAGES: usize = 7;
 
+/// Right-hand sides a step evaluates (the first stage is the last one of the step before).
+pub const RHS_PER_STEP: u64 = STAGES as u64 - 1;
+
 /// How a method's interpolant is formed from its stages.
 #[derive(Debug, Clone, Copy)]
 enum Interpolant {
@@ -231,7 +234,8 @@ pub fn step<S: System>(
     let y0a: V = (*y0).into();
     let mut k: [V; STAGES] = [[0.0; STATE_LEN]; STAGES];
     k[0] = (*f0).into();
-    let mut last_argument = y0a;
+    // The arguments of the last two stages: both at c = 1, the last one the solution (row 7).
+    let (mut y6, mut y1) = (y0a, y0a);
     for i in 1..STAGES {
         let mut yi = y0a;
         for j in 0..i {
@@ -243,15 +247,18 @@ pub fn step<S: System>(
             }
         }
         k[i] = system.rhs(&State::from(yi)).into();
-        if i == STAGES - 2 {
-            last_argument = yi;
-        }
-        if i == STAGES - 1 {
-            // Row 7 is the solution: y1 is the last stage's argument.
-            return finish(method, tolerance, t0, y0, &yi, &last_argument, &k, h);
-        }
+        (y6, y1) = (y1, yi);
     }
-    unreachable!("the stage loop returns at its last stage")
+    finish(
+        method,
+        tolerance,
+        t0,
+        y0,
+        &State::from(y1),
+        &State::from(y6),
+        &k,
+        h,
+    )
 }
 
 #[inline(always)]
@@ -261,8 +268,8 @@ fn finish(
     tolerance: &Tolerance,
     t0: f64,
     y0: &State,
-    y1: &[f64; STATE_LEN],
-    y6: &[f64; STATE_LEN],
+    y1: &State,
+    y6: &State,
     k: &[[f64; STATE_LEN]; STAGES],
     h: f64,
 ) -> ExplicitStep {
@@ -274,11 +281,11 @@ fn finish(
             }
         }
     }
-    let (y1s, f1) = (State::from(*y1), State::from(k[STAGES - 1]));
+    let f1 = State::from(k[STAGES - 1]);
     // Error norm and stiffness quotient, both in the tolerance's scaled components.
     let (mut sum, mut num, mut den) = (0.0, 0.0, 0.0);
     for c in 0..STATE_LEN {
-        let scale = tolerance.atol[c] + tolerance.rtol * y0[c].abs().max(y1[c].abs());
+        let scale = tolerance.scale(c, y0, y1);
         let e = h * err[c] / scale;
         sum += e * e;
         let dk = (k[STAGES - 1][c] - k[STAGES - 2][c]) / scale;
@@ -289,14 +296,14 @@ fn finish(
     let error = (sum / STATE_LEN as f64).sqrt();
     let h_lambda = if den > 0.0 { h * (num / den).sqrt() } else { 0.0 };
     let outcome = if error.is_finite() && error <= 1.0 && y1.iter().all(|v| v.is_finite()) {
-        let d = interpolant(method, y0, &y1s, &f1, k, h);
+        let d = interpolant(method, y0, y1, &f1, k, h);
         StepOutcome::Accepted {
             dense: Dense {
                 t0,
                 h,
                 t1: t0 + h,
                 y0: *y0,
-                y1: y1s,
+                y1: *y1,
                 d,
             },
             error,
@@ -323,13 +330,13 @@ fn interpolant(
     k: &[[f64; STATE_LEN]; STAGES],
     h: f64,
 ) -> [State; 3] {
-    let weighted = |w: &dyn Fn(usize) -> f64| {
+    // h sum_j w_j k_j.
+    let weighted = |w: [f64; STAGES]| {
         let mut v = [0.0; STATE_LEN];
         for j in 0..STAGES {
-            let wj = w(j);
-            if wj != 0.0 {
+            if w[j] != 0.0 {
                 for c in 0..STATE_LEN {
-                    v[c] += wj * k[j][c];
+                    v[c] += w[j] * k[j][c];
                 }
             }
         }
@@ -342,15 +349,13 @@ fn interpolant(
             let r2: State = y1 - y0;
             let r3: State = State::from(k[0]) * h - r2;
             let r4: State = r2 - f1 * h - r3;
-            let r5 = weighted(&|j| dense[j]);
+            let r5 = weighted(*dense);
             [r3, r4 + r5, -r5]
         }
         Interpolant::Polynomial(r) => {
             // y(th) = y0 + c1 th + c2 th^2 + c3 th^3 + c4 th^4 with c_p = h sum_i r_ip k_i, and
             // c1 + c2 + c3 + c4 = y1 - y0: d0 = -(c2 + c3 + c4), d1 = -(c3 + c4), d2 = -c4.
-            let c2 = weighted(&|j| r[j][1]);
-            let c3 = weighted(&|j| r[j][2]);
-            let c4 = weighted(&|j| r[j][3]);
+            let [c2, c3, c4] = [1, 2, 3].map(|p| weighted(std::array::from_fn(|j| r[j][p])));
             [-(c2 + c3 + c4), -(c3 + c4), -c4]
         }
     }

@@ -22,7 +22,7 @@ pub enum MethodChoice {
 }
 
 impl MethodChoice {
-    /// The name used in options and files: `auto`, `rodas5p` or `dopri5`.
+    /// The name used in options and files: `auto`, `rodas5p`, `dopri5` or `tsit5`.
     pub fn name(self) -> &'static str {
         match self {
             MethodChoice::Auto => "auto",
@@ -72,8 +72,6 @@ pub struct Integrator {
     /// Rodas5P, which also holds the PI step-size controller: both methods' error estimates are
     /// of order 5 in h, so one controller serves both.
     pub rosenbrock: Rosenbrock,
-    /// Explicit steps attempted (the rest were Rodas5P steps).
-    pub explicit_steps: u64,
     explicit_rhs: u64,
     /// Whether `Auto` runs the current stretch (since the last event) with Rodas5P.
     stiff: bool,
@@ -92,7 +90,6 @@ impl Integrator {
         Integrator {
             choice,
             rosenbrock: Rosenbrock::new(tolerance),
-            explicit_steps: 0,
             explicit_rhs: 0,
             stiff: false,
             stiff_in_a_row: 0,
@@ -140,8 +137,7 @@ impl Integrator {
             _ => &AUTO_EXPLICIT,
         };
         let taken = explicit::step(method, system, &self.rosenbrock.tolerance, t0, y0, f0, h);
-        self.explicit_steps += 1;
-        self.explicit_rhs += 6;
+        self.explicit_rhs += explicit::RHS_PER_STEP;
         if self.choice == MethodChoice::Auto {
             if taken.h_lambda > STIFFNESS_LIMIT || !taken.h_lambda.is_finite() {
                 self.stiff_in_a_row += 1;

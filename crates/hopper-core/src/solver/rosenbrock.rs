@@ -246,6 +246,14 @@ pub struct Tolerance {
     pub atol: [f64; STATE_LEN],
 }
 
+impl Tolerance {
+    /// The scale of component `i` of a step's local error from `y0` to `y1`.
+    #[inline(always)]
+    pub fn scale(&self, i: usize, y0: &State, y1: &State) -> f64 {
+        self.atol[i] + self.rtol * y0[i].abs().max(y1[i].abs())
+    }
+}
+
 /// Result of one attempted step.
 #[allow(clippy::large_enum_variant)] // returned by value on the hot path; boxing would allocate
 #[derive(Debug, Clone, Copy)]
@@ -545,11 +553,9 @@ impl Rosenbrock {
     }
 
     fn error_norm(&self, y0: &State, y1: &State, err: &State) -> f64 {
-        let tol = &self.tolerance;
         let mut sum = 0.0;
         for i in 0..STATE_LEN {
-            let scale = tol.atol[i] + tol.rtol * y0[i].abs().max(y1[i].abs());
-            let e = err[i] / scale;
+            let e = err[i] / self.tolerance.scale(i, y0, y1);
             sum += e * e;
         }
         (sum / STATE_LEN as f64).sqrt()
