@@ -45,7 +45,7 @@ impl PsiTable {
     }
 
     /// g(w).
-    #[inline]
+    #[inline(always)]
     fn eval(&self, w: f64) -> f64 {
         let u = ((w - self.w0) * self.inv_h).max(0.0);
         let i = (u as usize).min(TABLE_INTERVALS - 1);
@@ -140,7 +140,7 @@ impl Orifice {
     }
 
     /// Psi(r) alone, without its derivative (for the right-hand side).
-    #[inline]
+    #[inline(always)]
     fn psi_value(&self, ratio: f64) -> f64 {
         if ratio <= self.ratio_critical {
             self.c1
@@ -175,7 +175,7 @@ impl Orifice {
     }
 
     /// Mass flow from `p_up` to `p_down` (kg/s, zero if p_down >= p_up), without derivatives.
-    #[inline]
+    #[inline(always)]
     pub fn mass_flow_value(&self, p_up: f64, p_down: f64) -> f64 {
         if p_down >= p_up || self.gain == 0.0 {
             return 0.0;

@@ -265,7 +265,7 @@ impl Model {
     }
 
     /// Net mass flow term sum(alpha_i mdot_i) into the chamber (kg/s), without its derivative.
-    #[inline]
+    #[inline(always)]
     fn flow_value(&self, valve: Valve, pressure: f64) -> f64 {
         let p = &self.params;
         let source = match valve {
@@ -282,6 +282,7 @@ impl Model {
 
     /// Right-hand side dy/dt in the given modes (the forces of [`Model::forces`], written out
     /// so that the integrator's hot path skips what the accelerations do not need).
+    #[inline(always)]
     pub fn rhs(&self, modes: &Modes, y: &State) -> State {
         let p = &self.params;
         let g = p.gravity_m_s2;
@@ -399,6 +400,7 @@ impl Model {
 
     /// Event functions of the physical modes; a positive value means that mode no longer holds.
     /// Order: ground, bottom stop, top stop, friction.
+    #[inline(always)]
     pub fn guards(&self, modes: &Modes, y: &State) -> [f64; PHYSICAL_GUARDS] {
         let (gd, gr) = Self::ground_depth(y);
         let (bd, br) = self.bottom_depth(y);

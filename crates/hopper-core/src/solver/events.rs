@@ -54,6 +54,7 @@ pub fn refine_root<G: FnMut(f64) -> f64>(
 /// `theta = 0`. The step is sampled at `samples` interior-and-end points so that a guard
 /// crossing and returning between step ends is still seen; the first sample interval with a
 /// positive guard is refined per guard and the earliest right bracket end is returned.
+#[inline(always)]
 pub fn locate_first<const N: usize, G: FnMut(f64, &mut [f64; N])>(
     mut guards: G,
     samples: usize,

@@ -124,6 +124,7 @@ impl Integrator {
     }
 
     /// Attempts one step of size `h` from `y0` at `t0`, `f0 = f(y0)` known.
+    #[inline(always)]
     pub fn step<S: System>(&mut self, system: &S, t0: f64, y0: &State, f0: &State, h: f64) -> Attempt {
         if !self.explicit_next() {
             return Attempt {

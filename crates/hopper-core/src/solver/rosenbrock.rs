@@ -449,6 +449,7 @@ impl Rosenbrock {
     }
 
     /// Attempts one step of size `h` from `y0` at time `t0`, with `f0 = f(y0)` already known.
+    #[inline(always)]
     pub fn step<S: System>(&mut self, system: &S, t0: f64, y0: &State, f0: &State, h: f64) -> StepOutcome {
         let jac = system.jacobian(y0);
         self.jacobian_evaluations += 1;
@@ -597,6 +598,7 @@ pub struct Dense {
 
 impl Dense {
     /// State at fraction `theta` in [0, 1] of the step; exactly y0 and y1 at the ends.
+    #[inline(always)]
     pub fn at_fraction(&self, theta: f64) -> State {
         if theta == 0.0 {
             return self.y0;
@@ -617,6 +619,7 @@ impl Dense {
     }
 
     /// Component `i` of [`Dense::derivative_at_fraction`], for cheap scalar root finding.
+    #[inline(always)]
     pub fn derivative_component(&self, theta: f64, i: usize) -> f64 {
         let q = self.d[0][i] + (self.d[1][i] + self.d[2][i] * theta) * theta;
         let dq = self.d[1][i] + self.d[2][i] * (2.0 * theta);
