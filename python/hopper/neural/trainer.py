@@ -37,7 +37,7 @@ class TrainSettings:
     learning_rate: float = 3e-3
     batch_size: int = 8192
     max_fail: int = 6
-    chunk: int = 16384
+    chunk: int = 8192
 
     @property
     def epoch_limit(self) -> int:
