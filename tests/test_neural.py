@@ -60,6 +60,33 @@ def test_lm_recovers_a_known_net() -> None:
     assert steps.min() == pytest.approx(-1.0)
 
 
+def test_a_singular_normal_matrix_raises_mu_instead_of_failing() -> None:
+    """Two identical inputs give J^T J identical rows, singular: at a tiny mu its Cholesky
+    factorisation fails on rounding. trainlm treats that as a failed trial and raises mu, and
+    training goes on to fit the data."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(300, 2, dtype=torch.float64, generator=g) * 2 - 1
+    x[:, 1] = x[:, 0]
+    t = torch.sin(2 * x[:, 0])
+    start = _net([2, 4, 1], 5)
+    jtj = lm._normal_equations(lm._augmented(start), lm._inputs_t(x), t, 64, None)[0]
+    mu = 1e-300
+    assert int(torch.linalg.cholesky_ex(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64))[1]) != 0
+    result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=60, mu=mu, chunk=64))
+    assert result.history, result.stop_reason
+    after = float(torch.mean((lm.forward(result.weights, x) - t) ** 2))
+    assert after < 1e-3 * float(torch.mean(t**2)), (after, result.stop_reason)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("mu", 0.0), ("mu", float("nan")), ("mu_inc", 1.0), ("mu_dec", 1.5), ("mu_max", 1e-4), ("chunk", 0)],
+)
+def test_bad_lm_settings_are_named(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        lm.LMSettings(**{field: value})
+
+
 def test_stopping_failed_trials_early_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
     """A trial is abandoned once its partial sum of squares passes the current error; the
     weights, errors and mu of every epoch are those of trials evaluated to the end."""

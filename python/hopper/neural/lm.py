@@ -10,6 +10,8 @@ from typing import Any
 
 import torch
 
+from ..errors import ParameterError
+
 Tensor = torch.Tensor
 
 
@@ -30,6 +32,22 @@ class LMSettings:
     min_grad: float = 1e-7
     goal: float = 0.0
     chunk: int = 8192
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("epochs", self.epochs >= 1, ">= 1"),
+            ("mu", math.isfinite(self.mu) and self.mu > 0, "> 0 and finite (mu_inc could never raise 0)"),
+            ("mu_dec", 0 < self.mu_dec < 1, "in (0, 1)"),
+            ("mu_inc", math.isfinite(self.mu_inc) and self.mu_inc > 1, "> 1 and finite"),
+            ("mu_max", self.mu_max > self.mu, "above mu"),
+            ("max_fail", self.max_fail >= 1, ">= 1"),
+            ("min_grad", self.min_grad >= 0, ">= 0"),
+            ("goal", self.goal >= 0, ">= 0"),
+            ("chunk", self.chunk >= 1, ">= 1"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ParameterError(f"{name}: must be {want}, got {getattr(self, name)!r}", name)
 
 
 @dataclass
@@ -184,6 +202,17 @@ def _evaluate(
     return sse / n
 
 
+def _damped_step(jtj: Tensor, jte: Tensor, mu: float, eye: Tensor) -> Tensor | None:
+    """``-(J^T J + mu I)^-1 J^T e`` by a float64 Cholesky factorisation; None when the matrix is
+    not numerically positive definite (``J^T J`` of a net is often conditioned 1e12, and exactly
+    singular when an input is constant), which LM treats as a failed trial: ``mu`` goes up."""
+    factor, info = torch.linalg.cholesky_ex(jtj + mu * eye)
+    if int(info) != 0:
+        return None
+    step = torch.cholesky_solve(-jte[:, None], factor)[:, 0]
+    return step if bool(torch.isfinite(step).all()) else None
+
+
 def _unflatten(weights: list[tuple[Tensor, Tensor]], flat: Tensor) -> list[tuple[Tensor, Tensor]]:
     shapes = [(w.shape[0], w.shape[1] + 1) for w, _ in weights]
     return [(m[:, :-1].clone(), m[:, -1].clone()) for m in _mats_of(flat, shapes)]
@@ -247,7 +276,11 @@ def levenberg_marquardt(
                 break
             improved = False
             while mu <= s.mu_max:
-                trial = flat + torch.linalg.solve(jtj + mu * eye, -jte)
+                step = _damped_step(jtj, jte, mu, eye)
+                if step is None:
+                    mu *= s.mu_inc  # not positive definite at this mu: a failed trial
+                    continue
+                trial = flat + step
                 # A trial that fails is stopped as soon as its partial error exceeds the current one.
                 trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare, above=mse)
                 if trial_mse < mse:
