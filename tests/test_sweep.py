@@ -265,3 +265,38 @@ def test_random_controls_and_heights_are_drawn_per_run_and_reproducible(tmp_path
 def test_bad_random_controls_are_named(change: dict, name: str) -> None:
     with pytest.raises(ParameterError, match=name):
         sweep.SweepSpec.from_dict({**RANDOM_CONTROLS, **change})
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork (POSIX)")
+def test_parallel_batches_work_in_a_forked_child() -> None:
+    """A rayon pool does not survive a fork (torch data loaders and multiprocessing fork): a
+    batch run in the parent, then in a forked child, must not hang or crash there. hopper builds
+    its pool per call, so the child gets fresh threads; this guards that choice."""
+    import warnings
+
+    p = hopper.Params.default()
+    parent = hopper.simulate_many([p] * 4, hops=3, control=0.14, threads=2)
+    read, write = os.pipe()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # 3.12+: fork of a threaded process
+        pid = os.fork()
+    if pid == 0:  # the child: report the apexes through the pipe, never return into pytest
+        code = 1
+        try:
+            runs = hopper.simulate_many([p] * 4, hops=3, control=0.14, threads=2)
+            os.write(write, np.concatenate([r.hops["apex_foot_height_m"] for r in runs]).tobytes())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+    deadline = time.monotonic() + 60
+    while (done := os.waitpid(pid, os.WNOHANG))[0] == 0:
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            pytest.fail("the forked child hung")
+        time.sleep(0.05)
+    data = os.read(read, 1 << 16)
+    os.close(read)
+    assert os.waitstatus_to_exitcode(done[1]) == 0
+    expected = np.concatenate([r.hops["apex_foot_height_m"] for r in parent])
+    np.testing.assert_array_equal(np.frombuffer(data, dtype=np.float64), expected)
