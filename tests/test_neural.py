@@ -34,8 +34,35 @@ def test_jacobian_matches_autograd_for_two_hidden_layers() -> None:
     x = torch.randn(40, 3, dtype=torch.float64)
     flat = lm._flatten(w)
     expected = torch.autograd.functional.jacobian(lambda f: lm.forward(lm._unflatten(w, f), x), flat)
-    _, j = lm.jacobian(w, x, torch.empty(64, flat.numel(), dtype=torch.float64))
+    y, j = lm.jacobian(w, x, torch.empty(64, flat.numel(), dtype=torch.float64), chunk=16)
     assert torch.max(torch.abs(expected - j)) < 1e-12
+    torch.testing.assert_close(y, lm.forward(w, x), rtol=0, atol=1e-12)
+    # Without `out`: a contiguous array of the same values; float32 inputs give float32.
+    _, fresh = lm.jacobian(w, x)
+    assert fresh.is_contiguous() and torch.equal(fresh, j)
+    _, single = lm.jacobian(w, x.float())
+    assert single.dtype == torch.float32
+    assert torch.max(torch.abs(single.double() - expected)) < 1e-3 * torch.max(torch.abs(expected))
+
+
+def test_normal_equations_sum_the_jacobian_over_chunks() -> None:
+    """J^T J and J^T e from chunks (a last partial one, with and without the activation cache)
+    equal the products of the whole Jacobian."""
+    w = _net([3, 5, 4, 1], 4)
+    x = torch.randn(1000, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    t = torch.randn(1000, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    y, j = lm.jacobian(w, x)
+    mats, xt = lm._augmented(w), lm._inputs_t(x)
+    shapes = [tuple(m.shape) for m in mats]
+    for chunk in (1, 7, 999, 1000, 5000):
+        cache = lm._new_cache(1000, chunk, shapes)
+        lm._evaluate(mats, xt, t, chunk, cache)
+        for use in (None, cache):
+            jtj, jte = lm._normal_equations(mats, xt, t, chunk, use)
+            torch.testing.assert_close(jtj, j.T @ j, rtol=1e-12, atol=1e-9)
+            torch.testing.assert_close(jte, j.T @ (y - t), rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="cache"):
+        lm._normal_equations(mats, xt, t, 100, lm._new_cache(1000, 64, shapes))
 
 
 def test_lm_recovers_a_known_net() -> None:
@@ -60,7 +87,7 @@ def test_lm_recovers_a_known_net() -> None:
     assert steps.min() == pytest.approx(-1.0)
 
 
-def test_a_singular_normal_matrix_raises_mu_instead_of_failing() -> None:
+def test_a_singular_normal_matrix_raises_mu_instead_of_failing(monkeypatch: pytest.MonkeyPatch) -> None:
     """Two identical inputs give J^T J identical rows, singular: at a tiny mu its Cholesky
     factorisation fails on rounding. trainlm treats that as a failed trial and raises mu, and
     training goes on to fit the data."""
@@ -69,22 +96,63 @@ def test_a_singular_normal_matrix_raises_mu_instead_of_failing() -> None:
     x[:, 1] = x[:, 0]
     t = torch.sin(2 * x[:, 0])
     start = _net([2, 4, 1], 5)
-    jtj = lm._normal_equations(lm._augmented(start), lm._inputs_t(x), t, 64, None)[0]
-    mu = 1e-300
-    assert int(torch.linalg.cholesky_ex(jtj + mu * torch.eye(jtj.shape[0], dtype=torch.float64))[1]) != 0
-    result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=60, mu=mu, chunk=64))
+    failed = []
+    damped_step = lm._damped_step
+
+    def spy(jtj: torch.Tensor, jte: torch.Tensor, mu: float, eye: torch.Tensor) -> torch.Tensor | None:
+        step = damped_step(jtj, jte, mu, eye)
+        if step is None:
+            failed.append(mu)
+        return step
+
+    monkeypatch.setattr(lm, "_damped_step", spy)
+    result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=60, mu=1e-300, chunk=64))
+    assert failed and failed[0] == 1e-300, "the first trial's factorisation must fail"
     assert result.history, result.stop_reason
     after = float(torch.mean((lm.forward(result.weights, x) - t) ** 2))
     assert after < 1e-3 * float(torch.mean(t**2)), (after, result.stop_reason)
 
 
+def test_mu_never_underflows_to_zero() -> None:
+    """From the smallest float, accepted steps would divide mu down to 0, where mu_inc could
+    never raise it again and a failing trial would loop forever: it stops at a floor."""
+    x = torch.linspace(-1, 1, 50, dtype=torch.float64)[:, None]
+    t = torch.tanh(x[:, 0])
+    settings = lm.LMSettings(epochs=30, mu=5e-324, min_grad=0.0, chunk=16)
+    result = lm.levenberg_marquardt(_net([1, 2, 1], 6), x, t, settings=settings)
+    assert all(h["mu"] > 0 for h in result.history)
+
+
 @pytest.mark.parametrize(
     "field, value",
-    [("mu", 0.0), ("mu", float("nan")), ("mu_inc", 1.0), ("mu_dec", 1.5), ("mu_max", 1e-4), ("chunk", 0)],
+    [
+        ("mu", 0.0),
+        ("mu", float("nan")),
+        ("mu_inc", 1.0),
+        ("mu_dec", 1.5),
+        ("mu_max", 1e-4),
+        ("mu_max", float("inf")),
+        ("epochs", 0),
+        ("max_fail", 0),
+        ("min_grad", -1.0),
+        ("goal", -1.0),
+        ("chunk", 0),
+    ],
 )
 def test_bad_lm_settings_are_named(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ParameterError) as err:
         lm.LMSettings(**{field: value})
+    assert err.value.name == field
+
+
+def test_lm_needs_samples_matching_its_targets() -> None:
+    w = _net([2, 3, 1], 1)
+    for x, t in [
+        (torch.empty(0, 2, dtype=torch.float64), torch.empty(0, dtype=torch.float64)),
+        (torch.zeros(5, 2, dtype=torch.float64), torch.zeros(4, dtype=torch.float64)),
+    ]:
+        with pytest.raises(ParameterError, match="samples"):
+            lm.levenberg_marquardt(w, x, t)
 
 
 def test_stopping_failed_trials_early_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -127,12 +127,19 @@ LONG_SPEC = textwrap.dedent(
 )
 
 
+def _default_ctrl_c() -> None:
+    """In the child before exec: a shell that starts a job in the background ignores SIGINT for
+    it, the child inherits that, and Python then installs no KeyboardInterrupt handler."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _sweep_process(spec: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "hopper.cli", "sweep", str(spec), "--out", str(out), "--quiet", *extra],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_ctrl_c,
     )
 
 
@@ -183,7 +190,11 @@ def test_ctrl_c_stops_a_sweep_within_a_second_and_leaves_valid_parts(tmp_path) -
     _wait_for_parts(out, 2)
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
     assert time.monotonic() - sent < 1.5
     assert proc.returncode != 0, err
     table = sweep.read(out)

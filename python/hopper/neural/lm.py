@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,8 +21,10 @@ class LMSettings:
     """`trainlm`'s parameters: ``mu`` start, ``mu_dec`` on a successful step, ``mu_inc`` on a
     failed one, stop when ``mu > mu_max``, after ``max_fail`` epochs in a row without a better
     validation error, after ``epochs`` epochs, when the gradient norm falls below ``min_grad``,
-    or when the training MSE reaches ``goal``. ``chunk`` rows of the Jacobian are formed at a
-    time, so memory stays at ``chunk x parameters`` whatever the number of samples."""
+    or when the training MSE reaches ``goal``. ``chunk`` samples of the Jacobian are formed at
+    a time, so the Jacobian takes ``chunk x parameters`` whatever the number of samples (the
+    accepted trial's hidden activations are kept besides, two copies of
+    ``samples x sum(width + 1)`` floats, while they fit in 1 GiB)."""
 
     epochs: int = 1750
     mu: float = 1e-3
@@ -39,7 +42,7 @@ class LMSettings:
             ("mu", math.isfinite(self.mu) and self.mu > 0, "> 0 and finite (mu_inc could never raise 0)"),
             ("mu_dec", 0 < self.mu_dec < 1, "in (0, 1)"),
             ("mu_inc", math.isfinite(self.mu_inc) and self.mu_inc > 1, "> 1 and finite"),
-            ("mu_max", self.mu_max > self.mu, "above mu"),
+            ("mu_max", math.isfinite(self.mu_max) and self.mu_max > self.mu, "finite and above mu"),
             ("max_fail", self.max_fail >= 1, ">= 1"),
             ("min_grad", self.min_grad >= 0, ">= 0"),
             ("goal", self.goal >= 0, ">= 0"),
@@ -84,7 +87,7 @@ def _inputs_t(x: Tensor) -> Tensor:
     """The inputs feature-major, ``(inputs + 1, n)`` with a last row of ones (the bias input).
     Every array of the training loop is feature-major: the Jacobian's rows are then
     contiguous outer products, about 30 % faster to form than sample-major ones."""
-    out = torch.empty(x.shape[1] + 1, x.shape[0], dtype=torch.float64)
+    out = torch.empty(x.shape[1] + 1, x.shape[0], dtype=x.dtype)
     out[:-1] = x.T
     out[-1] = 1.0
     return out
@@ -94,7 +97,7 @@ def _hidden_t(mats: list[Tensor], xt: Tensor, outs: list[Tensor] | None = None) 
     """The hidden activations of feature-major inputs, each ``(width + 1, n)`` with a last row of
     ones (the next layer's bias input), written into `outs` when given."""
     if outs is None:
-        outs = [torch.empty(m.shape[0] + 1, xt.shape[1], dtype=torch.float64) for m in mats[:-1]]
+        outs = [torch.empty(m.shape[0] + 1, xt.shape[1], dtype=xt.dtype) for m in mats[:-1]]
     a = xt
     for m, o in zip(mats[:-1], outs, strict=True):
         torch.tanh(m @ a, out=o[:-1])
@@ -131,19 +134,23 @@ def _jacobian_t(mats: list[Tensor], xt: Tensor, hidden: list[Tensor], jt: Tensor
 
 
 def jacobian(
-    weights: list[tuple[Tensor, Tensor]], x: Tensor, out: Tensor | None = None
+    weights: list[tuple[Tensor, Tensor]], x: Tensor, out: Tensor | None = None, chunk: int = 8192
 ) -> tuple[Tensor, Tensor]:
     """The output and its Jacobian with respect to every weight (rows: samples; columns: each
-    layer's ``[W | b]`` row-major, the order of `_flatten`), by one batched backward pass;
-    copied into `out` (shape ``(n, parameters)``) when given."""
-    mats = _augmented(weights)
-    xt = _inputs_t(x.to(torch.float64))
-    jt = torch.empty(sizes_of(weights), x.shape[0], dtype=torch.float64)
-    y = _jacobian_t(mats, xt, _hidden_t(mats, xt), jt)
-    if out is None:
-        return y, jt.T
-    out[: x.shape[0]].copy_(jt.T)
-    return y, out[: x.shape[0]]
+    layer's ``[W | b]`` row-major, the order of `_flatten`), in `x`'s dtype, by one batched
+    backward pass per `chunk` samples; written into `out` (shape ``(n, parameters)``) when
+    given, so memory beyond it stays at one chunk."""
+    mats = [m.to(x.dtype) for m in _augmented(weights)]
+    n, p = x.shape[0], sizes_of(weights)
+    j = torch.empty(n, p, dtype=x.dtype) if out is None else out[:n]
+    y = torch.empty(n, dtype=x.dtype)
+    buffer = torch.empty(p, min(chunk, n), dtype=x.dtype)
+    for start in range(0, n, chunk):
+        xt = _inputs_t(x[start : start + chunk])
+        jt = buffer[:, : xt.shape[1]]
+        y[start : start + chunk] = _jacobian_t(mats, xt, _hidden_t(mats, xt), jt)
+        j[start : start + chunk] = jt.T
+    return y, j
 
 
 #: The hidden activations of every sample, per chunk of samples and per hidden layer, each
@@ -159,6 +166,14 @@ def _new_cache(n: int, chunk: int, shapes: list[tuple[int, int]]) -> Cache:
     ]
 
 
+def _check_cache(cache: Cache | None, n: int, chunk: int) -> None:
+    """A cache is indexed by chunk: it must have been made for these samples and this chunk."""
+    if cache is not None and (
+        len(cache) != -(-n // chunk) or (cache and cache[0] and cache[0][0].shape[1] != min(chunk, n))
+    ):
+        raise ValueError(f"activation cache made for other chunks than {n} samples by {chunk}")
+
+
 def _normal_equations(
     mats: list[Tensor], xt: Tensor, t: Tensor, chunk: int, cache: Cache | None
 ) -> tuple[Tensor, Tensor]:
@@ -169,6 +184,7 @@ def _normal_equations(
     jtj = torch.zeros(p, p, dtype=torch.float64)
     jte = torch.zeros(p, dtype=torch.float64)
     buffer = torch.empty(p, min(chunk, n), dtype=torch.float64)
+    _check_cache(cache, n, chunk)
     for index, start in enumerate(range(0, n, chunk)):
         xc = xt[:, start : start + chunk]
         hidden = cache[index] if cache is not None else _hidden_t(mats, xc)
@@ -191,6 +207,7 @@ def _evaluate(
         return math.nan
     limit = above * n
     sse = 0.0
+    _check_cache(into, n, chunk)
     for index, start in enumerate(range(0, n, chunk)):
         xc = xt[:, start : start + chunk]
         hidden = _hidden_t(mats, xc, into[index] if into is not None else None)
@@ -230,6 +247,10 @@ def _mats_of(flat: Tensor, shapes: list[tuple[int, int]]) -> list[Tensor]:
     return out
 
 
+#: The smallest ``mu`` LM uses: the smallest normal float64.
+_MU_FLOOR = sys.float_info.min
+
+
 def levenberg_marquardt(
     weights: list[tuple[Tensor, Tensor]],
     x: Tensor,
@@ -246,6 +267,10 @@ def levenberg_marquardt(
     `callback` receives each epoch's history entry. Ctrl-C stops training with the best
     weights so far (``stop_reason == "interrupted"``)."""
     s = settings
+    if x.shape[0] == 0 or x.shape[0] != t.shape[0]:
+        raise ParameterError(
+            f"x, t: need as many targets as samples, at least one; got {x.shape[0]} and {t.shape[0]}", "x"
+        )
     w = [(a.detach().to(torch.float64).clone(), b.detach().to(torch.float64).clone()) for a, b in weights]
     shapes = [(m.shape[0], m.shape[1]) for m in _augmented(w)]
     flat = _flatten(w)
@@ -286,7 +311,9 @@ def levenberg_marquardt(
                 if trial_mse < mse:
                     flat, mse, improved = trial, trial_mse, True
                     cache, spare = spare, cache  # the trial's activations are the new ones
-                    mu *= s.mu_dec
+                    # Never down to 0 (10^-324 after ~320 more successes than failures), from
+                    # where mu_inc could not raise it again.
+                    mu = max(mu * s.mu_dec, _MU_FLOOR)
                     break
                 mu *= s.mu_inc
             if not improved:

@@ -326,9 +326,12 @@ impl Simulation {
     /// [`Simulation::advance`] compiled for AVX2 and FMA (three-operand and wider vector
     /// instructions: about 8 % faster). The numbers are bit for bit those of the portable
     /// build: Rust never contracts `a * b + c` into a fused multiply-add on its own.
+    ///
+    /// # Safety
+    /// The CPU must support AVX, AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx,avx2,fma")]
-    fn advance_avx2(&mut self, t_limit_s: f64, cancel: Option<&AtomicBool>) -> Result<Stop> {
+    unsafe fn advance_avx2(&mut self, t_limit_s: f64, cancel: Option<&AtomicBool>) -> Result<Stop> {
         self.advance_portable(t_limit_s, cancel)
     }
 
