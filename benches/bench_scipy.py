@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     h_rate = h_hops / h_time
     print(
         f"hopper {hopper.__version__}, default preset, stroke timing, control {args.control} m, "
-        f"rtol {args.rtol:g}, foot starts at {FOOT} m"
+        f"rtol {args.rtol:g}, foot starts at {FOOT} m, stepping loop {hopper._core.stepping_loop}"
     )
     print(
         f"apex errors against scipy LSODA at rtol {args.ref_rtol:g} over the first {n_err} hops "

@@ -44,9 +44,10 @@ fn main() {
     let params = Params::preset("default").expect("the default preset");
     let default_rtol = RunOptions::default().rtol;
     println!(
-        "hops bench: preset default, stroke timing, control {CONTROL_M} m, {HOPS} hops, rtol {:e} (default {:e})",
+        "hops bench: preset default, stroke timing, control {CONTROL_M} m, {HOPS} hops, rtol {:e} (default {:e}); stepping loop {}",
         rtol.unwrap_or(default_rtol),
-        default_rtol
+        default_rtol,
+        hopper_core::sim::stepping_loop()
     );
 
     for height in [0.0, 0.05] {

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import platform
 import subprocess
 import sys
+from pathlib import Path
 
 import matplotlib.image
 import pytest
@@ -80,6 +82,13 @@ def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) 
     (row,) = json.loads(capsys.readouterr().out)
     assert row["hops"] == 12 and row["hops_per_s"] > 0 and row["method"] == "auto"
     assert 0 < row["max_apex_error_m"] < 1e-4
+    # Which build of the stepping loop ran, for the report (the CPU's flags decide it).
+    cpuinfo = Path("/proc/cpuinfo")
+    flags = cpuinfo.read_text().split() if cpuinfo.exists() else []
+    if platform.machine() == "x86_64" and flags:
+        assert row["stepping_loop"] == ("avx2+fma" if {"avx2", "fma"} <= set(flags) else "portable")
+    else:
+        assert row["stepping_loop"] in ("avx2+fma", "portable")
     args = ["bench", "--runs", "2", "--hops", "2", "--threads", "1", "--method", "rodas5p", "tsit5", "--json"]
     assert main(args) == 0
     assert [r["method"] for r in json.loads(capsys.readouterr().out)] == ["rodas5p", "tsit5"]

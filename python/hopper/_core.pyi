@@ -24,8 +24,11 @@ __all__ = [
     "settling_hop",
     "simulate",
     "simulate_batch",
+    "stepping_loop",
 ]
 __version__: str
+#: The build of the stepping loop this CPU runs: "avx2+fma" or "portable" (same numbers).
+stepping_loop: str
 
 @final
 class Params:

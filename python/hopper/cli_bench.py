@@ -28,8 +28,11 @@ def measure(runs: int, hops: int, rtol: float, threads: int, method: str = "auto
         float(np.max(np.abs(a.hops["apex_foot_height_m"] - b.hops["apex_foot_height_m"])))
         for a, b in zip(fast, tight, strict=True)
     )
+    from ._core import stepping_loop
+
     return {
         "threads": threads or os.cpu_count(),
+        "stepping_loop": stepping_loop,
         "method": method,
         "rtol": rtol,
         "hops": runs * hops,
@@ -61,7 +64,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows))
         return 0
-    print(f"default preset, {args.runs} runs x {args.hops} hops; error against Rodas5P at rtol 1e-10")
+    print(
+        f"default preset, {args.runs} runs x {args.hops} hops; error against Rodas5P at rtol 1e-10; "
+        f"stepping loop {rows[0]['stepping_loop']}"
+    )
     print("| method | threads | rtol | hops/s | max apex error |")
     print("|---|---|---|---|---|")
     for r in rows:

@@ -40,6 +40,7 @@ mod _core {
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+        m.add("stepping_loop", hopper_core::sim::stepping_loop())?;
         Ok(())
     }
 }

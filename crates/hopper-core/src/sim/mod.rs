@@ -93,6 +93,21 @@ pub enum Stop {
     Interrupted,
 }
 
+#[cfg(target_arch = "x86_64")]
+fn has_avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
+/// Which build of the stepping loop this CPU runs, `"avx2+fma"` or `"portable"`: for timing
+/// reports (both give the same numbers bit for bit; the first is about 8 % faster).
+pub fn stepping_loop() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        return "avx2+fma";
+    }
+    "portable"
+}
+
 /// A robot being simulated: its continuous state, modes, valve and the hop in progress.
 /// Use [`Simulation::run`] for a whole run, or [`Simulation::begin_hop`] and
 /// [`Simulation::advance`] to step it yourself (real-time loops).
@@ -314,9 +329,10 @@ impl Simulation {
     }
 
     /// Integrates until `t_limit_s`, the end of the hop in progress, a stall, or `cancel`.
+    /// Runs the build of the loop [`stepping_loop`] names.
     pub fn advance(&mut self, t_limit_s: f64, cancel: Option<&AtomicBool>) -> Result<Stop> {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if has_avx2_fma() {
             // SAFETY: the CPU has the features `advance_avx2` is compiled for.
             return unsafe { self.advance_avx2(t_limit_s, cancel) };
         }
