@@ -78,9 +78,10 @@ def test_reproduce_writes_every_figure_and_the_report(tmp_path) -> None:
 def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) -> None:
     from hopper.cli import main
 
-    assert main(["bench", "--runs", "4", "--hops", "3", "--threads", "1", "--json"]) == 0
+    assert main(["bench", "--runs", "4", "--hops", "3", "--threads", "1", "--repeats", "2", "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)
     assert row["hops"] == 12 and row["hops_per_s"] > 0 and row["method"] == "auto"
+    assert row["repeats"] == 2 and row["hops_per_s"] == pytest.approx(12 / row["seconds"])
     assert 0 < row["max_apex_error_m"] < 1e-4
     # Which build of the stepping loop ran, for the report (the CPU's flags decide it).
     cpuinfo = Path("/proc/cpuinfo")
@@ -98,6 +99,7 @@ def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
     from hopper.cli import main
 
     assert main(["bench", "--runs", "0"]) == 2
+    assert main(["bench", "--repeats", "0"]) == 2
     assert "--runs must be at least 1" in capsys.readouterr().err
     assert main(["bench", "--method", "euler"]) == 2
     assert "--method must be among" in capsys.readouterr().err

@@ -11,18 +11,24 @@ from typing import Any
 import numpy as np
 
 
-def measure(runs: int, hops: int, rtol: float, threads: int, method: str = "auto") -> dict[str, Any]:
+def measure(
+    runs: int, hops: int, rtol: float, threads: int, method: str = "auto", repeats: int = 3
+) -> dict[str, Any]:
     """Hops/s of `runs` robots of the `default` preset (stroke controls 0.12-0.145 m) at `rtol`
-    with `method`, and the largest apex error against the same runs by Rodas5P at rtol 1e-10."""
+    with `method`, the fastest of `repeats` timings (other work on a shared machine only ever
+    slows a run down), and the largest apex error against the same runs by Rodas5P at rtol
+    1e-10."""
     from . import Params, simulate_many
 
     params = Params.default()
     controls = np.linspace(0.12, 0.145, runs)[:, None]
     robots = [params] * runs
     simulate_many(robots[:2], hops=2, control=controls[:2])  # warm-up
-    start = time.perf_counter()
-    fast = simulate_many(robots, hops=hops, control=controls, rtol=rtol, threads=threads, method=method)
-    seconds = time.perf_counter() - start
+    seconds = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fast = simulate_many(robots, hops=hops, control=controls, rtol=rtol, threads=threads, method=method)
+        seconds = min(seconds, time.perf_counter() - start)
     tight = simulate_many(robots, hops=hops, control=controls, rtol=1e-10, threads=threads, method="rodas5p")
     error = max(
         float(np.max(np.abs(a.hops["apex_foot_height_m"] - b.hops["apex_foot_height_m"])))
@@ -37,6 +43,7 @@ def measure(runs: int, hops: int, rtol: float, threads: int, method: str = "auto
         "rtol": rtol,
         "hops": runs * hops,
         "seconds": seconds,
+        "repeats": repeats,
         "hops_per_s": runs * hops / seconds,
         "max_apex_error_m": error,
     }
@@ -45,7 +52,7 @@ def measure(runs: int, hops: int, rtol: float, threads: int, method: str = "auto
 def cmd_bench(args: argparse.Namespace) -> int:
     from .errors import ParameterError
 
-    for name in ("runs", "hops"):
+    for name in ("runs", "hops", "repeats"):
         if getattr(args, name) < 1:
             raise ParameterError(f"--{name} must be at least 1, got {getattr(args, name)}", name)
     if any(t < 0 for t in args.threads):
@@ -56,7 +63,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if method not in METHODS:
             raise ParameterError(f"--method must be among {METHODS}, got {method!r}", "method")
     rows = [
-        measure(args.runs, args.hops, rtol, threads, method)
+        measure(args.runs, args.hops, rtol, threads, method, args.repeats)
         for method in args.method
         for rtol in args.rtol
         for threads in args.threads
@@ -65,8 +72,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(json.dumps(rows))
         return 0
     print(
-        f"default preset, {args.runs} runs x {args.hops} hops; error against Rodas5P at rtol 1e-10; "
-        f"stepping loop {rows[0]['stepping_loop']}"
+        f"default preset, {args.runs} runs x {args.hops} hops, best of {args.repeats}; error against "
+        f"Rodas5P at rtol 1e-10; stepping loop {rows[0]['stepping_loop']}"
     )
     print("| method | threads | rtol | hops/s | max apex error |")
     print("|---|---|---|---|---|")
@@ -95,5 +102,6 @@ def add_subcommands(sub: Any) -> None:
         default=["auto"],
         help="integration methods to time (default auto; docs/solver.md)",
     )
+    b.add_argument("--repeats", type=int, default=3, help="timings per row, the fastest kept (default 3)")
     b.add_argument("--json", action="store_true", help="print the rows as JSON")
     b.set_defaults(func=cmd_bench)
