@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 
+from ctrl_c import default_ctrl_c
+
 SCRIPT = r"""
 import json, sys, time
 import hopper
@@ -24,19 +26,13 @@ sys.exit(3)
 """
 
 
-def _default_ctrl_c() -> None:
-    """In the child before exec: a shell that starts a job in the background ignores SIGINT for
-    it, the child inherits that, and Python then installs no KeyboardInterrupt handler."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def test_ctrl_c_stops_a_long_run_and_keeps_what_it_finished() -> None:
     proc = subprocess.Popen(
         [sys.executable, "-c", SCRIPT],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_default_ctrl_c,
+        preexec_fn=default_ctrl_c,
     )
     try:
         assert proc.stdout is not None

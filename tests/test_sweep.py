@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ctrl_c import default_ctrl_c
 
 import hopper
 from hopper import sweep
@@ -127,19 +128,13 @@ LONG_SPEC = textwrap.dedent(
 )
 
 
-def _default_ctrl_c() -> None:
-    """In the child before exec: a shell that starts a job in the background ignores SIGINT for
-    it, the child inherits that, and Python then installs no KeyboardInterrupt handler."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _sweep_process(spec: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "hopper.cli", "sweep", str(spec), "--out", str(out), "--quiet", *extra],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_default_ctrl_c,
+        preexec_fn=default_ctrl_c,
     )
 
 

@@ -176,7 +176,10 @@ pub(crate) fn parse_method(py: Python<'_>, name: &str) -> PyResult<MethodChoice>
             py,
             HopperError::InvalidParameter {
                 name: "method".into(),
-                reason: format!("must be 'auto', 'rodas5p', 'tsit5' or 'dopri5', got {name:?}"),
+                reason: format!(
+                    "must be one of {}, got {name:?}",
+                    MethodChoice::ALL.map(|m| format!("'{}'", m.name())).join(", ")
+                ),
             },
         )
     })

@@ -301,20 +301,20 @@ def levenberg_marquardt(
                 break
             improved = False
             while mu <= s.mu_max:
+                # A step that cannot be factorised at this mu is a failed trial, like one that
+                # does not lower the error; a failing trial is stopped as soon as its partial
+                # error exceeds the current one.
                 step = _damped_step(jtj, jte, mu, eye)
-                if step is None:
-                    mu *= s.mu_inc  # not positive definite at this mu: a failed trial
-                    continue
-                trial = flat + step
-                # A trial that fails is stopped as soon as its partial error exceeds the current one.
-                trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare, above=mse)
-                if trial_mse < mse:
-                    flat, mse, improved = trial, trial_mse, True
-                    cache, spare = spare, cache  # the trial's activations are the new ones
-                    # Never down to 0 (10^-324 after ~320 more successes than failures), from
-                    # where mu_inc could not raise it again.
-                    mu = max(mu * s.mu_dec, _MU_FLOOR)
-                    break
+                if step is not None:
+                    trial = flat + step
+                    trial_mse = _evaluate(_mats_of(trial, shapes), xa, t, s.chunk, spare, above=mse)
+                    if trial_mse < mse:
+                        flat, mse, improved = trial, trial_mse, True
+                        cache, spare = spare, cache  # the trial's activations are the new ones
+                        # Never down to 0 (10^-324 after ~320 more successes than failures),
+                        # from where mu_inc could not raise it again.
+                        mu = max(mu * s.mu_dec, _MU_FLOOR)
+                        break
                 mu *= s.mu_inc
             if not improved:
                 stop = "mu_max"

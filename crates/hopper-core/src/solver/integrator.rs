@@ -22,6 +22,14 @@ pub enum MethodChoice {
 }
 
 impl MethodChoice {
+    /// Every method, in the order error messages list them.
+    pub const ALL: [MethodChoice; 4] = [
+        MethodChoice::Auto,
+        MethodChoice::Rodas5P,
+        MethodChoice::Tsit5,
+        MethodChoice::Dopri5,
+    ];
+
     /// The name used in options and files: `auto`, `rodas5p`, `dopri5` or `tsit5`.
     pub fn name(self) -> &'static str {
         match self {
@@ -34,14 +42,7 @@ impl MethodChoice {
 
     /// Parses [`MethodChoice::name`].
     pub fn from_name(name: &str) -> Option<Self> {
-        [
-            MethodChoice::Auto,
-            MethodChoice::Rodas5P,
-            MethodChoice::Dopri5,
-            MethodChoice::Tsit5,
-        ]
-        .into_iter()
-        .find(|m| m.name() == name)
+        Self::ALL.into_iter().find(|m| m.name() == name)
     }
 }
 
