@@ -8,9 +8,11 @@ import sys
 
 import matplotlib.image
 import numpy as np
+import pytest
 
 import hopper
 from hopper import analysis
+from hopper.errors import ParameterError
 
 PARAMS = hopper.Params.default()
 
@@ -37,6 +39,40 @@ def test_sensitivity_ranks_the_supply_pressure_first() -> None:
     assert e["gravity_m_s2"] < 0 and e["valve_port_area_m2"] > 0
     assert "control_stroke_min_m" not in e
     assert "| `supply_pressure_pa` |" in s.table()
+    # Parameters at a bound get a one-sided difference instead of being dropped.
+    for name in ("stroke_m", "heat_capacity_ratio", "polytropic_inflow", "duty_cycle"):
+        assert name in e and np.isfinite(e[name]), name
+
+
+def test_sensitivity_one_sided_difference_agrees_with_the_central_one() -> None:
+    # The stroke can only shrink (0.15 m is its upper limit): backward difference.
+    one_sided = analysis.sensitivity(PARAMS, 0.13, fields=["stroke_m"], hops=20, relative_step=0.02)
+    central = analysis.sensitivity(
+        PARAMS.replace(stroke_m=0.148), 0.13, fields=["stroke_m"], hops=20, relative_step=0.01
+    )
+    assert one_sided.elasticities[0] == pytest.approx(central.elasticities[0], rel=0.2)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"fields": ["body_mas_kg"]}, "fields"),
+        ({"fields": []}, "fields"),
+        ({"fields": ["gravity_m_s2"], "relative_step": 0.0}, "relative_step"),
+        ({"fields": ["gravity_m_s2"], "relative_step": 1.5}, "relative_step"),
+    ],
+)
+def test_sensitivity_rejects_bad_fields_and_steps(kwargs, name) -> None:
+    with pytest.raises(ParameterError) as err:
+        analysis.sensitivity(PARAMS, 0.13, hops=5, **kwargs)
+    assert err.value.name == name
+
+
+def test_a_map_on_which_the_robot_never_hops_says_so() -> None:
+    m = analysis.timing_map(PARAMS.replace(supply_pressure_pa=1.05e5), [0.12, 0.13], [0.0], hops=5)
+    assert np.all(np.isnan(m.apex_m))
+    with pytest.raises(hopper.HopperError, match="stalled at every point"):
+        m.best()
 
 
 def test_cli_analyze_writes_a_plot(tmp_path) -> None:

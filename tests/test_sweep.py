@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +107,25 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         ({"controls": [float("nan")]}, "controls"),
         ({"colour": "red"}, "colour"),
         ({"method": "euler"}, "method"),
+        # Relations between fields, at a grid point inside the list or at a random support's end.
+        ({"grid": {"polytropic_chamber": [1.2, 1.6, 1.2]}}, "grid.polytropic_chamber"),
+        (
+            {"random": {"static_friction_n": {"dist": "uniform", "low": 1.0, "high": 5.0}}},
+            "random.static_friction_n",
+        ),
+        # Wrong types and sizes, named rather than a TypeError or a crash.
+        ({"rtol": [1e-6]}, "rtol"),
+        ({"rtol": "fast"}, "rtol"),
+        ({"controls": ["0.13"]}, "controls"),
+        ({"controls": [True]}, "controls"),
+        ({"random": {"body_mass_kg": {"dist": "uniform", "low": [1], "high": 2}}}, "random.body_mass_kg.low"),
+        ({"random": {"body_mass_kg": {"dist": "uniform", "low": "1", "high": 2}}}, "random.body_mass_kg.low"),
+        ({"seed": 2**64}, "seed"),
+        ({"hops": 10**12}, "hops"),
+        ({"hops": 100_000, "chunk_runs": 1000}, "chunk_runs"),
+        ({"initial_foot_height_m": [1e9]}, "initial_foot_height_m"),
+        ({"initial_foot_height_m": {"dist": "uniform", "low": 0, "high": 1e9}}, "initial_foot_height_m"),
+        ({"base": 3}, "base"),
     ],
 )
 def test_bad_specs_are_rejected_before_any_work(tmp_path, change, field) -> None:
@@ -208,8 +229,19 @@ def test_a_dask_cluster_gives_the_local_result(tmp_path) -> None:
         with distributed.Client(cluster) as client:
             assert len(client.scheduler_info()["workers"]) == 2
             report = sweep.run_sweep(SPEC, tmp_path / "dask", scheduler=cluster.scheduler_address, quiet=True)
+            # Sweeps of the same spec at once into other folders, one with other chunks: Dask
+            # runs a task key once per cluster, so the keys must not be shared.
+            with ThreadPoolExecutor(3) as pool:
+                jobs = [
+                    pool.submit(sweep.run_sweep, spec, tmp_path / name, scheduler=client, quiet=True)
+                    for name, spec in (("a", SPEC), ("b", SPEC), ("c", {**SPEC, "chunk_runs": 3}))
+                ]
+                reports = [job.result() for job in jobs]
     assert report.chunks_run == 3
     assert_same(rows(local), rows(tmp_path / "dask"))
+    assert [r.chunks_run for r in reports] == [3, 3, 4]
+    for name in "abc":
+        assert_same(rows(local), rows(tmp_path / name))
 
 
 def test_cli_sweep_prints_a_summary(tmp_path) -> None:
@@ -306,3 +338,64 @@ def test_parallel_batches_work_in_a_forked_child() -> None:
     assert os.waitstatus_to_exitcode(done[1]) == 0
     expected = np.concatenate([r.hops["apex_foot_height_m"] for r in parent])
     np.testing.assert_array_equal(np.frombuffer(data, dtype=np.float64), expected)
+
+
+def test_runs_that_finish_no_hop_keep_a_row_with_their_status_and_error(tmp_path) -> None:
+    spec = {
+        "hops": 3,
+        "controls": [0.13],
+        "grid": {"supply_pressure_pa": [1.05e5, 2.4e5], "stop_stiffness_n_m": [1e-3, 1e5]},
+    }
+    sweep.run_sweep(spec, tmp_path / "out", quiet=True)
+    table = sweep.read(tmp_path / "out")
+    run, hop = table.column("run").to_numpy(), table.column("hop").to_numpy()
+    status, error = table.column("status").to_pylist(), table.column("error").to_pylist()
+    assert sorted(set(run)) == [0, 1, 2, 3]
+    by_run = {r: [i for i in range(len(run)) if run[i] == r] for r in range(4)}
+    # Runs 0 and 2: the soft stop lets the leg through the chamber; 1: too little supply pressure.
+    for r, expected in ((0, "failed"), (1, "stalled"), (2, "failed")):
+        (i,) = by_run[r]
+        assert hop[i] == -1 and status[i] == expected
+        assert np.isnan(table.column("apex_foot_height_m")[i].as_py())
+    assert "volume collapsed" in error[by_run[0][0]] and error[by_run[1][0]] is None
+    assert [hop[i] for i in by_run[3]] == [0, 1, 2]
+    assert {status[i] for i in by_run[3]} == {"completed"} and {error[i] for i in by_run[3]} == {None}
+
+
+def test_a_copied_spec_runs_its_own_fields(tmp_path) -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    changed = replace(spec, hops=2, seed=99)
+    assert changed.digest() != spec.digest()
+    sweep.run_sweep(changed, tmp_path / "copy", quiet=True)
+    sweep.run_sweep({**SPEC, "hops": 2, "seed": 99}, tmp_path / "dict", quiet=True)
+    assert_same(rows(tmp_path / "copy"), rows(tmp_path / "dict"))
+    with pytest.raises(ParameterError, match="max_in_flight"):
+        sweep.run_sweep(SPEC, tmp_path / "never", scheduler="tcp://127.0.0.1:1", max_in_flight=0, quiet=True)
+
+
+def test_the_digest_follows_the_base_files_values_not_its_path(tmp_path) -> None:
+    first = tmp_path / "first"
+    first.mkdir()
+    (first / "robot.toml").write_text('base = "default"\nbody_mass_kg = 1.4\n')
+    (first / "spec.toml").write_text(
+        'base = "robot.toml"\nhops = 2\ncontrols = [0.13]\nsamples = 4\nchunk_runs = 2\n'
+    )
+    out = first / "out"
+    sweep.run_sweep(sweep.SweepSpec.from_toml(first / "spec.toml"), out, quiet=True)
+    reference = rows(out)
+    # The whole folder moved: the same sweep, so it resumes.
+    moved = tmp_path / "moved"
+    first.rename(moved)
+    (moved / "out" / "part-000001.parquet").unlink()
+    report = sweep.run_sweep(
+        sweep.SweepSpec.from_toml(moved / "spec.toml"), moved / "out", resume=True, quiet=True
+    )
+    assert report.chunks_run == 1
+    assert_same(reference, rows(moved / "out"))
+    # The base file edited: a different sweep, refused.
+    (moved / "out" / "part-000001.parquet").unlink()
+    (moved / "robot.toml").write_text('base = "default"\nbody_mass_kg = 1.5\n')
+    with pytest.raises(ParameterError, match="different sweep"):
+        sweep.run_sweep(
+            sweep.SweepSpec.from_toml(moved / "spec.toml"), moved / "out", resume=True, quiet=True
+        )

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from . import _core
 from .batch import simulate_many
 from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, settling_hops
-from .errors import ParameterError
+from .errors import HopperError, ParameterError
 
 #: Parameters perturbed by default in the closed-loop Monte-Carlo (issue: masses, friction,
 #: supply pressure, valve delay).
@@ -265,7 +265,9 @@ class Map2D:
     apex_m: np.ndarray
 
     def best(self) -> tuple[float, float, float]:
-        """(x, y, apex) of the highest steady apex."""
+        """(x, y, apex) of the highest steady apex; a `HopperError` if the robot stalled everywhere."""
+        if not np.any(np.isfinite(self.apex_m)):
+            raise HopperError("the robot stalled at every point of the map: no steady apex")
         i, j = np.unravel_index(np.nanargmax(self.apex_m), self.apex_m.shape)
         return float(self.x[i]), float(self.y[j]), float(self.apex_m[i, j])
 
@@ -345,8 +347,18 @@ def sensitivity(
     """Which parameters move the steady apex height most (section 3: choosing the sensors): central
     differences of ln H against ln p, +-`relative_step`, for every physical parameter that is not
     zero (the actuator limits and the flow regularisation are settings, left out), or the given
-    `fields`."""
+    `fields`. Where one side of the step would leave the parameter's range or break a relation
+    (the stroke at its limit, a polytropic factor at the heat-capacity ratio), the difference is
+    one-sided; a parameter that can move neither way is left out, or, when named in `fields`,
+    is a `ParameterError`."""
+    if not (isinstance(relative_step, (int, float)) and 0 < relative_step <= 0.5):
+        raise ParameterError(f"relative_step must lie in (0, 0.5], got {relative_step!r}", "relative_step")
     base = params.to_dict()
+    known = {f["name"] for f in _core.param_fields()}
+    if fields is not None:
+        unknown = [f for f in fields if f not in known]
+        if unknown or not fields:
+            raise ParameterError(f"fields: {unknown or 'none'} given, not numeric parameters", "fields")
     settings = ("control_stroke_", "duty_cycle_", "flow_linearisation_ratio")
     names = [
         f["name"]
@@ -354,21 +366,35 @@ def sensitivity(
         if (fields is not None and f["name"] in fields)
         or (fields is None and not f["name"].startswith(settings) and base[f["name"]] != 0.0)
     ]
-    robots, kept = [], []
+    robots: list[_core.Params] = []
+    plan: list[tuple[str, list[tuple[int, float]]]] = []  # name, [(robot index, ln p step)]
     for name in names:
-        try:
-            pair = [params.replace(**{name: float(base[name]) * (1 + s * relative_step)}) for s in (-1, 1)]
-        except ParameterError:
-            continue  # a step would leave the parameter's range or break a relation
-        robots += pair
-        kept.append(name)
+        value = base[name]
+        if isinstance(value, str) or value == 0.0:
+            if fields is not None:
+                raise ParameterError(f"fields: {name} is {value!r}: no relative step", "fields")
+            continue
+        sides = []
+        for sign in (-1, 1):
+            try:
+                robots.append(params.replace(**{name: float(value) * (1 + sign * relative_step)}))
+            except ParameterError:
+                continue  # this side would leave the parameter's range or break a relation
+            sides.append((len(robots), float(np.log1p(sign * relative_step))))
+        if not sides:
+            if fields is not None:
+                message = f"fields: {name} cannot move by +-{relative_step:g} either way"
+                raise ParameterError(message, "fields")
+            continue
+        plan.append((name, sides))
     runs = simulate_many(
         [params, *robots], hops=hops, control=control, control_variable=control_variable, threads=threads
     )
-    h0 = _steady(runs[0].hops, hops)
+    ln_h = [np.log(_steady(run.hops, hops)) for run in runs]
     e = []
-    for k in range(len(kept)):
-        lo, hi = _steady(runs[1 + 2 * k].hops, hops), _steady(runs[2 + 2 * k].hops, hops)
-        e.append((np.log(hi) - np.log(lo)) / (np.log1p(relative_step) - np.log1p(-relative_step)))
+    for _, sides in plan:
+        # Central where both sides exist, else one-sided against the base robot (index 0).
+        (i, di), (j, dj) = sides if len(sides) == 2 else ((0, 0.0), sides[0])
+        e.append((ln_h[j] - ln_h[i]) / (dj - di))
     order = np.argsort(-np.abs(np.nan_to_num(np.array(e), nan=0.0)))
-    return Sensitivity([kept[i] for i in order], np.array(e)[order], h0)
+    return Sensitivity([plan[k][0] for k in order], np.array(e)[order], float(np.exp(ln_h[0])))

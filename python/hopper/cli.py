@@ -99,6 +99,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _json_number(value: float) -> float | None:
+    """A float for JSON: NaN (a stalled robot) becomes null, which JSON has; NaN it has not."""
+    return float(value) if np.isfinite(value) else None
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from . import analysis, plot
 
@@ -121,10 +126,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         sens = analysis.sensitivity(params, control=args.control)
         plot.sensitivity(sens, args.plot)
         summary = {
-            "apex_m": sens.apex_m,
-            "elasticities": dict(zip(sens.names, map(float, sens.elasticities), strict=True)),
+            "apex_m": _json_number(sens.apex_m),
+            "elasticities": {n: _json_number(e) for n, e in zip(sens.names, sens.elasticities, strict=True)},
         }
-    print(json.dumps(summary, indent=None if args.json else 1))
+    print(json.dumps(summary, indent=None if args.json else 1, allow_nan=False))
     print(f"plot saved to {args.plot}", file=sys.stderr)
     return 0
 

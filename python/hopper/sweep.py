@@ -34,6 +34,7 @@ import os
 import sys
 import time
 import tomllib
+import uuid
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,10 +45,16 @@ import numpy as np
 from . import _core
 from ._loading import load_params
 from .batch import simulate_many
-from .errors import InterruptedRun, ParameterError
+from .errors import HopperError, InterruptedRun, ParameterError
 from .simulate import METHODS, TIMINGS
 
 SPEC_FILE = "_spec.json"
+#: Hops one run may ask for, and hops one chunk may hold (a chunk's rows are in memory at once:
+#: about 150 bytes a hop).
+MAX_HOPS_PER_RUN = 10_000_000
+MAX_CHUNK_HOPS = 20_000_000
+#: The highest release height `simulate` accepts (m).
+MAX_INITIAL_HEIGHT_M = 100.0
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
 _FIELDS = {f["name"]: f for f in _core.param_fields()}
 
@@ -85,6 +92,11 @@ class Distribution:
             return float(math.exp(rng.uniform(math.log(self.low), math.log(self.high))))
         return float(base * rng.uniform(1.0 - self.width, 1.0 + self.width))
 
+    def to_dict(self) -> dict[str, Any]:
+        """The table `dist = ...` it was read from."""
+        keys = {"uniform": ("low", "high"), "loguniform": ("low", "high"), "normal": ("mean", "std")}
+        return {"dist": self.dist, **{k: getattr(self, k) for k in keys.get(self.dist, ("width",))}}
+
 
 def _in_range(name: str, lo: float, hi: float, label: str) -> None:
     spec = _FIELDS[name]
@@ -117,20 +129,30 @@ class SweepSpec:
     random_controls: tuple[float, float] | None = None
     method: str = "auto"
     random_initial_height: Distribution | None = None
-    raw: dict[str, Any] = field(compare=False, repr=False, default_factory=dict)
+    #: The base parameter set, loaded once (from `base`, when not given).
+    base_params: _core.Params | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.base_params is None:
+            object.__setattr__(self, "base_params", _base_params(self.base))
 
     @staticmethod
     def from_toml(path: str | os.PathLike[str]) -> SweepSpec:
+        """Reads a spec file; a relative `base` file is found next to it."""
         with open(path, "rb") as f:
             data = tomllib.load(f)
         base = data.get("base", "default")
-        if isinstance(base, str) and base.endswith(".toml") and not os.path.isabs(base):
-            data["base"] = str(Path(path).resolve().parent / base)
+        if isinstance(base, str) and not os.path.isabs(base):
+            beside = Path(path).resolve().parent / base
+            if base.endswith(".toml") or beside.is_file():
+                data["base"] = str(beside)
         return SweepSpec.from_dict(data)
 
     @staticmethod
-    def from_dict(data: Mapping[str, Any]) -> SweepSpec:
-        """Validates everything before any work starts; a bad field is a `ParameterError` naming it."""
+    def from_dict(data: Mapping[str, Any], *, check_relations: bool = True) -> SweepSpec:
+        """Validates everything before any work starts; a bad field is a `ParameterError` naming it.
+        (`check_relations=False` skips the check of every grid point, for the tasks of a spec
+        already checked.)"""
         known = {
             "base", "hops", "seed", "timing", "control_variable", "controls", "initial_foot_height_m",
             "grid", "random", "samples", "chunk_runs", "rtol", "random_controls", "method",
@@ -138,12 +160,30 @@ class SweepSpec:
         for key in data:
             if key not in known:
                 raise _bad(key, f"unknown key (known: {sorted(known)})")
-        base = str(data.get("base", "default"))
-        params = _base_params(base)
-        hops = _integer(data, "hops", 10, 1)
-        seed = _integer(data, "seed", 0, 0)
+        base_in = data.get("base", "default")
+        if isinstance(base_in, Mapping):
+            # A table of parameter values: what the tasks of a cluster sweep carry, so that
+            # the workers need no access to the base file.
+            base = "<table>"
+            try:
+                params = _core.Params.default().replace(**base_in)
+            except (ParameterError, TypeError) as err:
+                raise _bad("base", str(err)) from err
+        elif isinstance(base_in, str):
+            base = base_in
+            params = _base_params(base)
+        else:
+            raise _bad("base", f"must be a preset name or a parameter file, got {base_in!r}")
+        hops = _integer(data, "hops", 10, 1, MAX_HOPS_PER_RUN)
+        seed = _integer(data, "seed", 0, 0, 2**64 - 1)
         samples = _integer(data, "samples", 1, 1)
         chunk_runs = _integer(data, "chunk_runs", 256, 1)
+        if hops * chunk_runs > MAX_CHUNK_HOPS:
+            raise _bad(
+                "chunk_runs",
+                f"hops x chunk_runs = {hops * chunk_runs:,} hops in one chunk exceeds {MAX_CHUNK_HOPS:,} "
+                "(one chunk is held in memory): use fewer runs per chunk",
+            )
         timing = str(data.get("timing", "stroke"))
         if timing not in TIMINGS:
             raise _bad("timing", f"{timing!r} is not stroke, touchdown or closed")
@@ -158,13 +198,17 @@ class SweepSpec:
         if isinstance(data.get("initial_foot_height_m"), Mapping):
             random_height = _distribution("initial_foot_height_m", data["initial_foot_height_m"])
             heights: tuple[float, ...] = (float("nan"),)
-            if random_height.dist == "relative" or random_height.support(0.0)[0] < 0:
-                raise _bad("initial_foot_height_m", "a height distribution must stay >= 0 (not relative)")
+            low, high = random_height.support(0.0)
+            if random_height.dist == "relative" or low < 0 or high > MAX_INITIAL_HEIGHT_M:
+                raise _bad(
+                    "initial_foot_height_m",
+                    f"a height distribution must stay in [0, {MAX_INITIAL_HEIGHT_M:g}] m (not relative)",
+                )
         else:
             heights = _values(data, "initial_foot_height_m", [0.0])
-        if any(h < 0 for h in heights):
-            raise _bad("initial_foot_height_m", "heights must be >= 0")
-        rtol = float(data.get("rtol", 1e-6))
+            if any(not 0 <= h <= MAX_INITIAL_HEIGHT_M for h in heights):
+                raise _bad("initial_foot_height_m", f"heights must lie in [0, {MAX_INITIAL_HEIGHT_M:g}] m")
+        rtol = _number("rtol", data.get("rtol", 1e-6))
         if not (1e-14 <= rtol <= 0.1):
             raise _bad("rtol", f"must lie in [1e-14, 0.1], got {rtol}")
         method = str(data.get("method", "auto"))
@@ -209,12 +253,64 @@ class SweepSpec:
             method=method,
             random_controls=random_controls,
             random_initial_height=random_height,
-            raw=json.loads(json.dumps(dict(data))),
+            base_params=params,
         )
-        # One draw of the corner runs through Params.replace catches relations between fields.
-        for i in (0, spec.n_runs - 1):
-            spec.run(i)
+        if check_relations:
+            spec._check_relations()
         return spec
+
+    def _check_relations(self) -> None:
+        """Relations between fields (static friction at least the sliding level, ...) are
+        checked by building the parameter set of every grid point, with each random parameter
+        at both ends of its support, alone and in pairs (a relation ties two fields), so no run
+        can fail on them after the work has started."""
+        base = self.base_params
+        assert base is not None
+        ends = [(name, dist.support(float(getattr(base, name)))) for name, dist in self.random]
+        corners: list[dict[str, float]] = [{}]
+        corners += [{name: v} for name, support in ends for v in support]
+        for (a, sa), (b, sb) in itertools.combinations(ends, 2):
+            corners += [{a: va, b: vb} for va in sa for vb in sb]
+        names = [name for name, _ in self.grid]
+        for point in itertools.product(*(vals for _, vals in self.grid)):
+            gridded = dict(zip(names, point, strict=True))
+            for corner in corners:
+                try:
+                    base.replace(**gridded, **corner)
+                except ParameterError as err:
+                    where = [f"grid.{n} = {v:g}" for n, v in gridded.items()]
+                    where += [f"random.{n} = {v:g}" for n, v in corner.items()]
+                    label = f"random.{next(iter(corner))}" if corner else f"grid.{names[0]}"
+                    raise _bad(label, f"{', '.join(where)} gives an invalid parameter set: {err}") from err
+
+    def to_dict(self, *, inline_base: bool = False) -> dict[str, Any]:
+        """The spec as the dict `from_dict` reads (JSON-ready). With `inline_base` the base is
+        the table of its parameter values rather than its name or file, as cluster tasks
+        carry it."""
+        assert self.base_params is not None
+        out: dict[str, Any] = {
+            "base": self.base_params.to_dict() if inline_base else self.base,
+            "hops": self.hops,
+            "seed": self.seed,
+            "timing": self.timing,
+            "samples": self.samples,
+            "chunk_runs": self.chunk_runs,
+            "rtol": self.rtol,
+            "method": self.method,
+        }
+        if self.control_variable is not None:
+            out["control_variable"] = self.control_variable
+        if self.random_controls is None:
+            out["controls"] = list(self.controls)
+        else:
+            out["random_controls"] = {"low": self.random_controls[0], "high": self.random_controls[1]}
+        if self.random_initial_height is None:
+            out["initial_foot_height_m"] = list(self.initial_foot_height_m)
+        else:
+            out["initial_foot_height_m"] = self.random_initial_height.to_dict()
+        out["grid"] = {name: list(vals) for name, vals in self.grid}
+        out["random"] = {name: dist.to_dict() for name, dist in self.random}
+        return out
 
     @property
     def n_grid(self) -> int:
@@ -229,8 +325,9 @@ class SweepSpec:
         return -(-self.n_runs // self.chunk_runs)
 
     def digest(self) -> str:
-        """A stable hash of what determines the results (not the chunk size) and the version."""
-        key = {k: v for k, v in self.raw.items() if k != "chunk_runs"}
+        """A stable hash of what determines the results and the hopper version: the base's
+        parameter values (not its file's name), not the chunk size."""
+        key = {k: v for k, v in self.to_dict(inline_base=True).items() if k != "chunk_runs"}
         text = json.dumps({"spec": key, "version": _core.__version__}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -244,7 +341,8 @@ class SweepSpec:
         for name, vals in reversed(self.grid):
             g_index, k = divmod(g_index, len(vals))
             values[name] = vals[k]
-        base = _base_params(self.base)
+        base = self.base_params
+        assert base is not None
         rng = self._rng(index)
         for name, dist in self.random:
             values[name] = dist.draw(rng, float(getattr(base, name)))
@@ -270,23 +368,29 @@ class SweepSpec:
         return [float(v) for v in rng.uniform(low, high, self.hops)]
 
 
-_BASES: dict[str, _core.Params] = {}
-
-
 def _base_params(base: str) -> _core.Params:
-    if base not in _BASES:
-        try:
-            _BASES[base] = load_params(base)
-        except ParameterError as err:
-            raise _bad("base", str(err)) from err
-    return _BASES[base]
+    """The base preset or file, read anew (a file edited between two sweeps is seen)."""
+    try:
+        return load_params(base)
+    except ParameterError as err:
+        raise _bad("base", str(err)) from err
 
 
-def _integer(data: Mapping[str, Any], name: str, default: int, minimum: int) -> int:
+def _integer(data: Mapping[str, Any], name: str, default: int, minimum: int, maximum: int = 2**63 - 1) -> int:
     value = data.get(name, default)
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise _bad(name, f"must be an integer >= {minimum}, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
+        raise _bad(name, f"must be an integer in [{minimum}, {maximum}], got {value!r}")
     return value
+
+
+def _number(label: str, value: Any) -> float:
+    """A finite int or float (a string, a bool or a list is a mistake, not a number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _bad(label, f"must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise _bad(label, f"must be finite, got {value!r}")
+    return number
 
 
 def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None = None) -> tuple[float, ...]:
@@ -294,15 +398,9 @@ def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None 
     raw = data.get(name, default)
     if isinstance(raw, (int, float)) and not isinstance(raw, bool):
         raw = [raw]
-    if not isinstance(raw, list) or not raw:
+    if not isinstance(raw, (list, tuple)) or not raw:
         raise _bad(label, "must be a non-empty list of numbers")
-    try:
-        values = tuple(float(v) for v in raw)
-    except (TypeError, ValueError) as err:
-        raise _bad(label, f"must hold numbers: {err}") from err
-    if not all(math.isfinite(v) for v in values):
-        raise _bad(label, "values must be finite")
-    return values
+    return tuple(_number(label, v) for v in raw)
 
 
 def _random_controls(d: Any) -> tuple[float, float] | None:
@@ -310,11 +408,8 @@ def _random_controls(d: Any) -> tuple[float, float] | None:
         return None
     if not isinstance(d, Mapping) or set(d) != {"low", "high"}:
         raise _bad("random_controls", "must be a table {low = .., high = ..}")
-    try:
-        low, high = float(d["low"]), float(d["high"])
-    except (TypeError, ValueError) as err:
-        raise _bad("random_controls", f"low and high must be numbers: {err}") from err
-    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+    low, high = _number("random_controls", d["low"]), _number("random_controls", d["high"])
+    if not low < high:
         raise _bad("random_controls", f"need finite low < high, got {low} and {high}")
     return low, high
 
@@ -327,12 +422,10 @@ def _distribution(label: str, d: Any) -> Distribution:
     extra = set(d) - {"dist", *keys}
     if extra:
         raise _bad(label, f"unknown keys {sorted(extra)} for {d['dist']}")
-    try:
-        args = {k: float(d[k]) for k in keys}
-    except KeyError as err:
-        raise _bad(label, f"{d['dist']} needs {keys}") from err
-    if not all(math.isfinite(v) for v in args.values()):
-        raise _bad(label, "values must be finite")
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise _bad(label, f"{d['dist']} needs {keys}")
+    args = {k: _number(f"{label}.{k}", d[k]) for k in keys}
     if "low" in args and not args["low"] < args["high"]:
         raise _bad(label, f"low must be below high, got {args['low']} and {args['high']}")
     if d["dist"] == "loguniform" and args["low"] <= 0:
@@ -344,18 +437,25 @@ def _distribution(label: str, d: Any) -> Distribution:
     return Distribution(dist=str(d["dist"]), **args)
 
 
+def _chunk_runs(spec: SweepSpec, chunk: int) -> range:
+    start = chunk * spec.chunk_runs
+    return range(start, min(start + spec.chunk_runs, spec.n_runs))
+
+
 def _chunk_table(spec: SweepSpec, chunk: int, threads: int) -> Any:
+    """The rows of one chunk: one per hop, and one with `hop = -1` and NaN measurements for a
+    run that finished no hop (it stalled or failed before its first apex), so every run has a
+    row with its status and error."""
     import pyarrow as pa
 
-    start = chunk * spec.chunk_runs
-    stop = min(start + spec.chunk_runs, spec.n_runs)
-    runs = [spec.run(i) for i in range(start, stop)]
+    indices = _chunk_runs(spec, chunk)
+    runs = [spec.run(i) for i in indices]
     results = simulate_many(
         [r[0] for r in runs],
         hops=spec.hops,
         control=[
             [run[1]] if spec.random_controls is None else spec.run_controls(i)
-            for i, run in enumerate(runs, start)
+            for i, run in zip(indices, runs, strict=True)
         ],
         timing=spec.timing,
         control_variable=spec.control_variable,
@@ -365,24 +465,28 @@ def _chunk_table(spec: SweepSpec, chunk: int, threads: int) -> Any:
         threads=threads,
     )
     sampled = [name for name, _ in spec.grid] + [name for name, _ in spec.random]
-    columns: dict[str, list[Any]] = {"run": [], "status": []}
+    columns: dict[str, list[Any]] = {"run": [], "status": [], "error": []}
     columns.update({"run_control": [], "initial_foot_height_m": []})
     columns.update({name: [] for name in sampled})
     hop_keys = list(results[0].hops) if results else []
     pieces: dict[str, list[np.ndarray]] = {k: [] for k in hop_keys}
-    for i, (run, res) in enumerate(zip(runs, results, strict=True)):
-        n = res.hops["hop"].size
-        columns["run"].append(np.full(n, start + i, dtype=np.int64))
+    for index, run, res in zip(indices, runs, results, strict=True):
+        hops = res.hops
+        if hops["hop"].size == 0:
+            hops = {k: np.full(1, -1 if v.dtype.kind == "i" else np.nan, v.dtype) for k, v in hops.items()}
+        n = hops["hop"].size
+        columns["run"].append(np.full(n, index, dtype=np.int64))
         columns["status"].extend([res.status] * n)
+        columns["error"].extend([res.error] * n)
         columns["run_control"].append(np.full(n, run[1]))
         columns["initial_foot_height_m"].append(np.full(n, run[2]))
         for name in sampled:
             columns[name].append(np.full(n, run[3][name]))
         for k in hop_keys:
-            pieces[k].append(res.hops[k])
+            pieces[k].append(hops[k])
     arrays: dict[str, Any] = {}
     for name, parts in columns.items():
-        if name == "status":
+        if name in ("status", "error"):
             arrays[name] = pa.array(parts, type=pa.string())
         else:
             arrays[name] = pa.array(np.concatenate(parts) if parts else np.zeros(0))
@@ -396,22 +500,33 @@ def _part(out: Path, chunk: int) -> Path:
 
 
 def run_chunk(spec_dict: dict[str, Any], out: str, chunk: int, threads: int = 0) -> int:
-    """Runs one chunk and writes its Parquet part atomically; returns the hops written. This is
-    the task a Dask worker runs."""
+    """Runs one chunk of the spec `SweepSpec.to_dict(inline_base=True)` and writes its Parquet
+    part atomically; returns the hops written (not counting the row of a run that finished
+    none). This is the task a Dask worker runs."""
+    spec = SweepSpec.from_dict(spec_dict, check_relations=False)
+    return _write_chunk(spec, Path(out), chunk, threads)
+
+
+def _write_chunk(spec: SweepSpec, out: Path, chunk: int, threads: int) -> int:
     import pyarrow.parquet as pq
 
-    spec = SweepSpec.from_dict(spec_dict)
     table = _chunk_table(spec, chunk, threads)
-    final = _part(Path(out), chunk)
+    final = _part(out, chunk)
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
     pq.write_table(table, tmp)
     os.replace(tmp, final)
-    return int(table.num_rows)
+    return int(np.count_nonzero(table.column("hop").to_numpy() >= 0))
 
 
 def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
     """Creates or checks the output folder; returns the chunks still to run."""
-    meta = {"digest": spec.digest(), "chunk_runs": spec.chunk_runs, "spec": spec.raw, "n_runs": spec.n_runs}
+    meta = {
+        "digest": spec.digest(),
+        "chunk_runs": spec.chunk_runs,
+        "spec": spec.to_dict(),
+        "base_params": spec.base_params.to_dict() if spec.base_params is not None else None,
+        "n_runs": spec.n_runs,
+    }
     marker = out / SPEC_FILE
     if marker.exists():
         old = json.loads(marker.read_text())
@@ -480,21 +595,24 @@ def run_sweep(
     exactly the rows of an uninterrupted run. With `scheduler` (a Dask address such as
     `tcp://host:8786`, or a `distributed.Client`), chunks run as Dask tasks on the workers,
     at most `max_in_flight` per worker at a time."""
-    spec = spec if isinstance(spec, SweepSpec) else SweepSpec.from_dict(spec)
+    # A SweepSpec built by hand or copied with dataclasses.replace is validated like a dict.
+    spec = SweepSpec.from_dict(spec.to_dict(inline_base=True) if isinstance(spec, SweepSpec) else spec)
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
         raise _bad("threads", f"must be a non-negative integer, got {threads!r}")
+    if isinstance(max_in_flight, bool) or not isinstance(max_in_flight, int) or max_in_flight < 1:
+        raise _bad("max_in_flight", f"must be a positive integer, got {max_in_flight!r}")
     if scheduler is not None and threads == 0:
         threads = 1  # one thread per task: the workers' own thread count sets the parallelism
     out_path = Path(out)
     todo = _prepare(spec, out_path, resume)
     skipped = spec.n_chunks - len(todo)
-    progress = _Progress(len(todo) * spec.chunk_runs * spec.hops, quiet)
+    progress = _Progress(sum(len(_chunk_runs(spec, c)) for c in todo) * spec.hops, quiet)
     start = time.monotonic()
     written = 0
     try:
         if scheduler is None:
             for chunk in todo:
-                n = run_chunk(spec.raw, str(out_path), chunk, threads)
+                n = _write_chunk(spec, out_path, chunk, threads)
                 written += n
                 progress.add(n)
         else:
@@ -518,33 +636,39 @@ def _run_dask(
     from distributed import Client, as_completed
 
     client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    task = spec.to_dict(inline_base=True)
+    # Dask runs a key once per cluster: the keys of this call are its own, so two sweeps of the
+    # same spec into different folders (or with other chunks) never share a task.
+    token = uuid.uuid4().hex[:12]
+
+    digest = spec.digest()
+
+    def submit(chunk: int) -> Any:
+        key = f"hopper-{digest}-{token}-{chunk}"
+        return client.submit(run_chunk, task, str(out), chunk, threads, key=key)
+
     try:
         workers = max(len(client.scheduler_info().get("workers", {})), 1)
-        limit = max_in_flight * workers
         pending = iter(todo)
         written = 0
-        futures = as_completed()
-        for chunk in itertools.islice(pending, limit):
-            futures.add(
-                client.submit(
-                    run_chunk, spec.raw, str(out), chunk, threads, key=f"hopper-{spec.digest()}-{chunk}"
-                )
-            )
+        futures = as_completed([submit(c) for c in itertools.islice(pending, max_in_flight * workers)])
         for future in futures:
             n = future.result()
             written += n
             progress.add(n)
             nxt = next(pending, None)
             if nxt is not None:
-                futures.add(
-                    client.submit(
-                        run_chunk, spec.raw, str(out), nxt, threads, key=f"hopper-{spec.digest()}-{nxt}"
-                    )
-                )
-        return written
+                futures.add(submit(nxt))
     finally:
         if not isinstance(scheduler, Client):
             client.close()
+    missing = [c for c in todo if not _part(out, c).exists()]
+    if missing:
+        raise HopperError(
+            f"sweep into {out}: the workers reported chunks {missing[:10]} done but their parts are not "
+            "in the folder (is it on storage that every worker and this machine share?)"
+        )
+    return written
 
 
 def read(out: str | os.PathLike[str]) -> Any:
