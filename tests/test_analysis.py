@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 
 import matplotlib.image
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 import hopper
 from hopper import analysis
+from hopper.control import PD, PID
 from hopper.errors import ParameterError
 
 PARAMS = hopper.Params.default()
@@ -86,3 +88,166 @@ def test_cli_analyze_writes_a_plot(tmp_path) -> None:
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["best_apex_m"] > 0.2
     assert matplotlib.image.imread(png).std() > 0.05
+
+
+# --- Ziegler-Nichols tuning -------------------------------------------------------------------
+
+
+def test_ziegler_nichols_fits_the_step_the_actuator_applied() -> None:
+    """A step beyond the actuator limit is clamped by the simulator: the process gain is per unit
+    of the applied step, so the gains equal those of the step to the limit itself."""
+    limit = PARAMS.control_stroke_max_m
+    beyond = analysis.ziegler_nichols(PARAMS, 0.2, 0.13, 0.2)
+    at_limit = analysis.ziegler_nichols(PARAMS, 0.2, 0.13, limit)
+    assert beyond.gain == pytest.approx(at_limit.gain) and beyond.gain < -1.5
+    assert beyond.pd == at_limit.pd and beyond.pid == at_limit.pid
+    # The gain is the apex change over the applied control change.
+    res = hopper.simulate(PARAMS, hops=25, control=[0.13] * 10 + [0.2] * 15)
+    y = res.hops["apex_foot_height_m"]
+    assert res.hops["control"][10] == limit
+    assert beyond.gain == pytest.approx((np.median(y[-3:]) - y[9]) / (limit - 0.13))
+    # A start beyond the limit starts the controllers from the applied control.
+    low = analysis.ziegler_nichols(PARAMS, 0.2, 0.10, 0.14)
+    assert low.pd.initial == low.p.initial == low.pid.initial == PARAMS.control_stroke_min_m
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"u1": 0.13}, "u1"),  # no step
+        ({"u0": 0.12, "u1": 0.11}, "u1"),  # both clamped to the lower limit: no applied step
+        ({"u0": 0.12, "u1": 0.121}, "u1"),  # moves the apex less than the drift before the step
+        ({"u1": float("nan")}, "u1"),
+        ({"u0": float("inf")}, "u0"),
+        ({"setpoint_m": float("nan")}, "setpoint_m"),
+        ({"setpoint_m": 0.0}, "setpoint_m"),
+        ({"step_hop": 0}, "step_hop"),
+        ({"step_hop": 25}, "step_hop"),
+        ({"step_hop": 23}, "step_hop"),  # fewer than three hops after the step
+        ({"step_hop": 2.5}, "step_hop"),
+        ({"hops": 3, "step_hop": 1}, "hops"),
+        ({"hops": 13}, "hops"),  # the response has not settled by the last hop
+        ({"control_variable": "duty", "u0": 0.5, "u1": 0.0}, "u1"),  # the robot stalls at u1
+    ],
+)
+def test_ziegler_nichols_rejects_steps_it_cannot_fit(kwargs, name) -> None:
+    args = {"setpoint_m": 0.2, "u0": 0.13, "u1": 0.14, **kwargs}
+    with pytest.raises(ParameterError) as err:
+        analysis.ziegler_nichols(PARAMS, **args)
+    assert err.value.name == name
+
+
+# --- the fewest-hops lower bound --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def duty_map() -> analysis.OneHopMap:
+    return analysis.one_hop_map(PARAMS, np.linspace(0.0, 0.3, 7), np.linspace(0.0, 1.0, 6), "duty")
+
+
+def test_fewest_hops_accepts_the_edges_of_the_map(duty_map) -> None:
+    assert analysis.fewest_hops(duty_map, 0.0, 0.2) == 2
+    assert analysis.fewest_hops(duty_map, 0.3, 0.2) == 1
+    assert analysis.fewest_hops(duty_map, 0.0, 5.0) is None  # above anything reachable
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "name"),
+    [
+        ((float("nan"), 0.2), {}, "start_m"),
+        ((0.0, float("nan")), {}, "target_m"),
+        ((-1.0, 0.2), {}, "start_m"),  # below the map: not extrapolated
+        ((10.0, 0.2), {}, "start_m"),  # above the map
+        ((0.0, 0.0), {}, "target_m"),
+        ((0.0, 0.2), {"max_hops": 0}, "max_hops"),
+        ((0.0, 0.2), {"band": analysis.Band(float("nan"), 0.01)}, "band"),
+    ],
+)
+def test_fewest_hops_rejects_values_outside_the_map(duty_map, args, kwargs, name) -> None:
+    with pytest.raises(ParameterError) as err:
+        analysis.fewest_hops(duty_map, *args, **kwargs)
+    assert err.value.name == name
+
+
+def test_fewest_hops_does_not_extrapolate_a_map_too_small_for_the_bound() -> None:
+    small = analysis.one_hop_map(PARAMS, np.linspace(0.0, 0.1, 3), np.linspace(0.0, 1.0, 6), "duty")
+    assert analysis.fewest_hops(small, 0.0, 0.05) == 1  # reached before leaving the map
+    with pytest.raises(ParameterError, match="extend heights_m") as err:
+        analysis.fewest_hops(small, 0.0, 0.2)
+    assert err.value.name == "hop_map"
+
+
+# --- the closed-loop Monte-Carlo --------------------------------------------------------------
+
+PID_DUTY = {"PID": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.5), "duty")}
+
+
+def test_monte_carlo_is_reproducible_by_default() -> None:
+    a = analysis.closed_loop_monte_carlo(PARAMS, PID_DUTY, runs=8, hops=12)
+    b = analysis.closed_loop_monte_carlo(PARAMS, PID_DUTY, runs=8, hops=12)
+    c = analysis.closed_loop_monte_carlo(PARAMS, PID_DUTY, runs=8, hops=12, seed=0, threads=1)
+    np.testing.assert_array_equal(a.hops_to_settle["PID"], b.hops_to_settle["PID"])
+    np.testing.assert_array_equal(a.hops_to_settle["PID"], c.hops_to_settle["PID"])
+    assert np.isfinite(a.hops_to_settle["PID"]).all()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"seed": None}, "seed"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 1.5}, "seed"),
+        ({"runs": 0}, "runs"),
+        ({"runs": -1}, "runs"),
+        ({"runs": 2.5}, "runs"),
+        ({"hops": 0}, "hops"),
+        ({"band": analysis.Band(0.05, float("nan"))}, "band"),
+        ({"controllers": {}}, "controllers"),
+        ({"controllers": {"bare": PD(setpoint=0.2)}}, "controllers"),
+        ({"controllers": {"PD": (PD(setpoint=0.2, kp=float("nan")), None)}}, "kp"),
+        ({"controllers": {"PD": (PD(setpoint=0.2), "dutty")}}, "control_variable"),
+    ],
+)
+def test_monte_carlo_rejects_bad_arguments_by_name(kwargs, name) -> None:
+    args = {"controllers": PID_DUTY, "runs": 4, "hops": 5, **kwargs}
+    controllers = args.pop("controllers")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ParameterError) as err:
+            analysis.closed_loop_monte_carlo(PARAMS, controllers, **args)
+    assert err.value.name == name
+
+
+def test_monte_carlo_checks_every_controller_before_the_first_run(monkeypatch) -> None:
+    """A changing (here time-based) schedule has no single set-point to settle on: it is refused
+    before any robot runs, even after a valid controller."""
+    batches: list[int] = []
+    real = analysis.simulate_many
+
+    def spy(robots, **kwargs):
+        batches.append(kwargs["hops"])
+        return real(robots, **kwargs)
+
+    monkeypatch.setattr(analysis, "simulate_many", spy)
+    schedule = PD(setpoint=[(0.0, 0.2), (0.5, 0.15)], basis="time")
+    with pytest.raises(ParameterError, match="constant set-point") as err:
+        analysis.closed_loop_monte_carlo(PARAMS, {**PID_DUTY, "steps": (schedule, None)}, runs=50, hops=20)
+    assert err.value.name == "controllers"
+    assert all(h == 0 for h in batches), batches  # only the zero-hop checks, no runs
+
+
+def test_monte_carlo_takes_a_constant_time_based_setpoint() -> None:
+    by_time = analysis.closed_loop_monte_carlo(
+        PARAMS, {"PD": (PD(setpoint=[(0.0, 0.2)], kp=0.45, kd=0.94, initial=0.14, basis="time"), None)},
+        runs=4, hops=12,
+    )  # fmt: skip
+    by_hop = analysis.closed_loop_monte_carlo(
+        PARAMS, {"PD": (PD(setpoint=0.2, kp=0.45, kd=0.94, initial=0.14), None)}, runs=4, hops=12
+    )
+    np.testing.assert_array_equal(by_time.hops_to_settle["PD"], by_hop.hops_to_settle["PD"])
+    assert by_time.setpoint_m == 0.2
+
+
+def test_monte_carlo_table_of_no_runs_has_no_nan_share() -> None:
+    empty = analysis.MonteCarloResult(hops_to_settle={"PD": np.array([])}, runs=0, spread=0.1, setpoint_m=0.2)
+    assert "nan%" not in empty.table() and "no runs" in empty.table()

@@ -7,7 +7,7 @@ import pytest
 
 import hopper
 from hopper import analysis
-from hopper.control import PD, PID, settling_hops, step_responses
+from hopper.control import PD, PID, NeuroPD, settling_hops, step_responses
 from hopper.errors import ParameterError
 
 PARAMS = hopper.Params.default()
@@ -204,3 +204,14 @@ def test_sensors_add_noise_lag_and_follow_the_seed() -> None:
     np.testing.assert_allclose(exact.hops["measured_apex_m"], exact.hops["apex_foot_height_m"], atol=2e-5)
     with pytest.raises(ParameterError, match="ir_cutoff_hz"):
         hopper.simulate(PARAMS, hops=2, control=0.13, sensors=Sensors(ir_cutoff_hz=400.0))
+
+
+@pytest.mark.parametrize("setpoint", [0.1, 0.15, 0.18, 0.2])
+def test_the_shipped_neuro_pd_brings_the_robot_up_from_rest(setpoint: float) -> None:
+    # From rest the first apexes lie far below the hops the duty net was trained on, where it
+    # asks for controls that would stop the robot: those are not applied.
+    res = hopper.simulate(
+        hopper.Params.default(), hops=12, control=NeuroPD(setpoint=setpoint), control_variable="duty"
+    )
+    assert res.status == "completed"
+    assert abs(res.hops["apex_foot_height_m"][-1] - setpoint) < 0.015

@@ -50,3 +50,74 @@ def test_ctrl_c_stops_a_long_run_and_keeps_what_it_finished() -> None:
     assert data["status"] == "interrupted"
     assert data["hops"] > 10 and data["finite"]
     assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"
+
+
+def _interrupt(script: str, wait_s: float = 1.5) -> tuple[dict, float]:
+    """Runs `script` in a child, sends SIGINT `wait_s` after it prints "ready"; returns the JSON
+    line it prints last and how long it took to stop."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_ctrl_c,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(wait_s)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+    return json.loads(out.strip().splitlines()[-1]), time.monotonic() - sent
+
+
+PYTHON_CONTROLLER = r"""
+import json, sys
+import hopper
+
+class Fixed:
+    def control(self, index, last_hop):
+        return 0.13
+
+print("ready", flush=True)
+try:
+    hopper.simulate(hopper.Params.default(), hops=5_000_000, control=Fixed())
+except hopper.InterruptedRun as err:
+    print(json.dumps({"hops": err.result.n_hops, "status": err.result.status}), flush=True)
+    sys.exit(0)
+sys.exit(3)
+"""
+
+
+def test_ctrl_c_keeps_the_hops_of_a_python_controller() -> None:
+    data, stopped_after = _interrupt(PYTHON_CONTROLLER)
+    assert data["status"] == "interrupted" and data["hops"] > 10
+    assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"
+
+
+ONE_LONG_HOP = r"""
+import json, sys
+import hopper
+
+# One hop that takes minutes: a stiff ground forces an explicit method to tiny steps.
+params = hopper.Params.default().replace(ground_stiffness_n_m=1e9)
+print("ready", flush=True)
+try:
+    hopper.simulate(params, hops=1, timing="closed", method="tsit5", hop_timeout_s=1e4,
+                    max_steps_per_hop=10**12)
+except hopper.InterruptedRun as err:
+    print(json.dumps({"hops": err.result.n_hops, "status": err.result.status}), flush=True)
+    sys.exit(0)
+sys.exit(3)
+"""
+
+
+def test_ctrl_c_stops_a_single_long_hop() -> None:
+    data, stopped_after = _interrupt(ONE_LONG_HOP)
+    assert data == {"hops": 0, "status": "interrupted"}
+    assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"

@@ -238,3 +238,23 @@ def test_random_parameter_sets_never_crash(params: hopper.Params, control: float
     assert np.all(np.isfinite(res.final_state))
     for name in ("apex_foot_height_m", "apex_time_s", "peak_pressure_pa"):
         assert np.all(np.isfinite(res.hops[name]))
+
+
+def test_a_huge_hop_count_runs_to_its_time_limit_instead_of_allocating_it() -> None:
+    res = hopper.simulate(hopper.Params.default(), hops=10**12, control=0.13, max_time_s=0.5)
+    assert res.status == "time_limit" and res.n_hops == 1
+
+
+def test_threads_beyond_any_machine_are_refused() -> None:
+    with pytest.raises(hopper.ParameterError, match="threads"):
+        hopper.simulate_many([hopper.Params.default()] * 2, hops=2, control=0.13, threads=100_000)
+
+
+@pytest.mark.parametrize("name", ["ground_stiffness_n_m", "stop_stiffness_n_m"])
+def test_contacts_stiffer_than_the_event_location_resolves_are_refused(name: str) -> None:
+    with pytest.raises(hopper.ParameterError, match=name):
+        hopper.Params.default().replace(**{name: 1e11})
+    stiff = hopper.Params.default().replace(**{name: 1e10})
+    auto = hopper.simulate(stiff, hops=3, control=0.13)
+    tight = hopper.simulate(stiff, hops=3, control=0.13, method="rodas5p", rtol=1e-9)
+    np.testing.assert_allclose(auto.hops["apex_foot_height_m"], tight.hops["apex_foot_height_m"], atol=1e-4)

@@ -132,3 +132,26 @@ def test_stalling_never_pays_in_the_gym_environment() -> None:
         assert not truncated
     # A stall at hop k costs the set-point for each of the hops left: as bad as 0 m to the end.
     assert total <= -0.15 * 10 + 1e-9
+
+
+def test_a_hop_cannot_begin_while_one_is_in_progress() -> None:
+    sim = hopper.Simulator(hopper.Params.default())
+    sim.begin_hop(0.13)
+    assert sim.advance_to(0.2)[0] == "time" and sim.in_hop
+    with pytest.raises(RuntimeError, match="in progress"):
+        sim.begin_hop(0.14)
+    with pytest.raises(RuntimeError, match="in progress"):
+        hopper._core.hop_many([sim], [0.14])
+    record = sim.finish_hop()
+    assert record is not None and record["control"] == 0.13
+
+
+def test_hop_many_checks_every_input_before_moving_any_robot() -> None:
+    sims = [hopper.Simulator(hopper.Params.default()) for _ in range(3)]
+    with pytest.raises(hopper.ParameterError, match=r"controls\[1\]"):
+        hopper._core.hop_many(sims, [0.13, float("nan"), 0.13])
+    with pytest.raises(hopper.ParameterError, match="threads"):
+        hopper._core.hop_many(sims, [0.13] * 3, 100_000)
+    assert [s.time_s for s in sims] == [0.0, 0.0, 0.0]
+    records = hopper._core.hop_many(sims, [0.13] * 3)
+    assert all(r is not None for r in records)

@@ -3,15 +3,18 @@ bound, and Ziegler-Nichols step-response tuning."""
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from . import _core
 from .batch import simulate_many
-from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, settling_hops
+from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, _points, settling_hops
 from .errors import HopperError, ParameterError
 
 #: Parameters perturbed by default in the closed-loop Monte-Carlo (issue: masses, friction,
@@ -27,6 +30,28 @@ MONTE_CARLO_FIELDS = (
 )
 
 
+def _integer(value: Any, name: str, minimum: int) -> int:
+    """`value` as an int >= `minimum` (Python or NumPy integers, not bools), else a `ParameterError`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ParameterError(f"{name} must be an integer >= {minimum}, got {value!r}", name)
+    return int(value)
+
+
+def _real(value: Any, name: str) -> float:
+    """`value` as a finite float, else a `ParameterError`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ParameterError(f"{name} must be a finite number, got {value!r}", name)
+    return float(value)
+
+
+def _check_band(band: Band) -> None:
+    ok = isinstance(band, Band) and all(
+        isinstance(v, numbers.Real) and math.isfinite(v) and v >= 0 for v in (band.relative, band.absolute_m)
+    )
+    if not ok:
+        raise ParameterError(f"band must be a Band with finite widths >= 0, got {band!r}", "band")
+
+
 def perturbed(
     params: _core.Params,
     runs: int,
@@ -36,7 +61,11 @@ def perturbed(
 ) -> list[_core.Params]:
     """`runs` parameter sets with each field drawn uniformly within +-`spread` of `params`.
     The draws depend only on `seed` (not on threads); the static friction is kept at or above
-    the sliding one, as the model requires."""
+    the sliding one, as the model requires.
+
+    `runs` and `seed` are integers >= 0, else a `ParameterError` naming them."""
+    runs = _integer(runs, "runs", 0)
+    seed = _integer(seed, "seed", 0)
     if not 0.0 <= spread < 1.0:
         raise ParameterError(f"spread must lie in [0, 1), got {spread}", "spread")
     rng = np.random.default_rng(seed)
@@ -66,6 +95,9 @@ class MonteCarloResult:
         """Median, 95th percentile and share settled, per controller (Markdown)."""
         lines = ["| controller | median | 95th percentile | settled |", "|---|---|---|---|"]
         for name, h in self.hops_to_settle.items():
+            if h.size == 0:
+                lines.append(f"| {name} | nan | nan | no runs |")
+                continue
             settled = np.isfinite(h)
             med = np.nanmedian(h) if settled.any() else float("nan")
             p95 = np.nanpercentile(h, 95) if settled.any() else float("nan")
@@ -86,7 +118,45 @@ def closed_loop_monte_carlo(
 ) -> MonteCarloResult:
     """Runs every controller (with its control variable, e.g. `(PD(...), None)` or
     `(PID(...), "duty")`) on the same `runs` perturbed robots and counts the hops to settle on
-    its set-point (constant set-point controllers)."""
+    its set-point (constant set-point controllers).
+
+    The set-point of each controller must be constant (a number, or a schedule, on either basis,
+    whose heights are all the same): the count is the hops to settle from the standing start.
+    `seed` is an integer >= 0 (default 0): the same seed gives the same robots and the same
+    counts, for any `threads`. `runs` and `hops` are integers >= 1. Everything, the controllers
+    included, is checked before the first run; a bad argument is a `ParameterError` naming it."""
+    runs = _integer(runs, "runs", 1)
+    hops = _integer(hops, "hops", 1)
+    seed = _integer(seed, "seed", 0)
+    _check_band(band)
+    if not isinstance(controllers, Mapping) or not controllers:
+        raise ParameterError(
+            "controllers must map names to (controller, control_variable) pairs", "controllers"
+        )
+    setpoints: dict[str, float] = {}
+    for name, entry in controllers.items():
+        if not (
+            isinstance(entry, tuple)
+            and len(entry) == 2
+            and isinstance(entry[0], BuiltinController)
+            and (entry[1] is None or isinstance(entry[1], str))
+        ):
+            raise ParameterError(
+                f"controllers[{name!r}] must be a (built-in controller, control_variable or None) pair, "
+                f"got {entry!r}",
+                "controllers",
+            )
+        controller, variable = entry
+        heights = {h for _, h in _points(controller.setpoint)}
+        if len(heights) != 1:
+            raise ParameterError(
+                f"controllers[{name!r}]: the Monte-Carlo needs a constant set-point, got the "
+                f"{controller.basis}-based schedule {controller.setpoint!r}",
+                "controllers",
+            )
+        setpoints[name] = heights.pop()
+        # Zero hops: the core checks the controller and its control variable without running.
+        simulate_many([params], hops=0, control=controller, control_variable=variable, threads=1)
     robots = perturbed(params, runs, spread, seed=seed)
     out: dict[str, np.ndarray] = {}
     setpoint = float("nan")
@@ -100,7 +170,7 @@ def closed_loop_monte_carlo(
                 n = settling_hops(r.hops["apex_foot_height_m"], r.hops["setpoint_m"], 0, band)
                 counts[i] = np.nan if n is None else n
         out[name] = counts
-        setpoint = float(controller.setpoints(1)[0])
+        setpoint = setpoints[name]
     return MonteCarloResult(hops_to_settle=out, runs=runs, spread=spread, setpoint_m=setpoint)
 
 
@@ -152,14 +222,41 @@ def fewest_hops(
     """Lower bound on the hops any controller within the actuator limits needs to bring the
     apex from `start_m` into the settling band of `target_m`: the reachable set after k hops is
     propagated as an interval through the one-hop map (it is connected: the map is continuous in
-    the control). None if the band is not reachable within `max_hops`."""
-    tol = max(band.relative * target_m, band.absolute_m)
-    lo, hi = start_m, start_m
+    the control). None if the band is not reachable within `max_hops`.
+
+    The map is not extrapolated: `start_m` must lie within its start heights (`heights_m`), and
+    `target_m` be a set-point in (0, 10] m, else a `ParameterError` naming the argument; if the
+    propagated interval leaves the map's heights before the band is reached, the map is too
+    small for the bound and that is a `ParameterError` naming `hop_map`."""
+    start = _real(start_m, "start_m")
+    target = _real(target_m, "target_m")
+    _check_band(band)
+    max_hops = _integer(max_hops, "max_hops", 1)
+    if not isinstance(hop_map, OneHopMap) or hop_map.heights_m.size == 0:
+        raise ParameterError("hop_map must be a OneHopMap with at least one start height", "hop_map")
+    h_lo, h_hi = float(np.min(hop_map.heights_m)), float(np.max(hop_map.heights_m))
+    if not h_lo <= start <= h_hi:
+        raise ParameterError(
+            f"start_m = {start:g} m lies outside the one-hop map's start heights [{h_lo:g}, {h_hi:g}] m",
+            "start_m",
+        )
+    if not 0.0 < target <= 10.0:
+        raise ParameterError(f"target_m must lie in (0, 10] m, got {target:g}", "target_m")
+    tol = max(band.relative * target, band.absolute_m)
+    lo, hi = start, start
     for k in range(1, max_hops + 1):
+        if lo < h_lo or hi > h_hi:
+            raise ParameterError(
+                f"after {k - 1} hop(s) the apex can reach [{lo:.4g}, {hi:.4g}] m, beyond the one-hop "
+                f"map's start heights [{h_lo:g}, {h_hi:g}] m: extend heights_m",
+                "hop_map",
+            )
         grid = np.linspace(lo, hi, 9) if hi > lo else np.array([lo])
         bounds = np.array([hop_map.reachable(x) for x in grid])
-        lo, hi = float(bounds[:, 0].min()), float(bounds[:, 1].max())
-        if lo <= target_m + tol and hi >= target_m - tol:
+        if not np.isfinite(bounds).any():
+            return None  # the robot stalls from every height it can reach
+        lo, hi = float(np.nanmin(bounds[:, 0])), float(np.nanmax(bounds[:, 1]))
+        if lo <= target + tol and hi >= target - tol:
             return k
     return None
 
@@ -167,7 +264,10 @@ def fewest_hops(
 @dataclass(frozen=True)
 class ZieglerNichols:
     """A first-order-plus-dead-time fit of the open-loop step response (in hops) and the gains
-    of the Ziegler-Nichols step-response rules for each law."""
+    of the Ziegler-Nichols step-response rules for each law.
+
+    `gain` is per unit of the step the actuator applied (the requested controls clamped to the
+    limits), and the controllers start (`initial`) from the applied `u0`."""
 
     gain: float
     dead_hops: float
@@ -175,6 +275,10 @@ class ZieglerNichols:
     p: P
     pd: PD
     pid: PID
+
+
+#: The smallest change of the apex height (m) a step must cause to be fitted.
+MIN_STEP_RESPONSE_M = 1e-4
 
 
 def ziegler_nichols(
@@ -193,6 +297,16 @@ def ziegler_nichols(
     method (28.3 % and 63.2 % of the change), with half a hop added to the dead time for the
     per-hop sampling.
 
+    Hops `0 .. step_hop - 1` run at `u0`, the rest at `u1`. The simulator clamps every control to
+    the actuator limits, so the process gain is computed from the controls actually applied (the
+    run's `hops["control"]`): a step beyond a limit is a smaller step, not a larger gain, and the
+    controllers start from the applied `u0`. A step that applies no change (`u0 == u1`, or both
+    beyond the same limit), moves the apex by less than `MIN_STEP_RESPONSE_M` or by less than 5
+    times the drift of the hop before the step, stalls the robot, or has not settled by the last
+    hop cannot be fitted: a `ParameterError` naming `u0`, `u1` or `hops`. `hops` must be >= 4 and
+    `step_hop` lie in `1 .. hops - 3` (the final value is the median of the last three hops, all
+    after the step).
+
     The paper's incremental "P" and "PD" laws (eq 20) are the velocity forms of an integral and
     a PI controller, so they get the I and PI rules: `kp` of the incremental law is the integral
     gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule.
@@ -200,6 +314,20 @@ def ziegler_nichols(
     are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
     if rule not in ("ziegler-nichols", "chr"):
         raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
+    setpoint_m = _real(setpoint_m, "setpoint_m")
+    if not 0.0 < setpoint_m <= 10.0:
+        raise ParameterError(f"setpoint_m must lie in (0, 10] m, got {setpoint_m:g}", "setpoint_m")
+    u0, u1 = _real(u0, "u0"), _real(u1, "u1")
+    if u0 == u1:
+        raise ParameterError(f"u1 must differ from u0 (both {u0:g}): no step", "u1")
+    hops = _integer(hops, "hops", 4)
+    step_hop = _integer(step_hop, "step_hop", 1)
+    if step_hop > hops - 3:
+        raise ParameterError(
+            f"step_hop must lie in 1 .. hops - 3 = {hops - 3} (three hops after the step give the "
+            f"final value), got {step_hop}",
+            "step_hop",
+        )
     sim = _core.simulate(
         params,
         hops,
@@ -209,11 +337,34 @@ def ziegler_nichols(
     )
     y = sim["hops"]["apex_foot_height_m"]
     if y.size < hops:
-        raise ValueError(f"the step run stalled after {y.size} hops; choose other controls")
+        culprit = "u0" if y.size < step_hop else "u1"
+        raise ParameterError(
+            f"the step run stalled after {y.size} hops (step at hop {step_hop}); choose another {culprit}",
+            culprit,
+        )
+    applied = sim["hops"]["control"]
+    a0, a1 = float(applied[step_hop - 1]), float(applied[step_hop])
+    if a0 == a1:
+        raise ParameterError(
+            f"the step from u0 = {u0:g} to u1 = {u1:g} applies no change: both are clamped to the "
+            f"actuator limit {a0:g}",
+            "u1",
+        )
     y0, y1 = float(y[step_hop - 1]), float(np.median(y[-3:]))
-    if abs(y1 - y0) < 1e-6:
-        raise ValueError("the step does not move the apex height")
-    response = (y[step_hop - 1 :] - y0) / (y1 - y0)
+    change = y1 - y0
+    drift = abs(float(y[step_hop - 1] - y[step_hop - 2])) if step_hop >= 2 else 0.0
+    if abs(change) < max(MIN_STEP_RESPONSE_M, 5.0 * drift):
+        raise ParameterError(
+            f"the step from {a0:g} to {a1:g} moves the apex by {change:.3g} m, too little to fit "
+            f"(at least {MIN_STEP_RESPONSE_M:g} m and 5 times the drift before the step, {drift:.3g} m): "
+            "choose a larger step, or a later step_hop",
+            "u1",
+        )
+    if abs(float(y[-1] - y[-3])) > 0.05 * abs(change):
+        raise ParameterError(
+            f"the step response has not settled by the last of {hops} hops; run more hops", "hops"
+        )
+    response = (y[step_hop - 1 :] - y0) / change
 
     def crossing(level: float) -> float:
         k = int(np.argmax(response >= level))
@@ -226,7 +377,7 @@ def ziegler_nichols(
     # Half a hop is added for the sampling: the controller acts once per hop, on the apex of
     # the hop that just ended (the usual correction of the continuous-time rules).
     dead = max(t63 - tau, 0.0) + 0.5
-    gain = (y1 - y0) / (u1 - u0)
+    gain = change / (a1 - a0)
     sign = 1.0 if gain > 0 else -1.0
     k = abs(gain)
     ratio = tau / (k * dead)
@@ -236,14 +387,17 @@ def ziegler_nichols(
     else:
         kp_p, kp_pi, ti_pi = 0.3 * ratio, 0.35 * ratio, 1.2 * tau
         kp_pid, ti_pid, td_pid = 0.6 * ratio, tau, 0.5 * dead
+    gains = (kp_p / ti_pi, kp_pi / ti_pi, kp_pi, kp_pid, kp_pid / ti_pid, kp_pid * td_pid)
+    if not all(math.isfinite(g) for g in gains):
+        raise HopperError(f"the step response gave non-finite gains {gains}; choose another step")
     return ZieglerNichols(
         gain=gain,
         dead_hops=dead,
         time_constant_hops=tau,
-        p=P(setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_p / ti_pi),
-        pd=PD(setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_pi / ti_pi, kd=kp_pi),
+        p=P(setpoint=setpoint_m, initial=a0, sign=sign, kp=kp_p / ti_pi),
+        pd=PD(setpoint=setpoint_m, initial=a0, sign=sign, kp=kp_pi / ti_pi, kd=kp_pi),
         pid=PID(
-            setpoint=setpoint_m, initial=u0, sign=sign, kp=kp_pid, ki=kp_pid / ti_pid, kd=kp_pid * td_pid
+            setpoint=setpoint_m, initial=a0, sign=sign, kp=kp_pid, ki=kp_pid / ti_pid, kd=kp_pid * td_pid
         ),
     )
 

@@ -84,6 +84,12 @@ impl FieldSpec {
 
 const INF: f64 = f64::INFINITY;
 
+/// The stiffest contact (ground or end stop, N/m) a parameter set may have. At 1e10 N/m the
+/// robot rests 2e-9 m deep in the ground, well above the event location's resolution; at 1e11
+/// and beyond the depths approach its 1e-12 m guard offset and the explicit method's apexes
+/// came out wrong (0.03 m for 0.14 m), so the range stops here.
+pub const MAX_CONTACT_STIFFNESS: f64 = 1e10;
+
 macro_rules! float_params {
     ($( $name:ident : $unit:literal, $sym:literal, ($lo:expr, $lo_inc:expr), ($hi:expr, $hi_inc:expr), $doc:literal; )*) => {
         /// The complete physical parameter set of the robot. Build it from a preset
@@ -132,9 +138,9 @@ float_params! {
     gravity_m_s2: "m/s^2", "g", (0.0, false), (INF, false), "Gravitational acceleration.";
     stroke_m: "m", "L_b - h", (0.0, false), (5.0, true), "Usable stroke between the end stops.";
     body_cog_offset_m: "m", "C", (0.0, true), (10.0, true), "Height of the body's centre of mass above the foot at zero stroke.";
-    stop_stiffness_n_m: "N/m", "K_x", (0.0, false), (INF, false), "Stiffness of the end stops (both ends).";
+    stop_stiffness_n_m: "N/m", "K_x", (0.0, false), (MAX_CONTACT_STIFFNESS, true), "Stiffness of the end stops (both ends).";
     stop_damping_n_s_m: "N s/m", "C_x", (0.0, true), (INF, false), "Damping of the end stops.";
-    ground_stiffness_n_m: "N/m", "K_G", (0.0, false), (INF, false), "Stiffness of the foot-ground contact.";
+    ground_stiffness_n_m: "N/m", "K_G", (0.0, false), (MAX_CONTACT_STIFFNESS, true), "Stiffness of the foot-ground contact.";
     ground_damping_n_s_m: "N s/m", "B_G", (0.0, true), (INF, false), "Damping of the foot-ground contact.";
     static_friction_n: "N", "F_sf", (0.0, true), (INF, false), "Static (break-away) dry friction between leg and body.";
     dynamic_friction_n: "N", "F_df", (0.0, true), (INF, false), "Sliding dry friction between leg and body.";

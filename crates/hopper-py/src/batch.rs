@@ -1,7 +1,6 @@
 //! `simulate_batch`: many independent runs on a rayon pool, detached, stoppable with Ctrl-C.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 use hopper_core::model::STATE_LEN;
 use hopper_core::sim::{ControlVariable, RunOptions, Timing};
@@ -12,8 +11,12 @@ use pyo3::types::{PyDict, PyList};
 
 use crate::control;
 use crate::errors::to_pyerr;
+use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::hop_columns;
+
+/// The most threads a pool may be asked for (a pool of millions would take minutes to spawn).
+pub const MAX_THREADS: usize = 1024;
 
 /// Runs one simulation per parameter set, in parallel on `threads` threads (0: one per core),
 /// the interpreter detached; Ctrl-C stops the batch (runs not finished report "interrupted").
@@ -44,6 +47,15 @@ pub fn simulate_batch<'py>(
     hop_timeout_s: f64,
     threads: usize,
 ) -> PyResult<Bound<'py, PyList>> {
+    if threads > MAX_THREADS {
+        return Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "threads".into(),
+                reason: format!("must be at most {MAX_THREADS}, got {threads}"),
+            },
+        ));
+    }
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
     let method = crate::run::parse_method(py, method)?;
     let control_variable = control_variable
@@ -117,19 +129,7 @@ pub fn simulate_batch<'py>(
         });
     }
     let cancel = AtomicBool::new(false);
-    let results = py.detach(|| {
-        std::thread::scope(|scope| {
-            let worker = scope.spawn(|| run_batch_on(&jobs, threads, Some(&cancel)));
-            // The main thread watches for Ctrl-C while the pool works.
-            while !worker.is_finished() {
-                std::thread::sleep(Duration::from_millis(20));
-                if Python::attach(|py| py.check_signals()).is_err() {
-                    cancel.store(true, Ordering::Relaxed);
-                }
-            }
-            worker.join().expect("the batch worker does not panic")
-        })
-    });
+    let results = detached_with_ctrl_c(py, &cancel, || run_batch_on(&jobs, threads, Some(&cancel)));
     let results = results.map_err(|e| to_pyerr(py, e))?;
     let out = PyList::empty(py);
     for result in results {

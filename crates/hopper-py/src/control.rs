@@ -222,7 +222,6 @@ impl Controller for PythonController {
             return f64::NAN;
         }
         let result = Python::attach(|py| -> PyResult<f64> {
-            py.check_signals()?;
             let last = match last {
                 Some(h) => hop_dict(py, h)?.into_any(),
                 None => py.None().into_bound(py),

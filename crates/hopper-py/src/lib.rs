@@ -4,6 +4,7 @@ mod batch;
 mod control;
 mod errors;
 mod hil;
+mod interrupt;
 mod neural;
 mod params;
 mod protocol;

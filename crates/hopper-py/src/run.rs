@@ -1,7 +1,6 @@
 //! `simulate`: one run, extracted and validated while attached, integrated detached.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::AtomicBool;
 
 use hopper_core::model::STATE_LEN;
 use hopper_core::sim::{
@@ -16,31 +15,8 @@ use pyo3::types::PyDict;
 
 use crate::control;
 use crate::errors::to_pyerr;
+use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
-
-/// Wraps a controller so that Ctrl-C (checked every 0.1 s at hop boundaries, re-attaching to
-/// the interpreter) stops the run; the hops finished are kept.
-struct Interruptible<'a, C: Controller> {
-    inner: C,
-    cancel: &'a AtomicBool,
-    last_check: Instant,
-}
-
-impl<C: Controller> Controller for Interruptible<'_, C> {
-    fn control(&mut self, index: usize, last: Option<&HopRecord>) -> f64 {
-        if self.last_check.elapsed() > Duration::from_millis(100) {
-            self.last_check = Instant::now();
-            if Python::attach(|py| py.check_signals()).is_err() {
-                self.cancel.store(true, Ordering::Relaxed);
-            }
-        }
-        self.inner.control(index, last)
-    }
-
-    fn setpoint(&self, index: usize, start_s: f64) -> f64 {
-        self.inner.setpoint(index, start_s)
-    }
-}
 
 /// A per-hop column: its name and how to read it from a record.
 type HopColumn = (&'static str, fn(&HopRecord) -> f64);
@@ -149,7 +125,8 @@ pub fn sensor_model(sensors: Option<(f64, f64, f64, f64)>, seed: u64) -> Option<
     )
 }
 
-/// Runs `hops` hops with the interpreter detached, checking Ctrl-C between hops.
+/// Runs `hops` hops with the interpreter detached; Ctrl-C stops the run within a few steps and
+/// the hops finished are kept.
 fn run_detached<C: Controller + Send>(
     py: Python<'_>,
     sim: &mut Simulation,
@@ -157,14 +134,10 @@ fn run_detached<C: Controller + Send>(
     controller: C,
 ) -> (C, hopper_core::Result<RunResult>) {
     let cancel = AtomicBool::new(false);
-    py.detach(|| {
-        let mut wrapped = Interruptible {
-            inner: controller,
-            cancel: &cancel,
-            last_check: Instant::now(),
-        };
-        let result = sim.run(hops, &mut wrapped, Some(&cancel));
-        (wrapped.inner, result)
+    detached_with_ctrl_c(py, &cancel, || {
+        let mut controller = controller;
+        let result = sim.run(hops, &mut controller, Some(&cancel));
+        (controller, result)
     })
 }
 

@@ -1,14 +1,19 @@
 //! `Simulator`: a robot stepped hop by hop or up to a time, for control loops, environments and
 //! real-time devices.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use hopper_core::model::{FOOT_Y, STATE_LEN};
 use hopper_core::sim::{ControlVariable, RunOptions, Simulation, Stop, Timing};
+use hopper_core::HopperError;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::batch::MAX_THREADS;
 use crate::control::hop_dict;
 use crate::errors::to_pyerr;
+use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::sensor_model;
 
@@ -70,6 +75,7 @@ impl PySimulator {
     /// Starts the next hop with `control` (clamped to the actuator limits; the applied value is
     /// returned). Call at an apex: after construction or after a hop ended.
     fn begin_hop(&mut self, py: Python<'_>, control: f64) -> PyResult<f64> {
+        self.check_at_apex()?;
         let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;
         self.in_hop = true;
         Ok(applied)
@@ -94,9 +100,16 @@ impl PySimulator {
             )));
         }
         let sim = &mut self.sim;
-        let stop = py
-            .detach(|| sim.advance(t_s, None))
+        let cancel = AtomicBool::new(false);
+        let stop = detached_with_ctrl_c(py, &cancel, || sim.advance(t_s, Some(&cancel)))
             .map_err(|e| to_pyerr(py, e))?;
+        if matches!(stop, Stop::Interrupted) {
+            // The hop stays in progress: advancing again continues it.
+            return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(format!(
+                "interrupted at t = {} s; the hop is still in progress",
+                self.sim.time_s()
+            )));
+        }
         if !matches!(stop, Stop::Time) {
             self.in_hop = false;
         }
@@ -165,6 +178,20 @@ impl PySimulator {
     }
 }
 
+impl PySimulator {
+    /// A hop starts at an apex: beginning one while another is in progress would rewrite the
+    /// record of a hop that another control has been driving.
+    fn check_at_apex(&self) -> PyResult<()> {
+        if self.in_hop {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(format!(
+                "a hop is in progress at t = {} s: advance_to() or finish_hop() to its apex before begin_hop()",
+                self.sim.time_s()
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Runs one hop of every simulator, in parallel on `threads` threads (0: one per core), the
 /// interpreter detached; returns each hop's record (None where that robot stalled). For
 /// vectorised environments: many robots advance in one call.
@@ -184,30 +211,63 @@ pub fn hop_many<'py>(
             simulators.len()
         )));
     }
+    // Everything is checked before any robot moves, so a bad input leaves all of them as they were.
+    if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "controls".into(),
+                reason: format!("controls[{i}] must be finite, got {v}"),
+            },
+        ));
+    }
+    for simulator in &simulators {
+        simulator.check_at_apex()?;
+    }
+    if threads > MAX_THREADS {
+        return Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "threads".into(),
+                reason: format!("must be at most {MAX_THREADS}, got {threads}"),
+            },
+        ));
+    }
     let mut simulators = simulators;
-    // Each robot's state is moved out for the parallel section and written back after it.
+    // Each robot's state is moved out for the parallel section and written back after it; a
+    // Ctrl-C or a failure leaves every robot as it was before the call.
     let mut states: Vec<Simulation> = simulators.iter().map(|s| s.sim.clone()).collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("threads: {e}")))?;
-    let stops: Vec<hopper_core::Result<Stop>> = py.detach(|| {
+    let cancel = AtomicBool::new(false);
+    let stops: Vec<hopper_core::Result<Stop>> = detached_with_ctrl_c(py, &cancel, || {
         pool.install(|| {
             states
                 .par_iter_mut()
                 .zip(controls.par_iter())
                 .map(|(sim, &control)| {
                     sim.begin_hop(control)?;
-                    sim.advance(f64::INFINITY, None)
+                    sim.advance(f64::INFINITY, Some(&cancel))
                 })
                 .collect()
         })
     });
+    if cancel.load(Ordering::Relaxed) {
+        return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
+            "hop_many interrupted: no robot was moved",
+        ));
+    }
+    let stops = stops
+        .into_iter()
+        .collect::<hopper_core::Result<Vec<Stop>>>()
+        .map_err(|e| to_pyerr(py, e))?;
     let mut out = Vec::with_capacity(stops.len());
     for ((handle, state), stop) in simulators.iter_mut().zip(states).zip(stops) {
         handle.sim = state;
         handle.in_hop = false;
-        match stop.map_err(|e| to_pyerr(py, e))? {
+        match stop {
             Stop::Hop(record) => out.push(Some(hop_dict(py, &record)?)),
             _ => out.push(None),
         }

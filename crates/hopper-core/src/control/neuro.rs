@@ -213,9 +213,36 @@ impl NeuroController {
             .derivative_height
             .map_or(0.0, |previous| -(height - previous));
         let step = self.settings.sign * (self.settings.kp * error + self.settings.kd * derivative);
+        // A net control beyond the limit on the far side from the set-point (less than the
+        // least control when the apex must rise) is the net outside what it was trained on
+        // (from rest, the first apexes are far below any training hop): the direction is
+        // certain, the size is not, so the limit toward the set-point is applied instead.
+        // Outside the band, a net control that moves from the last control away from the
+        // set-point (less push after a hop that fell short) is not applied either: the PD step
+        // from the last control is.
+        let sign = self.settings.sign;
+        let (raise, lower) = if sign > 0.0 { (hi, lo) } else { (lo, hi) };
+        let (relative, absolute) = self.settings.band;
+        let outside = error.abs() > (relative * setpoint.abs()).max(absolute);
+        let last = self.control;
+        let trusted = |u: f64| {
+            if error > 0.0 && sign * (u - lower) < 0.0 {
+                raise
+            } else if error < 0.0 && sign * (u - raise) > 0.0 {
+                lower
+            } else if outside && error * sign * (u - last) < 0.0 {
+                last + step
+            } else {
+                u
+            }
+        };
         let next = match self.settings.mode {
             NeuroMode::OnSetpointChange => {
-                match self.net_active.then(|| self.net_control(setpoint)).flatten() {
+                match self
+                    .net_active
+                    .then(|| self.net_control(setpoint).map(trusted))
+                    .flatten()
+                {
                     Some(u) => {
                         // The net until the apex is in the band (the last of its controls is the
                         // one that holds the set-point from there), then the PD from that control.
@@ -225,8 +252,6 @@ impl NeuroController {
                         // this robot must not keep it from the PD's correction. A control at the
                         // limit toward the set-point is what the PD would apply too (a jump out of
                         // one hop's reach takes a weak robot several such hops): it does not count.
-                        let sign = self.settings.sign;
-                        let (raise, lower) = if sign > 0.0 { (hi, lo) } else { (lo, hi) };
                         let at_limit = (error > 0.0 && sign * (u - raise) >= 0.0)
                             || (error < 0.0 && sign * (u - lower) <= 0.0);
                         if !at_limit {
@@ -258,7 +283,7 @@ impl NeuroController {
                         self.correction = (self.correction + increment).clamp(-span, span);
                     }
                 }
-                match self.net_control(setpoint) {
+                match self.net_control(setpoint).map(trusted) {
                     Some(ff) => {
                         self.net_hops += 1;
                         let u = ff + self.correction;

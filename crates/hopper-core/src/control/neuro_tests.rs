@@ -61,8 +61,12 @@ fn constant() -> Schedule {
 
 #[test]
 fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
-    let net = linear_net(0.1, 0.12); // u = 0.1 * target + 0.12
-    let mut c = NeuroController::new(net, steps(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
+    let net = linear_net(0.1, 0.12); // u = 0.1 * target + 0.12: a higher target, more control
+    let rising = NeuroSettings {
+        sign: 1.0,
+        ..settings(NeuroMode::OnSetpointChange, None)
+    };
+    let mut c = NeuroController::new(net, steps(), rising).unwrap();
     assert_eq!(c.control(0, None), 0.13);
     let u1 = c.control(1, Some(&hop(0, 0.13, 0.1)));
     assert!((u1 - 0.14).abs() < 1e-15, "net at the first measured hop: {u1}");
@@ -75,7 +79,7 @@ fn the_net_acts_on_set_point_changes_and_pd_takes_over() {
     // (0.195 -> 0.19), never the jump's.
     let u3 = c.control(3, Some(&hop(2, u2, 0.19)));
     assert!(
-        (u3 - (u2 - (0.5 * (0.2 - 0.19) + 0.25 * 0.005))).abs() < 1e-15,
+        (u3 - (u2 + (0.5 * (0.2 - 0.19) + 0.25 * 0.005)).min(0.145)).abs() < 1e-15,
         "{u3}"
     );
     // The step to 0.15 m at hop 4: the net again.
@@ -115,18 +119,37 @@ fn hops_at_the_limit_toward_the_set_point_do_not_use_up_the_net() {
 }
 
 #[test]
-fn a_net_at_the_limit_away_from_the_set_point_is_cut_off() {
-    // The apex is below the set-point but the net keeps asking for the stroke that lowers it:
-    // after NET_HOPS_PER_CHANGE such hops the PD takes over.
+fn a_net_beyond_the_limit_away_from_the_set_point_gives_the_limit_toward_it() {
+    // The apex is below the set-point but the net asks for a stroke beyond the one that lowers
+    // it most (outside what it was trained on): the limit that raises the apex is applied.
     let net = jump_net(0.2, 0.0);
     let mut c = NeuroController::new(net, constant(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
     c.control(0, None);
     let mut u = 0.13;
     for k in 0..6 {
         u = c.control(k + 1, Some(&hop(k, u, 0.1)));
+        assert_eq!(u, 0.12, "hop {k}");
     }
-    assert_eq!(c.net_hops(), NET_HOPS_PER_CHANGE);
-    assert!(u < 0.145, "the PD lowers the stroke: {u}");
+}
+
+#[test]
+fn a_net_that_moves_away_from_the_set_point_outside_the_band_gives_way_to_the_pd() {
+    // Within the limits, but after a hop 5 cm short the net asks for less push (a larger
+    // stroke) than the last hop had: the PD step from the last control is applied instead.
+    let net = jump_net(0.14, 0.0);
+    let mut c = NeuroController::new(net, constant(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
+    c.control(0, None);
+    let u = c.control(1, Some(&hop(0, 0.13, 0.15)));
+    assert_eq!(u, 0.12, "the PD step 0.13 - 0.5 * 0.05, clamped at the limit");
+    // Inside the band the net may move either way: it holds the set-point.
+    let mut c = NeuroController::new(
+        jump_net(0.14, 0.0),
+        constant(),
+        settings(NeuroMode::OnSetpointChange, None),
+    )
+    .unwrap();
+    c.control(0, None);
+    assert_eq!(c.control(1, Some(&hop(0, 0.13, 0.195))), 0.14);
 }
 
 #[test]

@@ -264,7 +264,8 @@ impl Simulation {
         controller: &mut dyn Controller,
         cancel: Option<&AtomicBool>,
     ) -> Result<RunResult> {
-        let mut records = Vec::with_capacity(hops);
+        // Grown as hops finish: a run asked for 10^12 hops that stalls after 3 holds 3.
+        let mut records = Vec::with_capacity(hops.min(1024));
         let mut status = RunStatus::Completed;
         while records.len() < hops {
             let last = records.last();
