@@ -17,6 +17,9 @@ use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::sensor_model;
 
+/// The longest stretch of simulated time (s) `advance_to` integrates on the calling thread.
+const INLINE_SPAN_S: f64 = 0.05;
+
 /// A simulated robot that the caller steps: `begin_hop(control)` at an apex, then
 /// `advance_to(t_s)` (real-time loops) or `finish_hop()` (hop-level loops). `hop(control)` does
 /// both. Solver failures raise `SolverError`; a robot that stops hopping reports "stalled".
@@ -101,8 +104,14 @@ impl PySimulator {
         }
         let sim = &mut self.sim;
         let cancel = AtomicBool::new(false);
-        let stop = detached_with_ctrl_c(py, &cancel, || sim.advance(t_s, Some(&cancel)))
-            .map_err(|e| to_pyerr(py, e))?;
+        // A real-time loop asks for a few milliseconds at a time, microseconds of work: it runs
+        // here. A longer stretch (a whole hop) runs on a worker, so that Ctrl-C can stop it.
+        let stop = if t_s - sim.time_s() <= INLINE_SPAN_S {
+            py.detach(|| sim.advance(t_s, None))
+        } else {
+            detached_with_ctrl_c(py, &cancel, || sim.advance(t_s, Some(&cancel)))
+        }
+        .map_err(|e| to_pyerr(py, e))?;
         if matches!(stop, Stop::Interrupted) {
             // The hop stays in progress: advancing again continues it.
             return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(format!(
