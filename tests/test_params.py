@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -118,3 +119,15 @@ def test_model_doc_maps_every_parameter() -> None:
     doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
     for name in list(NAMES) + ["hose_flow_regime", "pwm_off_state"]:
         assert f"`{name}`" in doc, f"docs/model.md does not map {name}"
+
+
+def test_params_pickle_and_copy_exactly() -> None:
+    import copy
+    import pickle
+
+    params = hopper.Params.default().replace(body_mass_kg=1.2345678901234567, hose_flow_regime="laminar")
+    assert pickle.loads(pickle.dumps(params)) == params
+    assert copy.copy(params) == params and copy.deepcopy(params) == params
+    result = hopper.simulate(params, hops=2, control=0.13)
+    again = pickle.loads(pickle.dumps(result))
+    np.testing.assert_array_equal(again.hops["apex_foot_height_m"], result.hops["apex_foot_height_m"])

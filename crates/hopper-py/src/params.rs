@@ -9,7 +9,7 @@ use pyo3::types::{PyDict, PyFloat, PyInt, PyString};
 use crate::errors::to_pyerr;
 
 /// The robot's physical parameters. Build with `Params.default()`, `Params.preset(name)` or
-/// `Params.from_toml(text)`; `replace(**changes)` returns a changed copy.
+/// `Params.from_toml(path)` (`Params.from_toml_str(text)`); `replace(**changes)` returns a changed copy.
 #[pyclass(name = "Params", module = "hopper._core", frozen, eq, skip_from_py_object)]
 #[derive(Clone, PartialEq)]
 pub struct PyParams {
@@ -112,6 +112,22 @@ impl PyParams {
     /// The complete set as TOML text.
     fn to_toml(&self) -> String {
         self.inner.to_toml_string()
+    }
+
+    /// Pickling (and `copy`) by the TOML text, which round-trips every value exactly.
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String,))> {
+        Ok((
+            slf.get_type().getattr("from_toml_str")?,
+            (slf.borrow().inner.to_toml_string(),),
+        ))
+    }
+
+    fn __copy__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf // immutable: a copy is the object itself
+    }
+
+    fn __deepcopy__<'py>(slf: PyRef<'py, Self>, _memo: &Bound<'py, PyAny>) -> PyRef<'py, Self> {
+        slf
     }
 
     fn __getattr__<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {

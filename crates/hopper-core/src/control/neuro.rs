@@ -134,6 +134,8 @@ pub struct NeuroController {
     last_setpoint: Option<f64>,
     net_active: bool,
     net_streak: usize,
+    /// Whether an apex has reached the band once: until then the robot is climbing from rest.
+    started: bool,
     derivative_height: Option<f64>,
     /// The apex the last hop aimed at, and +1 / -1 if its control was clamped high / low.
     intended: Option<(f64, f64)>,
@@ -154,6 +156,7 @@ impl NeuroController {
             last_setpoint: None,
             net_active: true,
             net_streak: 0,
+            started: false,
             derivative_height: None,
             intended: None,
             net_hops: 0,
@@ -217,13 +220,16 @@ impl NeuroController {
         // least control when the apex must rise) is the net outside what it was trained on
         // (from rest, the first apexes are far below any training hop): the direction is
         // certain, the size is not, so the limit toward the set-point is applied instead.
-        // Outside the band, a net control that moves from the last control away from the
-        // set-point (less push after a hop that fell short) is not applied either: the PD step
-        // from the last control is.
+        // While the robot climbs from rest to its first set-point, below every hop the net
+        // was trained on, a net control that moves from the last control away from the
+        // set-point (less push after a hop that fell short, which can stop the robot) is not
+        // applied either: the PD step from the last control is. Later set-point steps trust
+        // the net's direction (after a big push it may rightly ask for less).
         let sign = self.settings.sign;
         let (raise, lower) = if sign > 0.0 { (hi, lo) } else { (lo, hi) };
         let (relative, absolute) = self.settings.band;
-        let outside = error.abs() > (relative * setpoint.abs()).max(absolute);
+        self.started |= error.abs() <= (relative * setpoint.abs()).max(absolute);
+        let outside = !self.started;
         let last = self.control;
         let trusted = |u: f64| {
             if error > 0.0 && sign * (u - lower) < 0.0 {

@@ -133,9 +133,10 @@ fn a_net_beyond_the_limit_away_from_the_set_point_gives_the_limit_toward_it() {
 }
 
 #[test]
-fn a_net_that_moves_away_from_the_set_point_outside_the_band_gives_way_to_the_pd() {
-    // Within the limits, but after a hop 5 cm short the net asks for less push (a larger
-    // stroke) than the last hop had: the PD step from the last control is applied instead.
+fn climbing_from_rest_a_net_that_moves_away_from_the_set_point_gives_way_to_the_pd() {
+    // Within the limits, but before any apex reached the band, after a hop 5 cm short, the net
+    // asks for less push (a larger stroke) than the last hop had: the PD step from the last
+    // control is applied instead.
     let net = jump_net(0.14, 0.0);
     let mut c = NeuroController::new(net, constant(), settings(NeuroMode::OnSetpointChange, None)).unwrap();
     c.control(0, None);
