@@ -122,6 +122,48 @@ def test_missing_samples_are_tolerated() -> None:
     np.testing.assert_allclose(result.values, [3.9, 162.5], rtol=0.05)
 
 
+@pytest.mark.parametrize(("experiment", "duration_s"), [("hops", 6.0), ("drop", 2.0)])
+def test_random_dropouts_keep_the_restarts_and_the_fit(experiment: str, duration_s: float) -> None:
+    """Readings lost at random (NaN in either sensor, so about one foot height in five at 10 %)
+    leave every flight whole: the same apex restarts as without dropouts, and the fit and its
+    standard errors (which include the restarts' errors) hardly change."""
+    plant = START.replace(dynamic_friction_n=3.9, ground_damping_n_s_m=87.5)
+    free = ["dynamic_friction_n", "ground_damping_n_s_m"]
+    whole = record_log(plant, experiment, seed=1, duration_s=duration_s)
+    reference = identify([whole], free, START)
+    restarts = Replayer(whole, START).segments.restart_times_s
+    assert restarts.size >= (10 if experiment == "hops" else 2)
+    for dropout in (0.1, 0.2):
+        log = record_log(plant, experiment, seed=1, duration_s=duration_s, dropout=dropout)
+        assert np.isnan(log.body_height_m).mean() > 0.5 * dropout
+        times = Replayer(log, START).segments.restart_times_s
+        assert times.size == restarts.size, (dropout, times, restarts)
+        np.testing.assert_allclose(times, restarts, rtol=0, atol=1e-3)
+        result = identify([log], free, START)
+        assert len(result.restart_times[0]) == restarts.size
+        np.testing.assert_allclose(result.values, reference.values, rtol=0.02)
+        np.testing.assert_allclose(result.std_errors, reference.std_errors, rtol=0.3)
+        assert result.warnings == [], result.warnings
+
+
+def test_a_gap_that_hides_a_stance_is_not_bridged() -> None:
+    """A gap from 30 ms before a touchdown to 30 ms after the lift-off hides the whole stance:
+    the flights on its two sides stay apart and keep their restarts (bridged, they would make
+    one run that no free-fall parabola fits, and both restarts would be lost)."""
+    log = record_log(START, "hops", seed=2, duration_s=4.0)
+    restarts = Replayer(log, START).segments.restart_times_s
+    foot = log.body_height_m - START.body_cog_offset_m - log.stroke_m
+    down = np.flatnonzero((foot[:-1] > 0.01) & (foot[1:] <= 0.01) & (log.t_s[:-1] > 1.0))[0]
+    up = down + np.flatnonzero((foot[down:-1] <= 0.01) & (foot[down + 1 :] > 0.01))[0]
+    gap = (log.t_s > log.t_s[down] - 0.03) & (log.t_s < log.t_s[up] + 0.03)
+    assert log.t_s[up] - log.t_s[down] > 0.05
+    stroke, body = log.stroke_m.copy(), log.body_height_m.copy()
+    stroke[gap] = body[gap] = np.nan
+    times = Replayer(RunLog(log.t_s, stroke, body, log.valve), START).segments.restart_times_s
+    assert times.size == restarts.size, (times, restarts)
+    np.testing.assert_allclose(times, restarts, rtol=0, atol=1e-3)
+
+
 def test_a_fit_that_does_not_follow_the_log_is_reported() -> None:
     # Ground damping 30 % off but held fixed: the free parameters cannot make up for it.
     log = record_log(START.replace(ground_damping_n_s_m=87.5), "hops", seed=8, duration_s=3.0)
@@ -197,8 +239,26 @@ def _good(n: int = 50) -> dict[str, list[float]]:
         (lambda c: {k: v for k, v in c.items() if k != "valve"}, r"lacks column\(s\) valve"),
         (lambda c: {**c, "stroke_m": [float("nan")] * len(c["stroke_m"])}, "no valid sample"),
         (lambda c: {**c, "valve": [7.0] * len(c["valve"])}, "valve"),
+        # 256 to 258 would wrap to 0 to 2 in the int8 column, 1.5 truncate to 1.
+        (lambda c: {**c, "valve": [0.0] * 20 + [257.0] * 30}, r"valve .* codes 257 \(first at row 20\)"),
+        (lambda c: {**c, "valve": [256.0, 258.0] * 25}, "valve .* codes 256, 258"),
+        (lambda c: {**c, "valve": [0.0] * 49 + [1.5]}, "valve .* codes 1.5"),
+        (lambda c: {**c, "valve": [-1.0] * 50}, "valve .* codes -1"),
     ],
-    ids=["empty", "non-monotonic", "ms", "stroke-mm", "height-mm", "missing-column", "all-nan", "bad-valve"],
+    ids=[
+        "empty",
+        "non-monotonic",
+        "ms",
+        "stroke-mm",
+        "height-mm",
+        "missing-column",
+        "all-nan",
+        "bad-valve",
+        "valve-257",
+        "valve-256-258",
+        "valve-fraction",
+        "valve-negative",
+    ],
 )
 def test_bad_logs_name_the_problem(tmp_path, suffix: str, change, message: str) -> None:
     path = _write(tmp_path, "bad" + suffix, change(_good()))
@@ -268,3 +328,50 @@ def test_cli_plan_and_errors(tmp_path) -> None:
     assert err.returncode == 2 and "milliseconds" in err.stderr and len(err.stderr.splitlines()) == 1
     err = run(str(bad), "--out", str(tmp_path / "x.toml"))
     assert err.returncode == 2 and "--free" in err.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "name"),
+    [
+        ("threads", -2, "threads"),
+        ("ir_cutoff_hz", -5.0, "ir_cutoff_hz"),
+        ("ir_cutoff_hz", float("nan"), "ir_cutoff_hz"),
+        ("max_rse", -1.0, "max_rse"),
+        ("max_rse", float("nan"), "max_rse"),
+        ("rtol", 0.0, "rtol"),
+    ],
+)
+def test_bad_fit_options_are_parameter_errors(option: str, value: float, name: str) -> None:
+    log = record_log(START, "drop", seed=1, duration_s=0.5)
+    with pytest.raises(hopper.ParameterError, match=name) as info:
+        identify([log], ["dynamic_friction_n"], START, **{option: value})
+    assert info.value.name == name
+
+
+def test_an_ir_cutoff_of_zero_means_no_filter() -> None:
+    from hopper.identify.segments import filter_alpha
+
+    assert filter_alpha(0.0, 0.002) == 1.0
+    assert 0.0 < filter_alpha(30.0, 0.002) < 1.0
+
+
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["--threads", "-2"], "--threads"),
+        (["--ir-cutoff-hz", "-5"], "--ir-cutoff-hz"),
+        (["--ir-cutoff-hz", "nan"], "--ir-cutoff-hz"),
+        (["--max-rse", "-1"], "--max-rse"),
+        (["--max-rse", "0"], "--max-rse"),
+    ],
+)
+def test_cli_rejects_bad_fit_options_naming_them(tmp_path, capsys, args: list[str], option: str) -> None:
+    from hopper.cli import main
+
+    log = tmp_path / "drop.csv"
+    record_log(START, "drop", seed=1, duration_s=0.5, path=log)
+    out = tmp_path / "fitted.toml"
+    assert main(["identify", str(log), "--free", "dynamic_friction_n", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"hopper: error: {option}:") and len(err.splitlines()) == 1, err
+    assert not out.exists()

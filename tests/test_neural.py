@@ -13,7 +13,7 @@ import hopper
 from hopper import neural
 from hopper.control import PD, RLS, NeuroPD, step_responses
 from hopper.errors import ModelFileError, ParameterError
-from hopper.neural import lm
+from hopper.neural import ModelMismatchWarning, lm
 from hopper.neural.trainer import TrainSettings, split_by_run
 from hopper.reproduce import FIG7_SCHEDULE
 
@@ -217,6 +217,23 @@ def test_training_arrays_pair_each_hop_with_its_start_apex() -> None:
         neural.training_arrays(_table(), ("apex_speed",))
 
 
+def test_a_dataset_missing_a_column_is_named(tmp_path, capsys) -> None:
+    import pyarrow.parquet as pq
+
+    from hopper.cli import main
+
+    table = _table().drop_columns(["initial_foot_height_m", "control"])
+    with pytest.raises(ParameterError, match="lacks column.* control, initial_foot_height_m") as info:
+        neural.training_arrays(table)
+    assert info.value.name == "source"
+    folder = tmp_path / "ds"
+    folder.mkdir()
+    pq.write_table(table, folder / "part-000000.parquet")
+    assert main(["train", str(folder), "--out", str(tmp_path / "m.safetensors"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "initial_foot_height_m" in err and str(folder) in err and len(err.splitlines()) == 1
+
+
 def test_split_is_by_run_and_seeded() -> None:
     runs = np.repeat(np.arange(50), 4)
     a = split_by_run(runs, (0.6, 0.2, 0.2), seed=1)
@@ -255,9 +272,29 @@ def test_bad_settings_are_named(small_data: neural.TrainingData) -> None:
         (TrainSettings(method="sgd"), "method"),
         (TrainSettings(hidden=()), "hidden"),
         (TrainSettings(split=(0.5, 0.1, 0.1)), "split"),
+        # No training part: rejected before any epoch, not after them all.
+        (TrainSettings(split=(0, 1, 0), method="adam"), "split"),
+        (TrainSettings(split=(0, 0, 1)), "split"),
+        (TrainSettings(split=(float("nan"), 0.5, 0.5)), "split"),
     ]:
-        with pytest.raises(ParameterError, match=name):
+        with pytest.raises(ParameterError, match=name) as info:
             neural.train(small_data, settings, progress=False)
+        assert info.value.name == name
+
+
+def test_too_few_runs_for_a_split_part_are_named() -> None:
+    runs = np.repeat(np.arange(3), 4)
+    # 3 runs at 70/15/15: no whole run for validation or test.
+    with pytest.raises(ParameterError, match="validation part") as info:
+        split_by_run(runs, (0.7, 0.15, 0.15), seed=0)
+    assert info.value.name == "split"
+    with pytest.raises(ParameterError, match="training part"):
+        split_by_run(np.zeros(8), (0.3, 0.7, 0.0), seed=0)
+    train_m, val_m, test_m = split_by_run(runs, (2 / 3, 1 / 3, 0.0), seed=0)
+    assert [len(set(runs[m])) for m in (train_m, val_m, test_m)] == [2, 1, 0]
+    data = neural.training_arrays(_table(runs=3, hops=6))
+    with pytest.raises(ParameterError, match="split"):
+        neural.train(data, TrainSettings(epochs=1), progress=False)
 
 
 def test_training_is_reproducible(small_model: neural.Network, tmp_path) -> None:
@@ -315,6 +352,72 @@ def test_corrupt_or_mismatched_files_give_a_clear_error(small_model: neural.Netw
         hopper.simulate(hopper.Params.default(), hops=3, control=NeuroPD(setpoint=0.2, model=small_model))
     with pytest.raises(ValueError, match="columns"):
         small_model.predict(np.zeros((2, 4)))
+
+
+def _rewritten(data: bytes, weight_delta: float = 0.0, **metadata: str) -> bytes:
+    """A net's file with `weight_delta` added to its first weight and metadata entries replaced."""
+    from safetensors.numpy import load, save
+
+    meta = neural.Network.from_bytes(data).metadata
+    tensors = load(data)
+    tensors["layers.0.weight"] = tensors["layers.0.weight"].copy()
+    tensors["layers.0.weight"][0, 0] += weight_delta
+    return bytes(save(tensors, metadata={**meta, **metadata}))
+
+
+def test_a_changed_weight_fails_the_model_hash(small_model: neural.Network, tmp_path) -> None:
+    import struct
+
+    from safetensors.numpy import load, save
+
+    from hopper.neural.network import model_hash
+
+    good = small_model.to_bytes()
+    (length,) = struct.unpack_from("<Q", good)
+    begin = json.loads(good[8 : 8 + length])["layers.0.weight"]["data_offsets"][0]
+    flipped = bytearray(good)
+    flipped[8 + length + begin] ^= 0x01  # the lowest mantissa byte: still a finite weight
+    (tmp_path / "flip.safetensors").write_bytes(bytes(flipped))
+    with pytest.raises(ModelFileError, match=r"flip\.safetensors: model_hash .* does not match"):
+        neural.Network.load(tmp_path / "flip.safetensors")
+    with pytest.raises(ModelFileError, match="model_hash"):
+        neural.Network.from_bytes(bytes(flipped))
+    # A weight changed and the hash recomputed is a consistent (different) net.
+    changed = _rewritten(good, 0.5)
+    with pytest.raises(ModelFileError, match="model_hash"):
+        neural.Network.from_bytes(changed)
+    rehashed = neural.Network.from_bytes(_rewritten(good, 0.5, model_hash=model_hash(load(changed))))
+    x = np.array([[0.1, 0.0, 0.2]])
+    assert rehashed.predict(x)[0] != small_model.predict(x)[0]
+    # A float32 file hashes as its float64 copy, the form `to_bytes` writes.
+    single = {name: v.astype(np.float32) for name, v in load(good).items()}
+    meta = {**small_model.metadata, "model_hash": model_hash(single)}
+    from_single = neural.Network.from_bytes(bytes(save(single, metadata=meta)))
+    neural.Network.from_bytes(from_single.to_bytes())
+    # The saved file and the shipped nets pass.
+    small_model.save(tmp_path / "net.safetensors")
+    assert neural.Network.load(tmp_path / "net.safetensors").metadata["model_hash"] == model_hash(load(good))
+    neural.Network.load("default")
+    neural.Network.load("default-stroke")
+
+
+def test_a_net_of_another_parameter_set_warns_of_the_params_hash(
+    small_model: neural.Network, tmp_path
+) -> None:
+    good = small_model.to_bytes()
+    with pytest.warns(ModelMismatchWarning, match=r"params_hash .* 'default'"):
+        neural.Network.from_bytes(_rewritten(good, params_hash="0123456789abcdef"))
+    # A preset file that is not here cannot be checked: the net still loads.
+    elsewhere = _rewritten(good, preset=str(tmp_path / "gone.toml"), params_hash="0123456789abcdef")
+    assert neural.Network.from_bytes(elsewhere).metadata["preset"].endswith("gone.toml")
+    # A preset file that is here is checked against its contents.
+    preset = tmp_path / "robot.toml"
+    preset.write_text(hopper.Params.default().to_toml())
+    ok = _rewritten(good, preset=str(preset), params_hash=neural.params_hash(hopper.Params.default()))
+    neural.Network.from_bytes(ok)
+    preset.write_text(hopper.Params.default().replace(body_mass_kg=1.5).to_toml())
+    with pytest.warns(ModelMismatchWarning, match="params_hash"):
+        neural.Network.from_bytes(ok)
 
 
 def _run(params: hopper.Params, control: NeuroPD | PD) -> dict[str, np.ndarray]:
@@ -419,3 +522,40 @@ def test_dataset_control_range(tmp_path) -> None:
     controls = sweep.read(out).column("control").to_numpy()
     assert controls.min() >= 0.5 and controls.max() <= 0.9
     assert main([*args, "--control-range", "0.5", "--quiet"]) == 2
+
+
+def test_a_control_range_outside_the_actuator_limits_is_rejected(tmp_path, capsys) -> None:
+    from hopper.cli import main
+
+    # Stroke control: the default preset's limits are 0.12-0.145 m.
+    for control_range, variable in [((0.5, 0.9), None), ((0.1, 0.14), "stroke"), ((0.5, 1.2), "duty")]:
+        with pytest.raises(ParameterError, match="control_range") as info:
+            neural.dataset_spec(3, control_range=control_range, control_variable=variable)
+        assert info.value.name == "control_range"
+    for bad in [(0.14, 0.13), (0.13, float("nan"))]:
+        with pytest.raises(ParameterError, match="LOW < HIGH"):
+            neural.dataset_spec(3, control_range=bad)
+    spec = neural.dataset_spec(3, control_range=(0.125, 0.14))
+    assert spec["random_controls"] == {"low": 0.125, "high": 0.14}
+    out = tmp_path / "d"
+    assert main(["dataset", "--out", str(out), "--runs", "3", "--control-range", "0.5,0.9", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "control_range" in err and "0.145" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("where", ["missing-folder", "a-folder"])
+def test_train_checks_the_output_before_training(
+    tmp_path, capsys, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    from hopper.cli import main
+
+    def never(*args: object, **kwargs: object) -> None:
+        raise AssertionError("trained although the weights could not be written")
+
+    monkeypatch.setattr(neural, "training_arrays", never)
+    monkeypatch.setattr(neural, "train", never)
+    out = tmp_path / "nonexistent" / "x.safetensors" if where == "missing-folder" else tmp_path
+    assert main(["train", str(tmp_path / "data"), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hopper: error: --out:") and len(err.splitlines()) == 1, err

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
+from pathlib import Path
 from typing import Any
+
+from .errors import ParameterError
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
@@ -47,12 +51,30 @@ def _range(text: str | None) -> tuple[float, float] | None:
     return low, high
 
 
+def _check_writable(out: str) -> None:
+    """Fails before training, naming `--out`, when the weights file could not be written there."""
+    path = Path(out)
+    folder = path.parent
+    if path.is_dir():
+        raise ParameterError(f"--out: {out} is a folder; name the .safetensors file to write", "out")
+    if not folder.is_dir():
+        raise ParameterError(f"--out: the folder {folder} of {out} does not exist", "out")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise ParameterError(
+            f"--out: cannot write to the folder {folder}: {err.strerror or err}", "out"
+        ) from err
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from . import neural
     from ._loading import load_params
     from .neural.evaluate import HOLD_INPUTS, closed_loop_error
     from .neural.trainer import TrainSettings
 
+    _check_writable(args.out)
     inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
     data = neural.training_arrays(args.data, inputs)
     settings = TrainSettings(

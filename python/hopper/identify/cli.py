@@ -11,6 +11,7 @@ from typing import Any
 
 from .._core import Params, param_fields
 from .._loading import load_params
+from ..errors import ParameterError
 
 EPILOG = """examples:
   hopper identify --plan
@@ -47,6 +48,23 @@ def _floats(text: str, name: str) -> list[float]:
         return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"{name} expects comma-separated numbers, got {text!r}") from None
+
+
+def _check_fit_options(args: argparse.Namespace) -> None:
+    """Rejects fit options out of range before any log is read, naming the option."""
+    if args.threads < 0:
+        raise ParameterError(f"--threads: must be >= 0 (0: one per core), got {args.threads}", "threads")
+    if not args.ir_cutoff_hz >= 0.0:
+        raise ParameterError(
+            f"--ir-cutoff-hz: the IR low-pass cutoff must be >= 0 Hz (0: no filter), got {args.ir_cutoff_hz}",
+            "ir_cutoff_hz",
+        )
+    if not args.max_rse > 0.0:
+        raise ParameterError(
+            f"--max-rse: the relative standard error above which a parameter is flagged must be > 0 "
+            f"(0.02: 2 %), got {args.max_rse}",
+            "max_rse",
+        )
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -87,6 +105,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         )
     if not args.out:
         raise ValueError("--out: name the TOML file for the fitted parameter set")
+    _check_fit_options(args)
     from .fit import identify
 
     logs = [read_log(p) for p in args.logs]

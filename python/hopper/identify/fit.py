@@ -371,6 +371,12 @@ def identify(
         params = params.replace(valve_delay_s=0.0)
     if not logs:
         raise ValueError("logs: give at least one log")
+    if not max_rse > 0.0:
+        raise ParameterError(
+            f"max_rse: the relative standard error above which a parameter is flagged must be > 0, "
+            f"got {max_rse}",
+            "max_rse",
+        )
     start_values = np.array([float(getattr(params, n)) for n in free])
     scale = np.where(np.abs(start_values) > 0, np.abs(start_values), 1.0)
     lo, hi = _bounds(free, scale)

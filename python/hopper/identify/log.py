@@ -129,6 +129,14 @@ def _from_columns(columns: dict[str, Any], metadata: dict[str, str], source: str
     if valve_raw.size and not np.all(np.isfinite(valve_raw)):
         row = int(np.flatnonzero(~np.isfinite(valve_raw))[0])
         raise ValueError(f"valve in {source} is missing at row {row}; the commanded valve must be logged")
+    # Checked before the cast to int8, which would wrap 256 to 0 (and truncate 1.5 to 1).
+    bad_codes = [c for c in np.unique(valve_raw) if c not in VALVE_CODES]
+    if bad_codes:
+        row = int(np.flatnonzero(np.isin(valve_raw, bad_codes))[0])
+        raise ValueError(
+            f"valve in {source} has codes {', '.join(f'{c:g}' for c in bad_codes)} (first at row {row}); "
+            "allowed 0 closed, 1 supply, 2 exhaust"
+        )
     log = RunLog(
         t_s=_float_column(columns, "t_s"),
         stroke_m=_float_column(columns, "stroke_m"),

@@ -3,12 +3,14 @@ outputs seen through the sensors (stroke, low-passed body height) at the log's s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import _core
 from .._core import Params
+from ..errors import ParameterError
 from .log import RunLog
 from .segments import Segments, filter_alpha, find_segments
 
@@ -49,6 +51,10 @@ class Replayer:
         threads: int = 0,
         restarts: bool = True,
     ) -> None:
+        if int(threads) < 0:
+            raise ParameterError(f"threads: must be >= 0 (0: one per core), got {threads}", "threads")
+        if not (math.isfinite(rtol) and rtol > 0.0):
+            raise ParameterError(f"rtol: the replay tolerance must be finite and > 0, got {rtol}", "rtol")
         self.log = log
         self.segments: Segments = find_segments(log, params, ir_cutoff_hz)
         if not restarts:

@@ -9,16 +9,26 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._core import Params
+from ..errors import ParameterError
 from .log import RunLog
 
 MIN_FLIGHT_M = 0.01  # foot clearance (m) above which the robot counts as in flight
 MIN_FLIGHT_SAMPLES = 10  # shortest flight (samples) that yields a restart
 STROKE_WINDOW_S = 0.025  # half-width of the encoder fit around an apex
+# Longest gap of missing readings (s) inside a flight that is bridged: well under the shortest
+# stance (about 70 ms), so a gap cannot hide a touchdown and lift-off.
+MAX_FLIGHT_GAP_S = 0.02
 
 
 def filter_alpha(ir_cutoff_hz: float, interval_s: float) -> float:
-    """Gain of the IR's first-order low-pass per sample (1: unfiltered), as in the sensor model."""
-    if ir_cutoff_hz <= 0.0:
+    """Gain of the IR's first-order low-pass per sample (1: unfiltered), as in the sensor model;
+    a cutoff of 0 means no filter, a negative or NaN one is a `ParameterError`."""
+    if not ir_cutoff_hz >= 0.0:
+        raise ParameterError(
+            f"ir_cutoff_hz: the IR low-pass cutoff must be >= 0 Hz (0: no filter), got {ir_cutoff_hz}",
+            "ir_cutoff_hz",
+        )
+    if ir_cutoff_hz == 0.0:
         return 1.0
     return 1.0 - math.exp(-2.0 * math.pi * ir_cutoff_hz * interval_s)
 
@@ -48,6 +58,19 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges [start, end) of the True runs of a boolean array."""
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def _flight_mask(foot_m: np.ndarray, min_flight_m: float, max_gap_samples: int) -> np.ndarray:
+    """Which samples are in flight: a known foot height above `min_flight_m`, and a gap of
+    unknown (NaN) readings of at most `max_gap_samples` between two samples in flight. A missing
+    reading is unknown, not below ground, so dropouts do not cut a flight into pieces."""
+    known = np.isfinite(foot_m)
+    flight: np.ndarray = known & (np.where(known, foot_m, -np.inf) > min_flight_m)
+    for start, end in _runs(~known):
+        if 0 < start and end < flight.size and end - start <= max_gap_samples:
+            if flight[start - 1] and flight[end]:
+                flight[start:end] = True
+    return flight
 
 
 def _inflation(e: np.ndarray) -> float:
@@ -119,7 +142,7 @@ def find_segments(
     times: list[float] = []
     motion: list[list[float]] = []
     covs: list[np.ndarray] = []
-    flight = np.nan_to_num(foot, nan=-1.0) > min_flight_m
+    flight = _flight_mask(foot, min_flight_m, int(round(MAX_FLIGHT_GAP_S / dt)))
     for start, end in _runs(flight):
         sel = np.arange(start, end)
         sel = sel[np.isfinite(com[sel])]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,10 +56,22 @@ def dataset_spec(
         raise ParameterError("a dataset needs runs >= 1 and hops >= 2", "runs")
     params = load_params(base)
     d = params.to_dict()
+    limit_low, limit_high = control_limits(params, control_variable or "stroke")
     if control_range is not None:
         low, high = (float(v) for v in control_range)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ParameterError(
+                f"control_range: need finite LOW < HIGH, got ({low:g}, {high:g})", "control_range"
+            )
+        if low < limit_low or high > limit_high:
+            raise ParameterError(
+                f"control_range: ({low:g}, {high:g}) leaves the actuator limits of the "
+                f"{control_variable or 'stroke'} control [{limit_low:g}, {limit_high:g}] of {base!r} "
+                "(every control outside them would be clamped to a limit)",
+                "control_range",
+            )
     else:
-        low, high = control_limits(params, control_variable or "stroke")
+        low, high = limit_low, limit_high
         if control_variable == "duty":
             low = max(low, 0.35)
     spec: dict[str, Any] = {
@@ -133,10 +146,12 @@ def training_arrays(
         from ..sweep import read
 
         table = read(source)
+        _check_columns(table.column_names, f"the dataset {os.fspath(source)}")
         meta = _spec_of(source)
         control_variable = meta.get("control_variable") or control_variable
         base = meta.get("base", base)
     else:
+        _check_columns(source.column_names, "the table")
         table = source.sort_by([("run", "ascending"), ("hop", "ascending")])
     run = table.column("run").to_numpy()
     hop = table.column("hop").to_numpy()
@@ -167,6 +182,21 @@ def training_arrays(
         control_variable=control_variable,
         base=base,
     )
+
+
+#: The columns of a dataset that `training_arrays` reads (those `make_dataset` writes).
+DATASET_COLUMNS = ("run", "hop", "control", "measured_apex_m", "initial_foot_height_m")
+
+
+def _check_columns(names: Sequence[str], what: str) -> None:
+    """Raises a `ParameterError` naming `source` and the missing columns of a dataset."""
+    missing = [name for name in DATASET_COLUMNS if name not in names]
+    if missing:
+        raise ParameterError(
+            f"source: {what} lacks column(s) {', '.join(missing)}; a training set needs "
+            f"{', '.join(DATASET_COLUMNS)} (as hopper dataset writes them)",
+            "source",
+        )
 
 
 def _spec_of(folder: Any) -> dict[str, Any]:

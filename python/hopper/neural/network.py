@@ -5,13 +5,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import struct
+import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import _core
-from ..errors import ModelFileError
+from ..errors import HopperError, ModelFileError
 
 #: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
 #: `hopper train` recreates it (docs/neural.md gives the commands).
@@ -21,6 +24,74 @@ DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "default.saf
 def params_hash(params: _core.Params) -> str:
     """The hash stored with a net of the parameter set it was trained on (of its TOML form)."""
     return hashlib.sha256(params.to_toml().encode()).hexdigest()[:16]
+
+
+_DTYPES = {"F64": "<f8", "F32": "<f4"}  # the tensor types the core reads
+
+
+def model_hash(tensors: Mapping[str, np.ndarray]) -> str:
+    """The hash stored with a net of its tensors: each name, then its values as little-endian
+    float64, in name order (so a float32 file and its float64 copy hash alike)."""
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(tensors[name], dtype="<f8").tobytes())
+    return digest.hexdigest()[:16]
+
+
+def _net_tensors(core: _core.Network, data: bytes) -> dict[str, np.ndarray]:
+    """The tensors the net computes with (those `Network.to_bytes` writes), by name, from a
+    safetensors file the core has already parsed (so the header and the offsets are sound)."""
+    (length,) = struct.unpack_from("<Q", data)
+    header = json.loads(data[8 : 8 + length])
+    body = memoryview(data)[8 + length :]
+    names = ["input_mean", "input_std", "output_mean", "output_std"]
+    for i in range(len(core.layer_sizes) - 1):
+        names += [f"layers.{i}.weight", f"layers.{i}.bias"]
+    out = {}
+    for name in names:
+        begin, end = header[name]["data_offsets"]
+        out[name] = np.frombuffer(body[begin:end], dtype=_DTYPES[header[name]["dtype"]])
+    return out
+
+
+class ModelMismatchWarning(UserWarning):
+    """A net trained on another version of its preset: it loads, but may fit the robot less well."""
+
+
+def _check_hashes(core: _core.Network, data: bytes) -> None:
+    """Raises `ModelFileError` when the file's `model_hash` does not match its tensors (a
+    corrupted or edited weight); warns (`ModelMismatchWarning`) when its `params_hash` does not
+    match the preset it names (the preset changed since training). A file without a hash, or
+    whose preset cannot be loaded here (a TOML file that is not there), is not checked on that
+    count."""
+    metadata = core.metadata
+    stored = metadata.get("model_hash")
+    if stored is not None:
+        actual = model_hash(_net_tensors(core, data))
+        if actual != stored:
+            raise ModelFileError(
+                f"model_hash {stored} in the metadata does not match the weights ({actual}): "
+                "the file is corrupt or its tensors were changed"
+            )
+    stored = metadata.get("params_hash")
+    preset = metadata.get("preset")
+    if stored is not None and preset:
+        from .._loading import load_params
+
+        try:
+            params = load_params(preset)
+        except (HopperError, ValueError, OSError):
+            return
+        if params_hash(params) != stored:
+            # The weights are intact and evaluate; they may just be less accurate for the robot
+            # the preset now describes, so this warns rather than refusing the file.
+            warnings.warn(
+                f"params_hash {stored} does not match the preset {preset!r} ({params_hash(params)}): "
+                f"the net was trained on another version of {preset!r}; retrain it (hopper train)",
+                ModelMismatchWarning,
+                stacklevel=3,
+            )
 
 
 class Network:
@@ -48,13 +119,17 @@ class Network:
             raise ModelFileError(f"no model file at {path} (nets shipped: {shipped_names})") from err
         try:
             core = _core.Network(data)
+            _check_hashes(core, data)
         except ModelFileError as err:
             raise ModelFileError(f"{path}: {err}") from err
         return cls(core, str(path))
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Network:
-        return cls(_core.Network(data))
+        """A net from the bytes of a weights file, checked like `load`."""
+        core = _core.Network(data)
+        _check_hashes(core, data)
+        return cls(core)
 
     def to_bytes(self) -> bytes:
         return self.core.to_bytes()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -17,7 +16,7 @@ from .. import __version__
 from .._loading import load_params
 from ..errors import ParameterError
 from .data import TrainingData
-from .network import Network, params_hash
+from .network import Network, model_hash, params_hash
 
 METHODS = ("lm", "adam", "lbfgs")
 
@@ -51,8 +50,17 @@ class TrainSettings:
             raise ParameterError(f"hidden: need widths >= 1, got {self.hidden}", "hidden")
         if self.epochs is not None and self.epochs < 1:
             raise ParameterError(f"epochs: must be >= 1, got {self.epochs}", "epochs")
-        if len(self.split) != 3 or any(f < 0 for f in self.split) or not math.isclose(sum(self.split), 1.0):
+        if (
+            len(self.split) != 3
+            or not all(math.isfinite(f) and f >= 0 for f in self.split)
+            or not math.isclose(sum(self.split), 1.0)
+        ):
             raise ParameterError(f"split: three fractions summing to 1, got {self.split}", "split")
+        if self.split[0] <= 0:
+            raise ParameterError(
+                f"split: the training fraction must be above 0 (the net is fitted to it), got {self.split}",
+                "split",
+            )
 
 
 @dataclass
@@ -69,11 +77,22 @@ class TrainedModel:
 
 
 def split_by_run(runs: np.ndarray, fractions: Sequence[float], seed: int) -> tuple[np.ndarray, ...]:
-    """Boolean masks (train, validation, test) assigning whole runs to one split, seeded."""
+    """Boolean masks (train, validation, test) assigning whole runs to one split, seeded.
+
+    A part whose fraction is above 0 but that would get no whole run (too few runs) is a
+    `ParameterError` naming `split`."""
     ids = np.unique(runs)
     order = np.random.default_rng(seed).permutation(ids)
     n_train = int(round(fractions[0] * ids.size))
-    n_val = int(round(fractions[1] * ids.size))
+    n_val = min(int(round(fractions[1] * ids.size)), ids.size - n_train)
+    counts = (n_train, n_val, ids.size - n_train - n_val)
+    for part, fraction, count in zip(("training", "validation", "test"), fractions, counts, strict=True):
+        if fraction > 0 and count < 1:
+            raise ParameterError(
+                f"split: {ids.size} run(s) leave the {part} part (fraction {fraction:g}) without a run "
+                "(whole runs go to one part); give more runs, or a split with that fraction 0",
+                "split",
+            )
     groups = (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
     return tuple(np.isin(runs, g) for g in groups)
 
@@ -247,10 +266,6 @@ def _to_network(
     tensors["input_std"] = np.asarray(x_std, dtype=np.float64)
     tensors["output_mean"] = np.array([y_mean], dtype=np.float64)
     tensors["output_std"] = np.array([y_std], dtype=np.float64)
-    digest = hashlib.sha256()
-    for name in sorted(tensors):
-        digest.update(name.encode())
-        digest.update(tensors[name].tobytes())
     base = data.base
     params = load_params(base)
     metadata = {
@@ -262,7 +277,7 @@ def _to_network(
         "control_variable": data.control_variable,
         "preset": base,
         "params_hash": params_hash(params),
-        "model_hash": digest.hexdigest()[:16],
+        "model_hash": model_hash(tensors),
         "hopper_version": __version__,
         "training": json.dumps(metrics),
     }
