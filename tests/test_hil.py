@@ -4,18 +4,23 @@ driver and control loop against it, compared with the simulator directly; link f
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from ctrl_c import default_ctrl_c
 
 import hopper
+from hopper.control import Sensors
 from hopper.hil import (
     DeviceDriver,
     Link,
@@ -27,7 +32,8 @@ from hopper.hil import (
     run_control,
 )
 from hopper.hil import messages as m
-from hopper.hil.driver import DeviceConfig
+from hopper.hil.device import VirtualDevice, make_robot, open_pty
+from hopper.hil.driver import CommandRefused, DeviceConfig
 
 SPEED = 5.0
 PARAMS = hopper.Params.default()
@@ -65,8 +71,65 @@ def device() -> Iterator[Device]:
     dev.kill()
 
 
+# A watchdog that a loaded test machine does not trip by itself (the device shares the host's GIL).
+LENIENT = DeviceConfig(watchdog_ms=1000)
+
+
+class ThreadDevice:
+    """A virtual device on a pty in a thread of the test process (`cls` may inject faults);
+    `reboot()` restarts it on the same pty, as a device reset leaves the host's port open. It
+    waits long at an apex for the next command (`hold_ms`), so a slow host does not make it
+    repeat the last control: the hops are the ones commanded."""
+
+    def __init__(self, cls: type[VirtualDevice] = VirtualDevice, **options: Any) -> None:
+        self.cls, self.options = cls, {"speed": SPEED, "hold_ms": 2000.0, **options}
+        self.master, self.slave, self.path = open_pty()
+        self.devices: list[VirtualDevice] = []
+        self.threads: list[threading.Thread] = []
+        self.boot()
+
+    @property
+    def device(self) -> VirtualDevice:
+        return self.devices[-1]
+
+    def boot(self) -> None:
+        robot = make_robot(PARAMS, "stroke", 0, Sensors())
+        self.devices.append(self.cls(self.master, robot, **self.options))
+        self.threads.append(threading.Thread(target=self.device.run, daemon=True))
+        self.threads[-1].start()
+
+    def halt(self) -> None:
+        self.device.stop()
+        self.threads[-1].join(timeout=10)
+
+    def reboot(self) -> None:
+        self.halt()
+        self.boot()
+
+    def close(self) -> None:
+        self.device.stop()
+        self.threads[-1].join(timeout=10)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.fixture
+def thread_device() -> Iterator[ThreadDevice]:
+    dev = ThreadDevice()
+    yield dev
+    dev.close()
+
+
 def pd(setpoint: float = 0.2) -> object:
     return make_controller("pd", PARAMS, setpoint)
+
+
+def assert_continuous_clock(t_s: np.ndarray, period_s: float = 0.002) -> None:
+    """The log's time only goes forward, in steps of about a telemetry period (a reconnect or a
+    reboot may leave a short gap: never the 4295 s of a false 32-bit wrap)."""
+    steps = np.diff(t_s)
+    assert np.all(steps > 0) and steps.max() < 1.0, steps.max()
+    assert np.median(steps) == pytest.approx(period_s, abs=1e-6)
 
 
 def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device, tmp_path: Path) -> None:
@@ -168,12 +231,17 @@ def test_a_silent_host_trips_the_watchdog_and_the_fault_stays_latched(device: De
 
 def test_commands_and_configuration_are_clamped(device: Device) -> None:
     config = DeviceConfig(telemetry_rate_hz=5000, watchdog_ms=10, limits=(0.0, 1.0))
-    driver = DeviceDriver(device.path, config)
+    samples: list[Any] = []
+    driver = DeviceDriver(device.path, config, on_telemetry=samples.append)
+    assert driver.heartbeat_s == pytest.approx(0.050 / 4)  # the device's 50 ms, not the 10 ms asked
     driver.connect()
     driver.command(0, 0.5, 0.2)  # far beyond the stroke range
     hop = driver.wait_hop(0)
     assert hop["control"] == pytest.approx(PARAMS.control_stroke_max_m)
     assert driver.events.clamped_commands == 1
+    # The device's clock goes on at the new rate (1000 Hz, clamped): no reboot seen, no jump.
+    assert driver.events.device_resets == 0 and driver.stats.reconnects == 0
+    assert_continuous_clock(np.array([s.t_s for s in samples[-100:]]), 0.001)
     driver.stop()
 
 
@@ -207,11 +275,18 @@ def test_the_host_reconnects_to_a_restarted_device(tmp_path: Path) -> None:
 
     try:
         plant = SerialPlant(str(link), reconnect_timeout_s=5.0)
-        run = run_control(plant, pd(), 6, on_hop=restart)
+        with RunLog(tmp_path / "run.csv", source="serial") as log:
+            run = run_control(plant, pd(), 6, log=log, on_hop=restart)
         assert run.status == "ok" and run.n_hops == 6
         assert run.stats["reconnects"] == 1
         assert np.all(run.hops["measured_apex_m"] > 0.1)
         assert os.path.realpath(link) == devices[-1].path
+        # The log's time goes on across the restart (the new device's clock starts again at 0),
+        # and the hop times are on the same clock.
+        samples, hops, _ = read_log(tmp_path / "run.csv")
+        assert_continuous_clock(samples["t_s"])
+        assert np.all(np.diff(hops["apex_time_s"]) > 0)
+        assert samples["t_s"][0] < hops["apex_time_s"][0] and hops["apex_time_s"][-1] <= samples["t_s"][-1]
     finally:
         for d in devices:
             d.kill()
@@ -318,3 +393,225 @@ def test_a_live_window_without_a_display_is_a_clear_error(capsys: pytest.Capture
 
     assert main(["control", "--plant", "sim", "--hops", "2", "--live"]) == 2
     assert "no display" in capsys.readouterr().err
+
+
+def test_a_device_reboot_with_the_port_open_is_armed_again_and_the_clock_goes_on(
+    thread_device: ThreadDevice, tmp_path: Path
+) -> None:
+    def reset(hop: dict[str, object]) -> None:
+        if hop["index"] == 2:
+            thread_device.reboot()  # the device boots disarmed, its clock and seq at 0
+
+    plant = SerialPlant(thread_device.path, LENIENT)
+    with RunLog(tmp_path / "run.csv", source="serial") as log:
+        run = run_control(plant, pd(), 6, log=log, on_hop=reset)
+    assert run.status == "ok" and run.n_hops == 6
+    np.testing.assert_array_equal(run.hops["index"], np.arange(6))
+    assert run.stats["device_resets"] == 1 and run.stats["reconnects"] == 0
+    assert run.stats["seq_gaps"] == 0 and run.stats["faults"] == []
+    samples, hops, _ = read_log(tmp_path / "run.csv")
+    assert_continuous_clock(samples["t_s"])
+    assert np.all(np.diff(hops["apex_time_s"]) > 0) and hops["apex_time_s"][-1] <= samples["t_s"][-1]
+    assert thread_device.device.stats.hops >= 3  # the rebooted device ran the last hops
+
+
+def test_a_command_refused_by_a_rebooted_device_arms_it_again(thread_device: ThreadDevice) -> None:
+    """The rebooted device's first word is the refusal of a command sent while it was down."""
+    driver = DeviceDriver(thread_device.path, LENIENT)
+    driver.connect()
+    driver.command(0, 0.13, 0.2)
+    driver.wait_hop(0)
+    thread_device.halt()
+    driver.command(1, 0.13, 0.2)  # waits in the pty for the device that boots next
+    thread_device.boot()
+    hop = driver.wait_hop(1, timeout_s=60.0)
+    assert hop["index"] == 1 and hop["measured_apex_m"] > 0.1
+    assert (m.COMMAND, m.STATUS_NOT_ARMED) in driver.events.refused
+    assert driver.events.device_resets == 1 and driver.stats.seq_gaps == 0
+    driver.stop()
+
+
+class LosesHopReport(VirtualDevice):
+    """Loses the hop report of hop 3 once, as a corrupted frame would be (a sequence gap)."""
+
+    lost = False
+
+    def send(self, kind: int, *, droppable: bool = False, **fields: int) -> None:
+        if kind == m.HOP and fields["hop_index"] == 3 and not self.lost:
+            self.lost = True
+            self._seq = (self._seq + 1) & 0xFFFF
+            return
+        super().send(kind, droppable=droppable, **fields)
+
+
+@pytest.mark.parametrize("rate_hz", [500, 0], ids=["telemetry shows the next hop", "the next report"])
+def test_a_lost_hop_report_is_skipped_and_the_loop_goes_on(rate_hz: int) -> None:
+    """The device repeats the last control when no command comes: the host sees it in a later
+    hop (from telemetry, or with telemetry off from that hop's report) and goes on from there."""
+    dev = ThreadDevice(LosesHopReport, hold_ms=500.0)
+    try:
+        config = DeviceConfig(telemetry_rate_hz=rate_hz, watchdog_ms=1000)
+        plant = SerialPlant(dev.path, config, hop_timeout_s=60.0)
+        run = run_control(plant, pd(), 8)
+    finally:
+        dev.close()
+    assert run.status == "ok", run.status
+    np.testing.assert_array_equal(run.hops["index"], [0, 1, 2, 4, 5, 6, 7])
+    assert run.stats["hops_skipped"] == 1 and run.stats["frames_lost"] == 1
+    # Hop 4 repeated hop 3's control (the device's), and the loop commanded hop 5 from it.
+    assert np.all(run.hops["measured_apex_m"] > 0.1) and np.all(np.isfinite(run.hops["control"]))
+    assert dev.device.stats.hops == 8
+
+
+def test_a_slow_controller_keeps_the_link_alive() -> None:
+    """The controller takes three watchdog times for one hop: the link is serviced meanwhile (the
+    device holds the robot at the apex for the command, rather than repeating the last one)."""
+    dev = ThreadDevice(watchdog_ms=500)
+    inner = pd()
+
+    class Slow:
+        def setpoint(self, index: int) -> float:
+            return 0.2
+
+        def control(self, index: int, last: dict[str, Any] | None) -> float:
+            if index == 2:
+                time.sleep(1.5)  # a slow computation, not a wait for the device
+            return float(inner.control(index, last))  # type: ignore[attr-defined]
+
+    try:
+        run = run_control(SerialPlant(dev.path, DeviceConfig(watchdog_ms=500)), Slow(), 5)
+    finally:
+        dev.close()
+    assert run.status == "ok" and run.n_hops == 5
+    assert run.stats["faults"] == [] and dev.device.stats.faults == []
+
+
+def test_a_device_fault_ends_the_run_at_once_with_its_code() -> None:
+    dev = ThreadDevice()  # waits at the apex for hop 2's command
+    plant = SerialPlant(dev.path, hop_timeout_s=120.0)  # a timeout would say "device lost"
+    inner = pd()
+
+    class GoesSilent:
+        def control(self, index: int, last: dict[str, Any] | None) -> float:
+            if index == 2:
+                plant.driver.heartbeats_enabled = False  # the host stops feeding the watchdog
+                time.sleep(0.6)
+            return float(inner.control(index, last))  # type: ignore[attr-defined]
+
+    try:
+        run = run_control(plant, GoesSilent(), 10)
+    finally:
+        dev.close()
+    assert run.status.startswith("fault: device fault 1 (watchdog)"), run.status
+    assert run.n_hops == 2 and [f["code"] for f in run.stats["faults"]] == [m.FAULT_WATCHDOG]
+    assert not plant.driver.link.is_open
+
+
+def test_a_refused_command_is_an_error_not_a_timeout(thread_device: ThreadDevice) -> None:
+    driver = DeviceDriver(thread_device.path, LENIENT)
+    driver.connect()
+    assert driver._request(m.DISARM) == m.STATUS_OK
+    driver.command(0, 0.13, 0.2)
+    with pytest.raises(CommandRefused, match="hop 0: not armed") as err:
+        driver.wait_hop(0, timeout_s=120.0)
+    assert err.value.status == m.STATUS_NOT_ARMED
+    assert driver.events.device_resets == 0  # the host disarmed it: not a reboot
+    driver.stop()
+
+
+def test_an_armed_idle_link_is_fed_at_the_watchdog_the_device_applies(thread_device: ThreadDevice) -> None:
+    """9000 ms is clamped to the protocol's 2000 ms: the heartbeats come every 500 ms, not 2.25 s."""
+    driver = DeviceDriver(thread_device.path, DeviceConfig(watchdog_ms=9000))
+    assert driver.heartbeat_s == pytest.approx(0.5)
+    driver.connect()
+    assert thread_device.device.config["watchdog_ms"] == 2000
+    end = time.monotonic() + 2.5  # past 2.25 s, the heartbeat period of the requested watchdog
+    while time.monotonic() < end:
+        driver.poll(0.01)
+    assert driver.events.faults == [] and thread_device.device.fault is None
+    driver.stop()
+
+
+def test_a_non_finite_control_is_refused_on_the_host(thread_device: ThreadDevice) -> None:
+    class NanAfterTwo:
+        def control(self, index: int, last: dict[str, Any] | None) -> float:
+            return 0.13 if index < 2 else math.nan
+
+    driver = DeviceDriver(thread_device.path)
+    for bad in (math.nan, math.inf):
+        with pytest.raises(hopper.ParameterError, match="finite") as err:
+            driver.command(0, bad)
+        assert err.value.name == "control"
+    serial_run = run_control(SerialPlant(thread_device.path, LENIENT), NanAfterTwo(), 4)
+    sim_run = run_control(SimPlant(PARAMS), NanAfterTwo(), 4)
+    for run in (serial_run, sim_run):
+        assert run.status.startswith("error: ") and "control" in run.status and run.n_hops == 2
+    assert serial_run.stats["clamped_commands"] == 0  # never sent as MISSING and clamped
+    assert thread_device.device.stats.hops == 2
+
+
+def test_device_times_wrap_at_2_to_the_32_and_never_read_as_missing() -> None:
+    assert m.time_us(2**32 * 1e-6) == 0
+    assert m.time_us(4294.967294) == 2**32 - 2
+    assert m.time_us(4294.967295) == 2**32 - 2  # MISSING means unknown: moved by 1 us
+    assert m.time_us(4294.967296 + 0.5) == 500_000 and m.time_us(math.nan) == m.MISSING_U32
+    # The host unwraps a device clock across its wrap without a step.
+    samples: list[Any] = []
+    driver = DeviceDriver("loop://", on_telemetry=samples.append)
+    driver.link.open()
+    times = 4294.960 + 0.002 * np.arange(8)
+    for k, t in enumerate(times):
+        fields = {"stroke_um": 0, "body_height_um": 0, "valve": 2, "flags": 0, "hop_index": 0}
+        driver.link.send_raw(m.frame(m.TELEMETRY, k, t_us=m.time_us(t), **fields))
+    deadline = time.monotonic() + 10.0
+    while len(samples) < times.size and time.monotonic() < deadline:
+        driver.poll(0.01)
+    np.testing.assert_allclose([s.t_s for s in samples], times, atol=1e-9)
+    driver.stop()
+
+
+def test_ctrl_c_in_the_loop_stops_the_device_and_keeps_the_hops(thread_device: ThreadDevice) -> None:
+    def interrupt(hop: dict[str, object]) -> None:
+        if hop["index"] == 2:
+            raise KeyboardInterrupt
+
+    plant = SerialPlant(thread_device.path, LENIENT)
+    with pytest.raises(hopper.InterruptedRun) as err:
+        run_control(plant, pd(), 10, on_hop=interrupt)
+    run = err.value.result
+    assert run.status == "interrupted" and run.n_hops == 3  # type: ignore[attr-defined]
+    assert not plant.driver.link.is_open
+    deadline = time.monotonic() + 10.0
+    while thread_device.device.armed and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not thread_device.device.armed  # disarmed: valve to exhaust
+
+
+def test_ctrl_c_on_hopper_control_prints_the_summary(device: Device, tmp_path: Path) -> None:
+    log = tmp_path / "run.csv"
+    cmd = [sys.executable, "-m", "hopper.cli", "control", "--plant", device.path, "--hops", "500"]
+    proc = subprocess.Popen(
+        cmd + ["--json", "--log", str(log)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_ctrl_c,
+    )
+    try:
+        hops_file = tmp_path / "run.hops.csv"
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if hops_file.exists() and len(hops_file.read_text().splitlines()) > 3:  # a header, 3 hops
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["status"] == "interrupted" and summary["hops"] >= 3
+    samples, hops, _ = read_log(log)
+    assert hops["index"].size == summary["hops"] and samples["t_s"].size == summary["samples"]

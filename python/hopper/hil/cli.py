@@ -9,7 +9,7 @@ import sys
 from typing import Any
 
 from .._loading import load_params
-from ..errors import ParameterError
+from ..errors import InterruptedRun, ParameterError
 from .controllers import CONTROLLERS, make_controller
 
 # The device, driver, log and loop modules (pyserial, pyarrow, ptys) load when a command runs.
@@ -73,7 +73,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 def cmd_control(args: argparse.Namespace) -> int:
     from .driver import DeviceConfig
     from .log import RunLog
-    from .loop import Plant, SerialPlant, SimPlant, plot_apex, run_control
+    from .loop import ControlRun, Plant, SerialPlant, SimPlant, plot_apex, run_control
 
     params = load_params(args.params, args.set)
     options: dict[str, float] = {}
@@ -106,8 +106,13 @@ def cmd_control(args: argparse.Namespace) -> int:
             live = LiveApexPlot(args.plot, window=True, title=f"{args.controller} on {args.plant} (live)")
         except RuntimeError as err:
             raise ValueError(str(err)) from None
+    interrupted = False
     try:
         run = run_control(plant, controller, args.hops, log=log, on_hop=live)
+    except InterruptedRun as err:  # Ctrl-C: the device was stopped; report the hops so far
+        if not isinstance(err.result, ControlRun):
+            raise
+        run, interrupted = err.result, True
     finally:
         if log is not None:
             log.close()
@@ -132,6 +137,8 @@ def cmd_control(args: argparse.Namespace) -> int:
         print(f"status: {run.status}; {run.samples} telemetry samples; link {summary['link']}")
     if args.plot:
         print(f"plot saved to {args.plot}", file=sys.stderr if args.json else sys.stdout)
+    if interrupted:
+        return 130  # the shell's code for SIGINT
     return 0 if run.status == "ok" else 1
 
 

@@ -95,7 +95,7 @@ class VirtualDevice:
         out = dict(c)
         rate = c["telemetry_rate_hz"]
         out["telemetry_rate_hz"] = 0 if rate == 0 else min(1000, max(10, rate))
-        out["watchdog_ms"] = min(2000, max(50, c["watchdog_ms"]))
+        out["watchdog_ms"] = m.applied_watchdog_ms(c["watchdog_ms"])
         lo, hi = self.hard_limits[m.CONTROL_VARIABLES[c["control_variable"]]]
         a, b = (min(hi, max(lo, c["control_min"])), min(hi, max(lo, c["control_max"])))
         out["control_min"], out["control_max"] = min(a, b), max(a, b)
@@ -301,9 +301,11 @@ class VirtualDevice:
         self.robot.vent()
         wall0 = time.monotonic()
         self._last_frame_wall = wall0
-        k = 0
+        t_anchor, k, period = 0.0, 0, self.period_s
         while not self._stop.is_set():
-            t_dev = k * self.period_s
+            if self.period_s != period:  # reconfigured: the clock goes on, ticking at the new rate
+                t_anchor, k, period = t_anchor + k * period, 0, self.period_s
+            t_dev = t_anchor + k * period
             if duration_s is not None and t_dev > duration_s:
                 break
             wait = wall0 + t_dev / self.speed - time.monotonic()

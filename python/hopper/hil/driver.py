@@ -25,6 +25,36 @@ class DeviceLost(LinkError):
     """The port went away and no reconnect succeeded within the reconnect time."""
 
 
+class DeviceFault(LinkError):
+    """The device reported a fault (valve exhausted, fault latched until the next arm): `code`
+    (1 watchdog, 2 stalled, 3 sensor, 4 overrun; 0 when only telemetry's fault flag arrived, the
+    report lost), `detail` and the device time `t_s` (the log's clock). Raised by `wait_hop`, so
+    that a loop ends at once instead of waiting out a timeout."""
+
+    def __init__(self, code: int, detail: int, t_s: float) -> None:
+        if code == 0:  # telemetry shows the fault flag, the fault report was lost
+            text = f"the device latched a fault by t = {t_s:.3f} s (its report was lost); valve exhausted"
+        else:
+            name = m.FAULT_NAMES.get(code, "unknown")
+            what = f"{detail} ms without a valid frame" if code == m.FAULT_WATCHDOG else f"detail {detail}"
+            text = f"device fault {code} ({name}) at t = {t_s:.3f} s ({what}); valve exhausted"
+        super().__init__(text)
+        self.code = code
+        self.detail = detail
+        self.t_s = t_s
+
+
+class CommandRefused(LinkError):
+    """The device refused a hop's command (ack `status`: 2 not armed or fault latched, 3 bad
+    payload). Raised by `wait_hop`."""
+
+    def __init__(self, hop_index: int, status: int) -> None:
+        name = m.STATUS_NAMES.get(status, "unknown")
+        super().__init__(f"the device refused the command of hop {hop_index}: {name} (status {status})")
+        self.hop_index = hop_index
+        self.status = status
+
+
 @dataclass(frozen=True)
 class DeviceConfig:
     """What the host configures: telemetry rate (Hz), watchdog (ms), the control variable
@@ -66,11 +96,16 @@ class Telemetry:
 
 @dataclass
 class DriverEvents:
-    """What the driver has seen besides telemetry: faults, clamped commands, refused frames."""
+    """What the driver has seen besides telemetry: faults (`t_s` on the log's clock), clamped
+    commands, refused frames as (kind, status), device resets (the device rebooted with the port
+    open and was armed again) and hops skipped (hops whose report the loop did not get in time:
+    lost on the link, or overtaken by a later hop's)."""
 
     faults: list[dict[str, float]] = field(default_factory=list)
     clamped_commands: int = 0
     refused: list[tuple[int, int]] = field(default_factory=list)
+    device_resets: int = 0
+    hops_skipped: int = 0
 
 
 class DeviceDriver:
@@ -79,7 +114,15 @@ class DeviceDriver:
     (it reads, and sends a heartbeat every `heartbeat_s`, by default a quarter of the watchdog);
     `command()` sends one hop's control and `wait_hop()` returns its apex report. A lost port is
     reopened for up to `reconnect_timeout_s` (then `DeviceLost`); `stop()` disarms (valve to
-    exhaust) and closes, and never raises."""
+    exhaust) and closes, and never raises.
+
+    The heartbeat period follows the watchdog the device applies: the configured one clamped to
+    50..2000 ms, as every protocol-v1 device clamps it (the ack does not carry the value). The
+    driver also notices a device that rebooted with the port open (telemetry disarmed without a
+    fault, or its clock going back): it continues the log's clock, arms it again and re-sends the
+    pending command, as after a reconnect (counted in `events.device_resets`). `wait_hop` raises
+    `DeviceFault` or `CommandRefused` as soon as the device reports one, and catches up when a hop
+    report was lost (see there)."""
 
     def __init__(
         self,
@@ -97,7 +140,8 @@ class DeviceDriver:
         self.link = Link(url, baudrate=baudrate)
         self.timeout_s = timeout_s
         self.reconnect_timeout_s = reconnect_timeout_s
-        self.heartbeat_s = self.config.watchdog_ms / 4000.0 if heartbeat_s is None else heartbeat_s
+        applied_ms = m.applied_watchdog_ms(self.config.watchdog_ms)
+        self.heartbeat_s = applied_ms / 4000.0 if heartbeat_s is None else heartbeat_s
         self.on_telemetry = on_telemetry
         self.heartbeats_enabled = True
         self.device_hello: dict[str, int] | None = None
@@ -111,6 +155,15 @@ class DeviceDriver:
         self._last_t_us: int | None = None
         self._last_t_s = -math.inf
         self.telemetry_count = 0
+        self.fault: dict[str, float] | None = None  # the fault the device has latched, as reported
+        self._armed = False  # the host armed the device and has not disarmed it
+        self._reset_pending = False
+        self._device_hop: int | None = None  # telemetry's hop index (u16) since the last (re)arm
+        self._device_epoch = 0  # counts the times the device's clock and hop index may have restarted
+        self._command_seq: int | None = None
+        self._rx_seq: int | None = None  # the sequence number of the last message dispatched
+        self._command_status: int | None = None
+        self._rearmed_for_command = False  # the device was armed again for the pending command
 
     @property
     def stats(self) -> LinkStats:
@@ -149,6 +202,8 @@ class DeviceDriver:
             raise LinkError("the device refused to arm")
 
     def _request(self, kind: int, **fields: int) -> int:
+        if kind == m.DISARM:
+            self._armed = False  # telemetry may now show the device disarmed: not a reboot
         seq = self.link.send(kind, **fields)
         deadline = time.monotonic() + self.timeout_s
         while seq not in self._acks:
@@ -163,11 +218,13 @@ class DeviceDriver:
         while True:
             try:
                 self.link.open()
+                self._rx_seq = None
+                # Before the handshake, whose replies come with telemetry: the device may have
+                # restarted, and the log's time goes on from its last sample (no false wrap).
+                self._new_device_clock()
                 self._handshake()
                 self.link.stats.reconnects += 1
-                self._last_t_us = None  # the device may have restarted: keep the log's time going
-                if self._last_command is not None:
-                    self.command(*self._last_command)
+                self._resend()
                 return
             except (OSError, serial.SerialException, LinkError) as err:
                 self.link.close()
@@ -175,16 +232,42 @@ class DeviceDriver:
                     raise DeviceLost(f"lost {self.link.url} ({reason}); no reconnect: {err}") from err
                 time.sleep(0.05)
 
+    def _new_device_clock(self) -> None:
+        """The device's clock and hop index may have restarted: the next sample continues the log."""
+        self._last_t_us = None
+        self._armed = False
+        self._device_hop = None
+        self._device_epoch += 1
+
+    def _resend(self) -> None:
+        if self._last_command is not None:
+            self.command(*self._last_command)
+
+    def _recover_reset(self) -> None:
+        """The device rebooted with the port open: hello, configure and arm it again in place (a
+        reopen could reset a USB board once more), then re-send the pending command."""
+        self._reset_pending = False
+        self.events.device_resets += 1
+        try:
+            self._handshake()
+        except LinkError as err:
+            self._reconnect(err)
+            return
+        self._resend()
+
     # -- traffic -------------------------------------------------------------------------------
     def poll(self, timeout_s: float = 0.005) -> None:
         """Reads what arrived (dispatching telemetry, hops, faults and acks) and sends a
-        heartbeat when one is due; reconnects if the port is gone."""
+        heartbeat when one is due; reconnects if the port is gone, and arms a device that
+        rebooted again."""
         try:
             now = time.monotonic()
             if self.heartbeats_enabled and now - self._last_heartbeat >= self.heartbeat_s:
                 self._last_heartbeat = now
                 self.link.send(m.HEARTBEAT, host_time_ms=int((now - self._t0) * 1000) & 0xFFFFFFFF)
             self._read(timeout_s)
+            if self._reset_pending:
+                self._recover_reset()
         except (OSError, serial.SerialException) as err:
             self._reconnect(err)
 
@@ -199,14 +282,55 @@ class DeviceDriver:
                 0 if not math.isfinite(self._last_t_s) else round(self._last_t_s * 1e6) - t_us
             )
         elif t_us < self._last_t_us:
-            self._time_base_us += 2**32  # the device's 32-bit microseconds wrapped
+            self._time_base_us += m.TIME_WRAP_US  # the device's 32-bit microseconds wrapped
         self._last_t_us = t_us
         return (t_us + self._time_base_us) * 1e-6
 
+    def _event_time_s(self, us: int) -> float:
+        """A device time of an event (hop, fault) on the log's clock: the unwrapping nearest to the
+        latest telemetry sample (the event may lie just before or just after a wrap)."""
+        if us == m.MISSING_U32:
+            return math.nan
+        base = self._time_base_us
+        if self._last_t_us is not None:
+            if us > self._last_t_us + 2**31:
+                base -= m.TIME_WRAP_US  # reported just before a wrap that telemetry already passed
+            elif us < self._last_t_us - 2**31:
+                base += m.TIME_WRAP_US  # after a wrap that telemetry has not shown yet
+        return (us + base) * 1e-6
+
+    def _telemetry_restarted(self, t_us: int, flags: int) -> bool:
+        """Whether this sample comes from a device that rebooted: armed by the host, it shows
+        neither armed nor a fault (a device boots disarmed), or its clock went back by less than
+        half the wrap (a wrap goes back by almost 2^32 us)."""
+        if self._armed and not flags & (m.FLAG_ARMED | m.FLAG_FAULT):
+            return True
+        last = self._last_t_us
+        return last is not None and 0 < last - t_us < 2**31
+
+    def _rebooted(self, seq: int, prev_seq: int | None, *, rearm: bool) -> None:
+        """The frame `seq` is the first of a device that rebooted: its clock, hop index and
+        sequence numbers start again (the gap to `seq` is no loss); arm it again if `rearm`."""
+        self._reset_pending = rearm
+        self._new_device_clock()
+        gap = 0 if prev_seq is None else (seq - prev_seq - 1) & 0xFFFF
+        if gap:
+            stats = self.link.stats
+            stats.seq_gaps = max(0, stats.seq_gaps - 1)
+            stats.frames_lost = max(0, stats.frames_lost - gap)
+
     def _dispatch(self, msg: m.Message) -> None:
         f = msg.fields
+        prev_seq, self._rx_seq = self._rx_seq, msg.seq
         if msg.kind == m.TELEMETRY:
+            if self._telemetry_restarted(f["t_us"], f["flags"]):
+                self._rebooted(msg.seq, prev_seq, rearm=self._armed)
             t_s = self._device_time_s(f["t_us"])
+            self._device_hop = f["hop_index"]
+            if self._armed and f["flags"] & m.FLAG_FAULT:  # a fault whose report was lost
+                self.fault = {"code": 0, "valve": f["valve"], "t_us": f["t_us"], "t_s": t_s, "detail": 0}
+                self.events.faults.append(self.fault)
+                self._armed = False
             if t_s <= self._last_t_s:
                 return
             self._last_t_s = t_s
@@ -226,27 +350,40 @@ class DeviceDriver:
         elif msg.kind == m.HOP:
             self._hops.append(self._hop_record(f))
         elif msg.kind == m.FAULT:
-            self.events.faults.append(
-                {"code": f["code"], "valve": f["valve"], "t_us": f["t_us"], "detail": f["detail"]}
-            )
+            fault = {
+                "code": f["code"],
+                "valve": f["valve"],
+                "t_us": f["t_us"],
+                "t_s": self._event_time_s(f["t_us"]),
+                "detail": f["detail"],
+            }
+            self.events.faults.append(fault)
+            self.fault = fault
+            self._armed = False
         elif msg.kind == m.ACK:
             if f["status"] == m.STATUS_CLAMPED and f["acked_kind"] == m.COMMAND:
                 self.events.clamped_commands += 1
             elif f["status"] not in (m.STATUS_OK, m.STATUS_CLAMPED):
                 self.events.refused.append((f["acked_kind"], f["status"]))
+            if f["acked_kind"] == m.ARM and f["status"] == m.STATUS_OK:
+                self._armed = True
+                self.fault = None  # arming clears the device's latched fault
+                self._device_hop = None
+                self._device_epoch += 1
+            if f["acked_kind"] == m.COMMAND and f["acked_seq"] == self._command_seq:
+                self._command_status = f["status"]
+                rebooted = f["status"] == m.STATUS_NOT_ARMED and self._armed and self.fault is None
+                if rebooted and not self._rearmed_for_command:
+                    # Armed, no fault, yet "not armed": the device rebooted before its telemetry
+                    # said so. Arm it again and re-send the command, once.
+                    self._rearmed_for_command = True
+                    self._rebooted(msg.seq, prev_seq, rearm=True)
             self._acks[f["acked_seq"]] = f
         elif msg.kind == m.HELLO and f["role"] == m.ROLE_DEVICE:
             self.device_hello = f
 
     def _hop_record(self, f: dict[str, int]) -> dict[str, Any]:
-        def t(us: int) -> float:
-            if us == m.MISSING_U32:
-                return math.nan
-            base = self._time_base_us
-            if self._last_t_us is not None and us > self._last_t_us + 2**31:
-                base -= 2**32  # reported just before a wrap that telemetry already passed
-            return (us + base) * 1e-6
-
+        t = self._event_time_s
         return {
             "index": f["hop_index"],
             "control": m.from_micro(f["control"]),
@@ -258,10 +395,16 @@ class DeviceDriver:
         }
 
     def command(self, hop_index: int, control: float, setpoint_m: float = math.nan) -> None:
-        """Sends the control (m of stroke or duty) of hop `hop_index`."""
+        """Sends the control (m of stroke or duty) of hop `hop_index`. A NaN or infinite control
+        raises ParameterError (the wire has no "no control"); a NaN set-point is sent as unknown."""
+        if not math.isfinite(control):
+            raise ParameterError(f"the control of hop {hop_index} must be finite, got {control}", "control")
+        if self._last_command is None or self._last_command[0] != hop_index:
+            self._rearmed_for_command = False
         self._last_command = (hop_index, control, setpoint_m)
+        self._command_status = None
         try:
-            self.link.send(
+            self._command_seq = self.link.send(
                 m.COMMAND,
                 hop_index=hop_index & 0xFFFF,
                 control=m.to_micro(control),
@@ -270,22 +413,76 @@ class DeviceDriver:
         except (OSError, serial.SerialException) as err:
             self._reconnect(err)
 
+    def _raise_for_device(self, hop_index: int) -> None:
+        """DeviceFault for a latched fault, CommandRefused for a refused command of this hop."""
+        if self.fault is not None:
+            fault = self.fault
+            raise DeviceFault(int(fault["code"]), int(fault["detail"]), fault["t_s"])
+        status = self._command_status
+        if self._reset_pending:
+            return  # re-armed and re-sent at the next poll
+        if status is not None and status not in (m.STATUS_OK, m.STATUS_CLAMPED):
+            raise CommandRefused(self._last_command[0] if self._last_command else hop_index, status)
+
+    def _read_through(self, t_s: float, limit_s: float = 0.05) -> None:
+        """Reads on (briefly) until telemetry reaches device time `t_s`: the sample of the tick that
+        saw an apex follows its report, and belongs to the log before the loop goes on."""
+        if not self.config.telemetry_rate_hz or not math.isfinite(t_s):
+            return
+        deadline = time.monotonic() + limit_s
+        try:
+            while self._last_t_s < t_s and time.monotonic() < deadline:
+                self._read(0.005)
+        except (OSError, serial.SerialException):
+            pass  # the next poll reconnects
+
     def wait_hop(self, hop_index: int, timeout_s: float = 5.0) -> dict[str, Any]:
-        """Polls until the apex report of `hop_index` arrives; LinkError after `timeout_s`."""
+        """Polls until the apex report of `hop_index` arrives and returns it; LinkError after
+        `timeout_s`, DeviceFault or CommandRefused as soon as the device reports one.
+
+        A lost report does not stall the loop: the device goes on hopping (it repeats the last
+        control when no command comes), so when a later hop's report arrives, or telemetry shows
+        the device past `hop_index` (in a later hop after it was seen in this one), the wait moves
+        on to the newest hop and returns its report; its `index` says which hop it is, and the
+        hops passed over are counted in `events.hops_skipped`."""
+        target = hop_index  # the hop whose report is awaited (unwrapped)
+        began = False  # telemetry showed the device in the target hop (since `epoch`)
+        epoch = self._device_epoch
         deadline = time.monotonic() + timeout_s
         while True:
+            newest: dict[str, Any] | None = None
             while self._hops:
                 hop = self._hops.popleft()
-                if hop["index"] == hop_index & 0xFFFF:
-                    hop["index"] = hop_index
-                    return hop
+                ahead = (hop["index"] - target) & 0xFFFF
+                if ahead < 0x8000:  # the awaited hop, or a later one (the awaited report was lost)
+                    target += ahead
+                    hop["index"] = target
+                    newest = hop
+                # else: an earlier hop's report (a stale one, or repeated after a reconnect)
+            if newest is not None:
+                self.events.hops_skipped += newest["index"] - hop_index
+                self._read_through(newest["apex_time_s"])
+                return newest
+            self._raise_for_device(target)
+            if self._device_epoch != epoch:  # a reconnect or a reboot: telemetry's hop index restarts
+                began, epoch = False, self._device_epoch
+            if self._device_hop is not None:
+                ahead = (self._device_hop - target) & 0xFFFF
+                if ahead == 0:
+                    began = True
+                elif began and ahead < 0x8000:
+                    # The device is in a later hop: the awaited report was lost on the link. Its
+                    # reports come before the next hop's telemetry, so this one is gone for good.
+                    target += ahead
+                    deadline = time.monotonic() + timeout_s
             if time.monotonic() > deadline:
-                raise LinkError(f"no apex report of hop {hop_index} within {timeout_s} s")
+                raise LinkError(f"no apex report of hop {target} within {timeout_s} s")
             self.poll()
 
     def stop(self) -> None:
         """Disarms (the device exhausts the valve), waits briefly for the ack, closes the port.
         Never raises: use it in `finally`."""
+        self._armed = False
         try:
             if self.link.is_open:
                 seq = self.link.send(m.DISARM)

@@ -4,27 +4,38 @@ hop, every telemetry sample and hop logged."""
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
 from .. import _core
 from ..control import Sensors
-from ..errors import HopperError
+from ..errors import HopperError, InterruptedRun
+from . import messages as m
 from .controllers import setpoint_of
-from .driver import DeviceConfig, DeviceDriver, LinkError, Telemetry
+from .driver import CommandRefused, DeviceConfig, DeviceDriver, DeviceFault, LinkError, Telemetry
 from .log import HOP_COLUMNS, RunLog
 from .robot import SimulatedRobot
 
 SampleSink = Callable[[float, float, float, int, int, int], None]
+T = TypeVar("T")
+
+
+class Stalled(HopperError):
+    """The robot stopped hopping (no apex): a simulated plant's hop ended without one."""
 
 
 class Plant(Protocol):
     """What the loop drives: `start(sink)`, then `run_hop(index, control, setpoint_m)` per hop
-    (returns the hop's record, with the HOP_COLUMNS keys), then `stop()`."""
+    (returns the hop's record, with the HOP_COLUMNS keys; its `index` may be later than `index`
+    when reports were lost, and the loop goes on after it), then `stop()`. A plant that must be
+    serviced while the controller computes may also have `serviced(fn)`: calls `fn()` and
+    returns its result, keeping the plant alive meanwhile (`SerialPlant`)."""
 
     source: str
 
@@ -69,12 +80,68 @@ class SimPlant:
                 self._sink(t_s, stroke, body, self.robot.valve, index, self._k & 0xFFFF)
             if record is not None:
                 if record.get("stalled"):
-                    raise HopperError(f"the robot stalled in hop {index}")
+                    raise Stalled(f"the robot stalled in hop {index}")
                 out = {k: float(record.get(k, math.nan)) for k in HOP_COLUMNS[1:]}
                 return dict(out, index=index, setpoint_m=setpoint_m)
 
     def stop(self) -> None:
         pass
+
+
+class _LinkService:
+    """A thread that polls `driver` while the loop's thread is busy in a call (`call(fn)`) that
+    lasts longer than `delay_s`; a quick call never waits for it."""
+
+    def __init__(self, driver: DeviceDriver, delay_s: float) -> None:
+        self.driver = driver
+        self.delay_s = delay_s
+        self.error: BaseException | None = None
+        self._busy = threading.Event()  # the loop's thread is in a call
+        self._idle = threading.Event()  # ... and is out of it again
+        self._idle.set()
+        self._polling = threading.Lock()  # held by the worker while it uses the driver
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="hopper-link-service", daemon=True)
+        self._thread.start()
+
+    def call(self, fn: Callable[[], T]) -> T:
+        self.error = None
+        self._idle.clear()
+        self._busy.set()
+        try:
+            result = fn()
+        finally:
+            self._busy.clear()
+            self._idle.set()
+            with self._polling:  # a poll in progress ends before this thread uses the driver
+                pass
+        if self.error is not None:
+            raise self.error
+        return result
+
+    def _run(self) -> None:
+        while True:
+            self._busy.wait()
+            if self._closed:
+                return
+            if self._idle.wait(self.delay_s):
+                continue  # a quick call: nothing to do
+            while True:
+                with self._polling:
+                    if not self._busy.is_set() or self._closed:
+                        break
+                    try:
+                        self.driver.poll(0.005)
+                    except BaseException as err:  # raised in the loop's thread after the call
+                        self.error = err
+                        break
+            self._idle.wait()
+
+    def close(self) -> None:
+        self._closed = True
+        self._busy.set()
+        self._idle.set()
+        self._thread.join(timeout=10.0)
 
 
 class SerialPlant:
@@ -102,6 +169,7 @@ class SerialPlant:
         )
         self.hop_timeout_s = hop_timeout_s
         self._sink: SampleSink | None = None
+        self._service: _LinkService | None = None
 
     def _sample(self, s: Telemetry) -> None:
         if self._sink is not None:
@@ -110,19 +178,42 @@ class SerialPlant:
     def start(self, sink: SampleSink) -> None:
         self._sink = sink
         self.driver.connect()
+        self._service = _LinkService(self.driver, min(0.02, self.driver.heartbeat_s / 2))
 
     def run_hop(self, index: int, control: float, setpoint_m: float) -> dict[str, Any]:
         self.driver.command(index, control, setpoint_m)
         return self.driver.wait_hop(index, self.hop_timeout_s)
 
+    def serviced(self, fn: Callable[[], T]) -> T:
+        """Calls `fn()` (the controller, the loop's `on_hop`) in this thread while the link stays
+        serviced: when the call takes longer than a moment, a worker reads telemetry, hop
+        reports and faults and sends the heartbeats until it returns, so that a slow controller
+        does not trip the device's watchdog. `fn` must not use the driver itself. The worker's
+        error (a lost device) is raised after `fn` returns. `fn` stays in the calling thread
+        (GUI callbacks, Ctrl-C); one native call that holds the GIL for longer than the watchdog
+        can still starve the worker."""
+        if self._service is None:
+            return fn()
+        return self._service.call(fn)
+
     def stop(self) -> None:
+        if self._service is not None:
+            self._service.close()
+            self._service = None
         self.driver.stop()
 
 
 @dataclass
 class ControlRun:
     """A finished loop: the hop records as columns, why it ended ("ok", "device lost: ...",
-    "stalled: ..."), the telemetry samples seen, and the link's counters (serial plants)."""
+    "stalled: ..."), the telemetry samples seen, and the link's counters (serial plants).
+
+    `status` is "ok"; "device lost: ..." (the port went and did not come back, or no report
+    within the hop timeout); "fault: ..." (the device reported a fault: its code and name, e.g.
+    watchdog); "stalled: ..." (the robot stopped hopping: the simulator's, or the device's fault
+    code 2); "refused: ..." (the device refused a command, with its status); "error: ..." (any
+    other hopper error, e.g. a NaN control); or "interrupted" (Ctrl-C: `run_control` raises
+    `InterruptedRun` with this run as its `result`)."""
 
     hops: dict[str, np.ndarray]
     status: str
@@ -132,6 +223,26 @@ class ControlRun:
     @property
     def n_hops(self) -> int:
         return int(self.hops["index"].size)
+
+
+def _serviced(plant: Plant, fn: Callable[[], T]) -> T:
+    serviced = getattr(plant, "serviced", None)
+    if not callable(serviced):
+        return fn()
+    result: T = serviced(fn)
+    return result
+
+
+def _status(err: HopperError) -> str:
+    if isinstance(err, DeviceFault):
+        return f"{'stalled' if err.code == m.FAULT_STALLED else 'fault'}: {err}"
+    if isinstance(err, CommandRefused):
+        return f"refused: {err}"
+    if isinstance(err, LinkError):
+        return f"device lost: {err}"
+    if isinstance(err, Stalled):
+        return f"stalled: {err}"
+    return f"error: {err}"
 
 
 def run_control(
@@ -145,7 +256,13 @@ def run_control(
     """Runs `controller` (any object with `control(index, last_hop)`) on `plant` for `hops`
     hops. A link or plant failure ends the run early with its reason in `status`; the plant is
     always stopped (a serial device is disarmed: valve to exhaust) and the log keeps every sample
-    and hop up to that moment."""
+    and hop up to that moment.
+
+    The controller and `on_hop` run while the plant stays serviced (`SerialPlant.serviced`:
+    heartbeats go on). A hop whose report was lost is skipped: the loop continues after the
+    newest hop the plant reports, so the run ends after hop `hops - 1` with fewer records.
+    Ctrl-C stops the plant too and raises `InterruptedRun`, whose `result` is the run so far
+    (status "interrupted")."""
     if hops < 1:
         raise ValueError(f"hops must be at least 1, got {hops}")
     records: list[dict[str, Any]] = []
@@ -156,25 +273,31 @@ def run_control(
         if log is not None:
             log.sample(t_s, stroke_m, body_m, valve, hop, seq)
 
+    def decide(index: int, last: dict[str, Any] | None) -> tuple[float, float]:
+        return setpoint_of(controller, index), float(controller.control(index, last))
+
     status = "ok"
     try:
         plant.start(sink)
         last: dict[str, Any] | None = None
-        for i in range(hops):
-            setpoint = setpoint_of(controller, i)
-            control = float(controller.control(i, last))
+        i = 0
+        while i < hops:
+            setpoint, control = _serviced(plant, partial(decide, i, last))
             record = plant.run_hop(i, control, setpoint)
-            record["setpoint_m"] = setpoint
+            index = max(i, int(record.get("index", i)))
+            record["index"] = index
+            record["setpoint_m"] = setpoint if index == i else setpoint_of(controller, index)
             records.append(record)
             if log is not None:
-                log.hop(record)
+                log.hop(record)  # here, not while the plant is serviced: it flushes the samples
             if on_hop is not None:
-                on_hop(record)
+                _serviced(plant, partial(on_hop, record))
             last = record
-    except LinkError as err:
-        status = f"device lost: {err}"
+            i = index + 1
+    except KeyboardInterrupt:
+        status = "interrupted"
     except HopperError as err:
-        status = f"stalled: {err}"
+        status = _status(err)
     finally:
         plant.stop()
     stats: dict[str, Any] = {}
@@ -182,9 +305,16 @@ def run_control(
         stats.update(plant.driver.stats.as_dict())
         stats["faults"] = plant.driver.events.faults
         stats["clamped_commands"] = plant.driver.events.clamped_commands
+        stats["device_resets"] = plant.driver.events.device_resets
+        stats["hops_skipped"] = plant.driver.events.hops_skipped
     columns = {c: np.array([r.get(c, math.nan) for r in records], dtype=float) for c in HOP_COLUMNS}
     columns["index"] = columns["index"].astype(np.int64)
-    return ControlRun(columns, status, count[0], stats)
+    run = ControlRun(columns, status, count[0], stats)
+    if status == "interrupted":
+        interrupted = InterruptedRun(f"interrupted after {run.n_hops} hops")
+        interrupted.result = run
+        raise interrupted
+    return run
 
 
 def plot_apex(run: ControlRun, path: str | Path, title: str = "") -> None:

@@ -27,6 +27,22 @@ STATUS_OK, STATUS_CLAMPED, STATUS_NOT_ARMED, STATUS_BAD_PAYLOAD, STATUS_BUSY, ST
 VALVE_CLOSED, VALVE_SUPPLY, VALVE_EXHAUST = 0, 1, 2
 MISSING_I32 = -(2**31)
 MISSING_U32 = 2**32 - 1
+TIME_WRAP_US = 2**32
+WATCHDOG_MIN_MS, WATCHDOG_MAX_MS = 50, 2000
+FAULT_NAMES = {
+    FAULT_WATCHDOG: "watchdog",
+    FAULT_STALLED: "stalled",
+    FAULT_SENSOR: "sensor",
+    FAULT_OVERRUN: "overrun",
+}
+STATUS_NAMES = {
+    STATUS_OK: "ok",
+    STATUS_CLAMPED: "clamped",
+    STATUS_NOT_ARMED: "not armed or fault latched",
+    STATUS_BAD_PAYLOAD: "bad payload",
+    STATUS_BUSY: "busy",
+    STATUS_UNKNOWN_KIND: "unknown kind",
+}
 CONTROL_VARIABLES = ("stroke", "duty")
 SOFTWARE_VERSION = (0, 1)
 
@@ -57,7 +73,14 @@ def from_micro(value: int) -> float:
 
 
 def time_us(t_s: float) -> int:
-    """A device time (s) as wrapping microseconds; NaN becomes MISSING."""
+    """A device time (s) as microseconds wrapping at 2^32; NaN becomes MISSING. A time that lands
+    exactly on MISSING (0xFFFFFFFF) is sent 1 us earlier, so that MISSING stays unambiguous."""
     if not math.isfinite(t_s):
         return MISSING_U32
-    return round(t_s * 1e6) % MISSING_U32
+    us = round(t_s * 1e6) % TIME_WRAP_US
+    return MISSING_U32 - 1 if us == MISSING_U32 else us
+
+
+def applied_watchdog_ms(requested_ms: int) -> int:
+    """The watchdog (ms) a device applies for a configured `requested_ms` (clamped to 50..2000)."""
+    return min(WATCHDOG_MAX_MS, max(WATCHDOG_MIN_MS, requested_ms))
