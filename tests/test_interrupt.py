@@ -102,3 +102,27 @@ def test_ctrl_c_stops_a_single_long_hop() -> None:
     data, stopped_after = _interrupt(ONE_LONG_HOP)
     assert data == {"hops": 0, "status": "interrupted"}
     assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"
+
+
+BATCH = r"""
+import json, sys
+import hopper
+
+print("ready", flush=True)
+try:
+    hopper.simulate_many([hopper.Params.default()] * 2, hops=5_000_000, control=0.13, threads=2)
+except hopper.InterruptedRun as err:
+    runs = err.result
+    print(json.dumps({"types": sorted({type(r).__name__ for r in runs}),
+                      "statuses": sorted({r.status for r in runs}),
+                      "hops": [int(r.hops["hop"].size) for r in runs]}), flush=True)
+    sys.exit(0)
+sys.exit(3)
+"""
+
+
+def test_ctrl_c_on_a_batch_keeps_the_hops_of_the_runs_in_progress() -> None:
+    data, stopped_after = _interrupt(BATCH)
+    assert data["types"] == ["BatchRun"] and data["statuses"] == ["interrupted"]
+    assert min(data["hops"]) > 0, data["hops"]
+    assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"

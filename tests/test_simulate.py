@@ -8,6 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hopper
+from hopper.control import PD, Sensors
 from hopper.errors import HopperError, ParameterError, SolverError, TooManyStepsError
 from hopper.simulate import METHODS
 
@@ -258,3 +259,70 @@ def test_contacts_stiffer_than_the_event_location_resolves_are_refused(name: str
     auto = hopper.simulate(stiff, hops=3, control=0.13)
     tight = hopper.simulate(stiff, hops=3, control=0.13, method="rodas5p", rtol=1e-9)
     np.testing.assert_allclose(auto.hops["apex_foot_height_m"], tight.hops["apex_foot_height_m"], atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"rtol": "x"}, "rtol"),
+        ({"rtol": True}, "rtol"),
+        ({"control": "abc"}, "control"),
+        ({"atol": [1e-9] * 3}, "atol"),
+        ({"max_steps_per_hop": 1.5}, "max_steps_per_hop"),
+        ({"max_steps_per_hop": -1}, "max_steps_per_hop"),
+        ({"record": "no"}, "record"),
+        ({"hops": 2**64}, "hops"),
+        ({"hops": 2.5}, "hops"),
+        ({"hop_timeout_s": "5"}, "hop_timeout_s"),
+        ({"seed": 2**70}, "seed"),
+    ],
+)
+def test_wrong_types_are_named_not_coerced(kwargs: dict, name: str) -> None:
+    options = {"hops": 2, "control": 0.13, **kwargs}
+    with pytest.raises(hopper.ParameterError) as err:
+        hopper.simulate(hopper.Params.default(), **options)
+    assert err.value.name == name
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"), [({"hops": 2.5}, "hops"), ({"hops": -1}, "hops"), ({"rtol": "x"}, "rtol")]
+)
+def test_simulate_many_names_wrong_types(kwargs: dict, name: str) -> None:
+    with pytest.raises(hopper.ParameterError) as err:
+        hopper.simulate_many([hopper.Params.default()], **{"hops": 2, "control": 0.13, **kwargs})
+    assert err.value.name == name
+    with pytest.raises(hopper.ParameterError, match="params"):
+        hopper.simulate_many([hopper.Params.default(), "robot"], hops=2, control=0.13)  # type: ignore[list-item]
+
+
+@pytest.mark.parametrize("gain", ["kp", "kd"])
+def test_a_gain_of_none_or_text_is_an_error_not_zero(gain: str) -> None:
+    for bad in (None, "x", True):
+        with pytest.raises(hopper.ParameterError, match=gain):
+            hopper.simulate(hopper.Params.default(), hops=2, control=PD(0.2, **{gain: bad}))
+
+
+def test_a_python_controller_that_returns_or_raises_the_wrong_thing_is_named() -> None:
+    class Text:
+        def control(self, index: int, last_hop: object) -> object:
+            return "0.13"
+
+    class FailingSetpoint:
+        def control(self, index: int, last_hop: object) -> float:
+            return 0.13
+
+        def setpoint(self, index: int, start_s: float) -> float:
+            raise RuntimeError("no schedule")
+
+    with pytest.raises(hopper.ParameterError, match=r"control\(0, last_hop\) must return a real number"):
+        hopper.simulate(hopper.Params.default(), hops=2, control=Text())
+    with pytest.raises(RuntimeError, match="no schedule"):
+        hopper.simulate(hopper.Params.default(), hops=2, control=FailingSetpoint())
+
+
+def test_the_simulator_takes_a_sensors_object_as_simulate_does() -> None:
+    sensors = Sensors(ir_noise_m=0.0)
+    by_object = hopper.Simulator(hopper.Params.default(), sensors=sensors, seed=3).hop(0.13)
+    by_tuple = hopper.Simulator(hopper.Params.default(), sensors=sensors.as_tuple(), seed=3).hop(0.13)
+    assert by_object is not None and by_tuple is not None
+    assert by_object["measured_apex_m"] == by_tuple["measured_apex_m"]

@@ -114,7 +114,7 @@ class Simulator:
         rtol: float = 1e-6,
         initial_foot_height_m: float = 0.0,
         hop_timeout_s: float = 5.0,
-        sensors: tuple[float, float, float, float] | None = None,
+        sensors: Any = None,
         seed: int = 0,
     ) -> Simulator: ...
     def begin_hop(self, control: float) -> float: ...

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from . import _core
 from .control import BuiltinController
-from .errors import ParameterError
+from .errors import InterruptedRun, ParameterError
+from .simulate import integer, real
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,10 @@ def simulate_many(
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
     """
     params_list = list(params)
+    bad = next((p for p in params_list if not isinstance(p, _core.Params)), None)
+    if bad is not None:
+        raise ParameterError(f"params must be hopper.Params, got a {type(bad).__name__}", "params")
+    hops = integer("hops", hops)
     if not params_list:
         return []
     controller = None
@@ -55,7 +60,10 @@ def simulate_many(
     if isinstance(control, BuiltinController):
         controller = control.spec()
     elif control is not None:
-        values = np.asarray(control, dtype=np.float64)
+        try:
+            values = np.asarray(control, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ParameterError(f"control must be numbers, got {control!r}", "control") from err
         if values.ndim == 0:
             controls = [[float(values)]]
         elif values.ndim == 1:
@@ -69,20 +77,29 @@ def simulate_many(
     heights = np.atleast_1d(np.asarray(initial_foot_height_m, dtype=np.float64)).tolist()
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
         raise ParameterError(f"threads must be a non-negative integer, got {threads!r}", "threads")
-    raw = _core.simulate_batch(
-        params_list,
-        int(hops),
-        controls,
-        controller=controller,
-        timing=timing,
-        control_variable=control_variable,
-        rtol=float(rtol),
-        method=method,
-        initial_foot_height_m=heights,
-        exhaust_delay_after_liftoff_s=np.atleast_1d(
-            np.asarray(exhaust_delay_after_liftoff_s, dtype=np.float64)
-        ).tolist(),
-        hop_timeout_s=float(hop_timeout_s),
-        threads=threads,
-    )
-    return [BatchRun(hops=r["hops"], status=r["status"], error=r["error"]) for r in raw]
+    try:
+        raw = _core.simulate_batch(
+            params_list,
+            hops,
+            controls,
+            controller=controller,
+            timing=timing,
+            control_variable=control_variable,
+            rtol=real("rtol", rtol),
+            method=method,
+            initial_foot_height_m=heights,
+            exhaust_delay_after_liftoff_s=np.atleast_1d(
+                np.asarray(exhaust_delay_after_liftoff_s, dtype=np.float64)
+            ).tolist(),
+            hop_timeout_s=real("hop_timeout_s", hop_timeout_s),
+            threads=threads,
+        )
+    except InterruptedRun as err:
+        # The core hands over plain dicts; the caller gets the same runs as on success.
+        err.result = [_run(r) for r in cast(list[dict[str, Any]], err.result)]
+        raise
+    return [_run(r) for r in raw]
+
+
+def _run(raw: dict[str, Any]) -> BatchRun:
+    return BatchRun(hops=raw["hops"], status=raw["status"], error=raw["error"])

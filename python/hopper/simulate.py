@@ -89,10 +89,30 @@ class SimulationResult:
         return "\n".join(lines)
 
 
+def real(name: str, value: Any) -> float:
+    """`value` as a float: an int or float (numpy's too), not a bool, a string or a list; the
+    ranges are the core's to check. A `ParameterError` naming `name` otherwise."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"{name} must be a real number, got {value!r}", name)
+    return float(value)
+
+
+def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -> int:
+    """`value` as an int in [minimum, maximum] (numpy integers too; not a bool or a float)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ParameterError(f"{name} must be an integer, got {value!r}", name)
+    if not minimum <= int(value) <= maximum:
+        raise ParameterError(f"{name} must lie in [{minimum}, {maximum}], got {value}", name)
+    return int(value)
+
+
 def _controls(control: ControlLike, hops: int, timing: str) -> np.ndarray:
     if timing == "closed" and control is None:
         return np.zeros(1)
-    values = np.asarray(control, dtype=np.float64)
+    try:
+        values = np.asarray(control, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ParameterError(f"control must be numbers, got {control!r}", "control") from err
     if values.ndim == 0:
         values = values.reshape(1)
     if values.ndim != 1 or values.size == 0:
@@ -156,10 +176,11 @@ def simulate(
         raise ParameterError(f"timing must be one of {TIMINGS}, got {timing!r}", "timing")
     if method not in METHODS:
         raise ParameterError(f"method must be one of {METHODS}, got {method!r}", "method")
-    if isinstance(hops, bool) or not isinstance(hops, (int, np.integer)) or hops < 0:
-        raise ParameterError(f"hops must be a non-negative integer, got {hops!r}", "hops")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
-        raise ParameterError(f"seed must be an integer or None, got {seed!r}", "seed")
+    hops = integer("hops", hops)
+    if seed is not None:
+        seed = integer("seed", seed, minimum=-(2**63))
+    if not isinstance(record, (bool, np.bool_)):
+        raise ParameterError(f"record must be True or False, got {record!r}", "record")
     if control is None and timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
     controller: Any = None
@@ -170,10 +191,15 @@ def simulate(
         controller = control
         controls = np.zeros(1)
     else:
-        controls = _controls(control, int(hops), timing)
+        controls = _controls(control, hops, timing)
     atol_values = None
     if atol is not None:
-        atol_array = np.broadcast_to(np.asarray(atol, dtype=np.float64), (5,))
+        try:
+            atol_array = np.broadcast_to(np.asarray(atol, dtype=np.float64), (5,))
+        except (TypeError, ValueError) as err:
+            raise ParameterError(
+                f"atol must be one number or five (one per state component), got {atol!r}", "atol"
+            ) from err
         atol_values = [float(a) for a in atol_array]
     if control_variable not in (None, "stroke", "duty"):
         raise ParameterError(
@@ -182,20 +208,20 @@ def simulate(
     options: dict[str, Any] = {
         "timing": timing,
         "control_variable": control_variable,
-        "rtol": float(rtol),
+        "rtol": real("rtol", rtol),
         "atol": atol_values,
         "method": method,
-        "initial_foot_height_m": float(initial_foot_height_m),
-        "initial_stroke_m": None if initial_stroke_m is None else float(initial_stroke_m),
-        "exhaust_delay_after_liftoff_s": float(exhaust_delay_after_liftoff_s),
-        "hop_timeout_s": float(hop_timeout_s),
-        "max_time_s": None if max_time_s is None else float(max_time_s),
-        "max_steps_per_hop": int(max_steps_per_hop),
+        "initial_foot_height_m": real("initial_foot_height_m", initial_foot_height_m),
+        "initial_stroke_m": None if initial_stroke_m is None else real("initial_stroke_m", initial_stroke_m),
+        "exhaust_delay_after_liftoff_s": real("exhaust_delay_after_liftoff_s", exhaust_delay_after_liftoff_s),
+        "hop_timeout_s": real("hop_timeout_s", hop_timeout_s),
+        "max_time_s": None if max_time_s is None else real("max_time_s", max_time_s),
+        "max_steps_per_hop": integer("max_steps_per_hop", max_steps_per_hop, minimum=1),
         "record": bool(record),
         "sensors": None if sensors is None else sensors.as_tuple(),
-        "seed": 0 if seed is None else int(seed) % 2**64,
+        "seed": 0 if seed is None else seed % 2**64,
     }
-    raw = _core.simulate(params, int(hops), controls, controller=controller, **options)
+    raw = _core.simulate(params, hops, controls, controller=controller, **options)
     result = SimulationResult(
         params=params,
         timing=timing,
@@ -209,7 +235,8 @@ def simulate(
         options=options,
     )
     if result.status == "interrupted":
-        err = InterruptedRun(f"interrupted after {result.n_hops} hops at t = {result.final_time_s:.3f} s")
-        err.result = result
-        raise err
+        message = f"interrupted after {result.n_hops} hops at t = {result.final_time_s:.3f} s"
+        interrupted = InterruptedRun(message)
+        interrupted.result = result
+        raise interrupted
     return result

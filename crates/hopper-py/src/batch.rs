@@ -18,6 +18,20 @@ use crate::run::hop_columns;
 /// The most threads a pool may be asked for (a pool of millions would take minutes to spawn).
 pub const MAX_THREADS: usize = 1024;
 
+/// A `ParameterError` naming `threads` above [`MAX_THREADS`].
+pub fn check_threads(py: Python<'_>, threads: usize) -> PyResult<()> {
+    if threads > MAX_THREADS {
+        return Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: "threads".into(),
+                reason: format!("must be at most {MAX_THREADS}, got {threads}"),
+            },
+        ));
+    }
+    Ok(())
+}
+
 /// Runs one simulation per parameter set, in parallel on `threads` threads (0: one per core),
 /// the interpreter detached; Ctrl-C stops the batch (runs not finished report "interrupted").
 /// Every run gets the same options and either its fixed `controls` (one list per run, or one
@@ -47,15 +61,7 @@ pub fn simulate_batch<'py>(
     hop_timeout_s: f64,
     threads: usize,
 ) -> PyResult<Bound<'py, PyList>> {
-    if threads > MAX_THREADS {
-        return Err(to_pyerr(
-            py,
-            HopperError::InvalidParameter {
-                name: "threads".into(),
-                reason: format!("must be at most {MAX_THREADS}, got {threads}"),
-            },
-        ));
-    }
+    check_threads(py, threads)?;
     let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
     let method = crate::run::parse_method(py, method)?;
     let control_variable = control_variable

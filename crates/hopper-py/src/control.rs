@@ -23,10 +23,31 @@ fn invalid(name: &str, reason: impl Into<String>) -> HopperError {
     }
 }
 
+/// `spec[key]` as a number; missing or None: `default` (a `ParameterError` naming `key` if there
+/// is none); a value that is not a real number (a string, a bool) is a `ParameterError` naming it.
 fn get_f64(spec: &Bound<'_, PyDict>, key: &str, default: Option<f64>) -> PyResult<f64> {
     match spec.get_item(key)? {
-        Some(v) if !v.is_none() => v.extract::<f64>(),
+        Some(v) if !v.is_none() => number(key, &v),
         _ => default.ok_or_else(|| to_pyerr(spec.py(), invalid(key, "is required"))),
+    }
+}
+
+/// A gain: a real number, never None (None is no gain, not the default one).
+fn get_gain(spec: &Bound<'_, PyDict>, key: &str) -> PyResult<f64> {
+    match spec.get_item(key)? {
+        Some(v) => number(key, &v),
+        None => Ok(0.0),
+    }
+}
+
+fn number(key: &str, value: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let is_bool = value.is_instance_of::<pyo3::types::PyBool>();
+    match value.extract::<f64>() {
+        Ok(x) if !is_bool => Ok(x),
+        _ => Err(to_pyerr(
+            value.py(),
+            invalid(key, format!("must be a real number, got {}", value.repr()?)),
+        )),
     }
 }
 
@@ -73,8 +94,8 @@ pub fn built_in(
     variable: ControlVariable,
 ) -> PyResult<BuiltIn> {
     let law_name: String = required(spec, "law", "law", "is required")?.extract()?;
-    let kp = get_f64(spec, "kp", Some(0.0))?;
-    let kd = get_f64(spec, "kd", Some(0.0))?;
+    let kp = get_gain(spec, "kp")?;
+    let kd = get_gain(spec, "kd")?;
     let basis_name = get_str(spec, "basis", "hop")?;
     let basis = choice(
         py,
@@ -103,7 +124,7 @@ pub fn built_in(
             )?;
             Law::Pid {
                 kp,
-                ki: get_f64(spec, "ki", Some(0.0))?,
+                ki: get_gain(spec, "ki")?,
                 kd,
                 windup,
             }
@@ -226,10 +247,19 @@ impl Controller for PythonController {
                 Some(h) => hop_dict(py, h)?.into_any(),
                 None => py.None().into_bound(py),
             };
-            self.object
-                .bind(py)
-                .call_method1("control", (index, last))?
-                .extract::<f64>()
+            let value = self.object.bind(py).call_method1("control", (index, last))?;
+            number("controller.control()", &value).map_err(|_| {
+                to_pyerr(
+                    py,
+                    invalid(
+                        "controller",
+                        format!(
+                            "control({index}, last_hop) must return a real number, got {}",
+                            value.repr().map(|r| r.to_string()).unwrap_or_else(|_| "?".into())
+                        ),
+                    ),
+                )
+            })
         });
         result.unwrap_or_else(|err| {
             self.store(err);
@@ -243,10 +273,17 @@ impl Controller for PythonController {
             if !object.hasattr("setpoint").unwrap_or(false) {
                 return f64::NAN;
             }
-            object
+            // A setpoint() that fails fails the run (at the next control), not silently NaN.
+            match object
                 .call_method1("setpoint", (index, start_s))
-                .and_then(|v| v.extract::<f64>())
-                .unwrap_or(f64::NAN)
+                .and_then(|v| number("controller.setpoint()", &v))
+            {
+                Ok(v) => v,
+                Err(err) => {
+                    self.store(err);
+                    f64::NAN
+                }
+            }
         })
     }
 }

@@ -10,7 +10,7 @@ use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::batch::MAX_THREADS;
+use crate::batch::check_threads;
 use crate::control::hop_dict;
 use crate::errors::to_pyerr;
 use crate::interrupt::detached_with_ctrl_c;
@@ -54,9 +54,15 @@ impl PySimulator {
         rtol: f64,
         initial_foot_height_m: f64,
         hop_timeout_s: f64,
-        sensors: Option<(f64, f64, f64, f64)>,
+        sensors: Option<&Bound<'_, PyAny>>,
         seed: u64,
     ) -> PyResult<Self> {
+        // A `hopper.control.Sensors` (as `simulate` takes it) or its `as_tuple()`.
+        let sensors: Option<(f64, f64, f64, f64)> = match sensors {
+            Some(s) if s.hasattr("as_tuple")? => Some(s.call_method0("as_tuple")?.extract()?),
+            Some(s) => Some(s.extract()?),
+            None => None,
+        };
         let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
         let control_variable = control_variable
             .map(ControlVariable::parse)
@@ -233,15 +239,7 @@ pub fn hop_many<'py>(
     for simulator in &simulators {
         simulator.check_at_apex()?;
     }
-    if threads > MAX_THREADS {
-        return Err(to_pyerr(
-            py,
-            HopperError::InvalidParameter {
-                name: "threads".into(),
-                reason: format!("must be at most {MAX_THREADS}, got {threads}"),
-            },
-        ));
-    }
+    check_threads(py, threads)?;
     let mut simulators = simulators;
     // Each robot's state is moved out for the parallel section and written back after it; a
     // Ctrl-C or a failure leaves every robot as it was before the call.

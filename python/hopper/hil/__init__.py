@@ -4,16 +4,18 @@ and one control loop that runs a controller against the simulator or a device (d
 from __future__ import annotations
 
 from .controllers import CONTROLLERS, make_controller, register_controller
-from .driver import DeviceDriver, DeviceLost, LinkError
+from .driver import CommandRefused, DeviceDriver, DeviceFault, DeviceLost, LinkError
 from .link import Link, LinkStats
 from .log import RunLog, read_log
-from .loop import ControlRun, SerialPlant, SimPlant, run_control
+from .loop import ControlRun, SerialPlant, SimPlant, Stalled, run_control
 from .robot import SimulatedRobot
 
 __all__ = [
     "CONTROLLERS",
+    "CommandRefused",
     "ControlRun",
     "DeviceDriver",
+    "DeviceFault",
     "DeviceLost",
     "Link",
     "LinkError",
@@ -22,6 +24,7 @@ __all__ = [
     "SerialPlant",
     "SimPlant",
     "SimulatedRobot",
+    "Stalled",
     "make_controller",
     "read_log",
     "register_controller",
