@@ -182,7 +182,8 @@ def test_the_spec_picks_the_integration_method(tmp_path) -> None:
 
 def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
     spec = tmp_path / "spec.toml"
-    spec.write_text(LONG_SPEC)
+    # 150 chunks: long enough (a few seconds) that the kill comes before the end.
+    spec.write_text(LONG_SPEC.replace("samples = 60", "samples = 300"))
     reference = tmp_path / "reference"
     sweep.run_sweep(sweep.SweepSpec.from_toml(spec), reference, quiet=True)
     out = tmp_path / "killed"
@@ -191,7 +192,7 @@ def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
     time.sleep(np.random.default_rng().uniform(0.0, 0.3))
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
-    assert len(list(out.glob("part-*.parquet"))) < 30, "the kill came after the end"
+    assert len(list(out.glob("part-*.parquet"))) < 150, "the kill came after the end"
     resumed = _sweep_process(spec, out, "--resume")
     _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
