@@ -11,6 +11,8 @@ from pathlib import Path
 import matplotlib.image
 import pytest
 
+import hopper
+
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
@@ -35,9 +37,11 @@ def test_demo_prints_a_table_and_saves_a_plot(tmp_path) -> None:
 def test_simulate_json_is_machine_readable() -> None:
     out = run("simulate", "--hops", "3", "--control", "0.12", "--json")
     assert out.returncode == 0, out.stderr
-    data = json.loads(out.stdout)
+    # Strict JSON: a missing value (no set-point) is null, never the bare NaN of Python's json.
+    data = json.loads(out.stdout, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
     assert data["status"] == "completed"
     assert len(data["hops"]["apex_foot_height_m"]) == 3
+    assert data["hops"]["setpoint_m"] == [None, None, None]
 
 
 def test_user_errors_are_one_line_and_exit_2() -> None:
@@ -55,7 +59,11 @@ def test_user_errors_are_one_line_and_exit_2() -> None:
 def test_params_prints_toml() -> None:
     out = run("params", "paper")
     assert out.returncode == 0
-    assert "static_friction_n = 21.0" in out.stdout
+    # The shipped file with the comments on each fix of Table 1.
+    assert "static_friction_n = 21.0" in out.stdout and "# printed K_x = 500 N/m" in out.stdout
+    changed = run("params", "paper", "--set", "body_mass_kg=1.4")
+    assert changed.returncode == 0 and "body_mass_kg = 1.4" in changed.stdout
+    assert hopper.Params.from_toml_str(out.stdout) == hopper.Params.preset("paper")
 
 
 def test_reproduce_writes_every_figure_and_the_report(tmp_path) -> None:

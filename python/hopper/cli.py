@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, cli_bench, cli_neural, simulate
+from ._core import Params, preset_names
 from ._loading import load_params
 from .errors import HopperError
 from .hil import cli as hil_cli
@@ -55,8 +56,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         record=args.plot is not None,
     )
     if args.json:
-        rows = {k: [float(x) for x in np.asarray(v)] for k, v in result.hops.items()}
-        print(json.dumps({"status": result.status, "stats": result.stats, "hops": rows}))
+        rows = {k: [_json_number(x) for x in np.asarray(v, dtype=float)] for k, v in result.hops.items()}
+        print(json.dumps({"status": result.status, "stats": result.stats, "hops": rows}, allow_nan=False))
     else:
         print(result.table())
         print(f"status: {result.status}")
@@ -138,6 +139,8 @@ def cmd_params(args: argparse.Namespace) -> int:
     params = load_params(args.params, args.set)
     if args.json:
         print(json.dumps(params.to_dict()))
+    elif not args.set and args.params in preset_names():
+        print(Params.preset_toml(args.params), end="")  # the shipped file, with its comments
     else:
         print(params.to_toml(), end="")
     return 0

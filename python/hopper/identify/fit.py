@@ -143,12 +143,13 @@ def check_free(free: list[str], params: Params) -> list[str]:
     """The free parameter names, checked: numeric fields of the parameter set, each once."""
     known = [f["name"] for f in param_fields()]
     if not free:
-        raise ParameterError("free: name at least one parameter to fit")
+        raise ParameterError("free: name at least one parameter to fit", "free")
     for name in free:
         if name not in known:
-            raise ParameterError(f"free: {name!r} is not a numeric parameter; known: {', '.join(known)}")
+            message = f"free: {name!r} is not a numeric parameter; known: {', '.join(known)}"
+            raise ParameterError(message, "free")
     if len(set(free)) != len(free):
-        raise ParameterError(f"free: a parameter is named twice in {free}")
+        raise ParameterError(f"free: a parameter is named twice in {free}", "free")
     return list(free)
 
 
