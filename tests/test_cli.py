@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import json
 import platform
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import matplotlib.image
 import pytest
+from ctrl_c import default_ctrl_c
 
 import hopper
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
@@ -106,8 +111,66 @@ def test_bench_prints_speed_beside_accuracy(capsys: pytest.CaptureFixture[str]) 
 def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
     from hopper.cli import main
 
-    assert main(["bench", "--runs", "0"]) == 2
-    assert main(["bench", "--repeats", "0"]) == 2
-    assert "--runs must be at least 1" in capsys.readouterr().err
+    for args in (["--runs", "0"], ["--repeats", "0"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["bench", *args])  # argparse: usage and one error line
+        assert exit_.value.code == 2
+        assert "must be an integer in [1, 10^9], got 0" in capsys.readouterr().err
     assert main(["bench", "--method", "euler"]) == 2
     assert "--method must be among" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("demo", "--hops", "0"),
+        ("simulate", "--hops", "-3"),
+        ("simulate", "--rtol", "nan"),
+        ("reproduce", "--seed", "-1"),
+        ("identify", "--make-log", "x.parquet", "--seed", "-1"),
+        ("control", "--seed", "99999999999999999999999"),
+        ("hil", "--pty", "--duration-s", "nan"),
+        ("hil", "--pty", "--watchdog-ms", "-1"),
+        ("dataset", "--randomise", "-0.1", "--out", "never"),
+        ("sweep", "examples/sweep.toml", "--out", "never", "--threads", "100000"),
+        ("bench", "--runs", "2000000000000"),
+    ],
+)
+def test_bad_numbers_are_argparse_errors(args: tuple[str, ...], tmp_path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "hopper.cli", *args], capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    assert out.returncode == 2, (args, out.stderr)
+    assert "Traceback" not in out.stderr and "error:" in out.stderr
+
+
+def test_ctrl_c_is_exit_130_with_one_line() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hopper.cli", "simulate", "--hops", "100000000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_ctrl_c,
+    )
+    try:
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 130, err
+    assert err.startswith("hopper: interrupted") and err.count("\n") == 1, err
+
+
+def test_a_pty_link_never_replaces_a_regular_file(tmp_path) -> None:
+    precious = tmp_path / "robot.toml"
+    precious.write_text("body_mass_kg = 1.3\n")
+    out = run("hil", "--pty", "--pty-link", str(precious), "--duration-s", "0.1")
+    assert out.returncode == 2, out.stderr
+    assert "not a symbolic link" in out.stderr
+    assert precious.read_text() == "body_mass_kg = 1.3\n"
+    link = tmp_path / "device"
+    out = run("hil", "--pty", "--pty-link", str(link), "--duration-s", "0.1", "--speed", "10")
+    assert out.returncode == 0, out.stderr
+    assert not link.is_symlink(), "the link goes with the device"

@@ -371,7 +371,14 @@ def test_cli_rejects_bad_fit_options_naming_them(tmp_path, capsys, args: list[st
     log = tmp_path / "drop.csv"
     record_log(START, "drop", seed=1, duration_s=0.5, path=log)
     out = tmp_path / "fitted.toml"
-    assert main(["identify", str(log), "--free", "dynamic_friction_n", "--out", str(out), *args]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith(f"hopper: error: {option}:") and len(err.splitlines()) == 1, err
+    try:
+        code = main(["identify", str(log), "--free", "dynamic_friction_n", "--out", str(out), *args])
+    except SystemExit as exit_:  # a number argparse's own type check refuses: usage and one error line
+        code = exit_.code
+        err = capsys.readouterr().err
+        assert f"error: argument {option}:" in err and err.count("error:") == 1, err
+    else:
+        err = capsys.readouterr().err
+        assert err.startswith(f"hopper: error: {option}:") and len(err.splitlines()) == 1, err
+    assert code == 2
     assert not out.exists()

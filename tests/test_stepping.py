@@ -155,3 +155,156 @@ def test_hop_many_checks_every_input_before_moving_any_robot() -> None:
     assert [s.time_s for s in sims] == [0.0, 0.0, 0.0]
     records = hopper._core.hop_many(sims, [0.13] * 3)
     assert all(r is not None for r in records)
+
+
+def test_the_gym_environment_renders_rgb_arrays() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    pytest.importorskip("matplotlib")
+    from gymnasium.utils.env_checker import check_env
+
+    import hopper.gym  # noqa: F401 - registers the environments
+
+    env = gymnasium.make("hopper/Hop-v0", render_mode="rgb_array", max_hops=5)
+    assert env.render_mode == "rgb_array"
+    env.reset(seed=0, options={"setpoint_m": 0.15})
+    first = env.render()
+    assert isinstance(first, np.ndarray) and first.dtype == np.uint8
+    assert first.ndim == 3 and first.shape[2] == 3 and first.shape[0] > 0 and first.shape[1] > 0
+    for _ in range(3):
+        env.step(np.array([0.8], dtype=np.float32))
+    later = env.render()
+    assert later.shape == first.shape and not np.array_equal(later, first), "the frame shows the hops"
+    env.close()
+    # The checker's render checks too: every declared mode is made through the spec and rendered.
+    check_env(gymnasium.make("hopper/Hop-v0").unwrapped)
+    check_env(gymnasium.make("hopper/Hop-v0", render_mode="rgb_array").unwrapped)
+
+
+def test_the_gym_environment_rejects_unsupported_render_modes() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    import warnings
+
+    from hopper.gym import HopEnv, VectorHopEnv
+
+    assert HopEnv.metadata["render_modes"] == ["rgb_array"]
+    for mode in ("human", "ansi", "rgb", ""):
+        with pytest.raises(hopper.ParameterError, match="render_mode") as caught:
+            HopEnv(render_mode=mode)
+        assert caught.value.name == "render_mode"
+        with pytest.raises(hopper.ParameterError, match="render_mode") as caught:
+            VectorHopEnv(num_envs=2, render_mode=mode)
+        assert caught.value.name == "render_mode"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium.make warns of the undeclared mode first
+        with pytest.raises(hopper.ParameterError, match="render_mode"):
+            gymnasium.make("hopper/Hop-v0", render_mode="ansi")
+    # Without a render mode, render() follows Gymnasium: a warning and None.
+    env = HopEnv()
+    env.reset(seed=0)
+    assert env.render_mode is None
+    with pytest.warns(UserWarning, match="render mode"):
+        assert env.render() is None
+
+
+def test_the_vector_environment_renders_one_frame_per_robot() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    pytest.importorskip("matplotlib")
+    import hopper.gym  # noqa: F401 - registers the environments
+
+    env = gymnasium.make_vec(
+        "hopper/VectorHop-v0", num_envs=3, vectorization_mode="vector_entry_point", render_mode="rgb_array"
+    )
+    assert env.render_mode == "rgb_array"
+    env.reset(seed=0)
+    env.step(np.full((3, 1), 0.8, dtype=np.float32))
+    frames = env.render()
+    assert isinstance(frames, tuple) and len(frames) == 3
+    assert all(f.dtype == np.uint8 and f.ndim == 3 and f.shape[2] == 3 for f in frames)
+    env.close()
+    plain = gymnasium.make_vec("hopper/VectorHop-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    plain.reset(seed=0)
+    with pytest.warns(UserWarning, match="render mode"):
+        assert plain.render() is None
+    plain.close()
+    # Gymnasium's own vectorisation of the single environment renders too.
+    synced = gymnasium.make_vec(
+        "hopper/Hop-v0", num_envs=2, vectorization_mode="sync", render_mode="rgb_array"
+    )
+    synced.reset(seed=0)
+    assert [f.shape[2] for f in synced.render()] == [3, 3]
+    synced.close()
+
+
+@pytest.mark.parametrize("setpoint", [float("nan"), float("inf"), -float("inf"), 5.0, 1.0001, 0.0, -0.1])
+def test_the_gym_environment_rejects_set_points_it_cannot_observe(setpoint: float) -> None:
+    pytest.importorskip("gymnasium")
+    from hopper.gym import HopEnv
+
+    env = HopEnv(max_hops=5)
+    env.reset(seed=0, options={"setpoint_m": 0.15})
+    env.step(np.array([0.8], dtype=np.float32))
+    with pytest.raises(hopper.ParameterError, match="setpoint_m") as caught:
+        env.reset(seed=1, options={"setpoint_m": setpoint})
+    assert caught.value.name == "setpoint_m"
+    # The rejected reset changed nothing: the episode goes on at its set-point.
+    obs, reward, terminated, truncated, _ = env.step(np.array([0.8], dtype=np.float32))
+    assert obs[1] == np.float32(0.15) and env._hops == 2 and np.isfinite(reward)
+
+
+def test_the_gym_environment_checks_its_reset_options() -> None:
+    pytest.importorskip("gymnasium")
+    from hopper.gym import HopEnv, VectorHopEnv
+
+    env = HopEnv()
+    for bad in (True, "0.1", None, [0.1]):
+        with pytest.raises(hopper.ParameterError, match="setpoint_m") as caught:
+            env.reset(options={"setpoint_m": bad})
+        assert caught.value.name == "setpoint_m"
+    for options in ({"setpoint": 0.1}, {"setpoint_m": 0.1, "max_hops": 3}):
+        with pytest.raises(hopper.ParameterError, match="unknown reset options") as caught:
+            env.reset(options=options)
+        assert caught.value.name == "options"
+    # The edges of the observable range are fine, and the observation shows the set-point the
+    # reward uses.
+    for setpoint in (1.0, 1e-3, np.float32(0.12), 0.21):
+        obs, info = env.reset(seed=0, options={"setpoint_m": setpoint})
+        assert obs[1] == np.float32(setpoint) and info["setpoint_m"] == float(setpoint)
+        assert env.observation_space.contains(obs)
+        obs, reward, *_ = env.step(np.array([0.8], dtype=np.float32))
+        assert env.observation_space.contains(obs)
+        assert obs[1] == np.float32(setpoint) and reward <= 0.0
+    env.reset(options={})  # no options, drawn set-point
+    vector = VectorHopEnv(num_envs=2)
+    with pytest.raises(hopper.ParameterError, match="setpoint_m"):
+        vector.reset(options={"setpoint_m": float("nan")})
+    with pytest.raises(hopper.ParameterError, match="options"):
+        vector.reset(options={"set_point": 0.1})
+
+
+def test_the_gym_environment_checks_its_arguments() -> None:
+    gymnasium = pytest.importorskip("gymnasium")
+    from hopper.gym import HopEnv, VectorHopEnv
+
+    for max_hops in (0, -1, 2.5, True, "3", None):
+        with pytest.raises(hopper.ParameterError, match="max_hops") as caught:
+            HopEnv(max_hops=max_hops)  # type: ignore[arg-type]
+        assert caught.value.name == "max_hops"
+    with pytest.raises(hopper.ParameterError, match="max_hops"):
+        gymnasium.make("hopper/Hop-v0", max_hops=0)
+    with pytest.raises(hopper.ParameterError, match="max_hops"):
+        VectorHopEnv(num_envs=2, max_hops=-1)
+    for bad_range in ((float("nan"), 0.1), (0.2, 0.1), (0.05, 5.0), (0.0, 0.1), (0.1,), 0.1, None):
+        with pytest.raises(hopper.ParameterError, match="setpoint_range_m") as caught:
+            HopEnv(setpoint_range_m=bad_range)  # type: ignore[arg-type]
+        assert caught.value.name == "setpoint_range_m"
+    for num_envs in (0, -2, 1.5):
+        with pytest.raises(hopper.ParameterError, match="num_envs"):
+            VectorHopEnv(num_envs=num_envs)  # type: ignore[arg-type]
+    with pytest.raises(hopper.ParameterError, match="threads"):
+        VectorHopEnv(num_envs=2, threads=-1)
+    # One hop is the shortest episode; a fixed set-point range is allowed.
+    env = HopEnv(max_hops=1, setpoint_range_m=(0.12, 0.12))
+    obs, info = env.reset(seed=4)
+    assert info["setpoint_m"] == 0.12
+    *_, terminated, truncated, _ = env.step(np.array([0.8], dtype=np.float32))
+    assert truncated and not terminated

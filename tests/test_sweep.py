@@ -400,3 +400,16 @@ def test_the_digest_follows_the_base_files_values_not_its_path(tmp_path) -> None
         sweep.run_sweep(
             sweep.SweepSpec.from_toml(moved / "spec.toml"), moved / "out", resume=True, quiet=True
         )
+
+
+def test_a_sweep_that_cannot_start_leaves_no_folder_to_resume(tmp_path, monkeypatch) -> None:
+    pytest.importorskip("distributed")
+    out = tmp_path / "out"
+    with pytest.raises(ParameterError, match="threads"):
+        sweep.run_sweep(SPEC, out, threads=100_000, quiet=True)
+    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")
+    with pytest.raises(ParameterError, match="scheduler"):
+        sweep.run_sweep(SPEC, out, scheduler="tcp://127.0.0.1:1", quiet=True)
+    assert not out.exists()
+    sweep.run_sweep(SPEC, out, quiet=True)  # the corrected call starts afresh
+    assert sweep.read(out).num_rows > 0

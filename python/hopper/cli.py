@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, cli_bench, cli_neural, simulate
+from . import __version__, _args, cli_bench, cli_neural, simulate
 from ._core import Params, preset_names
 from ._loading import load_params
 from .errors import HopperError
@@ -115,16 +115,18 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             np.linspace(1.8e5, 3.0e5, 7),
             np.linspace(params.control_stroke_min_m, params.control_stroke_max_m, 6),
         )
+        x, y, h = result.best()  # an error, before any plot, if the robot never hops
         plot.map2d(result, args.plot, title="actuator sizing: steady apex vs supply pressure and stroke")
-        x, y, h = result.best()
         summary: dict[str, object] = {"best_supply_pressure_pa": x, "best_control": y, "best_apex_m": h}
     elif args.kind == "timing":
         result = analysis.timing_map(params, np.linspace(0.09, 0.145, 12), np.linspace(0.0, 0.06, 7))
-        plot.map2d(result, args.plot, title="timing: steady apex vs pressurisation stroke and exhaust delay")
         x, y, h = result.best()
+        plot.map2d(result, args.plot, title="timing: steady apex vs pressurisation stroke and exhaust delay")
         summary = {"best_pressurise_stroke_m": x, "best_exhaust_delay_s": y, "best_apex_m": h}
     else:
         sens = analysis.sensitivity(params, control=args.control)
+        if not np.isfinite(sens.apex_m):
+            raise HopperError("the robot does not hop steadily at this control: no sensitivity to measure")
         plot.sensitivity(sens, args.plot)
         summary = {
             "apex_m": _json_number(sens.apex_m),
@@ -161,8 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example: hopper demo --hops 12 --setpoint 0.15 --out hopper-demo",
     )
     common(demo)
-    demo.add_argument("--hops", type=int, default=12)
-    demo.add_argument("--setpoint", type=float, default=0.2, help="foot elevation at apex (m), default 0.2")
+    demo.add_argument("--hops", type=_args.count, default=12)
+    demo.add_argument(
+        "--setpoint", type=_args.positive, default=0.2, help="foot elevation at apex (m), default 0.2"
+    )
     demo.add_argument("--out", default="hopper-demo", help="folder for the plots (default: hopper-demo)")
     demo.set_defaults(func=cmd_demo)
 
@@ -172,11 +176,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example: hopper simulate --hops 20 --control 0.12 --json",
     )
     common(simp)
-    simp.add_argument("--hops", type=int, default=10)
-    simp.add_argument("--control", type=float, default=0.14)
+    simp.add_argument("--hops", type=_args.count, default=10)
+    simp.add_argument("--control", type=_args.finite, default=0.14)
     simp.add_argument("--timing", choices=["stroke", "touchdown", "closed"], default="stroke")
-    simp.add_argument("--rtol", type=float, default=1e-6)
-    simp.add_argument("--height", type=float, default=0.0, help="initial foot height (m)")
+    simp.add_argument("--rtol", type=_args.positive, default=1e-6)
+    simp.add_argument("--height", type=_args.non_negative, default=0.0, help="initial foot height (m)")
     simp.add_argument("--plot", metavar="PNG", help="save a trajectory plot")
     simp.add_argument("--json", action="store_true", help="print the per-hop rows as JSON")
     simp.set_defaults(func=cmd_simulate)
@@ -188,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     swp.add_argument("spec", help="sweep spec (TOML), see examples/sweep.toml")
     swp.add_argument("--out", required=True, help="output folder (a Parquet dataset)")
-    swp.add_argument("--threads", type=int, default=0, help="threads (0: one per core)")
+    swp.add_argument("--threads", type=_args.threads, default=0, help="threads (0: one per core)")
     swp.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
     swp.add_argument("--scheduler", help="run on a Dask cluster, e.g. tcp://host:8786")
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -202,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ana.add_argument("kind", choices=["sizing", "timing", "sensitivity"])
     common(ana)
-    ana.add_argument("--control", type=float, default=0.13, help="stroke for the sensitivity (m)")
+    ana.add_argument("--control", type=_args.finite, default=0.13, help="stroke for the sensitivity (m)")
     ana.add_argument("--plot", default="analysis.png", help="PNG to write (default: analysis.png)")
     ana.add_argument("--json", action="store_true", help="one-line JSON summary")
     ana.set_defaults(func=cmd_analyze)
@@ -213,8 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example: hopper reproduce --out paper-figures --runs 1000",
     )
     rep.add_argument("--out", default="hopper-reproduce", help="output folder (default: hopper-reproduce)")
-    rep.add_argument("--runs", type=int, default=1000, help="robots in the closed-loop Monte-Carlo")
-    rep.add_argument("--seed", type=int, default=0, help="seed of the Monte-Carlo draws")
+    rep.add_argument("--runs", type=_args.count, default=1000, help="robots in the closed-loop Monte-Carlo")
+    rep.add_argument("--seed", type=_args.seed, default=0, help="seed of the Monte-Carlo draws")
     rep.set_defaults(func=cmd_reproduce)
 
     cli_neural.add_subcommands(sub)
@@ -237,6 +241,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except KeyboardInterrupt as err:  # InterruptedRun too: Ctrl-C is not a user mistake
+        detail = f": {err}" if str(err) else ""
+        print(f"hopper: interrupted{detail}", file=sys.stderr)
+        return 130  # the shell's code for SIGINT
     except (UserError, HopperError, ValueError, OSError) as err:
         print(f"hopper: error: {err}", file=sys.stderr)
         return 2

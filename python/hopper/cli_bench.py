@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from . import _args
+
 
 def measure(
     runs: int, hops: int, rtol: float, threads: int, method: str = "auto", repeats: int = 3
@@ -92,16 +94,22 @@ def add_subcommands(sub: Any) -> None:
         help="simulator speed (hops/s) beside its accuracy, on this machine",
         epilog="example: hopper bench --threads 1 2 --rtol 1e-6 1e-5 --method auto rodas5p --json",
     )
-    b.add_argument("--runs", type=int, default=200, help="robots (default 200)")
-    b.add_argument("--hops", type=int, default=20, help="hops per robot (default 20)")
-    b.add_argument("--rtol", type=float, nargs="+", default=[1e-6], help="tolerances to time (default 1e-6)")
-    b.add_argument("--threads", type=int, nargs="+", default=[1, 0], help="thread counts (0: one per core)")
+    b.add_argument("--runs", type=_args.count, default=200, help="robots (default 200)")
+    b.add_argument("--hops", type=_args.count, default=20, help="hops per robot (default 20)")
+    b.add_argument(
+        "--rtol", type=_args.positive, nargs="+", default=[1e-6], help="tolerances to time (default 1e-6)"
+    )
+    b.add_argument(
+        "--threads", type=_args.threads, nargs="+", default=[1, 0], help="thread counts (0: one per core)"
+    )
     b.add_argument(
         "--method",
         nargs="+",
         default=["auto"],
         help="integration methods to time (default auto; docs/solver.md)",
     )
-    b.add_argument("--repeats", type=int, default=3, help="timings per row, the fastest kept (default 3)")
+    b.add_argument(
+        "--repeats", type=_args.count, default=3, help="timings per row, the fastest kept (default 3)"
+    )
     b.add_argument("--json", action="store_true", help="print the rows as JSON")
     b.set_defaults(func=cmd_bench)

@@ -8,6 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from . import _args
 from .errors import ParameterError
 
 
@@ -117,16 +118,18 @@ def add_subcommands(sub: Any) -> None:
         epilog="example: hopper dataset --out hops-data --runs 50000 --control-variable duty --randomise 0.1",
     )
     ds.add_argument("--out", required=True, help="output folder (a Parquet dataset, resumable)")
-    ds.add_argument("--runs", type=int, default=10000, help="runs (default 10000)")
-    ds.add_argument("--hops", type=int, default=20, help="hops per run (default 20)")
+    ds.add_argument("--runs", type=_args.count, default=10000, help="runs (default 10000)")
+    ds.add_argument("--hops", type=_args.count, default=20, help="hops per run (default 20)")
     ds.add_argument("--params", default="default", help="preset or parameter file")
     ds.add_argument("--control-variable", choices=["stroke", "duty"], default=None)
     ds.add_argument(
         "--control-range", metavar="LOW,HIGH", help="controls drawn in this range (default: limits)"
     )
-    ds.add_argument("--randomise", type=float, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%")
-    ds.add_argument("--seed", type=int, default=0)
-    ds.add_argument("--threads", type=int, default=0, help="threads (0: one per core)")
+    ds.add_argument(
+        "--randomise", type=_args.non_negative, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%"
+    )
+    ds.add_argument("--seed", type=_args.seed, default=0)
+    ds.add_argument("--threads", type=_args.threads, default=0, help="threads (0: one per core)")
     ds.add_argument("--resume", action="store_true", help="finish an interrupted dataset in --out")
     ds.add_argument("--quiet", action="store_true", help="no progress bar")
     ds.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -142,8 +145,8 @@ def add_subcommands(sub: Any) -> None:
     tr.add_argument("--inputs", help="comma-separated inputs (default apex_m,apex_change_m,target_apex_m)")
     tr.add_argument("--hidden", default="15", help="hidden widths, e.g. 15 or 32,32 (default 15)")
     tr.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm")
-    tr.add_argument("--epochs", type=int, default=None, help="epoch limit (default: 1750 for lm)")
-    tr.add_argument("--seed", type=int, default=0, help="seed of the split and the initial weights")
+    tr.add_argument("--epochs", type=_args.count, default=None, help="epoch limit (default: 1750 for lm)")
+    tr.add_argument("--seed", type=_args.seed, default=0, help="seed of the split and the initial weights")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the metrics as JSON")
     tr.set_defaults(func=cmd_train)

@@ -6,13 +6,23 @@ observation is [measured apex height m, set-point m, last control, previous apex
 minus the absolute height error (m) of the hop. An episode ends (terminated) when the robot stops
 hopping, with the reward of staying on the ground for the rest of the episode (minus the set-point
 times the hops left, so that stalling never pays), and is truncated after `max_hops` hops.
-`reset(seed=...)` draws the set-point and seeds the sensor noise, so episodes are reproducible.
+`reset(seed=...)` draws the set-point from `setpoint_range_m` and seeds the sensor noise, so
+episodes are reproducible; `reset(options={"setpoint_m": h})` fixes it instead (the only option).
+Set-points lie in (0, 1] m, the range the observation represents, and `max_hops` is an integer >= 1;
+a bad argument, option or `render_mode` is a `hopper.ParameterError` naming it.
+With `render_mode="rgb_array"` (the default is None, no rendering), `render()` returns a small
+image (240 x 320 x 3, uint8, drawn with matplotlib's Agg backend) of the episode's last 50 apex
+heights against the set-point.
 `examples/rl_sb3.py` trains SAC on it (15,000 hops, about 3 minutes: 10.4 mm mean apex error,
 against 0.7 mm for a tuned PD).
 """
 
 from __future__ import annotations
 
+import math
+import numbers
+from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -23,14 +33,56 @@ from gymnasium.vector.utils import batch_space
 
 from . import _core
 from .control import Sensors, control_limits
+from .errors import ParameterError
 
 ENV_IDS = ("hopper/Hop-v0", "hopper/VectorHop-v0")
+RENDER_MODES = ("rgb_array",)
+# The observation's bound on heights (m): set-points must lie in (0, SETPOINT_MAX_M].
+SETPOINT_MAX_M = 1.0
+_OPTIONS = ("setpoint_m",)
+_RENDER_HOPS = 50  # hops shown by render()
+_RENDER_SIZE = (3.2, 2.4)  # inches, at 100 dpi: 320 x 240 pixels
+_NO_RENDER_MODE = (
+    'render() was called without a render mode: make the environment with render_mode="rgb_array"'
+)
+
+
+def _positive_int(value: Any, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ParameterError(f"{name} must be an integer >= {minimum}, got {value!r}", name)
+    return int(value)
+
+
+def _setpoint(value: Any, name: str) -> float:
+    """A set-point (m) the observation can hold: finite, in (0, SETPOINT_MAX_M]."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not math.isfinite(value)
+        or not 0.0 < float(value) <= SETPOINT_MAX_M
+    ):
+        raise ParameterError(
+            f"{name} must be a finite height in (0, {SETPOINT_MAX_M}] m, got {value!r}", name
+        )
+    return float(value)
+
+
+def _render_mode(value: Any) -> str | None:
+    if value is not None and value not in RENDER_MODES:
+        raise ParameterError(
+            f"render_mode must be None or one of {list(RENDER_MODES)}, got {value!r}", "render_mode"
+        )
+    return None if value is None else str(value)
 
 
 class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
-    """One hop per step; see the module docs."""
+    """One hop per step; see the module docs.
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    `setpoint_range_m` (lo, hi) bounds the set-points `reset` draws (0 < lo <= hi <= 1 m);
+    `max_hops` (>= 1) is the episode length; `render_mode` is None or "rgb_array"."""
+
+    # About the hop rate of the default robot (a hop lasts about 0.37 s); one frame per hop.
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 3}
 
     def __init__(
         self,
@@ -40,22 +92,38 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         setpoint_range_m: tuple[float, float] = (0.05, 0.21),
         max_hops: int = 30,
         sensors: Sensors | None = None,
+        render_mode: str | None = None,
     ) -> None:
+        self.render_mode = _render_mode(render_mode)
+        self.max_hops = _positive_int(max_hops, "max_hops")
+        try:
+            lo_m, hi_m = setpoint_range_m
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"setpoint_range_m must be a pair (lo, hi) of heights in m, got {setpoint_range_m!r}",
+                "setpoint_range_m",
+            ) from None
+        lo_m, hi_m = _setpoint(lo_m, "setpoint_range_m"), _setpoint(hi_m, "setpoint_range_m")
+        if lo_m > hi_m:
+            raise ParameterError(
+                f"setpoint_range_m must have lo <= hi, got {setpoint_range_m!r}", "setpoint_range_m"
+            )
+        self.setpoint_range_m = (lo_m, hi_m)
         self.params = params or _core.Params.default()
         self.control_variable = control_variable
         lo, hi = control_limits(self.params, control_variable)
         self._actions = spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)
-        high = np.array([1.0, 1.0, max(hi, 1.0), 1.0], dtype=np.float32)
+        high = np.array([SETPOINT_MAX_M, SETPOINT_MAX_M, max(hi, 1.0), SETPOINT_MAX_M], dtype=np.float32)
         self._observations = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = self._actions
         self.observation_space = self._observations
-        self.setpoint_range_m = setpoint_range_m
-        self.max_hops = max_hops
         self.sensors = sensors
         self._sim: Any = None
         self._setpoint = 0.0
         self._hops = 0
         self._last = np.zeros(4, dtype=np.float32)
+        self._apexes: deque[float] = deque(maxlen=_RENDER_HOPS)  # true apex heights, for render()
+        self._figure: Any = None
 
     def _observe(self, apex: float, control: float, previous: float) -> np.ndarray:
         obs = np.array([apex, self._setpoint, control, previous], dtype=np.float32)
@@ -64,10 +132,23 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        # Checked before anything changes, so a bad call leaves the episode as it was.
+        setpoint = None
+        if options is not None:
+            if not isinstance(options, Mapping):
+                raise ParameterError(f"options must be a dict, got {options!r}", "options")
+            unknown = sorted(str(k) for k in options if k not in _OPTIONS)
+            if unknown:
+                raise ParameterError(
+                    f"unknown reset options {unknown}; the only option is 'setpoint_m'", "options"
+                )
+            if "setpoint_m" in options:
+                setpoint = _setpoint(options["setpoint_m"], "setpoint_m")
         super().reset(seed=seed)
+        # Drawn even when fixed by the options, so that the noise seed follows `seed` alone.
         self._setpoint = float(self.np_random.uniform(*self.setpoint_range_m))
-        if options and "setpoint_m" in options:
-            self._setpoint = float(options["setpoint_m"])
+        if setpoint is not None:
+            self._setpoint = setpoint
         noise_seed = int(self.np_random.integers(0, 2**63))
         self._sim = _core.Simulator(
             self.params,
@@ -76,6 +157,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             seed=noise_seed,
         )
         self._hops = 0
+        self._apexes.clear()
         self._last = self._observe(0.0, float(self._actions.low[0]), 0.0)
         return self._last.copy(), {"setpoint_m": self._setpoint}
 
@@ -104,25 +186,78 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._hops += 1
         previous = float(self._last[0])
         if record is None:
+            self._apexes.append(0.0)
             self._last = self._observe(0.0, control, previous)
             hops_left = max(self.max_hops - self._hops, 0) + 1
             return self._last.copy(), -abs(self._setpoint) * hops_left, True, False
+        apex = float(record["apex_foot_height_m"])
+        self._apexes.append(apex)
         self._last = self._observe(float(record["measured_apex_m"]), float(record["control"]), previous)
-        reward = -abs(float(record["apex_foot_height_m"]) - self._setpoint)
+        reward = -abs(apex - self._setpoint)
         return self._last.copy(), reward, False, self._hops >= self.max_hops
+
+    def render(self) -> np.ndarray | None:
+        """With `render_mode="rgb_array"`, the last apex heights (true, m) and the set-point as an
+        H x W x 3 uint8 image; None (with a warning) without a render mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(_NO_RENDER_MODE)
+            return None
+        if self._figure is None:
+            # The figure and its canvas are built once and redrawn; no pyplot, no global backend.
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=_RENDER_SIZE, dpi=100)
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot()
+            (apex_line,) = ax.plot([], [], "o-", ms=3, lw=1, color="C0", label="apex")
+            setpoint_line = ax.axhline(0.0, ls="--", lw=1, color="C1", label="set-point")
+            ax.set_xlabel("hop", fontsize=8)
+            ax.set_ylabel("apex height [m]", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.legend(loc="lower right", fontsize=7)
+            title = ax.set_title("hop 0, set-point 0 mm", fontsize=8)  # sized by tight_layout
+            fig.tight_layout()
+            self._figure = (fig, ax, apex_line, setpoint_line, title)
+        fig, ax, apex_line, setpoint_line, title = self._figure
+        first = self._hops - len(self._apexes)
+        apexes = np.array(self._apexes)
+        apex_line.set_data(np.arange(first, self._hops), apexes)
+        setpoint_line.set_ydata([self._setpoint, self._setpoint])
+        ax.set_xlim(first - 0.5, first + _RENDER_HOPS - 0.5)
+        top = max(self._setpoint, float(apexes.max()) if apexes.size else 0.0)
+        ax.set_ylim(0.0, max(0.25, 1.1 * top))
+        title.set_text(f"hop {self._hops}, set-point {1000 * self._setpoint:.0f} mm")
+        fig.canvas.draw()
+        return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+    def close(self) -> None:
+        self._figure = None
+        super().close()
 
 
 class VectorHopEnv(VectorEnv):
     """`num_envs` robots, each an independent `HopEnv`, stepped together: one call advances every
     robot by one hop in parallel in Rust (`hopper._core.hop_many`). Ended episodes restart on
-    the next step (Gymnasium's next-step autoreset)."""
+    the next step (Gymnasium's next-step autoreset).
 
-    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+    `num_envs` is an integer >= 1, `threads` >= 0 (0: one per core); the other arguments, including
+    `render_mode`, are `HopEnv`'s; `render()` returns one frame per robot."""
 
-    def __init__(self, num_envs: int = 8, threads: int = 0, **kwargs: Any) -> None:
-        self.envs = [HopEnv(**kwargs) for _ in range(num_envs)]
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "render_modes": HopEnv.metadata["render_modes"],
+        "render_fps": HopEnv.metadata["render_fps"],
+    }
+
+    def __init__(
+        self, num_envs: int = 8, threads: int = 0, *, render_mode: str | None = None, **kwargs: Any
+    ) -> None:
+        num_envs = _positive_int(num_envs, "num_envs")
+        self.threads = _positive_int(threads, "threads", minimum=0)
+        self.render_mode = _render_mode(render_mode)
+        self.envs = [HopEnv(render_mode=render_mode, **kwargs) for _ in range(num_envs)]
         self.num_envs = num_envs
-        self.threads = threads
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -163,6 +298,17 @@ class VectorHopEnv(VectorEnv):
             obs[k], rewards[k], terminated[k], truncated[k] = self.envs[k]._after_hop(control, record)
         self._done = terminated | truncated
         return obs, rewards, terminated, truncated, {}
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One frame per robot (see `HopEnv.render`); None (with a warning) without a render mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(_NO_RENDER_MODE)
+            return None
+        return tuple(frame for env in self.envs if (frame := env.render()) is not None)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self.envs:
+            env.close()
 
 
 def register() -> None:

@@ -26,6 +26,7 @@ does not depend on the thread count, the chunk size or the machine it ran on.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -55,6 +56,10 @@ MAX_HOPS_PER_RUN = 10_000_000
 MAX_CHUNK_HOPS = 20_000_000
 #: The highest release height `simulate` accepts (m).
 MAX_INITIAL_HEIGHT_M = 100.0
+#: How long a sweep waits for a Dask scheduler to answer.
+CONNECT_TIMEOUT = "10s"
+#: The most threads a sweep may ask for (as `simulate_many`).
+MAX_THREADS = 1024
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
 _FIELDS = {f["name"]: f for f in _core.param_fields()}
 
@@ -596,15 +601,27 @@ def run_sweep(
     `tcp://host:8786`, or a `distributed.Client`), chunks run as Dask tasks on the workers,
     at most `max_in_flight` per worker at a time."""
     # A SweepSpec built by hand or copied with dataclasses.replace is validated like a dict.
-    spec = SweepSpec.from_dict(spec.to_dict(inline_base=True) if isinstance(spec, SweepSpec) else spec)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
-        raise _bad("threads", f"must be a non-negative integer, got {threads!r}")
+    if isinstance(spec, SweepSpec):
+        # Validated from its values, keeping the base's name (a preset or file) for the record.
+        spec = dataclasses.replace(SweepSpec.from_dict(spec.to_dict(inline_base=True)), base=spec.base)
+    else:
+        spec = SweepSpec.from_dict(spec)
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= MAX_THREADS:
+        raise _bad("threads", f"must be an integer in [0, {MAX_THREADS}], got {threads!r}")
     if isinstance(max_in_flight, bool) or not isinstance(max_in_flight, int) or max_in_flight < 1:
         raise _bad("max_in_flight", f"must be a positive integer, got {max_in_flight!r}")
     if scheduler is not None and threads == 0:
         threads = 1  # one thread per task: the workers' own thread count sets the parallelism
+    # Everything that can fail before the work (the options, the cluster) fails before the
+    # folder is made, so a corrected call starts afresh instead of needing --resume.
+    client, own_client = (None, False) if scheduler is None else _connect(scheduler)
     out_path = Path(out)
-    todo = _prepare(spec, out_path, resume)
+    try:
+        todo = _prepare(spec, out_path, resume)
+    except BaseException:
+        if own_client and client is not None:
+            client.close()
+        raise
     skipped = spec.n_chunks - len(todo)
     progress = _Progress(sum(len(_chunk_runs(spec, c)) for c in todo) * spec.hops, quiet)
     start = time.monotonic()
@@ -616,7 +633,7 @@ def run_sweep(
                 written += n
                 progress.add(n)
         else:
-            written = _run_dask(spec, out_path, todo, scheduler, threads, max_in_flight, progress)
+            written = _run_dask(spec, out_path, todo, client, own_client, threads, max_in_flight, progress)
     except InterruptedRun:
         progress.close()
         raise
@@ -624,18 +641,30 @@ def run_sweep(
     return SweepReport(out_path, spec.n_runs, len(todo), skipped, written, time.monotonic() - start)
 
 
+def _connect(scheduler: Any) -> tuple[Any, bool]:
+    """A Dask client for `scheduler` (an address or a Client) and whether this call owns it."""
+    from distributed import Client
+
+    if isinstance(scheduler, Client):
+        return scheduler, False
+    try:
+        return Client(scheduler, timeout=CONNECT_TIMEOUT), True
+    except (OSError, TimeoutError) as err:
+        raise _bad("scheduler", f"cannot reach the Dask scheduler at {scheduler}: {err}") from err
+
+
 def _run_dask(
     spec: SweepSpec,
     out: Path,
     todo: list[int],
-    scheduler: Any,
+    client: Any,
+    own_client: bool,
     threads: int,
     max_in_flight: int,
     progress: _Progress,
 ) -> int:
-    from distributed import Client, as_completed
+    from distributed import as_completed
 
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
     task = spec.to_dict(inline_base=True)
     # Dask runs a key once per cluster: the keys of this call are its own, so two sweeps of the
     # same spec into different folders (or with other chunks) never share a task.
@@ -660,7 +689,7 @@ def _run_dask(
             if nxt is not None:
                 futures.add(submit(nxt))
     finally:
-        if not isinstance(scheduler, Client):
+        if own_client:
             client.close()
     missing = [c for c in todo if not _part(out, c).exists()]
     if missing:

@@ -6,8 +6,10 @@ import argparse
 import json
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
+from .. import _args
 from .._loading import load_params
 from ..errors import InterruptedRun, ParameterError
 from .controllers import CONTROLLERS, make_controller
@@ -55,6 +57,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
     finally:
         if log is not None:
             log.close()
+        if args.pty_link is not None and Path(args.pty_link).is_symlink():
+            Path(args.pty_link).unlink()  # the pty is gone with this process
     summary = {
         "rx_frames": stats.rx_frames,
         "rx_rejected": stats.rx_rejected,
@@ -148,7 +152,7 @@ def add_subcommands(sub: Any) -> None:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--params", default="default", help="preset name or TOML file (default: default)")
         p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a parameter")
-        p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+        p.add_argument("--seed", type=_args.seed, default=0, help="seed of the sensor noise (default 0)")
         p.add_argument("--control-variable", choices=["stroke", "duty"], default="stroke")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -160,11 +164,17 @@ def add_subcommands(sub: Any) -> None:
     common(hil)
     hil.add_argument("--pty", action="store_true", help="open a pseudo-terminal (its path is the first line)")
     hil.add_argument("--pty-link", metavar="PATH", help="also make a symlink PATH to the pty (a stable name)")
-    hil.add_argument("--rate-hz", type=int, default=500, help="telemetry rate (default 500)")
-    hil.add_argument("--watchdog-ms", type=int, default=200, help="watchdog (wall-clock ms, default 200)")
-    hil.add_argument("--speed", type=float, default=1.0, help="device clock / wall clock (default 1)")
-    hil.add_argument("--hold-ms", type=float, default=50.0, help="longest wait at an apex for a command")
-    hil.add_argument("--duration-s", type=float, help="stop after this much device time")
+    hil.add_argument("--rate-hz", type=_args.count, default=500, help="telemetry rate (default 500)")
+    hil.add_argument(
+        "--watchdog-ms", type=_args.count, default=200, help="watchdog (wall-clock ms, default 200)"
+    )
+    hil.add_argument(
+        "--speed", type=_args.positive, default=1.0, help="device clock / wall clock (default 1)"
+    )
+    hil.add_argument(
+        "--hold-ms", type=_args.non_negative, default=50.0, help="longest wait at an apex for a command"
+    )
+    hil.add_argument("--duration-s", type=_args.positive, help="stop after this much device time")
     hil.add_argument("--log", metavar="FILE", help="the device's own log (.csv or .parquet)")
     hil.set_defaults(func=cmd_hil)
 
@@ -178,15 +188,17 @@ def add_subcommands(sub: Any) -> None:
     ctl.add_argument("--plant", default="sim", help="sim, serial://PORT (any pyserial URL) or a device path")
     ctl.add_argument("--controller", default="pd", help=f"one of {sorted(CONTROLLERS)} (default pd)")
     ctl.add_argument("--setpoint", default="0.2", help="apex foot elevation (m), or a schedule 0:0.15,10:0.2")
-    ctl.add_argument("--hops", type=int, default=20)
-    ctl.add_argument("--kp", type=float)
-    ctl.add_argument("--ki", type=float)
-    ctl.add_argument("--kd", type=float)
-    ctl.add_argument("--initial", type=float, help="control of the first hop (m or duty)")
-    ctl.add_argument("--rate-hz", type=float, default=500.0, help="telemetry rate (default 500)")
-    ctl.add_argument("--watchdog-ms", type=int, default=200, help="device watchdog to configure (ms)")
-    ctl.add_argument("--baud", type=int, default=115200, help="serial line speed (default 115200)")
-    ctl.add_argument("--hop-timeout-s", type=float, default=5.0, help="longest wait for an apex report")
+    ctl.add_argument("--hops", type=_args.count, default=20)
+    ctl.add_argument("--kp", type=_args.finite)
+    ctl.add_argument("--ki", type=_args.finite)
+    ctl.add_argument("--kd", type=_args.finite)
+    ctl.add_argument("--initial", type=_args.finite, help="control of the first hop (m or duty)")
+    ctl.add_argument("--rate-hz", type=_args.positive, default=500.0, help="telemetry rate (default 500)")
+    ctl.add_argument("--watchdog-ms", type=_args.count, default=200, help="device watchdog to configure (ms)")
+    ctl.add_argument("--baud", type=_args.count, default=115200, help="serial line speed (default 115200)")
+    ctl.add_argument(
+        "--hop-timeout-s", type=_args.positive, default=5.0, help="longest wait for an apex report"
+    )
     ctl.add_argument("--log", metavar="FILE", help="telemetry log (.csv or .parquet) and its .hops sibling")
     ctl.add_argument("--plot", metavar="PNG", help="save the apex heights per hop vs the set-point")
     ctl.add_argument(

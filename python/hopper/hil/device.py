@@ -14,6 +14,7 @@ from typing import Any
 
 from .. import _core
 from ..control import Sensors
+from ..errors import ParameterError
 from . import messages as m
 from .log import RunLog
 from .robot import SimulatedRobot
@@ -335,8 +336,13 @@ def open_pty(link: str | None = None) -> tuple[int, int, str]:
     path = os.ttyname(slave)
     if link is not None:
         target = Path(link)
-        if target.is_symlink() or target.exists():
-            target.unlink()
+        if target.exists() and not target.is_symlink():
+            os.close(master)
+            os.close(slave)
+            message = f"--pty-link {link} exists and is not a symbolic link: not replaced"
+            raise ParameterError(message, "pty_link")
+        if target.is_symlink():
+            target.unlink()  # a link left by an earlier device
         target.symlink_to(path)
     return master, slave, path
 

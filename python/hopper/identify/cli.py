@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .. import _args
 from .._core import Params, param_fields
 from .._loading import load_params
 from ..errors import ParameterError
@@ -157,7 +158,9 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument("--out", help="TOML file for the fitted parameter set")
     p.add_argument("--plot", metavar="PNG", help="save measured versus simulated responses")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.add_argument("--ir-cutoff-hz", type=float, default=30.0, help="the IR sensor's low-pass (Hz, 0: none)")
+    p.add_argument(
+        "--ir-cutoff-hz", type=_args.non_negative, default=30.0, help="the IR sensor's low-pass (Hz, 0: none)"
+    )
     p.add_argument(
         "--max-rse", type=float, default=0.02, help="relative std error above which a parameter is flagged"
     )
@@ -168,7 +171,9 @@ def add_subcommands(sub: Any) -> None:
         help="what the log's valve column holds: the command (replayed with the valve delay, the "
         "default, log format v1) or the valve's physical state (replayed without delay)",
     )
-    p.add_argument("--threads", type=int, default=0, help="threads of the parallel replays (0: one per core)")
+    p.add_argument(
+        "--threads", type=_args.threads, default=0, help="threads of the parallel replays (0: one per core)"
+    )
     p.add_argument("--plan", action="store_true", help="print the recommended experiments and exit")
     p.add_argument(
         "--make-log", metavar="PATH", help="write a log of an experiment on the simulator and exit"
@@ -177,11 +182,15 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument(
         "--perturb", action="append", default=[], metavar="NAME=+30%", help="plant changes for --make-log"
     )
-    p.add_argument("--height", type=float, default=0.3, help="drop height of the foot (m), --make-log drop")
+    p.add_argument(
+        "--height", type=_args.non_negative, default=0.3, help="drop height of the foot (m), --make-log drop"
+    )
     p.add_argument("--controls", default="0.13", help="comma-separated strokes per hop (m), --make-log hops")
-    p.add_argument("--duration", type=float, default=5.0, help="log length (s), --make-log")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed, --make-log")
-    p.add_argument("--dropout", type=float, default=0.0, help="fraction of readings lost (NaN), --make-log")
+    p.add_argument("--duration", type=_args.positive, default=5.0, help="log length (s), --make-log")
+    p.add_argument("--seed", type=_args.seed, default=0, help="sensor noise seed, --make-log")
+    p.add_argument(
+        "--dropout", type=_args.non_negative, default=0.0, help="fraction of readings lost (NaN), --make-log"
+    )
     p.set_defaults(func=cmd_identify)
 
 
