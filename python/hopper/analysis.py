@@ -7,7 +7,7 @@ import math
 import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -417,6 +417,25 @@ class Map2D:
     y_name: str
     y: np.ndarray
     apex_m: np.ndarray
+
+    #: Display label (with unit) and factor from the stored SI values, per axis quantity name;
+    #: for plots only, the stored values stay SI.
+    LABELS: ClassVar[dict[str, tuple[str, float]]] = {
+        "supply_pressure_pa": ("supply pressure [kPa abs]", 1e-3),
+        "stroke": ("pressurisation stroke [cm]", 100.0),
+        "duty": ("PWM duty cycle [%]", 100.0),
+        "pressurise_stroke_m": ("pressurisation stroke [cm]", 100.0),
+        "exhaust_delay_after_liftoff_s": ("exhaust delay after lift-off [ms]", 1e3),
+    }
+
+    def axis(self, which: str) -> tuple[str, np.ndarray]:
+        """The display label with unit and the values scaled to it of axis `which` ("x" or
+        "y"); a quantity not in `LABELS` keeps its name and SI values."""
+        if which not in ("x", "y"):
+            raise ParameterError(f"which must be 'x' or 'y', got {which!r}", "which")
+        name, values = (self.x_name, self.x) if which == "x" else (self.y_name, self.y)
+        label, factor = self.LABELS.get(name, (name, 1.0))
+        return label, np.asarray(values, dtype=np.float64) * factor
 
     def best(self) -> tuple[float, float, float]:
         """(x, y, apex) of the highest steady apex; a `HopperError` if the robot stalled everywhere."""

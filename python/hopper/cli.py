@@ -240,6 +240,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if getattr(args, "plot", None):
+            from .plot import output_path
+
+            output_path(args.plot)  # a bad plot path fails before the work, not after it
         return int(args.func(args))
     except KeyboardInterrupt as err:  # InterruptedRun too: Ctrl-C is not a user mistake
         detail = f": {err}" if str(err) else ""

@@ -7,9 +7,13 @@ from typing import Any
 
 import numpy as np
 
+from .errors import ParameterError
 from .simulate import SimulationResult
 
 VALVE_NAMES = {0: "closed", 1: "supply", 2: "exhaust"}
+
+#: The x-axis label of every per-hop figure: hops are numbered from 0, as in the hop tables.
+HOP_LABEL = "hop (numbered from 0, as in the hop table)"
 
 
 def _pyplot() -> Any:
@@ -21,9 +25,104 @@ def _pyplot() -> Any:
     return plt
 
 
+def _formats() -> list[str]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    return sorted(FigureCanvasAgg.get_supported_filetypes())
+
+
+def output_path(path: str | Path, name: str = "plot") -> Path:
+    """`path` as a Path a figure can be written to exactly as given, checked before any work:
+    not an existing folder, in an existing folder, with a suffix naming a format matplotlib
+    writes (`.png`, `.pdf`, `.svg`...). Else a `ParameterError` naming the path and `name`;
+    matplotlib itself would silently append `.png` to a path without a suffix."""
+    p = Path(path)
+    formats = _formats()
+    if str(path) == "" or p.is_dir():
+        raise ParameterError(
+            f"{name}: {str(path) or '(empty)'} is a folder, not a file: give a file name such as "
+            f"{p / 'plot.png'}",
+            name,
+        )
+    if not p.suffix:
+        raise ParameterError(
+            f"{name}: {p} has no file extension: give one matplotlib writes, e.g. {p}.png",
+            name,
+        )
+    if p.suffix[1:].lower() not in formats:
+        raise ParameterError(
+            f"{name}: {p} has the extension {p.suffix!r}, which matplotlib does not write; use one of "
+            f"{', '.join('.' + f for f in formats)}",
+            name,
+        )
+    if not p.parent.is_dir():
+        raise ParameterError(f"{name}: the folder of {p} ({p.parent}) does not exist", name)
+    return p
+
+
+def _save(fig: Any, path: Path, dpi: int = 110) -> Path:
+    """Writes `fig` to `path` (checked by `output_path`) exactly as named; returns the path."""
+    fig.savefig(path, dpi=dpi, format=path.suffix[1:].lower())
+    return path
+
+
+def _status_note(n_hops: int, status: str) -> str:
+    """'' for a completed run with hops, else what went wrong, for a figure's title."""
+    if n_hops == 0:
+        return f"no hop finished (status: {status})"
+    if status in ("completed", "ok"):
+        return ""
+    after = f"after {n_hops} hop{'s' if n_hops != 1 else ''}"
+    return f"{status} ({after})" if ":" in status else f"{status} {after}"
+
+
+def _no_hops(ax: Any, note: str) -> None:
+    """An apex axes without a hop: the note, centred, instead of meaningless ticks."""
+    ax.text(0.5, 0.5, note, transform=ax.transAxes, ha="center", va="center", fontsize=12, color="C3")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _hop_axis(ax: Any) -> None:
+    """Integer hop ticks, numbered as in the tables."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+    ax.set_xlabel(HOP_LABEL)
+
+
+def _setpoint_stairs(ax: Any, hops: np.ndarray, setpoint_m: np.ndarray, **style: Any) -> None:
+    """The set-point as a horizontal segment over each hop (+-0.5): visible for a single hop too,
+    where a line through one point is not. Nothing for a run without a finite set-point."""
+    sp = np.asarray(setpoint_m, dtype=np.float64)
+    if hops.size == 0 or not np.isfinite(sp).any():
+        return
+    edges = np.append(hops - 0.5, hops[-1] + 0.5).astype(np.float64)
+    style = {"color": "k", "ls": "--", "lw": 1.2, "label": "set-point", **style}
+    ax.stairs(sp, edges, baseline=None, **style)
+
+
+def _legend_above(ax: Any, ncol: int = 3, **kwargs: Any) -> Any:
+    """A frameless legend in one row above the axes, where it covers no data."""
+    return ax.legend(
+        loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=ncol, frameon=False, fontsize=8, **kwargs
+    )
+
+
+def _legend_right(ax: Any, **kwargs: Any) -> Any:
+    """A legend to the right of the axes, where it covers no data."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, **kwargs)
+
+
 def trajectory(result: SimulationResult, path: str | Path | None = None, title: str = "") -> Any:
     """Heights, stroke, pressure and valve state over time (needs `record=True`); saved to
-    `path` as PNG if given. Returns the matplotlib figure."""
+    `path` as PNG if given. Returns the matplotlib figure.
+
+    `path` is written exactly as given, its format from the extension (`.png`, `.pdf`,
+    `.svg`...); a path that is a folder, has no extension or one matplotlib does not write, or
+    lies in a missing folder is a `ParameterError` naming `plot`, raised before any drawing. A
+    run that stalled or finished no hop says so in the title."""
+    out = output_path(path) if path is not None else None
     if result.trajectory is None:
         raise ValueError("the result has no trajectory: simulate with record=True")
     plt = _pyplot()
@@ -33,11 +132,12 @@ def trajectory(result: SimulationResult, path: str | Path | None = None, title: 
     ax = axes[0]
     ax.plot(t, tr["foot_height_m"], label="foot")
     ax.plot(t, tr["body_height_m"], label="body centre of mass")
-    apex_t = result.hops["apex_time_s"]
-    ax.plot(apex_t, result.hops["apex_foot_height_m"], "v", color="C0", ms=5, label="apex (foot)")
+    if result.n_hops:
+        apex_t = result.hops["apex_time_s"]
+        ax.plot(apex_t, result.hops["apex_foot_height_m"], "v", color="C0", ms=5, label="apex (foot)")
     ax.axhline(0.0, color="0.3", lw=0.8)
     ax.set_ylabel("height [m]")
-    ax.legend(loc="upper right", fontsize=8)
+    _legend_above(ax)
     axes[1].plot(t, tr["stroke_m"] * 100.0, color="C2")
     axes[1].set_ylabel("stroke [cm]")
     axes[2].plot(t, tr["pressure_pa"] / 1e3, color="C3")
@@ -48,10 +148,12 @@ def trajectory(result: SimulationResult, path: str | Path | None = None, title: 
     axes[3].set_xlabel("time [s]")
     for a in axes:
         a.grid(alpha=0.3)
-    fig.suptitle(title or f"hopper run: {result.n_hops} hops, timing {result.timing}")
+    note = _status_note(result.n_hops, result.status)
+    heading = title or f"hopper run: {result.n_hops} hops, timing {result.timing}"
+    fig.suptitle(f"{heading}\n{note}" if note else heading)
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
+    if out is not None:
+        _save(fig, out)
     return fig
 
 
@@ -61,42 +163,73 @@ def apex_heights(
     setpoint_m: float | np.ndarray | None = None,
     title: str = "",
 ) -> Any:
-    """Foot apex height per hop, with the set-point if given; saved to `path` as PNG if given."""
+    """Foot apex height per hop, with the set-point if given; saved to `path` as PNG if given.
+
+    Hops are numbered from 0, as in `SimulationResult.table()`; the set-point is drawn as a
+    segment over each hop, so that it shows for a single hop too; a run without a hop shows a
+    note instead of empty axes. `path` is checked and written as in `trajectory`."""
+    out = output_path(path) if path is not None else None
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
-    hops = result.hops["hop"] + 1
-    ax.plot(hops, result.hops["apex_foot_height_m"], "o-", label="apex foot height")
-    if setpoint_m is not None:
-        ax.plot(hops, np.broadcast_to(setpoint_m, hops.shape), "k--", label="set-point")
-    ax.set_xlabel("hop")
+    hops = np.asarray(result.hops["hop"], dtype=np.float64)
+    note = _status_note(result.n_hops, result.status)
     ax.set_ylabel("foot elevation at apex [m]")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(title or "apex height per hop")
+    if result.n_hops == 0:
+        _no_hops(ax, note)
+        ax.set_xlabel(HOP_LABEL)
+    else:
+        ax.plot(hops, result.hops["apex_foot_height_m"], "o-", label="apex foot height")
+        if setpoint_m is not None:
+            _setpoint_stairs(ax, hops, np.broadcast_to(np.asarray(setpoint_m, dtype=np.float64), hops.shape))
+        _hop_axis(ax)
+        ax.set_xlim(hops[0] - 0.6, hops[-1] + 0.6)
+        ax.grid(alpha=0.3)
+        _legend_right(ax)
+    heading = title or "apex height per hop"
+    ax.set_title(f"{heading}: {note}" if note and result.n_hops else heading)
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
+    if out is not None:
+        _save(fig, out)
     return fig
 
 
 def map2d(result: Any, path: str | Path | None = None, title: str = "") -> Any:
-    """A steady-apex map from `hopper.analysis` (actuator sizing, timing) as contour lines."""
+    """A steady-apex map from `hopper.analysis` (actuator sizing, timing) as contour lines.
+
+    The axes show `Map2D.axis` labels with units, the values scaled for display (kPa, cm, ms);
+    cells where the robot stalled are left blank. `path` is checked and written as in
+    `trajectory`."""
+    out = output_path(path) if path is not None else None
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))
-    x, y, z = result.x, result.y, result.apex_m
+    (x_label, x), (y_label, y) = _map_axis(result, "x"), _map_axis(result, "y")
+    z = result.apex_m
     mesh = ax.pcolormesh(y, x, z, shading="nearest", cmap="viridis")
-    contours = ax.contour(y, x, z, colors="w", linewidths=0.8)
-    ax.clabel(contours, fmt="%.2f", fontsize=8)
-    fig.colorbar(mesh, ax=ax, label="steady apex foot height [m]")
-    ax.set(xlabel=result.y_name, ylabel=result.x_name, title=title or "steady apex height")
+    if np.isfinite(z).sum() >= 4 and np.nanmax(z) > np.nanmin(z):
+        contours = ax.contour(y, x, z, colors="w", linewidths=0.8)
+        ax.clabel(contours, fmt="%.2f", fontsize=8)
+    stalled = " (blank: stalled)" if not np.isfinite(z).all() else ""
+    fig.colorbar(mesh, ax=ax, label=f"steady apex foot height [m]{stalled}")
+    ax.set(xlabel=y_label, ylabel=x_label, title=title or "steady apex height")
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
+    if out is not None:
+        _save(fig, out)
     return fig
 
 
+def _map_axis(result: Any, which: str) -> tuple[str, np.ndarray]:
+    """Label and display values of a map's axis: `Map2D.axis` where the map has it, else its name."""
+    if hasattr(result, "axis"):
+        label, values = result.axis(which)
+        return str(label), np.asarray(values, dtype=np.float64)
+    return str(getattr(result, f"{which}_name")), np.asarray(getattr(result, which), dtype=np.float64)
+
+
 def sensitivity(result: Any, path: str | Path | None = None, top: int = 15) -> Any:
-    """Elasticities of the apex height per parameter, largest first (`hopper.analysis.sensitivity`)."""
+    """Elasticities of the apex height per parameter, largest first (`hopper.analysis.sensitivity`).
+
+    `path` is checked and written as in `trajectory`."""
+    out = output_path(path) if path is not None else None
     plt = _pyplot()
     names, e = result.names[:top][::-1], result.elasticities[:top][::-1]
     fig, ax = plt.subplots(figsize=(7, 0.35 * len(names) + 1.2))
@@ -107,6 +240,6 @@ def sensitivity(result: Any, path: str | Path | None = None, top: int = 15) -> A
     )
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
+    if out is not None:
+        _save(fig, out)
     return fig

@@ -10,7 +10,8 @@ import numpy as np
 from . import _core, analysis
 from .batch import simulate_many
 from .control import DEFAULT_BAND, PD, PID, RLS, InverseMapPD, NeuroPD, step_responses
-from .plot import _pyplot
+from .plot import _hop_axis, _legend_right, _pyplot, _setpoint_stairs, output_path
+from .plot import _save as _write
 from .simulate import SimulationResult, simulate
 
 #: Set-point steps of the Fig 7 experiment (hop, foot elevation m): seven changes on the fly.
@@ -28,11 +29,31 @@ def _fmt(n: int | float | None) -> str:
 
 
 def _save(fig: Any, ax: Any, path: Path) -> None:
-    """The common finish of a report figure: grid, legend, layout, PNG."""
+    """The common finish of a report figure: grid, legend beside the axes (clear of the data),
+    layout, PNG; the figure is closed."""
+    out = output_path(path)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend_right(ax)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _finish(fig, out)
+
+
+def _finish(fig: Any, path: Path) -> None:
+    try:
+        _write(fig, path)
+    finally:
+        _pyplot().close(fig)
+
+
+def _grouped_hist(ax: Any, series: dict[str, np.ndarray], bins: np.ndarray) -> None:
+    """Counts per bin of each series as bars side by side within the bin, so that equal counts
+    of two series show as two bars rather than one line hiding the other."""
+    width = 0.84 / max(len(series), 1) * float(np.min(np.diff(bins)))
+    centres = (bins[:-1] + bins[1:]) / 2
+    for i, (label, values) in enumerate(series.items()):
+        counts, _ = np.histogram(values, bins=bins)
+        offset = (i - (len(series) - 1) / 2) * width
+        ax.bar(centres + offset, counts, width=width, color=f"C{i}", label=label)
 
 
 def duty_map(params: _core.Params) -> analysis.OneHopMap:
@@ -41,7 +62,9 @@ def duty_map(params: _core.Params) -> analysis.OneHopMap:
 
 
 def _apex_axes(ax: Any, res: SimulationResult, label: str, style: str = "o-") -> None:
-    ax.plot(res.hops["hop"] + 1, res.hops["apex_foot_height_m"], style, ms=4, label=label)
+    """One run's apex heights against the hop, numbered from 0 as in the hop tables."""
+    ax.plot(res.hops["hop"], res.hops["apex_foot_height_m"], style, ms=4, label=label)
+    _hop_axis(ax)
 
 
 def fig3_pid(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
@@ -55,11 +78,11 @@ def fig3_pid(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> di
     )
     bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(9.5, 4))
     _apex_axes(ax, stroke, "PID on duty, stroke-based pressurisation")
     _apex_axes(ax, touchdown, "PID on duty, pressurised at touchdown", "s--")
     ax.axhline(0.2, color="k", ls=":", label="set-point 0.2 m")
-    ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 3: PID on the PWM duty cycle")
+    ax.set(ylabel="foot elevation at apex [m]", title="Fig 3: PID on the PWM duty cycle")
     _save(fig, ax, out / "fig3_pid_duty.png")
     return {
         "settle_stroke": _settle(stroke),
@@ -108,7 +131,7 @@ def fig4_vibration(params: _core.Params, out: Path) -> dict[str, Any]:
     axes[1].set_xlabel("time after touchdown [s]")
     fig.suptitle("Fig 4: stroke during a hop")
     fig.tight_layout()
-    fig.savefig(out / "fig4_stroke_vibration.png", dpi=110)
+    _finish(fig, output_path(out / "fig4_stroke_vibration.png"))
     return {
         "reversals_touchdown": _stroke_reversals(touchdown),
         "reversals_stroke": _stroke_reversals(stroke),
@@ -133,14 +156,12 @@ def fig5_p_vs_pd(params: _core.Params, out: Path, zn: analysis.ZieglerNichols) -
     hop_map = analysis.one_hop_map(params, np.linspace(0, 0.3, 16), np.linspace(0.12, 0.145, 6))
     bound = analysis.fewest_hops(hop_map, 0.0, 0.2)
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(9, 4))
     _apex_axes(ax, p_run, f"P (kp={zn.p.kp:.2f})")
     _apex_axes(ax, pd_run, f"PD (kp={zn.pd.kp:.2f}, kd={zn.pd.kd:.2f})", "s-")
     ax.axhline(0.2, color="k", ls=":", label="set-point")
-    ax.fill_between([0.5, 30.5], 0.19, 0.21, color="0.9", label="settling band +-1 cm")
-    ax.set(
-        xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 5: P vs PD on the stroke (Z-N gains)"
-    )
+    ax.fill_between([-0.5, 29.5], 0.19, 0.21, color="0.9", label="settling band +-1 cm")
+    ax.set(ylabel="foot elevation at apex [m]", title="Fig 5: P vs PD on the stroke (Z-N gains)")
     _save(fig, ax, out / "fig5_p_vs_pd.png")
     return {
         "settle_p": _settle(p_run),
@@ -167,12 +188,12 @@ def fig7_setpoint_steps(params: _core.Params, out: Path, hop_map: analysis.OneHo
         "PD alone": simulate(params, hops=hops, control=_pd_duty(), control_variable="duty"),
     }
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig, ax = plt.subplots(figsize=(11, 4))
     for (name, result), style in zip(runs.items(), ["o-", "^:", "s--"], strict=True):
         _apex_axes(ax, result, name, style)
     first = runs["PD alone"]
-    ax.step(first.hops["hop"] + 1, first.hops["setpoint_m"], "k", where="mid", lw=1, label="set-point")
-    ax.set(xlabel="hop", ylabel="foot elevation at apex [m]", title="Fig 7: seven set-point steps on the fly")
+    _setpoint_stairs(ax, first.hops["hop"], first.hops["setpoint_m"], ls="-", lw=1)
+    ax.set(ylabel="foot elevation at apex [m]", title="Fig 7: seven set-point steps on the fly")
     _save(fig, ax, out / "fig7_setpoint_steps.png")
     return {name: step_responses(r.hops).hops_to_settle for name, r in runs.items()}
 
@@ -219,12 +240,12 @@ def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> d
             per_step.extend(np.nan if n is None else n for n in settled)
         counts[name] = np.asarray(per_step, dtype=np.float64)[reachable]
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(10, 4))
     bins = np.arange(0.5, 9.5, 1.0)
-    for name, h in counts.items():
-        ax.hist(np.where(np.isfinite(h), h, 8), bins=bins, histtype="step", lw=1.5, label=name)
+    _grouped_hist(ax, {name: np.where(np.isfinite(h), h, 8) for name, h in counts.items()}, bins)
+    ax.set_xticks(range(1, 9), [*map(str, range(1, 8)), "not\nsettled"])
     ax.set(
-        xlabel="hops to settle after a set-point step (8: not within the step)",
+        xlabel="hops to settle after a set-point step (not settled: not within the step)",
         ylabel="steps",
         title=f"Fig 7 schedule on {runs} robots +-10 %: the {int(reachable.sum())} reachable steps",
     )
@@ -253,16 +274,16 @@ def monte_carlo(
     }
     mc = analysis.closed_loop_monte_carlo(params, controllers, runs=runs, hops=30, seed=seed)
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(11, 4))
     bins = np.arange(0.5, 31.5, 1.0)
-    for name, h in mc.hops_to_settle.items():
-        ax.hist(
-            h[np.isfinite(h)],
-            bins=bins,
-            histtype="step",
-            lw=1.5,
-            label=f"{name} ({np.isfinite(h).mean():.0%} settled)",
-        )
+    _grouped_hist(
+        ax,
+        {
+            f"{name} ({np.isfinite(h).mean():.0%} settled)": h[np.isfinite(h)]
+            for name, h in mc.hops_to_settle.items()
+        },
+        bins,
+    )
     ax.set(
         xlabel="hops to settle (+-5 % or +-1 cm)",
         ylabel="runs",

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from ..plot import output_path
+
 
 class LiveApexPlot:
     """Call it with each hop record (the `on_hop` of `run_control`): the measured apex and the
@@ -26,7 +28,7 @@ class LiveApexPlot:
                 f"no display for a live window (matplotlib backend {matplotlib.get_backend()!r}); "
                 "set MPLBACKEND (e.g. TkAgg) or use --plot PNG"
             )
-        self.png = None if png is None else Path(png)
+        self.png = None if png is None else output_path(png)
         self.window = window
         self._plt = plt
         self.fig, self.ax = plt.subplots(figsize=(7, 4))
@@ -43,7 +45,7 @@ class LiveApexPlot:
             plt.show(block=False)
 
     def __call__(self, record: dict[str, Any]) -> None:
-        self.hops.append(float(record.get("index", len(self.hops))) + 1)
+        self.hops.append(float(record.get("index", len(self.hops))))  # numbered from 0, as the tables
         self.heights.append(float(record.get("measured_apex_m", np.nan)))
         self.setpoints.append(float(record.get("setpoint_m", np.nan)))
         self.measured.set_data(self.hops, self.heights)

@@ -317,24 +317,34 @@ def run_control(
     return run
 
 
-def plot_apex(run: ControlRun, path: str | Path, title: str = "") -> None:
-    """Saves the measured apex height of each hop against its set-point as a PNG."""
-    import matplotlib
-    import matplotlib.ticker
+def plot_apex(run: ControlRun, path: str | Path, title: str = "") -> Path:
+    """Saves the measured apex height of each hop against its set-point as a PNG; returns the
+    path written, which is `path` exactly (format from its extension). A folder, a path without
+    an extension or with one matplotlib does not write, or one in a missing folder is a
+    `ParameterError` naming `plot`, raised before drawing. Hops are numbered from 0, as the
+    `hopper control` table; a run without a hop shows its status instead of empty axes."""
+    from .. import plot as figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    out = figures.output_path(path)
+    plt = figures._pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
-    hop = run.hops["index"] + 1
-    ax.plot(hop, run.hops["measured_apex_m"], "o-", label="measured apex")
-    ax.step(hop, run.hops["setpoint_m"], "k--", where="mid", label="set-point")
-    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
-    ax.set_xlabel("hop")
-    ax.set_ylabel("foot elevation at apex (m)")
-    ax.set_title(title or f"apex heights ({run.status})")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    hop = np.asarray(run.hops["index"], dtype=np.float64)
+    note = figures._status_note(int(hop.size), run.status)
+    ax.set_ylabel("foot elevation at apex [m]")
+    if hop.size == 0:
+        figures._no_hops(ax, note)
+        ax.set_xlabel(figures.HOP_LABEL)
+    else:
+        ax.plot(hop, run.hops["measured_apex_m"], "o-", label="measured apex")
+        figures._setpoint_stairs(ax, hop, run.hops["setpoint_m"])
+        figures._hop_axis(ax)
+        ax.set_xlim(hop[0] - 0.6, hop[-1] + 0.6)
+        ax.grid(alpha=0.3)
+        figures._legend_right(ax)
+    # The default title names the status; a given one gets the note of a stalled or lost run.
+    ax.set_title(f"{title}\n{note}" if title and note else title or f"apex heights ({run.status})")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        return figures._save(fig, out)
+    finally:
+        plt.close(fig)
