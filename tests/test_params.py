@@ -131,3 +131,12 @@ def test_params_pickle_and_copy_exactly() -> None:
     result = hopper.simulate(params, hops=2, control=0.13)
     again = pickle.loads(pickle.dumps(result))
     np.testing.assert_array_equal(again.hops["apex_foot_height_m"], result.hops["apex_foot_height_m"])
+
+
+def test_replace_takes_numpy_scalars_but_not_bools() -> None:
+    params = hopper.Params.default()
+    assert params.replace(body_mass_kg=np.float32(1.5)).body_mass_kg == 1.5
+    assert params.replace(body_mass_kg=np.int64(2)).body_mass_kg == 2.0
+    for bad in (True, [1.0], None, 1 + 2j):
+        with pytest.raises(ParameterError, match="body_mass_kg"):
+            params.replace(body_mass_kg=bad)

@@ -4,7 +4,7 @@ use hopper_core::params::{self, ParamValue, FIELDS};
 use hopper_core::Params;
 use pyo3::exceptions::PyAttributeError;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyFloat, PyInt, PyString};
+use pyo3::types::{PyDict, PyFloat, PyString};
 
 use crate::errors::to_pyerr;
 
@@ -71,10 +71,15 @@ impl PyParams {
         if let Some(changes) = changes {
             for (key, value) in changes.iter() {
                 let name: String = key.extract()?;
+                // A real number (numpy's scalars too, through `__float__`), or a choice's name;
+                // a bool is neither, though Python counts it as an int.
+                let number = (!value.is_instance_of::<pyo3::types::PyBool>())
+                    .then(|| value.extract::<f64>().ok())
+                    .flatten();
                 let parsed = if value.is_instance_of::<PyString>() {
                     Err(value.extract::<String>()?)
-                } else if value.is_instance_of::<PyFloat>() || value.is_instance_of::<PyInt>() {
-                    Ok(value.extract::<f64>()?)
+                } else if let Some(number) = number {
+                    Ok(number)
                 } else {
                     let kind = value.get_type().name()?;
                     return Err(to_pyerr(
