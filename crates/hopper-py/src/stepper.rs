@@ -244,22 +244,25 @@ pub fn hop_many<'py>(
     // Each robot's state is moved out for the parallel section and written back after it; a
     // Ctrl-C or a failure leaves every robot as it was before the call.
     let mut states: Vec<Simulation> = simulators.iter().map(|s| s.sim.clone()).collect();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("threads: {e}")))?;
+    let pool = hopper_core::sweep::pool(threads).map_err(|e| to_pyerr(py, e))?;
     let cancel = AtomicBool::new(false);
     let stops: Vec<hopper_core::Result<Stop>> = detached_with_ctrl_c(py, &cancel, || {
-        pool.install(|| {
-            states
-                .par_iter_mut()
-                .zip(controls.par_iter())
-                .map(|(sim, &control)| {
-                    sim.begin_hop(control)?;
-                    sim.advance(f64::INFINITY, Some(&cancel))
-                })
-                .collect()
-        })
+        let one_hop = |(sim, &control): (&mut Simulation, &f64)| {
+            sim.begin_hop(control)?;
+            sim.advance(f64::INFINITY, Some(&cancel))
+        };
+        if states.len() == 1 {
+            // One robot: waking a pool thread would cost more than the hop.
+            states.iter_mut().zip(controls.iter()).map(one_hop).collect()
+        } else {
+            pool.install(|| {
+                states
+                    .par_iter_mut()
+                    .zip(controls.par_iter())
+                    .map(one_hop)
+                    .collect()
+            })
+        }
     });
     if cancel.load(Ordering::Relaxed) {
         return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(

@@ -154,10 +154,7 @@ pub fn replay_many(
     threads: usize,
 ) -> Result<Vec<Result<Vec<[f64; STATE_LEN]>>>> {
     spec.validate()?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
+    let pool = crate::sweep::pool(threads)?;
     Ok(pool.install(|| params.par_iter().map(|p| replay(p, spec)).collect()))
 }
 
@@ -177,10 +174,7 @@ pub fn replay_each(
     for spec in specs {
         spec.validate()?;
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
+    let pool = crate::sweep::pool(threads)?;
     Ok(pool.install(|| {
         params
             .par_iter()

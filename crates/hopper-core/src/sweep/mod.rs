@@ -1,8 +1,11 @@
 //! Many independent runs in parallel (rayon): same results, in the same order, for any thread count.
 
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use rayon::prelude::*;
+use rayon::ThreadPool;
 
 use crate::control::BuiltIn;
 use crate::error::{HopperError, Result};
@@ -52,16 +55,49 @@ pub fn run_batch_on(
     threads: usize,
     cancel: Option<&AtomicBool>,
 ) -> Result<Vec<Result<RunResult>>> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| HopperError::invalid("threads", e.to_string()))?;
-    Ok(pool.install(|| run_batch(jobs, cancel)))
+    Ok(pool(threads)?.install(|| run_batch(jobs, cancel)))
+}
+
+/// The process's rayon pool of `threads` threads (0: one per core), built on first use and
+/// kept: building one costs about 100 us, more than a hop, and environments step robots a hop
+/// per call. A forked child (whose copy of the parent's pools has no threads) builds its own.
+pub fn pool(threads: usize) -> Result<Arc<ThreadPool>> {
+    type Pools = (u32, HashMap<usize, Arc<ThreadPool>>);
+    static POOLS: OnceLock<Mutex<Pools>> = OnceLock::new();
+    let pid = std::process::id();
+    let mut pools = POOLS
+        .get_or_init(|| Mutex::new((pid, HashMap::new())))
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if pools.0 != pid {
+        // Dropping the parent's pools here could wait on threads that do not exist in a child.
+        std::mem::forget(std::mem::take(&mut pools.1));
+        pools.0 = pid;
+    }
+    if let Some(pool) = pools.1.get(&threads) {
+        return Ok(Arc::clone(pool));
+    }
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| HopperError::invalid("threads", e.to_string()))?,
+    );
+    pools.1.insert(threads, Arc::clone(&pool));
+    Ok(pool)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pools_are_built_once_per_thread_count() {
+        let (a, b) = (pool(2).unwrap(), pool(2).unwrap());
+        assert!(Arc::ptr_eq(&a, &b));
+        assert_eq!(a.current_num_threads(), 2);
+        assert!(!Arc::ptr_eq(&a, &pool(1).unwrap()));
+    }
     use crate::control::{HopController, Law, Schedule};
 
     fn jobs() -> Vec<Job> {
