@@ -54,6 +54,8 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     d->send = send;
     d->ctx = ctx;
     if (d->p.max_telemetry_hz < 10 || d->p.max_telemetry_hz > 1000) d->p.max_telemetry_hz = 1000;
+    if (!d->p.max_pressurise_us) d->p.max_pressurise_us = 300000u;
+    if (d->p.stroke_slack_um <= 0) d->p.stroke_slack_um = 5000;
     d->config.telemetry_rate_hz = d->p.max_telemetry_hz < 500 ? d->p.max_telemetry_hz : 500;
     d->config.watchdog_ms = 200;
     d->config.control_variable = 0;
@@ -166,28 +168,47 @@ static void report_hop(device_t *d, uint32_t now_us, const sensors_t *s) {
     (void)now_us;
 }
 
+static void open_supply(device_t *d, uint32_t now_us) {
+    d->valve = VALVE_SUPPLY;
+    d->pressurise_us = now_us;
+    d->phase = PHASE_PRESSURISE;
+}
+
 static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
     int32_t contact = d->p.extended_stroke_um - d->p.contact_margin_um;
+    /* An encoder reading outside the stroke (a zero lost in a reset mid-hop, a loose encoder)
+     * would keep the lift-off from ever being seen with the supply open. */
+    if (s->stroke_um < -d->p.stroke_slack_um || s->stroke_um > d->p.extended_stroke_um + d->p.stroke_slack_um) {
+        raise_fault(d, FAULT_SENSOR, now_us, 2);
+        return;
+    }
     switch (d->phase) {
     case PHASE_DESCENT:
         if (s->stroke_um < contact) {
             d->touchdown_us = now_us;
+            d->min_stroke_um = s->stroke_um;
             d->phase = PHASE_STANCE;
         }
         break;
     case PHASE_IDLE: /* standing, armed: the first command starts a hop from the ground */
         if (!(d->armed && d->have_pending)) return;
-        begin_hop(d, now_us);
+        begin_hop(d, now_us); /* no touchdown in this hop: it starts on the ground */
+        d->min_stroke_um = s->stroke_um;
         d->phase = PHASE_STANCE;
-        d->touchdown_us = now_us;
         /* fall through */
     case PHASE_STANCE:
-        if (d->config.control_variable == 1 || s->stroke_um <= d->current.control) {
-            d->valve = VALVE_SUPPLY;
-            d->phase = PHASE_PRESSURISE;
-        }
+        if (s->stroke_um < d->min_stroke_um) d->min_stroke_um = s->stroke_um;
+        /* Stroke mode: at the commanded stroke, or at the bottom of a compression that ends
+         * above it (the stroke rising again by the contact margin), as the simulator does. */
+        if (d->config.control_variable == 1 || s->stroke_um <= d->current.control ||
+            s->stroke_um > d->min_stroke_um + d->p.contact_margin_um)
+            open_supply(d, now_us);
         break;
     case PHASE_PRESSURISE:
+        if (now_us - d->pressurise_us > d->p.max_pressurise_us) {
+            raise_fault(d, FAULT_SENSOR, now_us, 1); /* no lift-off: the supply must not stay open */
+            return;
+        }
         if (s->stroke_um >= contact) {
             d->valve = VALVE_EXHAUST;
             d->liftoff_us = now_us;
@@ -218,6 +239,9 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
         raise_fault(d, FAULT_WATCHDOG, now_us, (uint16_t)(ms > 65535u ? 65535u : ms));
     }
     if (d->armed) hop_cycle(d, now_us, s);
+    /* Off, the schedule follows the clock, so that turning it on again sends at once (a schedule
+     * left behind for more than 2^31 us would look like the future to the signed comparison). */
+    if (!d->config.telemetry_rate_hz) d->next_telemetry_us = now_us;
     if (d->config.telemetry_rate_hz && (int32_t)(now_us - d->next_telemetry_us) >= 0) {
         d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
         if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */

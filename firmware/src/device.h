@@ -20,6 +20,8 @@ typedef struct {
     int32_t body_offset_um;               /* body height minus foot height at zero stroke */
     int32_t stroke_duty_ppm;              /* PWM duty in stroke mode */
     uint32_t hop_timeout_us;              /* no apex within this: fault "stalled" */
+    uint32_t max_pressurise_us;           /* supply open longer (no lift-off): fault "sensor"; 0: 300 ms */
+    int32_t stroke_slack_um;              /* a stroke this far outside 0..extended: fault "sensor"; 0: 5 mm */
     uint16_t max_telemetry_hz;            /* what the serial line carries (<= 1000) */
     uint32_t device_id;
 } device_params_t;
@@ -38,7 +40,8 @@ typedef struct {
     uint8_t have_pending, have_current;
     msg_command_t pending, current;
     int32_t duty_ppm;
-    uint32_t touchdown_us, liftoff_us;
+    uint32_t touchdown_us, liftoff_us, pressurise_us;
+    int32_t min_stroke_um; /* the least stroke of this stance (the bottom of the compression) */
     int32_t max_body_um;
     uint32_t max_body_us;
     uint32_t rx_rejected, tx_frames;

@@ -279,10 +279,105 @@ static void check_device(void) {
     CHECK(c.last_telemetry.flags & FLAG_ARMED && c.last_telemetry.valve == VALVE_EXHAUST);
 }
 
+/* An armed device with a pending stroke command, at time t. */
+static void armed_with_command(device_t *dev, capture_t *c, int32_t control, uint32_t t) {
+    static const device_params_t p = {
+        .stroke_min_um = 120000, .stroke_max_um = 145000, .duty_min_ppm = 0, .duty_max_ppm = 1000000,
+        .extended_stroke_um = 150000, .contact_margin_um = 2000, .apex_margin_um = 3000,
+        .body_offset_um = 350000, .stroke_duty_ppm = 1000000, .hop_timeout_us = 5000000,
+        .max_telemetry_hz = 384, .device_id = 7,
+    };
+    memset(c, 0, sizeof *c);
+    device_init(dev, &p, capture, c, t);
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    host_send(dev, KIND_ARM, 1, buf, 0, t);
+    msg_command_t cmd = {0, control, 200000};
+    host_send(dev, KIND_COMMAND, 2, buf, msg_pack_command(&cmd, buf), t);
+}
+
+static uint8_t last_fault(const capture_t *c, uint16_t *detail) {
+    const frame_t *f = last_of(c, KIND_FAULT);
+    msg_fault_t fault;
+    if (!f || msg_unpack_fault(f->payload, f->len, &fault) != 0) return 0;
+    *detail = fault.detail;
+    return fault.code;
+}
+
+static void check_safety(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_heartbeat_t hb = {0};
+    uint16_t detail = 0;
+    /* A lift-off that never comes (the encoder zero lost in a reset mid-hop): the supply closes
+     * after max_pressurise_us, not after the 5 s hop timeout. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    sensors_t s = {0, 348000};
+    uint32_t t = 1000, opened = 0;
+    for (int i = 0; i < 1000 && dev.armed; i++) {
+        t += 1000;
+        if (i % 20 == 0) host_send(&dev, KIND_HEARTBEAT, 3, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+        if (dev.valve == VALVE_SUPPLY && !opened) opened = t;
+    }
+    CHECK(opened && !dev.armed && dev.valve == VALVE_EXHAUST);
+    CHECK(last_fault(&c, &detail) == FAULT_SENSOR && detail == 1);
+    CHECK(t - opened <= 302000u);
+    /* A stroke outside the cylinder: a sensor fault at once. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    s.stroke_um = 160000;
+    device_tick(&dev, 2000, &s);
+    CHECK(!dev.armed && dev.valve == VALVE_EXHAUST && last_fault(&c, &detail) == FAULT_SENSOR && detail == 2);
+    /* The first hop starts on the ground: its report says no touchdown was seen. */
+    armed_with_command(&dev, &c, 145000, 1000);
+    s.stroke_um = 0;
+    t = 1000;
+    for (int32_t stroke = 0; stroke <= 150000; stroke += 5000) {
+        t += 2000;
+        s.stroke_um = stroke;
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.touchdown_us == MISSING_U32 && dev.phase == PHASE_ASCENT);
+    /* A shallow compression that never reaches the commanded stroke: the supply opens at its
+     * bottom, once the stroke has risen by the contact margin. */
+    dev.phase = PHASE_DESCENT;
+    dev.current.control = 120000;
+    int32_t strokes[] = {150000, 146000, 140000, 134000, 131000, 130500, 131500, 132600, 134000};
+    int opened_at = -1;
+    for (int i = 0; i < (int)(sizeof strokes / sizeof *strokes); i++) {
+        t += 2000;
+        s.stroke_um = strokes[i];
+        host_send(&dev, KIND_HEARTBEAT, 4, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+        if (opened_at < 0 && dev.valve == VALVE_SUPPLY) opened_at = i;
+    }
+    CHECK(opened_at == 7); /* 132.6 mm > 130.5 mm + 2 mm */
+    /* Telemetry switched off for longer than 2^31 us, then on again: it resumes at once. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    host_send(&dev, KIND_DISARM, 5, buf, 0, 1000);
+    msg_configure_t off = {0, 200, 0, 120000, 145000};
+    host_send(&dev, KIND_CONFIGURE, 6, buf, msg_pack_configure(&off, buf), 1000);
+    CHECK(dev.config.telemetry_rate_hz == 0);
+    t = 1000;
+    for (int i = 0; i < 100; i++) {
+        t += 30000000u; /* 50 minutes in 30 s ticks */
+        device_tick(&dev, t, &s);
+    }
+    msg_configure_t on = {100, 200, 0, 120000, 145000};
+    host_send(&dev, KIND_CONFIGURE, 7, buf, msg_pack_configure(&on, buf), t);
+    c.telemetry = 0;
+    for (int i = 0; i < 100; i++) {
+        t += 1000;
+        device_tick(&dev, t, &s);
+    }
+    CHECK(c.telemetry >= 9 && c.telemetry <= 11);
+}
+
 int main(int argc, char **argv) {
     check_vectors(argc > 1 ? argv[1] : "../docs/protocol.md");
     check_rejection();
     check_device();
+    check_safety();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);
         return 1;
