@@ -56,6 +56,7 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     if (d->p.max_telemetry_hz < 10 || d->p.max_telemetry_hz > 1000) d->p.max_telemetry_hz = 1000;
     if (!d->p.max_pressurise_us) d->p.max_pressurise_us = 300000u;
     if (d->p.stroke_slack_um <= 0) d->p.stroke_slack_um = 5000;
+    if (d->p.pressurise_stroke_um <= 0) d->p.pressurise_stroke_um = d->p.stroke_min_um;
     d->config.telemetry_rate_hz = d->p.max_telemetry_hz < 500 ? d->p.max_telemetry_hz : 500;
     d->config.watchdog_ms = 200;
     d->config.control_variable = 0;
@@ -198,9 +199,10 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
         /* fall through */
     case PHASE_STANCE:
         if (s->stroke_um < d->min_stroke_um) d->min_stroke_um = s->stroke_um;
-        /* Stroke mode: at the commanded stroke, or at the bottom of a compression that ends
-         * above it (the stroke rising again by the contact margin), as the simulator does. */
-        if (d->config.control_variable == 1 || s->stroke_um <= d->current.control ||
+        /* At the trigger stroke (the command in stroke mode, the fixed pressurisation stroke in
+         * duty mode, as the simulator and the virtual device do), or at the bottom of a
+         * compression that ends above it (the stroke rising again by the contact margin). */
+        if (s->stroke_um <= (d->config.control_variable == 1 ? d->p.pressurise_stroke_um : d->current.control) ||
             s->stroke_um > d->min_stroke_um + d->p.contact_margin_um)
             open_supply(d, now_us);
         break;

@@ -19,6 +19,7 @@ typedef struct {
     int32_t apex_margin_um;               /* apex: body this far below its maximum in flight */
     int32_t body_offset_um;               /* body height minus foot height at zero stroke */
     int32_t stroke_duty_ppm;              /* PWM duty in stroke mode */
+    int32_t pressurise_stroke_um;         /* duty mode: the stroke at which the supply opens */
     uint32_t hop_timeout_us;              /* no apex within this: fault "stalled" */
     uint32_t max_pressurise_us;           /* supply open longer (no lift-off): fault "sensor"; 0: 300 ms */
     int32_t stroke_slack_um;              /* a stroke this far outside 0..extended: fault "sensor"; 0: 5 mm */

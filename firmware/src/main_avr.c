@@ -152,6 +152,7 @@ int main(void) {
         .duty_min_ppm = 0, .duty_max_ppm = 1000000,
         .extended_stroke_um = 150000, .contact_margin_um = 2000, .apex_margin_um = 3000,
         .body_offset_um = 350000, .stroke_duty_ppm = 1000000,
+        .pressurise_stroke_um = 120000, /* the `default` preset's pressurise_stroke_m */
         .hop_timeout_us = 5000000UL,
         /* 24-byte telemetry frames at 80 % of the line: 384 Hz at 115200 baud. */
         .max_telemetry_hz = (uint16_t)(BAUD / 300UL > 1000UL ? 1000UL : BAUD / 300UL),

@@ -352,6 +352,24 @@ static void check_safety(void) {
         if (opened_at < 0 && dev.valve == VALVE_SUPPLY) opened_at = i;
     }
     CHECK(opened_at == 7); /* 132.6 mm > 130.5 mm + 2 mm */
+    /* Duty mode: the supply opens at the fixed pressurisation stroke (the stroke minimum here),
+     * with the commanded duty, not at touchdown. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    host_send(&dev, KIND_DISARM, 8, buf, 0, 1000);
+    msg_configure_t duty = {100, 200, 1, 0, 1000000};
+    host_send(&dev, KIND_CONFIGURE, 9, buf, msg_pack_configure(&duty, buf), 1000);
+    host_send(&dev, KIND_ARM, 10, buf, 0, 1000);
+    msg_command_t half = {0, 500000, 200000};
+    host_send(&dev, KIND_COMMAND, 11, buf, msg_pack_command(&half, buf), 1000);
+    s.stroke_um = 150000;
+    device_tick(&dev, 2000, &s); /* from rest at full stroke: the hop starts, no supply yet */
+    CHECK(dev.phase == PHASE_STANCE && dev.valve == VALVE_EXHAUST);
+    s.stroke_um = 125000;
+    device_tick(&dev, 4000, &s);
+    CHECK(dev.valve == VALVE_EXHAUST);
+    s.stroke_um = 119000;
+    device_tick(&dev, 6000, &s);
+    CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 500000);
     /* Telemetry switched off for longer than 2^31 us, then on again: it resumes at once. */
     armed_with_command(&dev, &c, 130000, 1000);
     host_send(&dev, KIND_DISARM, 5, buf, 0, 1000);
