@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import platform
-import signal
 import subprocess
 import sys
 import time
@@ -12,7 +11,7 @@ from pathlib import Path
 
 import matplotlib.image
 import pytest
-from ctrl_c import default_ctrl_c
+from ctrl_c import interrupt
 
 import hopper
 
@@ -145,22 +144,11 @@ def test_bad_numbers_are_argparse_errors(args: tuple[str, ...], tmp_path) -> Non
 
 
 def test_ctrl_c_is_exit_130_with_one_line() -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hopper.cli", "simulate", "--hops", "100000000"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=default_ctrl_c,
+    child = interrupt(
+        [sys.executable, "-m", "hopper.cli", "simulate", "--hops", "100000000"], lambda _: time.sleep(2.0)
     )
-    try:
-        time.sleep(2.0)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == 130, err
-    assert err.startswith("hopper: interrupted") and err.count("\n") == 1, err
+    assert child.returncode == 130, child.err
+    assert child.err.startswith("hopper: interrupted") and child.err.count("\n") == 1, child.err
 
 
 def test_a_pty_link_never_replaces_a_regular_file(tmp_path) -> None:

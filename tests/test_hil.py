@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from ctrl_c import default_ctrl_c
+from ctrl_c import interrupt
 
 import hopper
 from hopper.control import Sensors
@@ -590,26 +590,18 @@ def test_ctrl_c_in_the_loop_stops_the_device_and_keeps_the_hops(thread_device: T
 def test_ctrl_c_on_hopper_control_prints_the_summary(device: Device, tmp_path: Path) -> None:
     log = tmp_path / "run.csv"
     cmd = [sys.executable, "-m", "hopper.cli", "control", "--plant", device.path, "--hops", "500"]
-    proc = subprocess.Popen(
-        cmd + ["--json", "--log", str(log)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=default_ctrl_c,
-    )
-    try:
-        hops_file = tmp_path / "run.hops.csv"
+    hops_file = tmp_path / "run.hops.csv"
+
+    def three_hops_logged(proc: subprocess.Popen[str]) -> None:
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and proc.poll() is None:
             if hops_file.exists() and len(hops_file.read_text().splitlines()) > 3:  # a header, 3 hops
                 break
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == 130, err
+
+    child = interrupt(cmd + ["--json", "--log", str(log)], three_hops_logged, timeout_s=60)
+    out, err = child.out, child.err
+    assert child.returncode == 130, err
     assert "Traceback" not in err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["status"] == "interrupted" and summary["hops"] >= 3

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
 
-from ctrl_c import default_ctrl_c
+from ctrl_c import interrupt
 
 SCRIPT = r"""
 import json, sys, time
@@ -36,25 +35,15 @@ def test_ctrl_c_stops_a_long_run_and_keeps_what_it_finished() -> None:
 def _interrupt(script: str, wait_s: float = 1.5) -> tuple[dict, float]:
     """Runs `script` in a child, sends SIGINT `wait_s` after it prints "ready"; returns the JSON
     line it prints last and how long it took to stop."""
-    proc = subprocess.Popen(
-        [sys.executable, "-c", script],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=default_ctrl_c,
-    )
-    try:
+
+    def ready(proc: subprocess.Popen[str]) -> None:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "ready"
         time.sleep(wait_s)
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == 0, err
-    return json.loads(out.strip().splitlines()[-1]), time.monotonic() - sent
+
+    child = interrupt([sys.executable, "-c", script], ready)
+    assert child.returncode == 0, child.err
+    return json.loads(child.out.strip().splitlines()[-1]), child.stopped_after_s
 
 
 PYTHON_CONTROLLER = r"""

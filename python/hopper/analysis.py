@@ -7,12 +7,13 @@ import math
 import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
 from . import _core
+from ._checks import integer, real
 from .batch import simulate_many
 from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, _points, settling_hops
 from .errors import HopperError, ParameterError
@@ -28,20 +29,6 @@ MONTE_CARLO_FIELDS = (
     "supply_pressure_pa",
     "valve_delay_s",
 )
-
-
-def _integer(value: Any, name: str, minimum: int) -> int:
-    """`value` as an int >= `minimum` (Python or NumPy integers, not bools), else a `ParameterError`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ParameterError(f"{name} must be an integer >= {minimum}, got {value!r}", name)
-    return int(value)
-
-
-def _real(value: Any, name: str) -> float:
-    """`value` as a finite float, else a `ParameterError`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ParameterError(f"{name} must be a finite number, got {value!r}", name)
-    return float(value)
 
 
 def _check_band(band: Band) -> None:
@@ -64,8 +51,8 @@ def perturbed(
     the sliding one, as the model requires.
 
     `runs` and `seed` are integers >= 0, else a `ParameterError` naming them."""
-    runs = _integer(runs, "runs", 0)
-    seed = _integer(seed, "seed", 0)
+    runs = integer("runs", runs, 0)
+    seed = integer("seed", seed, 0)
     if not 0.0 <= spread < 1.0:
         raise ParameterError(f"spread must lie in [0, 1), got {spread}", "spread")
     rng = np.random.default_rng(seed)
@@ -125,9 +112,9 @@ def closed_loop_monte_carlo(
     `seed` is an integer >= 0 (default 0): the same seed gives the same robots and the same
     counts, for any `threads`. `runs` and `hops` are integers >= 1. Everything, the controllers
     included, is checked before the first run; a bad argument is a `ParameterError` naming it."""
-    runs = _integer(runs, "runs", 1)
-    hops = _integer(hops, "hops", 1)
-    seed = _integer(seed, "seed", 0)
+    runs = integer("runs", runs, 1)
+    hops = integer("hops", hops, 1)
+    seed = integer("seed", seed, 0)
     _check_band(band)
     if not isinstance(controllers, Mapping) or not controllers:
         raise ParameterError(
@@ -228,10 +215,10 @@ def fewest_hops(
     `target_m` be a set-point in (0, 10] m, else a `ParameterError` naming the argument; if the
     propagated interval leaves the map's heights before the band is reached, the map is too
     small for the bound and that is a `ParameterError` naming `hop_map`."""
-    start = _real(start_m, "start_m")
-    target = _real(target_m, "target_m")
+    start = real("start_m", start_m, finite=True)
+    target = real("target_m", target_m, finite=True)
     _check_band(band)
-    max_hops = _integer(max_hops, "max_hops", 1)
+    max_hops = integer("max_hops", max_hops, 1)
     if not isinstance(hop_map, OneHopMap) or hop_map.heights_m.size == 0:
         raise ParameterError("hop_map must be a OneHopMap with at least one start height", "hop_map")
     h_lo, h_hi = float(np.min(hop_map.heights_m)), float(np.max(hop_map.heights_m))
@@ -314,14 +301,14 @@ def ziegler_nichols(
     are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
     if rule not in ("ziegler-nichols", "chr"):
         raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
-    setpoint_m = _real(setpoint_m, "setpoint_m")
+    setpoint_m = real("setpoint_m", setpoint_m, finite=True)
     if not 0.0 < setpoint_m <= 10.0:
         raise ParameterError(f"setpoint_m must lie in (0, 10] m, got {setpoint_m:g}", "setpoint_m")
-    u0, u1 = _real(u0, "u0"), _real(u1, "u1")
+    u0, u1 = real("u0", u0, finite=True), real("u1", u1, finite=True)
     if u0 == u1:
         raise ParameterError(f"u1 must differ from u0 (both {u0:g}): no step", "u1")
-    hops = _integer(hops, "hops", 4)
-    step_hop = _integer(step_hop, "step_hop", 1)
+    hops = integer("hops", hops, 4)
+    step_hop = integer("step_hop", step_hop, 1)
     if step_hop > hops - 3:
         raise ParameterError(
             f"step_hop must lie in 1 .. hops - 3 = {hops - 3} (three hops after the step give the "

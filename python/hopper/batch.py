@@ -9,9 +9,9 @@ from typing import Any, cast
 import numpy as np
 
 from . import _core
+from ._checks import integer, real
 from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
-from .simulate import integer, real
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
+from ._checks import integer
 from .control import Sensors, control_limits
 from .errors import ParameterError
 
@@ -45,12 +46,6 @@ _RENDER_SIZE = (3.2, 2.4)  # inches, at 100 dpi: 320 x 240 pixels
 _NO_RENDER_MODE = (
     'render() was called without a render mode: make the environment with render_mode="rgb_array"'
 )
-
-
-def _positive_int(value: Any, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ParameterError(f"{name} must be an integer >= {minimum}, got {value!r}", name)
-    return int(value)
 
 
 def _setpoint(value: Any, name: str) -> float:
@@ -95,7 +90,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
     ) -> None:
         self.render_mode = _render_mode(render_mode)
-        self.max_hops = _positive_int(max_hops, "max_hops")
+        self.max_hops = integer("max_hops", max_hops, minimum=1)
         try:
             lo_m, hi_m = setpoint_range_m
         except (TypeError, ValueError):
@@ -253,8 +248,8 @@ class VectorHopEnv(VectorEnv):
     def __init__(
         self, num_envs: int = 8, threads: int = 0, *, render_mode: str | None = None, **kwargs: Any
     ) -> None:
-        num_envs = _positive_int(num_envs, "num_envs")
-        self.threads = _positive_int(threads, "threads", minimum=0)
+        num_envs = integer("num_envs", num_envs, minimum=1)
+        self.threads = integer("threads", threads, minimum=0)
         self.render_mode = _render_mode(render_mode)
         self.envs = [HopEnv(render_mode=render_mode, **kwargs) for _ in range(num_envs)]
         self.num_envs = num_envs

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
+from ._checks import integer, real
 from .control import BuiltinController, HopControllerProtocol, Sensors
 from .errors import InterruptedRun, ParameterError
 
@@ -87,23 +88,6 @@ class SimulationResult:
                 f"{h['min_stroke_m'][i]:>9.4f} {h['peak_pressure_pa'][i] / 1e3:>11.1f}"
             )
         return "\n".join(lines)
-
-
-def real(name: str, value: Any) -> float:
-    """`value` as a float: an int or float (numpy's too), not a bool, a string or a list; the
-    ranges are the core's to check. A `ParameterError` naming `name` otherwise."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ParameterError(f"{name} must be a real number, got {value!r}", name)
-    return float(value)
-
-
-def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -> int:
-    """`value` as an int in [minimum, maximum] (numpy integers too; not a bool or a float)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ParameterError(f"{name} must be an integer, got {value!r}", name)
-    if not minimum <= int(value) <= maximum:
-        raise ParameterError(f"{name} must lie in [{minimum}, {maximum}], got {value}", name)
-    return int(value)
 
 
 def _controls(control: ControlLike, hops: int, timing: str) -> np.ndarray:

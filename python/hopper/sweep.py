@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from ._checks import MAX_THREADS, integer, real
 from ._loading import load_params
 from .batch import simulate_many
 from .errors import HopperError, InterruptedRun, ParameterError
@@ -58,8 +59,6 @@ MAX_CHUNK_HOPS = 20_000_000
 MAX_INITIAL_HEIGHT_M = 100.0
 #: How long a sweep waits for a Dask scheduler to answer.
 CONNECT_TIMEOUT = "10s"
-#: The most threads a sweep may ask for (as `simulate_many`).
-MAX_THREADS = 1024
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
 _FIELDS = {f["name"]: f for f in _core.param_fields()}
 
@@ -382,20 +381,18 @@ def _base_params(base: str) -> _core.Params:
 
 
 def _integer(data: Mapping[str, Any], name: str, default: int, minimum: int, maximum: int = 2**63 - 1) -> int:
-    value = data.get(name, default)
-    if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
-        raise _bad(name, f"must be an integer in [{minimum}, {maximum}], got {value!r}")
-    return value
+    try:
+        return integer(name, data.get(name, default), minimum, maximum)
+    except ParameterError as err:
+        raise _bad(name, str(err)) from None
 
 
 def _number(label: str, value: Any) -> float:
-    """A finite int or float (a string, a bool or a list is a mistake, not a number)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _bad(label, f"must be a number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise _bad(label, f"must be finite, got {value!r}")
-    return number
+    """A finite real number (a string, a bool or a list is a mistake, not a number)."""
+    try:
+        return real(label, value, finite=True)
+    except ParameterError as err:
+        raise _bad(label, str(err)) from None
 
 
 def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None = None) -> tuple[float, ...]:

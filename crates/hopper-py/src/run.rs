@@ -141,6 +141,20 @@ fn run_detached<C: Controller + Send>(
     })
 }
 
+/// A `ParameterError` naming `name[i]` for the first value that is not finite.
+pub(crate) fn check_finite(py: Python<'_>, name: &str, values: &[f64]) -> PyResult<()> {
+    match values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        Some((i, v)) => Err(to_pyerr(
+            py,
+            HopperError::InvalidParameter {
+                name: name.into(),
+                reason: format!("{name}[{i}] must be finite, got {v}"),
+            },
+        )),
+        None => Ok(()),
+    }
+}
+
 /// The integration method named `name` (`auto`, `rodas5p`, `tsit5` or `dopri5`), or a
 /// `ParameterError` naming `method`.
 pub(crate) fn parse_method(py: Python<'_>, name: &str) -> PyResult<MethodChoice> {
@@ -210,15 +224,7 @@ pub fn simulate<'py>(
                 },
             ));
         }
-        if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(to_pyerr(
-                py,
-                HopperError::InvalidParameter {
-                    name: "control".into(),
-                    reason: format!("control[{i}] must be finite, got {v}"),
-                },
-            ));
-        }
+        check_finite(py, "control", &controls)?;
     }
     let options = RunOptions {
         timing,

@@ -5,7 +5,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hopper_core::model::{FOOT_Y, STATE_LEN};
 use hopper_core::sim::{ControlVariable, RunOptions, Simulation, Stop, Timing};
-use hopper_core::HopperError;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -15,7 +14,7 @@ use crate::control::hop_dict;
 use crate::errors::to_pyerr;
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
-use crate::run::sensor_model;
+use crate::run::{check_finite, sensor_model};
 
 /// The longest stretch of simulated time (s) `advance_to` integrates on the calling thread.
 const INLINE_SPAN_S: f64 = 0.05;
@@ -227,15 +226,7 @@ pub fn hop_many<'py>(
         )));
     }
     // Everything is checked before any robot moves, so a bad input leaves all of them as they were.
-    if let Some((i, v)) = controls.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return Err(to_pyerr(
-            py,
-            HopperError::InvalidParameter {
-                name: "controls".into(),
-                reason: format!("controls[{i}] must be finite, got {v}"),
-            },
-        ));
-    }
+    check_finite(py, "controls", &controls)?;
     for simulator in &simulators {
         simulator.check_at_apex()?;
     }

@@ -1,0 +1,32 @@
+"""Checks of Python arguments: a value of the wrong type or out of range is a `ParameterError` naming it."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+from .errors import ParameterError
+
+#: The most threads a pool may be asked for (the bindings refuse more: a pool of millions would
+#: take minutes to spawn).
+MAX_THREADS = 1024
+
+
+def real(name: str, value: Any, *, finite: bool = False) -> float:
+    """`value` as a float: a real number (NumPy's scalars too), not a bool, a string or a list;
+    with `finite`, not NaN or infinite either (otherwise the ranges are the core's to check)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{name} must be a real number, got {value!r}", name)
+    if finite and not math.isfinite(value):
+        raise ParameterError(f"{name} must be a finite number, got {value!r}", name)
+    return float(value)
+
+
+def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -> int:
+    """`value` as an int in [minimum, maximum] (NumPy integers too; not a bool or a float)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ParameterError(f"{name} must be an integer, got {value!r}", name)
+    if not minimum <= int(value) <= maximum:
+        raise ParameterError(f"{name} must lie in [{minimum}, {maximum}], got {value}", name)
+    return int(value)
