@@ -120,6 +120,29 @@ def test_the_vector_environment_steps_every_robot_and_autoresets() -> None:
     env.close()
 
 
+def test_the_vector_environment_keeps_a_fixed_set_point_across_autoresets() -> None:
+    pytest.importorskip("gymnasium")
+    from hopper.gym import VectorHopEnv
+
+    env = VectorHopEnv(num_envs=3, max_hops=2)
+    obs, info = env.reset(seed=4, options={"setpoint_m": 0.15})
+    np.testing.assert_array_equal(info["setpoint_m"], [0.15] * 3)
+    actions = np.full((3, 1), 0.9, dtype=np.float32)
+    for _ in range(2):
+        obs, _, _, truncated, _ = env.step(actions)
+    assert truncated.all()
+    obs, *_ = env.step(actions)
+    np.testing.assert_array_equal(obs[:, 1], np.float32(0.15))
+    # A reset without options draws set-points again, and the autoresets follow it.
+    obs, info = env.reset(seed=4)
+    assert not np.any(info["setpoint_m"] == 0.15)
+    drawn = obs[:, 1].copy()
+    for _ in range(3):
+        obs, *_ = env.step(actions)
+    assert not np.any(obs[:, 1] == np.float32(0.15)) and not np.array_equal(obs[:, 1], drawn)
+    env.close()
+
+
 def test_stalling_never_pays_in_the_gym_environment() -> None:
     from hopper.gym import HopEnv
 

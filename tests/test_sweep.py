@@ -413,3 +413,13 @@ def test_a_sweep_that_cannot_start_leaves_no_folder_to_resume(tmp_path, monkeypa
     assert not out.exists()
     sweep.run_sweep(SPEC, out, quiet=True)  # the corrected call starts afresh
     assert sweep.read(out).num_rows > 0
+
+
+def test_an_output_path_that_is_a_file_or_under_one_is_named(tmp_path) -> None:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep me")
+    for out in (a_file, a_file / "sub"):
+        with pytest.raises(ParameterError, match="out: ") as err:
+            sweep.run_sweep(SPEC, out, quiet=True)
+        assert err.value.name == "out"
+    assert a_file.read_text() == "keep me"

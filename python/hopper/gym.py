@@ -234,7 +234,8 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 class VectorHopEnv(VectorEnv):
     """`num_envs` robots, each an independent `HopEnv`, stepped together: one call advances every
     robot by one hop in parallel in Rust (`hopper._core.hop_many`). Ended episodes restart on
-    the next step (Gymnasium's next-step autoreset).
+    the next step (Gymnasium's next-step autoreset), with the `options` of the last `reset` (a
+    set-point fixed there stays fixed for every later episode).
 
     `num_envs` is an integer >= 1, `threads` >= 0 (0: one per core); the other arguments, including
     `render_mode`, are `HopEnv`'s; `render()` returns one frame per robot."""
@@ -258,6 +259,7 @@ class VectorHopEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._done = np.zeros(num_envs, dtype=bool)
+        self._reset_options: dict[str, Any] | None = None
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
@@ -271,6 +273,7 @@ class VectorHopEnv(VectorEnv):
             [env.reset(seed=s, options=options)[0] for env, s in zip(self.envs, seeds, strict=True)]
         )
         self._done[:] = False
+        self._reset_options = None if options is None else dict(options)
         return obs, {"setpoint_m": np.array([env._setpoint for env in self.envs])}
 
     def step(
@@ -283,7 +286,7 @@ class VectorHopEnv(VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=bool)
         live = [i for i in range(self.num_envs) if not self._done[i]]
         for j in np.flatnonzero(self._done):
-            obs[j] = self.envs[j].reset()[0]
+            obs[j] = self.envs[j].reset(options=self._reset_options)[0]
         controls = [
             float(np.clip(actions[i], self.envs[i]._actions.low[0], self.envs[i]._actions.high[0]))
             for i in live

@@ -537,10 +537,13 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
         if not resume:
             raise _bad("out", f"{out} already holds this sweep; pass resume=True (--resume) to finish it")
     else:
-        if out.exists() and any(out.iterdir()):
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
             raise _bad("out", f"{out} exists and is not a sweep output folder")
-        out.mkdir(parents=True, exist_ok=True)
-        marker.write_text(json.dumps(meta, indent=1, sort_keys=True))
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            marker.write_text(json.dumps(meta, indent=1, sort_keys=True))
+        except OSError as err:
+            raise _bad("out", f"cannot write the output folder {out}: {err.strerror or err}") from err
     for stale in out.glob("*.tmp-*"):
         stale.unlink()
     return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]
