@@ -262,3 +262,20 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
 }
 
 int32_t device_supply_duty_ppm(const device_t *d) { return d->valve == VALVE_SUPPLY ? d->duty_ppm : 0; }
+
+void ir_filter_init(ir_filter_t *f) {
+    f->filtered_um = MISSING_I32;
+    f->bad_in_a_row = 0;
+}
+
+int32_t ir_filter_update(ir_filter_t *f, const ir_curve_t *c, int16_t adc) {
+    if (adc <= c->adc0) {
+        if (f->bad_in_a_row < IR_STALE_READINGS) f->bad_in_a_row++;
+        if (f->bad_in_a_row >= IR_STALE_READINGS) f->filtered_um = MISSING_I32;
+        return f->filtered_um;
+    }
+    f->bad_in_a_row = 0;
+    int32_t h = c->k / (adc - c->adc0) + c->bias_um;
+    f->filtered_um = f->filtered_um == MISSING_I32 ? h : f->filtered_um + (h - f->filtered_um) / 6;
+    return f->filtered_um;
+}

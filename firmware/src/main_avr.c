@@ -93,28 +93,37 @@ static void uart_send(void *ctx, const uint8_t *bytes, size_t len) {
     UCSR0B |= _BV(UDRIE0);
 }
 
+/* The PWM runs while the supply is commanded with a duty above zero. Entering it starts a fresh
+ * period at once, on-time first, as the simulator's PWM does: connected mid-period, the first
+ * on-time would wait for the timer's next wrap, up to 20 ms. A zero duty is the off state
+ * (exhaust) without PWM (OCR1A = 0 would still pulse the supply for one timer clock a period). */
+static uint8_t pwm_running;
 static void valve_output(uint8_t valve, int32_t duty_ppm) {
-    if (valve == VALVE_SUPPLY) {
-        uint16_t ocr = (uint16_t)(((uint32_t)(duty_ppm < 0 ? 0 : duty_ppm) / 100u * (PWM_TOP + 1u)) / 10000u);
-        OCR1A = ocr;
+    uint16_t ocr = (uint16_t)(((uint32_t)(duty_ppm < 0 ? 0 : duty_ppm) / 100u * (PWM_TOP + 1u)) / 10000u);
+    if (valve == VALVE_SUPPLY && ocr > 0) {
+        OCR1A = ocr; /* double-buffered: a new duty takes effect at the next period */
         OCR1B = ocr;
-        TCCR1A = _BV(COM1A1) | _BV(COM1B1) | _BV(COM1B0) | _BV(WGM11); /* A normal, B inverted */
+        if (!pwm_running) {
+            TCNT1 = PWM_TOP; /* wraps to BOTTOM on the next timer clock, which loads OCR1x and
+                                sets OC1A (supply on), clears OC1B (exhaust off) */
+            TCCR1A = _BV(COM1A1) | _BV(COM1B1) | _BV(COM1B0) | _BV(WGM11); /* A normal, B inverted */
+            pwm_running = 1;
+        }
     } else {
         TCCR1A = _BV(WGM11); /* pins back to PORTB */
-        PORTB = (uint8_t)((PORTB & (uint8_t)~(_BV(PB1) | _BV(PB2))) | (valve == VALVE_EXHAUST ? _BV(PB2) : 0));
+        pwm_running = 0;
+        uint8_t exhaust = valve == VALVE_EXHAUST || valve == VALVE_SUPPLY; /* supply at duty 0: off state */
+        PORTB = (uint8_t)((PORTB & (uint8_t)~(_BV(PB1) | _BV(PB2))) | (exhaust ? _BV(PB2) : 0));
     }
 }
 
-static int32_t ir_filtered = MISSING_I32;
+static const ir_curve_t ir_curve = {IR_K, IR_BIAS_UM, IR_ADC0};
+static ir_filter_t ir_filter = {MISSING_I32, 0};
 static int32_t read_ir_um(void) {
-    if (ADCSRA & _BV(ADSC)) return ir_filtered; /* conversion still running */
+    if (ADCSRA & _BV(ADSC)) return ir_filter.filtered_um; /* conversion still running */
     int16_t adc = (int16_t)ADC;
     ADCSRA |= _BV(ADSC);
-    if (adc <= IR_ADC0) return ir_filtered; /* out of range: keep the last */
-    int32_t h = IR_K / (adc - IR_ADC0) + IR_BIAS_UM;
-    /* First-order low-pass at about 30 Hz for a 1 kHz update: alpha = 1/6. */
-    ir_filtered = ir_filtered == MISSING_I32 ? h : ir_filtered + (h - ir_filtered) / 6;
-    return ir_filtered;
+    return ir_filter_update(&ir_filter, &ir_curve, adc);
 }
 
 int main(void) {

@@ -391,11 +391,29 @@ static void check_safety(void) {
     CHECK(c.telemetry >= 9 && c.telemetry <= 11);
 }
 
+/* The IR path: the curve, the low-pass, out-of-range readings held briefly, then MISSING. */
+static void check_ir_filter(void) {
+    ir_curve_t c = {60000000, 0, 20};
+    ir_filter_t f;
+    ir_filter_init(&f);
+    CHECK(ir_filter_update(&f, &c, 5) == MISSING_I32); /* no good reading yet */
+    CHECK(ir_filter_update(&f, &c, 320) == 200000);    /* 6e7 / 300: the first reading as is */
+    CHECK(ir_filter_update(&f, &c, 420) == 200000 + (150000 - 200000) / 6);
+    int32_t held = f.filtered_um;
+    for (unsigned i = 1; i < IR_STALE_READINGS; i++) CHECK(ir_filter_update(&f, &c, 0) == held);
+    CHECK(ir_filter_update(&f, &c, 0) == MISSING_I32); /* the 20th bad reading in a row */
+    CHECK(ir_filter_update(&f, &c, 10) == MISSING_I32);
+    CHECK(ir_filter_update(&f, &c, 620) == 100000); /* restarts from the next good reading */
+    for (unsigned i = 1; i < IR_STALE_READINGS; i++) ir_filter_update(&f, &c, 0);
+    CHECK(ir_filter_update(&f, &c, 320) == 100000 + (200000 - 100000) / 6); /* 19 bad ones: no reset */
+}
+
 int main(int argc, char **argv) {
     check_vectors(argc > 1 ? argv[1] : "../docs/protocol.md");
     check_rejection();
     check_device();
     check_safety();
+    check_ir_filter();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);
         return 1;
