@@ -16,53 +16,77 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 import hopper
 from hopper import analysis, sweep
 
+ROBOTS_CHECKED = 40
+"""Robots of the batch whose apexes are compared with a run at rtol 1e-10 (the accuracy that
+goes with the speed)."""
+
+
+def _batch(robots: list, hops: int, threads: int, **options: float) -> list:
+    return hopper.simulate_many(
+        robots, hops=hops, control=0.13, initial_foot_height_m=0.05, threads=threads, **options
+    )
+
 
 def batch_rate(threads: int, runs: int, hops: int) -> tuple[float, float]:
+    """hops/s of a batch of robots +-10 % at the default tolerance, and its largest apex error
+    (m) over the first ROBOTS_CHECKED robots against the same robots at rtol 1e-10."""
     robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
     start = time.perf_counter()
-    results = hopper.simulate_many(
-        robots, hops=hops, control=0.13, initial_foot_height_m=0.05, threads=threads
-    )
+    results = _batch(robots, hops, threads)
     seconds = time.perf_counter() - start
     done = sum(r.hops["hop"].size for r in results)
-    return done / seconds, seconds
+    tight = _batch(robots[:ROBOTS_CHECKED], hops, threads, rtol=1e-10)
+    error = max(
+        float(np.max(np.abs(r.hops["apex_foot_height_m"] - t.hops["apex_foot_height_m"])))
+        for r, t in zip(results, tight, strict=False)
+    )
+    return done / seconds, error
 
 
-def _scipy_run(args: tuple[dict, float]) -> int:
+def _scipy_run(args: tuple[dict, float]) -> list[float]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from reference_model import simulate_reference
 
     params, control = args
     res = simulate_reference(params, 4, control, 1e-6, initial_foot_height_m=0.05)
-    return int(len(res["apex_foot_height_m"]))
+    return [float(h) for h in res["apex_foot_height_m"]]
 
 
-def scipy_pool_rate(runs: int) -> float:
-    """hops/s of scipy solve_ivp (LSODA, the reference model of tests/) on a pool of 2 processes."""
+def scipy_pool_rate(runs: int) -> tuple[float, float]:
+    """hops/s of scipy solve_ivp (LSODA, the reference model of tests/) on a pool of 2 processes,
+    and its largest apex error (m) against hopper at rtol 1e-10 on the same robots."""
     robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
     jobs = [(p.to_dict(), 0.13) for p in robots]
     start = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
-        done = sum(pool.map(_scipy_run, jobs))
-    return done / (time.perf_counter() - start)
+        apexes = list(pool.map(_scipy_run, jobs))
+    rate = sum(len(a) for a in apexes) / (time.perf_counter() - start)
+    tight = _batch(robots, 4, 0, rtol=1e-10)
+    error = max(
+        float(np.max(np.abs(np.array(a) - t.hops["apex_foot_height_m"][: len(a)])))
+        for a, t in zip(apexes, tight, strict=True)
+    )
+    return rate, error
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hops", type=int, default=1_000_000, help="hops in the Parquet sweep")
     args = ap.parse_args()
-    r1, _ = batch_rate(1, 400, 25)
-    r2, _ = batch_rate(2, 400, 25)
+    r1, e1 = batch_rate(1, 400, 25)
+    r2, e2 = batch_rate(2, 400, 25)
     print(
         f"batch, default tolerance: 1 thread {r1:,.0f} hops/s, 2 threads {r2:,.0f} hops/s, "
-        f"speed-up {r2 / r1:.2f}"
+        f"speed-up {r2 / r1:.2f}; max apex error vs rtol 1e-10 {max(e1, e2):.1e} m"
     )
-    scipy = scipy_pool_rate(8)
+    scipy, scipy_error = scipy_pool_rate(8)
     print(
-        f"scipy LSODA on a pool of 2 processes: {scipy:,.1f} hops/s; "
+        f"scipy LSODA on a pool of 2 processes: {scipy:,.1f} hops/s, max apex error {scipy_error:.1e} m; "
         f"hopper on 2 threads is {r2 / scipy:,.0f}x faster"
     )
     hops_per_run = 50
