@@ -77,9 +77,10 @@ def scipy_pool_rate(runs: int) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hops", type=int, default=1_000_000, help="hops in the Parquet sweep")
+    ap.add_argument("--batch-runs", type=int, default=400, help="robots in the hops/s batch (400 x 25 hops)")
     args = ap.parse_args()
-    r1, e1 = batch_rate(1, 400, 25)
-    r2, e2 = batch_rate(2, 400, 25)
+    r1, e1 = batch_rate(1, args.batch_runs, 25)
+    r2, e2 = batch_rate(2, args.batch_runs, 25)
     print(
         f"batch, default tolerance: 1 thread {r1:,.0f} hops/s, 2 threads {r2:,.0f} hops/s, "
         f"speed-up {r2 / r1:.2f}; max apex error vs rtol 1e-10 {max(e1, e2):.1e} m"
