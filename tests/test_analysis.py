@@ -32,6 +32,9 @@ def test_timing_map_peaks_inside_the_stroke_range() -> None:
     assert 0.11 <= stroke <= 0.13 and apex > 0.21
     # Pressurising at the very start of the compression gives less than the best timing.
     assert m.apex_m[-1, 0] < apex - 0.02
+    # Exhausting 30 ms after the lift-off instead of at it costs height at every trigger stroke
+    # (3e-5 to 8e-5 m: above ten times the default tolerance's apex error of 2.3e-6 m).
+    assert np.all(m.apex_m[:, 1] < m.apex_m[:, 0] - 2.3e-5)
 
 
 def test_sensitivity_ranks_the_supply_pressure_first() -> None:
@@ -145,7 +148,20 @@ def duty_map() -> analysis.OneHopMap:
     return analysis.one_hop_map(PARAMS, np.linspace(0.0, 0.3, 7), np.linspace(0.0, 1.0, 6), "duty")
 
 
+def _hits_band(hop_map: analysis.OneHopMap, start_m: float, lo_m: float, hi_m: float) -> bool:
+    reach_lo, reach_hi = hop_map.reachable(start_m)
+    return reach_lo <= hi_m and reach_hi >= lo_m
+
+
 def test_fewest_hops_accepts_the_edges_of_the_map(duty_map) -> None:
+    band_lo, band_hi = 0.19, 0.21  # 0.2 m +- max(5 %, 1 cm)
+    # From the top edge one hop lands in the band; from the bottom edge none does, but one hop
+    # reaches a height (the map interpolated) from which the next lands in it.
+    assert _hits_band(duty_map, 0.3, band_lo, band_hi)
+    assert not _hits_band(duty_map, 0.0, band_lo, band_hi)
+    lo, hi = duty_map.reachable(0.0)
+    via = [h for h in np.linspace(lo, hi, 101) if _hits_band(duty_map, h, band_lo, band_hi)]
+    assert via, "two hops suffice"
     assert analysis.fewest_hops(duty_map, 0.0, 0.2) == 2
     assert analysis.fewest_hops(duty_map, 0.3, 0.2) == 1
     assert analysis.fewest_hops(duty_map, 0.0, 5.0) is None  # above anything reachable

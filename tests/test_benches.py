@@ -76,7 +76,6 @@ def test_bench_sweep_prints_speed_up_accuracy_and_memory() -> None:
 
 
 def test_bench_lm_races_scipy_to_the_same_error() -> None:
-    pytest.importorskip("torch")
     out = _run(
         "bench_lm.py", "--samples", "2000", "--race-samples", "2000", "--epochs", "2", "--scipy-limit-s", "30"
     )

@@ -119,6 +119,9 @@ def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--method must be among" in capsys.readouterr().err
 
 
+BAD_VALUES = {"0", "-3", "nan", "-1", "99999999999999999999999", "-0.1", "100000", "2000000000000"}
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -141,6 +144,9 @@ def test_bad_numbers_are_argparse_errors(args: tuple[str, ...], tmp_path) -> Non
     )
     assert out.returncode == 2, (args, out.stderr)
     assert "Traceback" not in out.stderr and "error:" in out.stderr
+    # The error names the offending option: the first one given a bad value in each case.
+    bad = next(a for a, v in zip(args, args[1:], strict=False) if a.startswith("--") and v in BAD_VALUES)
+    assert f"argument {bad}" in out.stderr, (args, out.stderr)
 
 
 def test_ctrl_c_is_exit_130_with_one_line() -> None:

@@ -12,6 +12,7 @@ def test_simultaneous_events_are_all_applied() -> None:
     """With no valve delay, the exhaust command at lift-off switches the valve at that instant."""
     p = hopper.Params.default().replace(valve_delay_s=0.0)
     res = hopper.simulate(p, hops=5, control=0.12, record=True)
+    assert res.n_hops == 5
     h = res.hops
     np.testing.assert_array_equal(h["exhaust_time_s"], h["liftoff_time_s"])
     tr = res.trajectory
@@ -24,6 +25,7 @@ def test_simultaneous_events_are_all_applied() -> None:
 def test_pwm_edges_are_hit_exactly() -> None:
     p = hopper.Params.default().replace(valve_delay_s=0.0, pwm_frequency_hz=200.0)
     res = hopper.simulate(p, hops=3, control=0.6, timing="touchdown", record=True)
+    assert res.n_hops == 3
     tr = res.trajectory
     switch = np.flatnonzero(np.diff(tr["valve"].astype(int)) != 0) + 1
     for hop in range(res.n_hops):

@@ -108,7 +108,9 @@ def test_replace_never_crashes(name: str, value: float) -> None:
     try:
         q = hopper.Params.default().replace(**{name: value})
     except ParameterError as err:
-        assert err.name in NAMES
+        # The field itself, or a related one whose message names it (a relation such as
+        # dynamic_friction_n <= static_friction_n is reported on one side).
+        assert err.name == name or (err.name in NAMES and f"{name} =" in str(err)), str(err)
     else:
         assert getattr(q, name) == value
 

@@ -32,17 +32,31 @@ TIMES = ("apex_time_s", "touchdown_time_s", "liftoff_time_s")
 
 @pytest.fixture(scope="module")
 def hopper():
-    return pytest.importorskip("hopper")
+    import hopper
+
+    return hopper
 
 
-def run_both(hopper, overrides, *, hops, control, timing="stroke", rtol=1e-6, ref_rtol=1e-9, method="LSODA"):
+def run_both(
+    hopper, overrides, *, hops, control, timing="stroke", rtol=1e-6, ref_rtol=1e-9, method="LSODA", **options
+):
+    """Both simulators on one robot; `options` (the exhaust delay, the initial stroke) go to both."""
     params = hopper.Params.default()
     if overrides:
         params = params.replace(**overrides)
     res = hopper.simulate(
-        params, hops=hops, control=control, rtol=rtol, timing=timing, initial_foot_height_m=0.05, record=False
+        params,
+        hops=hops,
+        control=control,
+        rtol=rtol,
+        timing=timing,
+        initial_foot_height_m=0.05,
+        record=False,
+        **options,
     )
-    ref = simulate_reference(params.to_dict(), hops, control, ref_rtol, method=method, timing=timing)
+    ref = simulate_reference(
+        params.to_dict(), hops, control, ref_rtol, method=method, timing=timing, **options
+    )
     return res, ref
 
 
@@ -55,7 +69,11 @@ def assert_hops_agree(res, ref, *, height_tol, time_tol, pressure_rtol=1e-3, ene
         np.testing.assert_allclose(res.hops[key], ref[key], rtol=0, atol=height_tol, err_msg=key)
     for key in TIMES:
         np.testing.assert_allclose(res.hops[key], ref[key], rtol=0, atol=time_tol, err_msg=key)
-    np.testing.assert_allclose(res.hops["min_stroke_m"], ref["min_stroke_m"], rtol=0, atol=10 * height_tol)
+    for key in ("pressurise_time_s", "exhaust_time_s"):
+        # NaN where a hop commanded none (a closed valve), in both.
+        np.testing.assert_allclose(res.hops[key], ref[key], rtol=0, atol=time_tol, err_msg=key)
+    for key in ("min_stroke_m", "max_stroke_m", "apex_stroke_m"):
+        np.testing.assert_allclose(res.hops[key], ref[key], rtol=0, atol=10 * height_tol, err_msg=key)
     # hopper samples the pressure on its steps; the reference locates the maxima exactly.
     np.testing.assert_allclose(res.hops["peak_pressure_pa"], ref["peak_pressure_pa"], rtol=pressure_rtol)
     np.testing.assert_allclose(res.hops["control"], ref["control"], rtol=0, atol=1e-15)
@@ -156,12 +174,31 @@ def test_frictionless_closed_valve_matches(hopper):
     assert_hops_agree(res, ref, height_tol=1e-4, time_tol=1e-4, energy_tol=1e-2)
 
 
-def test_undamped_frictionless_closed_valve_conserves_energy(hopper):
-    res, ref = run_both(
-        hopper, {**FRICTIONLESS, **UNDAMPED}, hops=3, control=0.0, timing="closed", rtol=1e-9, ref_rtol=1e-10
-    )
+@pytest.mark.parametrize("alpha", [1.2, 1.0])
+def test_undamped_frictionless_closed_valve_conserves_energy(hopper, alpha):
+    """Also with an isothermal chamber (alpha = 1), whose gas energy takes the logarithmic form."""
+    overrides = {**FRICTIONLESS, **UNDAMPED, "polytropic_chamber": alpha}
+    res, ref = run_both(hopper, overrides, hops=3, control=0.0, timing="closed", rtol=1e-9, ref_rtol=1e-10)
     assert_hops_agree(res, ref, height_tol=1e-6, time_tol=1e-6, energy_tol=1e-5)
     assert np.ptp(res.hops["apex_energy_j"]) < 1e-5
+
+
+@pytest.mark.parametrize("delay_s", [0.01, 0.04])
+def test_an_exhaust_delay_after_lift_off_matches(hopper, delay_s):
+    res, ref = run_both(hopper, None, hops=4, control=0.13, exhaust_delay_after_liftoff_s=delay_s)
+    assert_hops_agree(res, ref, height_tol=1e-4, time_tol=1e-4)
+    np.testing.assert_allclose(res.hops["exhaust_time_s"] - res.hops["liftoff_time_s"], delay_s, atol=1e-12)
+    without, _ = run_both(hopper, None, hops=4, control=0.13)
+    # The supply held open into the flight costs height: at the first apex 20 times the default
+    # tolerance's apex error (2.3e-6 m, docs/solver.md) or more.
+    assert without.hops["apex_foot_height_m"][0] - res.hops["apex_foot_height_m"][0] > 5e-5
+
+
+def test_an_initial_stroke_matches(hopper):
+    res, ref = run_both(hopper, None, hops=3, control=0.13, initial_stroke_m=0.1)
+    assert_hops_agree(res, ref, height_tol=1e-4, time_tol=1e-4)
+    full, _ = run_both(hopper, None, hops=3, control=0.13)
+    assert abs(res.hops["apex_foot_height_m"][0] - full.hops["apex_foot_height_m"][0]) > 1e-3
 
 
 def test_tight_tolerances_agree_closely(hopper):

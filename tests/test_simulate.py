@@ -326,3 +326,9 @@ def test_the_simulator_takes_a_sensors_object_as_simulate_does() -> None:
     by_tuple = hopper.Simulator(hopper.Params.default(), sensors=sensors.as_tuple(), seed=3).hop(0.13)
     assert by_object is not None and by_tuple is not None
     assert by_object["measured_apex_m"] == by_tuple["measured_apex_m"]
+    # The sensors are used: the filtered IR sensor (30 Hz low-pass) reads the apex lower than
+    # a simulator without sensors, which reports the true apex.
+    plain = hopper.Simulator(hopper.Params.default(), seed=3).hop(0.13)
+    assert plain is not None
+    assert plain["measured_apex_m"] == plain["apex_foot_height_m"]
+    assert by_object["measured_apex_m"] < plain["measured_apex_m"] - 1e-4

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 import pytest
 
@@ -46,7 +47,6 @@ def test_a_stalled_robot_reports_it() -> None:
 
 
 def test_the_gym_environment_passes_the_checker() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
     from gymnasium.utils.env_checker import check_env
 
     from hopper import gym as hopper_gym
@@ -57,7 +57,6 @@ def test_the_gym_environment_passes_the_checker() -> None:
 
 
 def test_the_gym_environment_is_reproducible_and_rewards_accuracy() -> None:
-    pytest.importorskip("gymnasium")
     from hopper.control import Sensors
     from hopper.gym import HopEnv
 
@@ -97,7 +96,6 @@ def test_hop_many_equals_hopping_one_by_one() -> None:
 
 
 def test_the_vector_environment_steps_every_robot_and_autoresets() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
     from hopper.gym import HopEnv
 
     env = gymnasium.make_vec(
@@ -121,7 +119,6 @@ def test_the_vector_environment_steps_every_robot_and_autoresets() -> None:
 
 
 def test_the_vector_environment_keeps_a_fixed_set_point_across_autoresets() -> None:
-    pytest.importorskip("gymnasium")
     from hopper.gym import VectorHopEnv
 
     env = VectorHopEnv(num_envs=3, max_hops=2)
@@ -181,8 +178,6 @@ def test_hop_many_checks_every_input_before_moving_any_robot() -> None:
 
 
 def test_the_gym_environment_renders_rgb_arrays() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
-    pytest.importorskip("matplotlib")
     from gymnasium.utils.env_checker import check_env
 
     import hopper.gym  # noqa: F401 - registers the environments
@@ -204,7 +199,6 @@ def test_the_gym_environment_renders_rgb_arrays() -> None:
 
 
 def test_the_gym_environment_rejects_unsupported_render_modes() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
     import warnings
 
     from hopper.gym import HopEnv, VectorHopEnv
@@ -230,8 +224,6 @@ def test_the_gym_environment_rejects_unsupported_render_modes() -> None:
 
 
 def test_the_vector_environment_renders_one_frame_per_robot() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
-    pytest.importorskip("matplotlib")
     import hopper.gym  # noqa: F401 - registers the environments
 
     env = gymnasium.make_vec(
@@ -260,7 +252,6 @@ def test_the_vector_environment_renders_one_frame_per_robot() -> None:
 
 @pytest.mark.parametrize("setpoint", [float("nan"), float("inf"), -float("inf"), 5.0, 1.0001, 0.0, -0.1])
 def test_the_gym_environment_rejects_set_points_it_cannot_observe(setpoint: float) -> None:
-    pytest.importorskip("gymnasium")
     from hopper.gym import HopEnv
 
     env = HopEnv(max_hops=5)
@@ -275,7 +266,6 @@ def test_the_gym_environment_rejects_set_points_it_cannot_observe(setpoint: floa
 
 
 def test_the_gym_environment_checks_its_reset_options() -> None:
-    pytest.importorskip("gymnasium")
     from hopper.gym import HopEnv, VectorHopEnv
 
     env = HopEnv()
@@ -305,7 +295,6 @@ def test_the_gym_environment_checks_its_reset_options() -> None:
 
 
 def test_the_gym_environment_checks_its_arguments() -> None:
-    gymnasium = pytest.importorskip("gymnasium")
     from hopper.gym import HopEnv, VectorHopEnv
 
     for max_hops in (0, -1, 2.5, True, "3", None):
