@@ -69,6 +69,9 @@ def test_the_gym_environment_is_reproducible_and_rewards_accuracy() -> None:
     for (oa, ra, *_), (ob, rb, *_) in zip(a, b, strict=True):
         np.testing.assert_array_equal(oa, ob)
         assert ra == rb
+    # The reward is minus the distance of the true apex (in the step's info) from the set-point.
+    for _, reward, _, _, step_info in a:
+        assert reward == -abs(step_info["apex_foot_height_m"] - info["setpoint_m"])
     # Holding the apex at the set-point earns more than a fixed, wrong control.
     env.reset(seed=0, options={"setpoint_m": 0.15})
     law = hopper.control.PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.8)
