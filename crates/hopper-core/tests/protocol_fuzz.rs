@@ -1,11 +1,34 @@
-//! The frame decoder fuzzed: random bytes and mutated frames never panic, and every packet is
-//! either a valid frame or counted as rejected.
+//! The frame decoder fuzzed: random bytes and mutated frames never panic, every packet is
+//! yielded once, and random packets are rejected.
 
-use hopper_core::protocol::{encode_frame, FrameDecoder, MAX_PAYLOAD};
+use hopper_core::protocol::{encode_frame, FrameDecoder, MAX_ENCODED, MAX_PAYLOAD};
 use proptest::prelude::*;
+use proptest::test_runner::RngSeed;
+
+/// The packets in `bytes`: runs of non-zero bytes ended by a 0x00 delimiter (an unterminated
+/// tail is no packet yet; back-to-back delimiters are an idle line).
+fn terminated_packets(bytes: &[u8]) -> u64 {
+    let mut packets = 0;
+    let mut run = 0usize;
+    for &b in bytes {
+        if b == 0 {
+            packets += u64::from(run > 0);
+            run = 0;
+        } else {
+            run += 1;
+        }
+    }
+    packets
+}
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 20_000, ..ProptestConfig::default() })]
+    // A fixed seed: a random packet passes the CRC-16 and the version byte with probability
+    // about 2^-24, so `good == 0` is checked on a fixed, reproducible set of inputs.
+    #![proptest_config(ProptestConfig {
+        cases: 20_000,
+        rng_seed: RngSeed::Fixed(0x5EED_F00D),
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn random_bytes_never_panic_and_are_counted(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
@@ -16,8 +39,14 @@ proptest! {
                 yielded += 1;
             }
         }
-        prop_assert_eq!(decoder.good + decoder.bad, yielded);
+        prop_assert_eq!(yielded, terminated_packets(&bytes));
+        prop_assert_eq!(decoder.good, 0);
+        prop_assert_eq!(decoder.bad, yielded);
     }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 20_000, ..ProptestConfig::default() })]
 
     #[test]
     fn single_byte_corruptions_never_pass_as_the_original(
@@ -44,18 +73,64 @@ fn a_million_random_bytes() {
     let mut state: u64 = 0x2545_F491_4F6C_DD1D;
     let mut decoder = FrameDecoder::default();
     let mut yielded = 0u64;
+    let mut bytes = Vec::with_capacity(1_000_000);
     for _ in 0..1_000_000 {
         state ^= state << 13;
         state ^= state >> 7;
         state ^= state << 17;
         // Bias toward delimiters so that many packets end.
         let byte = if state % 37 == 0 { 0 } else { (state >> 32) as u8 };
+        bytes.push(byte);
         if decoder.push(byte).is_some() {
             yielded += 1;
         }
     }
-    assert_eq!(decoder.good + decoder.bad, yielded);
+    // The stream is fixed by its seed, so a packet passing by chance (about 2^-24 each, over
+    // some 27,000 packets) cannot make this flake: the result is the same on every run.
+    assert_eq!(yielded, terminated_packets(&bytes));
+    assert_eq!((decoder.good, decoder.bad), (0, yielded));
     assert!(yielded > 10_000);
+}
+
+/// Well-formed packets (valid COBS, v1 header, random payload) whose CRC is wrong by a random
+/// non-zero pattern are all rejected as `BadCrc`; the same packets with their CRC put right
+/// all decode, so nothing but the CRC rejects them (no chance involved: the CRC is never right).
+#[test]
+fn well_formed_packets_with_a_wrong_crc_are_all_rejected() {
+    use hopper_core::protocol::{cobs_encode, crc16_ccitt_false, FrameError, PROTOCOL_VERSION};
+    let mut state: u64 = 0xD1B5_4A32_D192_ED03;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let packets = 20_000u64;
+    let mut wrong = FrameDecoder::default();
+    let mut right = FrameDecoder::default();
+    for _ in 0..packets {
+        let r = next();
+        let len = (r % (MAX_PAYLOAD as u64 + 1)) as usize;
+        let mut raw = vec![PROTOCOL_VERSION];
+        raw.extend((0..3 + len).map(|_| (next() >> 24) as u8));
+        let crc = crc16_ccitt_false(&raw);
+        let error = ((r >> 16) as u16).max(1);
+        for (decoder, crc, wants) in [(&mut wrong, crc ^ error, false), (&mut right, crc, true)] {
+            let mut packet = raw.clone();
+            packet.extend(crc.to_le_bytes());
+            let mut wire = [0u8; MAX_ENCODED];
+            let n = cobs_encode(&packet, &mut wire).unwrap();
+            let results: Vec<_> = wire[..=n].iter().filter_map(|&b| decoder.push(b)).collect();
+            assert_eq!(results.len(), 1);
+            if wants {
+                assert!(results[0].is_ok(), "{:?}", results[0]);
+            } else {
+                assert_eq!(results[0], Err(FrameError::BadCrc));
+            }
+        }
+    }
+    assert_eq!((wrong.good, wrong.bad), (0, packets));
+    assert_eq!((right.good, right.bad), (packets, 0));
 }
 
 /// The test vectors of `docs/protocol.md`, checked against the Rust codec.

@@ -21,6 +21,31 @@ fn perturbed_params() -> impl Strategy<Value = Params> {
     })
 }
 
+/// The fields that `Params::validate` checks `name` against (the rules between two fields).
+fn cross_field_partners(name: &str) -> &'static [&'static str] {
+    match name {
+        "heat_capacity_ratio" => &[
+            "polytropic_chamber",
+            "polytropic_inflow",
+            "polytropic_exhaust",
+            "flow_linearisation_ratio",
+        ],
+        "polytropic_chamber" | "polytropic_inflow" | "polytropic_exhaust" => &["heat_capacity_ratio"],
+        "flow_linearisation_ratio" => &["heat_capacity_ratio"],
+        "static_friction_n" => &["dynamic_friction_n"],
+        "dynamic_friction_n" => &["static_friction_n"],
+        "atmospheric_pressure_pa" => &["supply_pressure_pa"],
+        "supply_pressure_pa" => &["atmospheric_pressure_pa"],
+        "control_stroke_min_m" => &["control_stroke_max_m"],
+        "control_stroke_max_m" => &["control_stroke_min_m"],
+        "stroke_m" => &["control_stroke_max_m", "pressurise_stroke_m"],
+        "pressurise_stroke_m" => &["stroke_m"],
+        "duty_cycle_min" => &["duty_cycle_max"],
+        "duty_cycle_max" => &["duty_cycle_min"],
+        _ => &[],
+    }
+}
+
 fn timing() -> impl Strategy<Value = Timing> {
     prop_oneof![
         Just(Timing::Stroke),
@@ -85,13 +110,39 @@ proptest! {
         }
     }
 
+    /// Any value, or one near the default (mostly in range, some breaking a cross-field rule):
+    /// accepted and stored, or rejected naming the field (or, for a rule between two fields,
+    /// the field or its partner) with the set left unchanged.
     #[test]
-    fn any_value_for_any_field_is_checked(index in 0..FIELDS.len(), value in proptest::num::f64::ANY) {
-        let mut p = Params::default();
-        let name = FIELDS[index].name;
+    fn any_value_for_any_field_is_checked(
+        index in 0..FIELDS.len(),
+        any_value in proptest::num::f64::ANY,
+        factor in 0.0f64..4.0,
+        near_default in any::<bool>(),
+    ) {
+        let original = Params::default();
+        let spec = &FIELDS[index];
+        let name = spec.name;
+        let value = if near_default { spec.get(&original) * factor } else { any_value };
+        let mut p = original.clone();
         match p.set(name, ParamValue::Float(value)) {
-            Ok(()) => prop_assert!(p.validate().is_ok()),
-            Err(HopperError::InvalidParameter { name: reported, .. }) => prop_assert!(!reported.is_empty()),
+            Ok(()) => {
+                prop_assert!(p.validate().is_ok());
+                prop_assert!(spec.check(value).is_ok());
+                prop_assert_eq!(spec.get(&p).to_bits(), value.to_bits());
+            }
+            Err(HopperError::InvalidParameter { name: reported, .. }) => {
+                if spec.check(value).is_err() {
+                    // Outside the field's own range: the error names exactly this field.
+                    prop_assert_eq!(reported.as_str(), name);
+                } else {
+                    prop_assert!(
+                        reported == name || cross_field_partners(name).contains(&reported.as_str()),
+                        "set {} = {}, error names {}", name, value, reported
+                    );
+                }
+                prop_assert_eq!(&p, &original, "a rejected value changed the set");
+            }
             Err(other) => prop_assert!(false, "unexpected {}", other),
         }
     }

@@ -238,21 +238,49 @@ mod tests {
 
     #[test]
     fn bad_gains_are_rejected() {
-        for law in [
-            Law::Incremental {
-                kp: f64::NAN,
-                kd: 0.0,
-            },
-            Law::Incremental { kp: -1.0, kd: 0.0 },
-            Law::Pid {
-                kp: 1.0,
-                ki: f64::INFINITY,
-                kd: 0.0,
-                windup: Windup::Clamp,
-            },
+        let pid = |kp: f64, ki: f64, kd: f64| Law::Pid {
+            kp,
+            ki,
+            kd,
+            windup: Windup::Clamp,
+        };
+        for (law, bad) in [
+            (
+                Law::Incremental {
+                    kp: f64::NAN,
+                    kd: 0.0,
+                },
+                "kp",
+            ),
+            (Law::Incremental { kp: -1.0, kd: 0.0 }, "kp"),
+            (Law::Incremental { kp: 1.0, kd: -0.5 }, "kd"),
+            (
+                Law::Incremental {
+                    kp: 1.0,
+                    kd: f64::INFINITY,
+                },
+                "kd",
+            ),
+            (pid(f64::NEG_INFINITY, 0.1, 0.0), "kp"),
+            (pid(1.0, f64::INFINITY, 0.0), "ki"),
+            (pid(1.0, -0.1, 0.0), "ki"),
+            (pid(1.0, 0.1, f64::NAN), "kd"),
+            (pid(1.0, 0.1, -1.0), "kd"),
         ] {
-            assert!(HopController::new(law, Schedule::constant(0.2).unwrap(), 1.0, 0.5, (0.0, 1.0)).is_err());
+            match HopController::new(law, Schedule::constant(0.2).unwrap(), 1.0, 0.5, (0.0, 1.0)) {
+                Err(HopperError::InvalidParameter { name, .. }) => assert_eq!(name, bad, "{law:?}"),
+                other => panic!("{law:?}: expected InvalidParameter {{ name: {bad:?} }}, got {other:?}"),
+            }
         }
+        // The same gains, all valid, are accepted.
+        assert!(HopController::new(
+            pid(1.0, 0.1, 0.0),
+            Schedule::constant(0.2).unwrap(),
+            1.0,
+            0.5,
+            (0.0, 1.0)
+        )
+        .is_ok());
     }
 
     #[test]

@@ -184,12 +184,12 @@ fn rls_learns_the_inverse_of_a_plant_unlike_the_net() {
     let rls = Rls::new(0.98, 10.0).unwrap();
     let mut c = NeuroController::new(net, steps(), settings(NeuroMode::OnSetpointChange, Some(rls))).unwrap();
     c.control(0, None);
-    let mut apex = 0.1;
     for k in 1..30 {
         let u = 0.12 + 0.01 * (k % 5) as f64 * 0.5;
         let reached = (u - 0.12) / 0.1;
-        c.control(k, Some(&hop(k - 1, u, reached)));
-        apex = reached;
+        // Whatever the net and the PD ask for, the controller commands within its limits.
+        let commanded = c.control(k, Some(&hop(k - 1, u, reached)));
+        assert!((0.12..=0.145).contains(&commanded), "hop {k}: {commanded}");
     }
     for target in [0.05, 0.12, 0.18] {
         let u = c.net_control(target).unwrap();
@@ -199,7 +199,6 @@ fn rls_learns_the_inverse_of_a_plant_unlike_the_net() {
             c.output_layer()
         );
     }
-    assert!(apex.is_finite());
 }
 
 #[test]

@@ -187,13 +187,41 @@ mod tests {
         .unwrap();
         assert_eq!(log.t_s.len(), 1501);
         assert!(log.hops.len() >= 3, "{:?}", log.hops);
-        let changes: Vec<u8> = log
+        // The loop starts exhausted, then commands supply in each stance and exhaust at each
+        // lift-off: the changes are exactly supply, exhaust, supply, exhaust, ...
+        assert_eq!(log.valve[0], Valve::Exhaust.code());
+        let changes: Vec<(f64, u8)> = log
             .valve
             .windows(2)
-            .filter(|w| w[0] != w[1])
-            .map(|w| w[1])
+            .zip(&log.t_s[1..])
+            .filter(|(w, _)| w[0] != w[1])
+            .map(|(w, &t)| (t, w[1]))
             .collect();
-        assert!(changes.windows(2).all(|w| w[0] != w[1]), "{changes:?}");
+        let codes: Vec<u8> = changes.iter().map(|&(_, c)| c).collect();
+        let expected: Vec<u8> = (0..codes.len())
+            .map(|i| if i % 2 == 0 { Valve::Supply } else { Valve::Exhaust }.code())
+            .collect();
+        assert_eq!(codes, expected);
+        // One supply per hop and one exhaust per completed hop, the exhaust on its lift-off tick.
+        let liftoffs: Vec<f64> = log
+            .hops
+            .iter()
+            .map(|h| h.liftoff_time_s)
+            .filter(|t| t.is_finite())
+            .collect();
+        assert!(liftoffs.len() >= 3, "{:?}", log.hops);
+        let exhausts: Vec<f64> = changes
+            .iter()
+            .filter(|&&(_, c)| c == Valve::Exhaust.code())
+            .map(|&(t, _)| t)
+            .collect();
+        assert_eq!(exhausts, liftoffs);
+        for (hop, &(t, _)) in log.hops.iter().zip(changes.iter().step_by(2)) {
+            assert!(
+                t >= hop.touchdown_time_s && (hop.liftoff_time_s.is_nan() || t < hop.liftoff_time_s),
+                "{hop:?} supply at {t}"
+            );
+        }
         let apex = log
             .body_height_m
             .iter()
