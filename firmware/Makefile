@@ -1,6 +1,7 @@
 # Reference firmware of the valve controller (ATmega328P, 16 MHz) and its host unit tests.
 #   make            firmware: build/hopper-valve.hex (avr-gcc, avr-libc)
 #   make test       host unit tests (gcc) against the test vectors of ../docs/protocol.md
+#   make build/pty_device   the device code on a host pty (prints its path; for the Python tests)
 #   make flash PORT=/dev/ttyACM0   upload with avrdude through the Arduino bootloader
 MCU ?= atmega328p
 F_CPU ?= 16000000UL
@@ -29,6 +30,10 @@ build/hopper-valve.hex: build/hopper-valve.elf
 
 build/test_host: test/test_host.c $(SRC) $(HDR) | build
 	$(CC) $(WARN) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ test/test_host.c $(SRC)
+
+# The device code on a host pty, for the Python driver's tests (tests/test_firmware_pty.py).
+build/pty_device: test/pty_device.c $(SRC) $(HDR) | build
+	$(CC) $(WARN) -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -o $@ test/pty_device.c $(SRC)
 
 test: build/test_host
 	./build/test_host ../docs/protocol.md

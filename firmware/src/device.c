@@ -68,15 +68,20 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     make_safe(d);
 }
 
+static void take_pending(device_t *d) {
+    d->current = d->pending;
+    d->have_pending = 0;
+    d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
+}
+
 static void begin_hop(device_t *d, uint32_t now_us) {
     if (d->have_pending) {
-        d->current = d->pending;
-        d->have_pending = 0;
+        take_pending(d);
     } else {
-        d->current.hop_index++;
+        d->current.hop_index++; /* no command yet: the last control, until this hop's arrives */
+        d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
     }
     d->have_current = 1;
-    d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
     d->touchdown_us = MISSING_U32;
     d->liftoff_us = MISSING_U32;
     d->hop_start_us = now_us;
@@ -185,6 +190,10 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
     }
     switch (d->phase) {
     case PHASE_DESCENT:
+        /* The host answers an apex report with the next hop's command, which a robot cannot wait
+         * for at the apex: it arrives during the descent and applies to this hop if it comes
+         * before the touchdown (later, or for another hop, it waits for the next apex). */
+        if (d->have_pending && d->pending.hop_index == d->current.hop_index) take_pending(d);
         if (s->stroke_um < contact) {
             d->touchdown_us = now_us;
             d->min_stroke_um = s->stroke_um;

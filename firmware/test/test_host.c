@@ -245,6 +245,29 @@ static void check_device(void) {
     CHECK(hop.control == 145000 && hop.setpoint_um == 200000);
     CHECK(hop.measured_apex_um == 600000 - 350000 - 150000);
     CHECK(dev.phase == PHASE_DESCENT);
+    /* The next hop began with the last control; its own command, sent in answer to the report,
+     * arrives in the descent and applies to it: the supply opens at 125 mm, not 145 mm. */
+    CHECK(dev.current.hop_index == 1 && dev.current.control == 145000);
+    msg_command_t next = {1, 125000, 200000};
+    t += 2000;
+    host_send(&dev, KIND_COMMAND, 16, buf, msg_pack_command(&next, buf), t);
+    CHECK(ack_status(&c, 16) == STATUS_OK);
+    device_tick(&dev, t, &s);
+    CHECK(dev.current.control == 125000 && !dev.have_pending);
+    int32_t opened_at = -1;
+    for (int32_t stroke = 150000; stroke >= 100000 && opened_at < 0; stroke -= 1000) {
+        t += 1000;
+        s.stroke_um = stroke;
+        device_tick(&dev, t, &s);
+        if (dev.valve == VALVE_SUPPLY) opened_at = stroke;
+        /* A command after the touchdown waits for the next hop. */
+        if (stroke == 140000) {
+            msg_command_t late = {2, 130000, 200000};
+            host_send(&dev, KIND_COMMAND, 17, buf, msg_pack_command(&late, buf), t);
+        }
+    }
+    CHECK(opened_at == 125000);
+    CHECK(dev.current.control == 125000 && dev.have_pending && dev.pending.hop_index == 2);
     /* The host goes silent: after the watchdog time the valve exhausts and the fault latches. */
     uint32_t silent_from = t;
     while (dev.armed) {
