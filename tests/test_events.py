@@ -44,7 +44,15 @@ def test_no_duplicate_or_backward_times_in_a_long_run() -> None:
     res = hopper.simulate(hopper.Params.default(), hops=300, control=0.12, record=True)
     assert res.status == "completed"
     t = res.trajectory["time_s"]
-    assert np.all(np.diff(t) >= 0.0)
+    gaps = np.diff(t)
+    assert np.all(gaps >= 0.0)
+    # A time appears twice only at a valve switch (the state before and after it, equal but for
+    # the valve); otherwise points are apart by much more than the 1e-12 s event tolerance.
+    same = np.flatnonzero(gaps == 0.0)
+    assert same.size > 0 and np.all(res.trajectory["valve"][same] != res.trajectory["valve"][same + 1])
+    for key in ("foot_height_m", "body_height_m", "pressure_pa"):
+        np.testing.assert_array_equal(res.trajectory[key][same], res.trajectory[key][same + 1])
+    assert gaps[gaps > 0].min() > 1e-9
     assert np.all(np.diff(res.hops["apex_time_s"]) > 0.05)
     # The apex states sit exactly at zero centre-of-mass velocity, hop after hop.
     p = res.params

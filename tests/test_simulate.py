@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -332,3 +335,28 @@ def test_the_simulator_takes_a_sensors_object_as_simulate_does() -> None:
     assert plain is not None
     assert plain["measured_apex_m"] == plain["apex_foot_height_m"]
     assert by_object["measured_apex_m"] < plain["measured_apex_m"] - 1e-4
+
+
+@pytest.mark.parametrize("call", ["simulate", "simulate_many"])
+def test_long_calls_release_the_gil(call: str) -> None:
+    """Python keeps running in other threads during a long run (the work is detached)."""
+
+    params = hopper.Params.default()
+    if call == "simulate":
+        work = lambda: hopper.simulate(params, hops=20_000, control=0.13)  # noqa: E731
+    else:
+        robots = [params.replace(body_mass_kg=1.2 + 0.001 * i) for i in range(200)]
+        work = lambda: hopper.simulate_many(robots, hops=100, control=0.13, threads=1)  # noqa: E731
+    worker = threading.Thread(target=work)
+    ticks = 0
+    start = time.perf_counter()
+    worker.start()
+    while worker.is_alive():
+        ticks += 1
+        time.sleep(0.001)
+    seconds = time.perf_counter() - start
+    worker.join()
+    assert seconds > 0.3, "the run is long enough to tell"
+    # Held GIL: the loop would run once or twice. Free: about one tick per millisecond (at least
+    # one per 10 ms on a loaded machine).
+    assert ticks > seconds * 100, (ticks, seconds)

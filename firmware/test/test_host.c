@@ -414,6 +414,29 @@ static void check_safety(void) {
     CHECK(c.telemetry >= 9 && c.telemetry <= 11);
 }
 
+/* Frames that fail their CRC do not feed the watchdog: a host (or a noisy line) sending only
+ * garbage for longer than the watchdog time leaves the valve exhausted and the fault latched. */
+static void check_garbage_does_not_feed_the_watchdog(void) {
+    capture_t c;
+    device_t dev;
+    armed_with_command(&dev, &c, 130000, 1000);
+    sensors_t s = {150000, 500000}; /* hanging in the air: no hop begins */
+    uint8_t frame[PROTO_MAX_FRAME], buf[PROTO_MAX_PAYLOAD];
+    msg_heartbeat_t hb = {0};
+    size_t n = frame_encode(KIND_HEARTBEAT, 3, buf, msg_pack_heartbeat(&hb, buf), frame);
+    frame[1] ^= 0x10; /* a bit flipped in the body: the CRC no longer matches */
+    uint32_t t = 1000, rejected = dev.rx_rejected;
+    for (int i = 0; i < 300 && dev.armed; i++) {
+        t += 1000;
+        if (i % 10 == 0)
+            for (size_t k = 0; k < n; k++) device_receive(&dev, frame[k], t);
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.rx_rejected > rejected);
+    CHECK(!dev.armed && dev.fault == FAULT_WATCHDOG && dev.valve == VALVE_EXHAUST);
+    CHECK(t - 1000 >= 200000u && t - 1000 <= 202000u); /* the default 200 ms from the last good frame */
+}
+
 /* The IR path: the curve, the low-pass, out-of-range readings held briefly, then MISSING. */
 static void check_ir_filter(void) {
     ir_curve_t c = {60000000, 0, 20};
@@ -437,6 +460,7 @@ int main(int argc, char **argv) {
     check_device();
     check_safety();
     check_ir_filter();
+    check_garbage_does_not_feed_the_watchdog();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);
         return 1;
