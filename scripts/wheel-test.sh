@@ -10,7 +10,7 @@ maturin build --release --locked -q -o "$work/dist"
 wheel=$(ls "$work"/dist/hopper-*.whl)
 case "$wheel" in *abi3*) ;; *) echo "not an abi3 wheel: $wheel" >&2; exit 1 ;; esac
 python -m venv "$work/venv"
-"$work/venv/bin/python" -m pip install -q "$wheel[gym,train]" pytest hypothesis scipy "distributed>=2024.1"
+"$work/venv/bin/python" -m pip install -q "$wheel[gym,train]" pytest pytest-timeout hypothesis scipy "distributed>=2024.1"
 # No cargo, rustc or maturin on the PATH: the wheel must work on its own.
 env -i HOME="$HOME" PATH="$work/venv/bin:/usr/bin:/bin" MPLBACKEND=Agg "$work/venv/bin/python" -c "
 import shutil, sys, hopper
