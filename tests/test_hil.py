@@ -41,10 +41,14 @@ IR_NOISE_M = 0.002
 
 
 class Device:
-    """A `hopper hil --pty` subprocess; `path` is the port it printed first."""
+    """A `hopper hil --pty` subprocess; `path` is the port it printed first. Like `ThreadDevice`
+    it waits long at an apex for the next command (`--hold-ms 2000`, not the default 50 ms), so a
+    host slowed by a loaded machine does not make it repeat the last control: the hops are the
+    ones commanded, and the same as the simulator's."""
 
     def __init__(self, *args: str) -> None:
-        cmd = [sys.executable, "-m", "hopper.cli", "hil", "--pty", "--speed", str(SPEED), "--json", *args]
+        cmd = [sys.executable, "-m", "hopper.cli", "hil", "--pty", "--speed", str(SPEED), "--json"]
+        cmd += ["--hold-ms", "2000", *args]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert self.proc.stdout is not None
         self.path = self.proc.stdout.readline().strip()
@@ -71,8 +75,10 @@ def device() -> Iterator[Device]:
     dev.kill()
 
 
-# A watchdog that a loaded test machine does not trip by itself (the device shares the host's GIL).
+# A watchdog that a loaded test machine does not trip by itself (the device shares the host's GIL,
+# or with `device`, the CPUs): every test whose subject is not the watchdog configures this one.
 LENIENT = DeviceConfig(watchdog_ms=1000)
+LENIENT_CLI = ["--watchdog-ms", str(LENIENT.watchdog_ms)]  # the same for `hopper control`
 
 
 class ThreadDevice:
@@ -135,7 +141,10 @@ def assert_continuous_clock(t_s: np.ndarray, period_s: float = 0.002) -> None:
 def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device, tmp_path: Path) -> None:
     log_path = tmp_path / "run.parquet"
     with RunLog(log_path, source="serial") as log:
-        serial_run = run_control(SerialPlant(device.path), pd(), 20, log=log)
+        serial_run = run_control(SerialPlant(device.path, LENIENT), pd(), 20, log=log)
+    # Stopped at once: the host has closed the port, so from now on the device's telemetry backs up
+    # and is dropped (counted in tx_dropped) however well the run went.
+    summary = device.summary()
     sim_run = run_control(SimPlant(PARAMS), pd(), 20)
     assert serial_run.status == "ok" and serial_run.n_hops == 20
     # The same robot and sensor seed: the apex heights agree far inside the sensor noise.
@@ -153,12 +162,11 @@ def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device,
     assert set(np.unique(samples["valve"])) <= {0, 1, 2} and 1 in samples["valve"]
     np.testing.assert_array_equal(hops["index"], np.arange(20))
     np.testing.assert_allclose(hops["measured_apex_m"], serial_run.hops["measured_apex_m"])
-    summary = device.summary()
     assert summary["rx_rejected"] == 0 and summary["tx_dropped"] == 0 and summary["faults"] == []
 
 
 def test_garbled_truncated_and_random_bytes_are_rejected_and_the_link_survives(device: Device) -> None:
-    driver = DeviceDriver(device.path)
+    driver = DeviceDriver(device.path, LENIENT)
     driver.connect()
     good = m.frame(m.HEARTBEAT, 500, host_time_ms=1)
     garbled = bytearray(good)
@@ -213,8 +221,11 @@ def test_a_silent_host_trips_the_watchdog_and_the_fault_stays_latched(device: De
     assert len(driver.events.faults) == 1
     fault = driver.events.faults[0]
     assert fault["code"] == m.FAULT_WATCHDOG and fault["valve"] == m.VALVE_EXHAUST
-    # ms of silence when it tripped: the watchdog time plus a tick (and a loaded machine's scheduling)
-    assert 200 <= fault["detail"] < 300
+    # ms of silence when it tripped: never before the 200 ms watchdog time; after it by a tick of
+    # the device's loop, or on a loaded machine by however long the device process waited for a CPU
+    # (hundreds of ms under load). The host's silence lasts about 500 ms (its next heartbeat ends
+    # it), so < 1000 still rejects a trip counted from the wrong frame or a detail in other units.
+    assert 200 <= fault["detail"] < 1000
     after = [s for s in samples if s.flags & m.FLAG_FAULT]  # type: ignore[attr-defined]
     assert after and all(s.valve == m.VALVE_EXHAUST and not s.flags & m.FLAG_ARMED for s in after)  # type: ignore[attr-defined]
     # Latched: commands are refused until the host arms again.
@@ -230,10 +241,12 @@ def test_a_silent_host_trips_the_watchdog_and_the_fault_stays_latched(device: De
 
 
 def test_commands_and_configuration_are_clamped(device: Device) -> None:
-    config = DeviceConfig(telemetry_rate_hz=5000, watchdog_ms=10, limits=(0.0, 1.0))
+    # The watchdog's clamp on the host (no port opened): the device's 50 ms, not the 10 ms asked.
+    assert DeviceDriver(device.path, DeviceConfig(watchdog_ms=10)).heartbeat_s == pytest.approx(0.050 / 4)
+    # The rest on a link that runs, with the lenient watchdog (a 50 ms one trips on a loaded machine).
+    config = DeviceConfig(telemetry_rate_hz=5000, watchdog_ms=LENIENT.watchdog_ms, limits=(0.0, 1.0))
     samples: list[Any] = []
     driver = DeviceDriver(device.path, config, on_telemetry=samples.append)
-    assert driver.heartbeat_s == pytest.approx(0.050 / 4)  # the device's 50 ms, not the 10 ms asked
     driver.connect()
     driver.command(0, 0.5, 0.2)  # far beyond the stroke range
     hop = driver.wait_hop(0)
@@ -254,7 +267,7 @@ def test_a_device_that_disappears_ends_the_run_cleanly_with_the_log_kept(
         if hop["index"] == 3:
             device.proc.kill()
 
-    plant = SerialPlant(device.path, reconnect_timeout_s=0.3)
+    plant = SerialPlant(device.path, LENIENT, reconnect_timeout_s=0.3)
     with RunLog(log_path, source="serial") as log:
         run = run_control(plant, pd(), 50, log=log, on_hop=unplug)
     assert run.status.startswith("device lost") and run.n_hops == 4
@@ -274,7 +287,7 @@ def test_the_host_reconnects_to_a_restarted_device(tmp_path: Path) -> None:
             devices.append(Device("--pty-link", str(link)))
 
     try:
-        plant = SerialPlant(str(link), reconnect_timeout_s=5.0)
+        plant = SerialPlant(str(link), LENIENT, reconnect_timeout_s=5.0)
         with RunLog(tmp_path / "run.csv", source="serial") as log:
             run = run_control(plant, pd(), 6, log=log, on_hop=restart)
         assert run.status == "ok" and run.n_hops == 6
@@ -310,7 +323,7 @@ def test_the_control_command_on_both_plants(device: Device, tmp_path: Path) -> N
                 "--log",
                 str(log),
             ]
-            + ["--plot", str(tmp_path / "apex.png"), "--json"],
+            + ["--plot", str(tmp_path / "apex.png"), "--json", *LENIENT_CLI],
             capture_output=True,
             text=True,
             timeout=60,
@@ -336,7 +349,7 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
 def test_duty_cycle_control_on_the_virtual_device_matches_the_simulator(device: Device) -> None:
     """The PWM duty as the control, pressurised at a stroke (its PWM edges fall on round times)."""
     options = {"kp": 3.0, "ki": 2.0, "initial": 0.8}
-    config = DeviceConfig(control_variable="duty")
+    config = DeviceConfig(watchdog_ms=LENIENT.watchdog_ms, control_variable="duty")
     law = make_controller("pid", PARAMS, 0.08, "duty", options)
     serial_run = run_control(SerialPlant(device.path, config), law, 6)
     sim_run = run_control(
@@ -372,15 +385,19 @@ def test_live_apex_plot_redraws_after_every_hop(tmp_path: Path) -> None:
 
     png = tmp_path / "live.png"
     live = LiveApexPlot(png)
-    seen: list[int] = []
+    seen: list[bytes] = []
 
     def on_hop(record: dict) -> None:
+        png.unlink(missing_ok=True)  # so that a file after the call was written by this call
         live(record)
-        seen.append(png.stat().st_size if png.exists() else 0)
+        seen.append(png.read_bytes() if png.exists() else b"")
 
     run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 4, on_hop=on_hop)
     live.close()
-    assert len(seen) == 4 and all(size > 0 for size in seen)
+    # Written after every hop, a PNG each time, and redrawn: each hop's image differs from the last
+    # (one more point on the plot), not the first one saved again.
+    assert len(seen) == 4 and all(image.startswith(b"\x89PNG\r\n\x1a\n") for image in seen)
+    assert len(set(seen)) == 4
     assert len(live.heights) == 4 and live.setpoints == [0.2] * 4
 
 
@@ -448,7 +465,8 @@ class LosesHopReport(VirtualDevice):
 def test_a_lost_hop_report_is_skipped_and_the_loop_goes_on(rate_hz: int) -> None:
     """The device repeats the last control when no command comes: the host sees it in a later
     hop (from telemetry, or with telemetry off from that hop's report) and goes on from there."""
-    dev = ThreadDevice(LosesHopReport, hold_ms=500.0)
+    # It repeats after 1.5 s without a command: long for a loaded host to be late by, at any hop.
+    dev = ThreadDevice(LosesHopReport, hold_ms=1500.0)
     try:
         config = DeviceConfig(telemetry_rate_hz=rate_hz, watchdog_ms=1000)
         plant = SerialPlant(dev.path, config, hop_timeout_s=60.0)
@@ -590,6 +608,7 @@ def test_ctrl_c_in_the_loop_stops_the_device_and_keeps_the_hops(thread_device: T
 def test_ctrl_c_on_hopper_control_prints_the_summary(device: Device, tmp_path: Path) -> None:
     log = tmp_path / "run.csv"
     cmd = [sys.executable, "-m", "hopper.cli", "control", "--plant", device.path, "--hops", "500"]
+    cmd += LENIENT_CLI
     hops_file = tmp_path / "run.hops.csv"
 
     def three_hops_logged(proc: subprocess.Popen[str]) -> None:

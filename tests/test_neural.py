@@ -242,6 +242,14 @@ def test_split_is_by_run_and_seeded() -> None:
     for mask in a:
         assert set(runs[mask]).isdisjoint(set(runs[~mask]))
     assert sum(m.sum() for m in a) == runs.size
+    # The fractions of the 50 runs, exactly: 30 / 10 / 10 whole runs (4 rows each), no run in two
+    # parts, and every run in one.
+    parts = [set(runs[mask].tolist()) for mask in a]
+    assert [len(p) for p in parts] == [30, 10, 10]
+    assert [int(mask.sum()) for mask in a] == [120, 40, 40]
+    assert not (parts[0] & parts[1] or parts[0] & parts[2] or parts[1] & parts[2])
+    assert parts[0] | parts[1] | parts[2] == set(range(50))
+    assert not np.any(a[0] & a[1]) and not np.any(a[0] & a[2]) and not np.any(a[1] & a[2])
 
 
 @pytest.fixture(scope="module")

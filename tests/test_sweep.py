@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -57,6 +58,45 @@ def test_spec_counts_runs_and_draws_per_run() -> None:
     assert abs(values["body_mass_kg"] / 1.3 - 1.0) <= 0.1
     assert spec.run(7) == spec.run(7)
     assert spec.run(7)[3] != spec.run(8)[3]
+
+
+def test_loguniform_and_normal_draws_follow_their_distributions() -> None:
+    """Many runs of a seeded spec (only the draws, nothing simulated): a log-uniform parameter over
+    two decades is uniform in its logarithm, a normal one has the spec's mean and std and stays in
+    its +-6 std support. Tolerances are 5 standard errors of n = 10,000 independent draws."""
+    n = 10_000
+    low, high, mean, std = 1e-3, 1e-1, 1.3, 0.05
+    spec = sweep.SweepSpec.from_dict(
+        {
+            "hops": 1,
+            "seed": 5,
+            "controls": [0.13],
+            "samples": n,
+            "random": {
+                "valve_delay_s": {"dist": "loguniform", "low": low, "high": high},
+                "body_mass_kg": {"dist": "normal", "mean": mean, "std": std},
+            },
+        }
+    )
+    assert spec.n_runs == n
+    runs = [spec.run(i) for i in range(n)]
+    delay = np.array([values["valve_delay_s"] for _, _, _, values in runs])
+    mass = np.array([values["body_mass_kg"] for _, _, _, values in runs])
+    assert runs[7][0].valve_delay_s == delay[7] and runs[7][0].body_mass_kg == mass[7]  # applied
+    assert np.all((low <= delay) & (delay <= high))
+    # ln(delay) is uniform over a width w = ln(100): its sample median has a standard error of
+    # w / (2 sqrt(n)), so the median is sqrt(low high) = 0.01 within a factor exp(5 w / (2 sqrt(n)))
+    # = 1.12, nowhere near the uniform's (low + high) / 2 = 0.0505.
+    width = math.log(high / low)
+    assert abs(math.log(np.median(delay) / math.sqrt(low * high))) < 5 * width / (2 * math.sqrt(n))
+    # Each decade holds half the draws (a uniform draw would put 9 % in the first): binomial
+    # standard error sqrt(0.25 / n).
+    assert abs(np.mean(delay < 1e-2) - 0.5) < 5 * math.sqrt(0.25 / n)
+    # Normal: the mean within 5 standard errors std / sqrt(n), the sample std within 5 of its
+    # standard error std / sqrt(2 (n - 1)); never beyond the 6-std clip.
+    assert abs(mass.mean() - mean) < 5 * std / math.sqrt(n)
+    assert abs(mass.std(ddof=1) - std) < 5 * std / math.sqrt(2 * (n - 1))
+    assert np.all(np.abs(mass - mean) <= 6 * std)
 
 
 def test_results_do_not_depend_on_threads_or_chunks(tmp_path) -> None:
@@ -188,11 +228,12 @@ def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
     sweep.run_sweep(sweep.SweepSpec.from_toml(spec), reference, quiet=True)
     out = tmp_path / "killed"
     proc = _sweep_process(spec, out)
+    # Killed as soon as the poll sees 3 of the 150 parts (no random delay): mid-sweep, as the
+    # other 147 chunks take seconds, far longer than the 50 ms between polls.
     _wait_for_parts(out, 3)
-    time.sleep(np.random.default_rng().uniform(0.0, 0.3))
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
-    assert len(list(out.glob("part-*.parquet"))) < 150, "the kill came after the end"
+    assert 3 <= len(list(out.glob("part-*.parquet"))) < 150, "the kill came after the end"
     resumed = _sweep_process(spec, out, "--resume")
     _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
@@ -221,7 +262,8 @@ def test_ctrl_c_stops_a_sweep_within_a_second_and_leaves_valid_parts(tmp_path) -
 
 @pytest.mark.slow
 def test_a_dask_cluster_gives_the_local_result(tmp_path) -> None:
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a declared test dependency (pyproject's test extra): a broken install fails
+
     local = tmp_path / "local"
     sweep.run_sweep(SPEC, local, quiet=True)
     with distributed.LocalCluster(
@@ -403,7 +445,8 @@ def test_the_digest_follows_the_base_files_values_not_its_path(tmp_path) -> None
 
 
 def test_a_sweep_that_cannot_start_leaves_no_folder_to_resume(tmp_path, monkeypatch) -> None:
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401  (the scheduler path needs it; a declared test dependency)
+
     out = tmp_path / "out"
     with pytest.raises(ParameterError, match="threads"):
         sweep.run_sweep(SPEC, out, threads=100_000, quiet=True)
