@@ -21,7 +21,7 @@ from hopper.hil import messages as m
 from hopper.hil.driver import DeviceConfig, DeviceFault, Telemetry
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
-LENIENT = DeviceConfig(watchdog_ms=1000)  # a loaded test machine does not trip it by itself
+LENIENT = DeviceConfig(watchdog_ms=2000)  # a loaded test machine does not trip it by itself
 APEX_M = 0.2  # the stand-in robot's flight apex (FLIGHT_APEX_UM)
 
 

@@ -77,7 +77,7 @@ def device() -> Iterator[Device]:
 
 # A watchdog that a loaded test machine does not trip by itself (the device shares the host's GIL,
 # or with `device`, the CPUs): every test whose subject is not the watchdog configures this one.
-LENIENT = DeviceConfig(watchdog_ms=1000)
+LENIENT = DeviceConfig(watchdog_ms=2000)
 LENIENT_CLI = ["--watchdog-ms", str(LENIENT.watchdog_ms)]  # the same for `hopper control`
 
 
