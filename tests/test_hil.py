@@ -207,6 +207,25 @@ def test_host_side_rejects_garbage_over_a_loopback_port() -> None:
     link.close()
 
 
+def test_frames_failing_their_crc_do_not_feed_the_watchdog(thread_device: ThreadDevice) -> None:
+    """A host (or a noisy line) that sends only garbage is as good as silent: the watchdog trips."""
+    driver = DeviceDriver(thread_device.path, DeviceConfig(watchdog_ms=100))
+    driver.connect()
+    good = m.frame(m.HEARTBEAT, 99, host_time_ms=0)
+    bad = bytearray(good)
+    bad[1] ^= 0x10  # one bit flipped in the body: the CRC no longer matches
+    rejected = thread_device.device.stats.rx_rejected
+    for _ in range(60):  # 600 ms of bad frames, one every 10 ms
+        driver.link.port.write(bytes(bad))
+        time.sleep(0.01)
+    try:
+        assert thread_device.device.stats.rx_rejected >= rejected + 30
+        assert thread_device.device.stats.faults == [m.FAULT_WATCHDOG]
+        assert not thread_device.device.armed
+    finally:
+        driver.stop()
+
+
 def test_a_silent_host_trips_the_watchdog_and_the_fault_stays_latched(device: Device) -> None:
     samples: list[object] = []
     driver = DeviceDriver(device.path, on_telemetry=samples.append)
