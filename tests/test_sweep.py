@@ -350,9 +350,10 @@ def test_bad_random_controls_are_named(change: dict, name: str) -> None:
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork (POSIX)")
 def test_parallel_batches_work_in_a_forked_child() -> None:
-    """A rayon pool does not survive a fork (torch data loaders and multiprocessing fork): a
-    batch run in the parent, then in a forked child, must not hang or crash there. hopper builds
-    its pool per call, so the child gets fresh threads; this guards that choice."""
+    """A rayon pool does not survive a fork (torch data loaders and multiprocessing fork): its
+    threads are not copied. hopper caches one pool per thread count and process, so the parent's
+    batch leaves a 2-thread pool cached; the forked child's batch of the same thread count must not
+    reuse that copy (it would hang or crash) but build its own, and give the parent's results."""
     import warnings
 
     p = hopper.Params.default()
@@ -466,3 +467,72 @@ def test_an_output_path_that_is_a_file_or_under_one_is_named(tmp_path) -> None:
             sweep.run_sweep(SPEC, out, quiet=True)
         assert err.value.name == "out"
     assert a_file.read_text() == "keep me"
+
+
+def test_a_chunk_write_that_fails_midway_leaves_no_part_and_resumes(tmp_path, monkeypatch) -> None:
+    """The writer of the 2nd part writes half a file to the path it was given, then fails (a full
+    disk, a killed worker): the sweep raises, no part of that chunk exists (it went to a temporary
+    name), the parts that exist are complete, and a resume gives the rows of an uninterrupted run."""
+    import io
+
+    import pyarrow.parquet as pq
+
+    reference = tmp_path / "reference"
+    sweep.run_sweep(SPEC, reference, quiet=True)
+    real_write = pq.write_table
+    calls: list[str] = []
+
+    def half_then_fail(table, where, *args, **kwargs):
+        calls.append(str(where))
+        if len(calls) == 2:
+            buffer = io.BytesIO()
+            real_write(table, buffer, *args, **kwargs)
+            data = buffer.getvalue()
+            Path(where).write_bytes(data[: len(data) // 2])
+            raise OSError(28, "No space left on device (simulated)")
+        return real_write(table, where, *args, **kwargs)
+
+    out = tmp_path / "out"
+    monkeypatch.setattr(pq, "write_table", half_then_fail)
+    with pytest.raises(OSError, match="simulated"):
+        sweep.run_sweep(SPEC, out, quiet=True)
+    monkeypatch.setattr(pq, "write_table", real_write)
+    assert len(calls) == 2
+    parts = sorted(p.name for p in out.glob("part-*.parquet"))
+    assert parts == ["part-000000.parquet"], parts
+    for part in out.glob("part-*.parquet"):
+        pq.read_table(part)  # complete: reads back
+    report = sweep.run_sweep(SPEC, out, resume=True, quiet=True)
+    assert report.chunks_run == 2 and report.chunks_skipped == 1
+    assert not list(out.glob("*.tmp-*"))
+    assert_same(rows(reference), rows(out))
+
+
+def test_a_dask_sweep_keeps_at_most_max_in_flight_tasks_per_worker(tmp_path, monkeypatch) -> None:
+    """`max_in_flight` bounds the tasks outstanding per worker (docs/sweep.md): with one worker and
+    `max_in_flight=1`, a sweep of 20 chunks never has more than one task submitted and not done.
+    Every submit counts the futures submitted before it that are not yet done, plus itself."""
+    import distributed
+
+    spec = {**SPEC, "hops": 2, "controls": [0.13], "samples": 20, "chunk_runs": 1, "grid": {}}
+    local = tmp_path / "local"
+    sweep.run_sweep(spec, local, quiet=True)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        with distributed.Client(cluster) as client:
+            real_submit = client.submit
+            futures: list[distributed.Future] = []
+            outstanding: list[int] = []
+
+            def counting_submit(*args, **kwargs):
+                outstanding.append(sum(not f.done() for f in futures) + 1)
+                future = real_submit(*args, **kwargs)
+                futures.append(future)
+                return future
+
+            monkeypatch.setattr(client, "submit", counting_submit)
+            report = sweep.run_sweep(spec, tmp_path / "dask", scheduler=client, max_in_flight=1, quiet=True)
+    assert report.chunks_run == 20 and len(futures) == 20
+    assert max(outstanding) <= 1, outstanding
+    assert_same(rows(local), rows(tmp_path / "dask"))
