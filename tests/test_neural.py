@@ -192,6 +192,93 @@ def test_lm_stops_after_six_validation_failures_and_keeps_the_best() -> None:
     vals = [h["val_mse"] for h in r.history]
     assert len(vals) == r.best_epoch + 6
     assert min(vals) == vals[r.best_epoch - 1]
+    # The returned weights are the best epoch's, not the last one's: their validation MSE is the
+    # one recorded at best_epoch, and the last epoch's was another.
+    returned = float(torch.mean((lm.forward(r.weights, xv) - tv) ** 2))
+    assert returned == pytest.approx(vals[r.best_epoch - 1], rel=1e-10, abs=0)
+    assert vals[-1] != pytest.approx(vals[r.best_epoch - 1], rel=1e-6, abs=0)
+    assert returned != pytest.approx(vals[-1], rel=1e-6, abs=0)
+
+
+def test_lm_settings_default_to_trainlm() -> None:
+    """MATLAB trainlm's defaults: mu 1e-3, mu_dec 0.1, mu_inc 10, mu_max 1e10, max_fail 6,
+    min_grad 1e-7, goal 0."""
+    s = lm.LMSettings()
+    assert (s.mu, s.mu_dec, s.mu_inc, s.mu_max) == (1e-3, 0.1, 10.0, 1e10)
+    assert (s.max_fail, s.min_grad, s.goal) == (6, 1e-7, 0.0)
+
+
+def test_lm_stops_at_once_on_a_vanishing_gradient() -> None:
+    """Targets of a known net (plus 1e-10 noise, so the MSE is above the goal of 0) and training
+    from that net: the gradient is far below min_grad = 1e-7, so LM stops at the first epoch
+    with the start weights. Without the min_grad stop the same start takes steps."""
+    truth = _net([2, 3, 1], 2)
+    g = torch.Generator().manual_seed(7)
+    x = torch.rand(200, 2, dtype=torch.float64, generator=g) * 4 - 2
+    t = lm.forward(truth, x) + 1e-10 * torch.randn(200, dtype=torch.float64, generator=g)
+    r = lm.levenberg_marquardt(truth, x, t, settings=lm.LMSettings(epochs=20, chunk=64))
+    assert r.stop_reason == "min_grad"
+    assert r.history == [] and r.best_epoch == 0
+    for (a, b), (c, d) in zip(r.weights, truth, strict=True):
+        assert torch.equal(a, c) and torch.equal(b, d)
+    free = lm.levenberg_marquardt(truth, x, t, settings=lm.LMSettings(epochs=3, min_grad=0.0, chunk=64))
+    assert free.stop_reason != "min_grad" and free.history
+
+
+def test_lm_stops_when_mu_passes_mu_max_with_the_weights_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
+    """All weights 0 and targets +-1 of zero sum: J^T e is exactly 0 (a stationary point, MSE 1),
+    so every step is 0 and none lowers the error. With min_grad = 0 that does not stop training:
+    mu is raised x10 from 1e-3 until it passes mu_max, then LM stops with "mu_max" and the start
+    weights, before recording any epoch."""
+    start = [
+        (torch.zeros(o, i, dtype=torch.float64), torch.zeros(o, dtype=torch.float64))
+        for i, o in [(2, 4), (4, 1)]
+    ]
+    x = torch.rand(100, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(8)) * 2 - 1
+    t = torch.tensor([1.0, -1.0], dtype=torch.float64).repeat(50)
+    tried = []
+    damped_step = lm._damped_step
+
+    def spy(jtj: torch.Tensor, jte: torch.Tensor, mu: float, eye: torch.Tensor) -> torch.Tensor | None:
+        tried.append(mu)
+        return damped_step(jtj, jte, mu, eye)
+
+    monkeypatch.setattr(lm, "_damped_step", spy)
+    settings = lm.LMSettings(epochs=5, min_grad=0.0, chunk=32)
+    r = lm.levenberg_marquardt(start, x, t, settings=settings)
+    assert r.stop_reason == "mu_max"
+    assert r.history == [] and r.best_epoch == 0
+    for (a, b), (c, d) in zip(r.weights, start, strict=True):
+        assert torch.equal(a, c) and torch.equal(b, d)
+    # Every trial of the one epoch, mu x10 from 1e-3 up to the last at or below mu_max.
+    assert tried[0] == 1e-3 and tried[-1] <= settings.mu_max < tried[-1] * settings.mu_inc
+    np.testing.assert_allclose(np.array(tried[1:]) / np.array(tried[:-1]), 10.0, rtol=1e-12)
+
+
+def test_lm_forms_the_normal_equations_in_float64_from_float32_data(monkeypatch: pytest.MonkeyPatch) -> None:
+    """float32 inputs and targets are trained in float64: J^T J reaches the damped step as
+    float64, and the result is that of the same values given as float64, bit for bit."""
+    truth = _net([2, 3, 1], 2)
+    g = torch.Generator().manual_seed(9)
+    x = (torch.rand(300, 2, dtype=torch.float64, generator=g) * 4 - 2).float()
+    t = (lm.forward(truth, x.double()) + 0.01 * torch.randn(300, dtype=torch.float64, generator=g)).float()
+    dtypes = []
+    damped_step = lm._damped_step
+
+    def spy(jtj: torch.Tensor, jte: torch.Tensor, mu: float, eye: torch.Tensor) -> torch.Tensor | None:
+        dtypes.append((jtj.dtype, jte.dtype))
+        return damped_step(jtj, jte, mu, eye)
+
+    monkeypatch.setattr(lm, "_damped_step", spy)
+    settings = lm.LMSettings(epochs=15, chunk=64)
+    single = lm.levenberg_marquardt(_net([2, 3, 1], 3), x, t, settings=settings)
+    assert dtypes and set(dtypes) == {(torch.float64, torch.float64)}
+    double = lm.levenberg_marquardt(_net([2, 3, 1], 3), x.double(), t.double(), settings=settings)
+    assert len(single.history) == len(double.history) == 15
+    assert [h["mse"] for h in single.history] == [h["mse"] for h in double.history]
+    for (a, b), (c, d) in zip(single.weights, double.weights, strict=True):
+        assert a.dtype == b.dtype == torch.float64
+        assert torch.equal(a, c) and torch.equal(b, d)
 
 
 def _table(runs: int = 3, hops: int = 4) -> pa.Table:
