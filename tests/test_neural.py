@@ -371,10 +371,38 @@ def test_bad_settings_are_named(small_data: neural.TrainingData) -> None:
         (TrainSettings(split=(0, 1, 0), method="adam"), "split"),
         (TrainSettings(split=(0, 0, 1)), "split"),
         (TrainSettings(split=(float("nan"), 0.5, 0.5)), "split"),
+        (TrainSettings(scaling="zscore"), "scaling"),
     ]:
         with pytest.raises(ParameterError, match=name) as info:
             neural.train(small_data, settings, progress=False)
         assert info.value.name == name
+
+
+@pytest.mark.parametrize("scaling", ["standard", "minmax"])
+def test_the_stored_scaling_comes_from_the_training_split(
+    small_data: neural.TrainingData, scaling: str, tmp_path
+) -> None:
+    from safetensors.numpy import load_file
+
+    settings = TrainSettings(epochs=2, seed=1, scaling=scaling)
+    neural.train(small_data, settings, progress=False).save(tmp_path / "net.safetensors")
+    stored = load_file(str(tmp_path / "net.safetensors"))
+    train_m, _, _ = split_by_run(small_data.run, settings.split, settings.seed)
+    x, y = small_data.x[train_m], small_data.y[train_m]
+    x_scaled = (x - stored["input_mean"]) / stored["input_std"]
+    y_scaled = (y - stored["output_mean"][0]) / stored["output_std"][0]
+    if scaling == "minmax":  # MATLAB's mapminmax: each column's training range onto [-1, 1]
+        np.testing.assert_allclose(x_scaled.min(axis=0), -1.0, atol=1e-12)
+        np.testing.assert_allclose(x_scaled.max(axis=0), 1.0, atol=1e-12)
+        assert y_scaled.min() == pytest.approx(-1.0, abs=1e-12) and y_scaled.max() == pytest.approx(
+            1.0, abs=1e-12
+        )
+    else:
+        np.testing.assert_allclose(x_scaled.mean(axis=0), 0.0, atol=1e-9)
+        np.testing.assert_allclose(x_scaled.std(axis=0), 1.0, atol=1e-9)
+        assert y_scaled.mean() == pytest.approx(0.0, abs=1e-9) and y_scaled.std() == pytest.approx(
+            1.0, abs=1e-9
+        )
 
 
 def test_too_few_runs_for_a_split_part_are_named() -> None:
@@ -601,6 +629,12 @@ def test_cli_dataset_and_train(tmp_path, capsys) -> None:
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["epochs"] == 5 and np.isfinite(metrics["rmse_test"])
     assert neural.Network.load(out).control_variable == "stroke"
+    from safetensors.numpy import load_file
+
+    standard = load_file(str(out))
+    assert main([*args, "--scaling", "minmax"]) == 0
+    capsys.readouterr()
+    assert not np.allclose(load_file(str(out))["input_std"], standard["input_std"])
     with pytest.raises(SystemExit) as exit_info:
         main(["train", str(tmp_path / "d"), "--out", str(out), "--method", "sgd"])
     assert exit_info.value.code == 2

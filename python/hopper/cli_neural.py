@@ -83,6 +83,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         method=args.method,
         epochs=args.epochs,
         seed=args.seed,
+        scaling=args.scaling,
     )
     model = neural.train(data, settings, progress=not args.quiet)
     metrics: dict[str, Any] = dict(model.metrics)
@@ -147,6 +148,12 @@ def add_subcommands(sub: Any) -> None:
     tr.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm")
     tr.add_argument("--epochs", type=_args.count, default=None, help="epoch limit (default: 1750 for lm)")
     tr.add_argument("--seed", type=_args.seed, default=0, help="seed of the split and the initial weights")
+    tr.add_argument(
+        "--scaling",
+        choices=["standard", "minmax"],
+        default="standard",
+        help="normalisation of inputs and output: mean/std, or onto [-1, 1] as MATLAB's mapminmax",
+    )
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the metrics as JSON")
     tr.set_defaults(func=cmd_train)

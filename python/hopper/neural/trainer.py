@@ -19,6 +19,7 @@ from .data import TrainingData
 from .network import Network, model_hash, params_hash
 
 METHODS = ("lm", "adam", "lbfgs")
+SCALINGS = ("standard", "minmax")
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,9 @@ class TrainSettings:
     """`hidden` widths of the tanh layers (the paper: one of 15); `method` "lm" (MATLAB
     `trainlm` semantics, `hopper.neural.lm.LMSettings`), "adam" or "lbfgs" (for larger nets);
     `epochs` (None: 1750 for LM, 300 for Adam, 200 for L-BFGS); the split of the runs into
-    train, validation and test; `seed` fixes the split and the initial weights."""
+    train, validation and test; `seed` fixes the split and the initial weights; `scaling` of the
+    inputs and the output, from the training split: "standard" (mean 0, standard deviation 1) or
+    "minmax" (each onto [-1, 1], MATLAB's `mapminmax`, the default of its `feedforwardnet`)."""
 
     hidden: tuple[int, ...] = (15,)
     method: str = "lm"
@@ -37,6 +40,7 @@ class TrainSettings:
     batch_size: int = 8192
     max_fail: int = 6
     chunk: int = 8192
+    scaling: str = "standard"
 
     @property
     def epoch_limit(self) -> int:
@@ -48,6 +52,8 @@ class TrainSettings:
             raise ParameterError(f"method: {self.method!r} is not one of {METHODS}", "method")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise ParameterError(f"hidden: need widths >= 1, got {self.hidden}", "hidden")
+        if self.scaling not in SCALINGS:
+            raise ParameterError(f"scaling: {self.scaling!r} is not one of {SCALINGS}", "scaling")
         if self.epochs is not None and self.epochs < 1:
             raise ParameterError(f"epochs: must be >= 1, got {self.epochs}", "epochs")
         if (
@@ -74,6 +80,18 @@ class TrainedModel:
 
     def save(self, path: str | os.PathLike[str]) -> None:
         self.network.save(path)
+
+
+def _scaling(values: np.ndarray, how: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per column, the offset and scale that normalise `values` as (v - offset) / scale: the
+    mean and standard deviation, or the midrange and half-range ("minmax": onto [-1, 1]). A
+    constant column gets scale 1."""
+    if how == "minmax":
+        lo, hi = values.min(axis=0), values.max(axis=0)
+        offset, scale = (hi + lo) / 2.0, (hi - lo) / 2.0
+    else:
+        offset, scale = values.mean(axis=0), values.std(axis=0)
+    return offset, np.where(scale > 0, scale, 1.0)
 
 
 def split_by_run(runs: np.ndarray, fractions: Sequence[float], seed: int) -> tuple[np.ndarray, ...]:
@@ -192,9 +210,9 @@ def train(
     if len(data) < 10:
         raise ParameterError(f"data: need at least 10 samples, got {len(data)}", "data")
     train_m, val_m, test_m = split_by_run(data.run, settings.split, settings.seed)
-    x_mean, x_std = data.x[train_m].mean(axis=0), data.x[train_m].std(axis=0)
-    x_std = np.where(x_std > 0, x_std, 1.0)
-    y_mean, y_std = float(data.y[train_m].mean()), float(data.y[train_m].std()) or 1.0
+    x_mean, x_std = _scaling(data.x[train_m], settings.scaling)
+    y_offset, y_scale = _scaling(data.y[train_m][:, None], settings.scaling)
+    y_mean, y_std = float(y_offset[0]), float(y_scale[0])
 
     def tensors(mask: np.ndarray) -> tuple[Any, Any]:
         x = torch.from_numpy((data.x[mask] - x_mean) / x_std)
