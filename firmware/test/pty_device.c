@@ -4,8 +4,7 @@
  * while the supply is open, flies a fixed parabola (apex FLIGHT_APEX_UM above the ground), and
  * compresses at touchdown until the supply opens again. Prints the slave's path, then runs until
  * SIGTERM or SIGINT. The device clock is the host's monotonic clock. */
-#define _XOPEN_SOURCE 600
-#define _DEFAULT_SOURCE
+#define _GNU_SOURCE /* ppoll, posix_openpt */
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
@@ -121,8 +120,10 @@ int main(void) {
     uint32_t next_tick = now_us();
     while (!stop) {
         struct pollfd p = {master, POLLIN, 0};
-        int wait_ms = (int)((int32_t)(next_tick - now_us()) / 1000);
-        poll(&p, 1, wait_ms > 0 ? wait_ms : 0);
+        int32_t wait_us = (int32_t)(next_tick - now_us());
+        struct timespec until_tick = {0, wait_us > 0 ? (long)wait_us * 1000L : 0};
+        /* With no host on the port the master reports a hang-up at once: wait for the tick. */
+        if (ppoll(&p, 1, &until_tick, 0) > 0 && (p.revents & (POLLHUP | POLLERR))) nanosleep(&until_tick, 0);
         uint8_t buf[256];
         ssize_t n;
         while ((n = read(master, buf, sizeof buf)) > 0) {
