@@ -1,5 +1,6 @@
 //! The hybrid hop cycle: integrates between events, applies mode changes and valve logic, records hops.
 
+pub mod bounds;
 mod manual;
 mod options;
 mod record;
@@ -523,25 +524,44 @@ impl Simulation {
         // for a millisecond), which fewer samples of a short step miss. The interior sample
         // states are kept for the extremes of the hop record.
         let mut sampled = [None; SAMPLES];
-        let located = locate_first::<GUARDS, _>(
-            |theta, out| {
-                let y = dense.at_fraction(theta);
-                let index = theta * SAMPLES as f64;
-                if index.fract() == 0.0 && index >= 1.0 && index < SAMPLES as f64 {
-                    sampled[index as usize] = Some(y);
-                }
-                *out = Self::all_guards(model, &modes, hop, timing, &y);
-            },
-            SAMPLES,
-            tol,
-        );
+        // Most steps are far from every guard: a bound on the dense output proves it without
+        // samples (bounds.rs), and only the others are sampled.
+        let safe = bounds::no_guard_fires(model, &modes, hop, timing, dense);
+        // Debug builds (every `cargo test`) check each skipped step densely.
+        #[cfg(debug_assertions)]
+        if safe {
+            for k in 0..=64 {
+                let theta = f64::from(k) / 64.0;
+                let g = Self::all_guards(model, &modes, hop, timing, &dense.at_fraction(theta));
+                assert!(
+                    g.iter().all(|v| *v <= 0.0),
+                    "bound missed a guard {g:?} at {theta} of a step"
+                );
+            }
+        }
+        let located = if safe {
+            None
+        } else {
+            locate_first::<GUARDS, _>(
+                |theta, out| {
+                    let y = dense.at_fraction(theta);
+                    let index = theta * SAMPLES as f64;
+                    if index.fract() == 0.0 && index >= 1.0 && index < SAMPLES as f64 {
+                        sampled[index as usize] = Some(y);
+                    }
+                    *out = Self::all_guards(model, &modes, hop, timing, &y);
+                },
+                SAMPLES,
+                tol,
+            )
+        };
         let theta_end = located.unwrap_or(1.0);
         self.locate_extremes(dense, theta_end);
         self.sample_sensors(dense, dense.time_at(theta_end));
         self.sample_probe(dense, dense.time_at(theta_end));
         for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
-            if theta < theta_end {
+            if theta < theta_end && !safe {
                 let y = y.unwrap_or_else(|| dense.at_fraction(theta));
                 self.update_extremes(&y);
             }
