@@ -561,7 +561,7 @@ impl Simulation {
         self.sample_probe(dense, dense.time_at(theta_end));
         for (s, y) in sampled.iter().enumerate().skip(1) {
             let theta = s as f64 / SAMPLES as f64;
-            if theta < theta_end && !safe {
+            if theta < theta_end {
                 let y = y.unwrap_or_else(|| dense.at_fraction(theta));
                 self.update_extremes(&y);
             }
