@@ -8,6 +8,7 @@ its wall time and peak memory.
 from __future__ import annotations
 
 import argparse
+import math
 import resource
 import shutil
 import sys
@@ -32,13 +33,18 @@ def _batch(robots: list, hops: int, threads: int, **options: float) -> list:
     )
 
 
-def batch_rate(threads: int, runs: int, hops: int) -> tuple[float, float]:
-    """hops/s of a batch of robots +-10 % at the default tolerance, and its largest apex error
-    (m) over the first ROBOTS_CHECKED robots against the same robots at rtol 1e-10."""
+def batch_rate(threads: int, runs: int, hops: int, repeats: int = 3) -> tuple[float, float]:
+    """hops/s of a batch of robots +-10 % at the default tolerance (the fastest of `repeats`
+    timings, after a warm-up batch: the first call of a process builds the thread pool and
+    touches fresh memory), and its largest apex error (m) over the first ROBOTS_CHECKED robots
+    against the same robots at rtol 1e-10."""
     robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
-    start = time.perf_counter()
-    results = _batch(robots, hops, threads)
-    seconds = time.perf_counter() - start
+    _batch(robots[: max(runs // 10, 1)], hops, threads)
+    seconds = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        results = _batch(robots, hops, threads)
+        seconds = min(seconds, time.perf_counter() - start)
     done = sum(r.hops["hop"].size for r in results)
     tight = _batch(robots[:ROBOTS_CHECKED], hops, threads, rtol=1e-10)
     error = max(
@@ -82,7 +88,8 @@ def main() -> None:
     r1, e1 = batch_rate(1, args.batch_runs, 25)
     r2, e2 = batch_rate(2, args.batch_runs, 25)
     print(
-        f"batch, default tolerance: 1 thread {r1:,.0f} hops/s, 2 threads {r2:,.0f} hops/s, "
+        f"batch, default tolerance (fastest of 3 after a warm-up): 1 thread {r1:,.0f} hops/s, "
+        f"2 threads {r2:,.0f} hops/s, "
         f"speed-up {r2 / r1:.2f}; max apex error vs rtol 1e-10 {max(e1, e2):.1e} m"
     )
     scipy, scipy_error = scipy_pool_rate(8)
