@@ -8,7 +8,6 @@ its wall time and peak memory.
 from __future__ import annotations
 
 import argparse
-import math
 import resource
 import shutil
 import sys
@@ -33,25 +32,25 @@ def _batch(robots: list, hops: int, threads: int, **options: float) -> list:
     )
 
 
-def batch_rate(threads: int, runs: int, hops: int, repeats: int = 3) -> tuple[float, float]:
-    """hops/s of a batch of robots +-10 % at the default tolerance (the fastest of `repeats`
-    timings, after a warm-up batch: the first call of a process builds the thread pool and
-    touches fresh memory), and its largest apex error (m) over the first ROBOTS_CHECKED robots
-    against the same robots at rtol 1e-10."""
+def batch_rate(threads: int, runs: int, hops: int, repeats: int = 3) -> tuple[float, float, float]:
+    """hops/s of a batch of robots +-10 % at the default tolerance, the fastest and the median of
+    `repeats` timings after a warm-up batch (the first call of a process builds the thread pool
+    and touches fresh memory), and the largest apex error (m) over the first ROBOTS_CHECKED
+    robots against the same robots at rtol 1e-10."""
     robots = analysis.perturbed(hopper.Params.default(), runs, seed=1)
     _batch(robots[: max(runs // 10, 1)], hops, threads)
-    seconds = math.inf
+    times = []
     for _ in range(repeats):
         start = time.perf_counter()
         results = _batch(robots, hops, threads)
-        seconds = min(seconds, time.perf_counter() - start)
+        times.append(time.perf_counter() - start)
     done = sum(r.hops["hop"].size for r in results)
     tight = _batch(robots[:ROBOTS_CHECKED], hops, threads, rtol=1e-10)
     error = max(
         float(np.max(np.abs(r.hops["apex_foot_height_m"] - t.hops["apex_foot_height_m"])))
         for r, t in zip(results, tight, strict=False)
     )
-    return done / seconds, error
+    return done / min(times), done / float(np.median(times)), error
 
 
 def _scipy_run(args: tuple[dict, float]) -> list[float]:
@@ -85,12 +84,12 @@ def main() -> None:
     ap.add_argument("--hops", type=int, default=1_000_000, help="hops in the Parquet sweep")
     ap.add_argument("--batch-runs", type=int, default=400, help="robots in the hops/s batch (400 x 25 hops)")
     args = ap.parse_args()
-    r1, e1 = batch_rate(1, args.batch_runs, 25)
-    r2, e2 = batch_rate(2, args.batch_runs, 25)
+    r1, m1, e1 = batch_rate(1, args.batch_runs, 25)
+    r2, m2, e2 = batch_rate(2, args.batch_runs, 25)
     print(
         f"batch, default tolerance (fastest of 3 after a warm-up): 1 thread {r1:,.0f} hops/s, "
-        f"2 threads {r2:,.0f} hops/s, "
-        f"speed-up {r2 / r1:.2f}; max apex error vs rtol 1e-10 {max(e1, e2):.1e} m"
+        f"2 threads {r2:,.0f} hops/s, speed-up {r2 / r1:.2f}; medians {m1:,.0f} and {m2:,.0f} hops/s; "
+        f"max apex error vs rtol 1e-10 {max(e1, e2):.1e} m"
     )
     scipy, scipy_error = scipy_pool_rate(8)
     print(

@@ -63,12 +63,12 @@ def test_bench_sweep_prints_speed_up_accuracy_and_memory() -> None:
     out = _run("bench_sweep.py", "--hops", "2000", "--batch-runs", "20")
     batch = re.search(
         rf"1 thread {NUMBER} hops/s, 2 threads {NUMBER} hops/s, speed-up {NUMBER}; "
-        rf"max apex error vs rtol 1e-10 {NUMBER} m",
+        rf"medians {NUMBER} and {NUMBER} hops/s; max apex error vs rtol 1e-10 {NUMBER} m",
         out,
     )
     assert batch, out
-    assert all(_number(v) > 0 for v in batch.groups()[:3])
-    assert _number(batch.group(4)) < 1e-4
+    assert all(_number(v) > 0 for v in batch.groups()[:5])
+    assert _number(batch.group(6)) < 1e-4
     scipy = re.search(rf"pool of 2 processes: {NUMBER} hops/s, max apex error {NUMBER} m", out)
     assert scipy and _number(scipy.group(1)) > 0 and _number(scipy.group(2)) < 1e-4, out
     parquet = re.search(rf"2,000 hops in {NUMBER} s .* peak memory {NUMBER} MB", out)
