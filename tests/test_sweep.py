@@ -220,7 +220,10 @@ def test_the_spec_picks_the_integration_method(tmp_path) -> None:
     np.testing.assert_array_equal(many[1].hops["apex_foot_height_m"], one.hops["apex_foot_height_m"])
 
 
-def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path, seed: int) -> None:
+    """Killed at a random point (seeded: after a drawn number of parts, plus a drawn delay that
+    usually lands inside a chunk's write), the resumed sweep has exactly the reference rows."""
     spec = tmp_path / "spec.toml"
     # 150 chunks: long enough (a few seconds) that the kill comes before the end.
     spec.write_text(LONG_SPEC.replace("samples = 60", "samples = 300"))
@@ -228,12 +231,14 @@ def test_a_killed_sweep_resumes_to_the_same_rows(tmp_path) -> None:
     sweep.run_sweep(sweep.SweepSpec.from_toml(spec), reference, quiet=True)
     out = tmp_path / "killed"
     proc = _sweep_process(spec, out)
-    # Killed as soon as the poll sees 3 of the 150 parts (no random delay): mid-sweep, as the
-    # other 147 chunks take seconds, far longer than the 50 ms between polls.
-    _wait_for_parts(out, 3)
+    # Mid-sweep: the 150 chunks take seconds, far longer than the poll interval and the delay.
+    draw = np.random.default_rng(seed)
+    parts = int(draw.integers(2, 20))
+    _wait_for_parts(out, parts)
+    time.sleep(float(draw.uniform(0.0, 0.03)))
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
-    assert 3 <= len(list(out.glob("part-*.parquet"))) < 150, "the kill came after the end"
+    assert parts <= len(list(out.glob("part-*.parquet"))) < 150, "the kill came after the end"
     resumed = _sweep_process(spec, out, "--resume")
     _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
