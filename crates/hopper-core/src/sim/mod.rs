@@ -1,6 +1,6 @@
 //! The hybrid hop cycle: integrates between events, applies mode changes and valve logic, records hops.
 
-pub mod bounds;
+mod bounds;
 mod manual;
 mod options;
 mod record;
