@@ -76,6 +76,10 @@ static void take_pending(device_t *d) {
 
 static void begin_hop(device_t *d, uint32_t now_us) {
     if (d->have_pending) {
+        /* At an apex, a command for the hop just flown came too late for it: its control is the
+         * host's latest, for the next hop, which keeps counting up (a repeated index would report
+         * two hops as one). A hop from rest takes the command as it is. */
+        if (d->phase == PHASE_ASCENT && d->pending.hop_index == d->current.hop_index) d->pending.hop_index++;
         take_pending(d);
     } else {
         d->current.hop_index++; /* no command yet: the last control, until this hop's arrives */

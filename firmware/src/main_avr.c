@@ -104,9 +104,15 @@ static void valve_output(uint8_t valve, int32_t duty_ppm) {
         OCR1A = ocr; /* double-buffered: a new duty takes effect at the next period */
         OCR1B = ocr;
         if (!pwm_running) {
-            TCNT1 = PWM_TOP; /* wraps to BOTTOM on the next timer clock, which loads OCR1x and
-                                sets OC1A (supply on), clears OC1B (exhaust off) */
+            /* Pins to the compare outputs first, then the counter to TOP: it wraps to BOTTOM on the
+             * next timer clock, which loads OCR1x and sets OC1A (supply on), clears OC1B (exhaust
+             * off). Interrupts off, so that the wrap cannot come before the pins are connected
+             * (it would leave the outputs at their stale latches for a whole period). */
+            uint8_t sreg = SREG;
+            cli();
             TCCR1A = _BV(COM1A1) | _BV(COM1B1) | _BV(COM1B0) | _BV(WGM11); /* A normal, B inverted */
+            TCNT1 = PWM_TOP;
+            SREG = sreg;
             pwm_running = 1;
         }
     } else {

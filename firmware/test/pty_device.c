@@ -11,6 +11,7 @@
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -35,16 +36,27 @@ static uint32_t now_us(void) {
     return (uint32_t)((uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u);
 }
 
+/* Writes a whole frame, or drops it: a line still backed up after 2 ms (nobody reading) loses
+ * the rest of the frame, which is then ended with a delimiter if one fits, so that only this
+ * frame is lost (the UART drops whole frames). */
 static void send_bytes(void *ctx, const uint8_t *bytes, size_t len) {
     int fd = *(int *)ctx;
+    int tries = 0;
     while (len) {
         ssize_t n = write(fd, bytes, len);
-        if (n < 0) {
-            if (errno == EINTR) continue;
-            return; /* the line is backed up or gone: the frame is dropped, as on the UART */
+        if (n > 0) {
+            bytes += n;
+            len -= (size_t)n;
+            continue;
         }
-        bytes += n;
-        len -= (size_t)n;
+        if (n < 0 && errno == EINTR) continue;
+        if (n < 0 && errno != EAGAIN) return; /* the port is gone */
+        struct pollfd p = {fd, POLLOUT, 0};
+        if (tries++ < 2 && poll(&p, 1, 1) > 0) continue;
+        static const uint8_t delimiter = 0;
+        ssize_t ignored = write(fd, &delimiter, 1);
+        (void)ignored;
+        return;
     }
 }
 
@@ -99,6 +111,16 @@ int main(void) {
         return 1;
     }
     fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
+    /* The slave raw from the start (no echo, no line discipline) and held open, so that bytes
+     * sent before the host configures the port are not echoed back into the device. */
+    int slave = open(ptsname(master), O_RDWR | O_NOCTTY);
+    struct termios raw;
+    if (slave < 0 || tcgetattr(slave, &raw)) {
+        perror("pty slave");
+        return 1;
+    }
+    cfmakeraw(&raw);
+    tcsetattr(slave, TCSANOW, &raw);
     printf("%s\n", ptsname(master));
     fflush(stdout);
     signal(SIGTERM, on_signal);
@@ -137,6 +159,7 @@ int main(void) {
             device_tick(&dev, now_us(), &s);
         }
     }
+    close(slave);
     close(master);
     return 0;
 }

@@ -268,6 +268,25 @@ static void check_device(void) {
     }
     CHECK(opened_at == 125000);
     CHECK(dev.current.control == 125000 && dev.have_pending && dev.pending.hop_index == 2);
+    /* A command re-sent for hop 1 after its touchdown (the host late, or re-sending after a
+     * reconnect) replaces the pending one; at the apex its control goes to the next hop, which
+     * is hop 2, not a second hop 1. */
+    msg_command_t again = {1, 135000, 200000};
+    host_send(&dev, KIND_COMMAND, 18, buf, msg_pack_command(&again, buf), t);
+    for (int32_t stroke = 100000; stroke <= 150000; stroke += 5000) {
+        t += 1000;
+        s.stroke_um = stroke;
+        host_send(&dev, KIND_HEARTBEAT, 19, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.phase == PHASE_ASCENT);
+    for (int i = 0; i < 200 && dev.phase == PHASE_ASCENT; i++) {
+        t += 2000;
+        s.body_height_um = 500000 + 100000 - (i - 50) * (i - 50) * 40;
+        host_send(&dev, KIND_HEARTBEAT, 20, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.phase == PHASE_DESCENT && dev.current.hop_index == 2 && dev.current.control == 135000);
     /* The host goes silent: after the watchdog time the valve exhausts and the fault latches. */
     uint32_t silent_from = t;
     while (dev.armed) {
