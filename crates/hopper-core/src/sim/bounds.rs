@@ -12,23 +12,34 @@ use crate::model::{
 };
 use crate::solver::Dense;
 
-/// Relative margin a bound must clear, far above the rounding of a guard's evaluation.
+/// Margin a bound must clear, relative to the size of the terms that make up the function (not
+/// to its value, which may be a small difference of large terms, such as A (P - P_a)): far above
+/// the rounding of a guard's evaluation.
 const MARGIN: f64 = 1e-12;
 
-/// A linear function of the state over a step: its values at the two ends and a radius that
-/// bounds its departure from the straight line between them. The dense output is
-/// (1 - s) y0 + s y1 + s (1 - s) (d0 + s d1 + s^2 d2) in the step fraction s, and
-/// s (1 - s) <= 1/4 on [0, 1], so component i departs by at most (|d0| + |d1| + |d2|)_i / 4.
+/// A linear function of the state over a step: its values at the two ends, a radius that bounds
+/// its departure from the straight line between them, and the size of the terms it sums (for the
+/// rounding margin). The dense output is (1 - s) y0 + s y1 + s (1 - s) (d0 + s d1 + s^2 d2) in the
+/// step fraction s, and s (1 - s) <= 1/4 on [0, 1], so component i departs by at most
+/// (|d0| + |d1| + |d2|)_i / 4.
 #[derive(Clone, Copy)]
 struct Span {
     start: f64,
     end: f64,
     radius: f64,
+    scale: f64,
 }
 
 impl Span {
-    fn new(start: f64, end: f64, radius: f64) -> Self {
-        Span { start, end, radius }
+    /// Component `i` of the state.
+    fn component(dense: &Dense, radius: &State, i: usize) -> Self {
+        let (start, end) = (dense.y0[i], dense.y1[i]);
+        Span {
+            start,
+            end,
+            radius: radius[i],
+            scale: start.abs().max(end.abs()) + radius[i],
+        }
     }
 
     /// `k self + c other` (a linear function again).
@@ -37,21 +48,33 @@ impl Span {
             start: k * self.start + c * other.start,
             end: k * self.end + c * other.end,
             radius: k.abs() * self.radius + c.abs() * other.radius,
+            scale: k.abs() * self.scale + c.abs() * other.scale,
         }
     }
 
-    fn margin(&self) -> f64 {
-        MARGIN * (self.start.abs() + self.end.abs() + self.radius)
+    /// `k self`.
+    fn times(self, k: f64) -> Self {
+        self.combine(k, 0.0, self)
+    }
+
+    /// `self + c`.
+    fn plus(self, c: f64) -> Self {
+        Span {
+            start: self.start + c,
+            end: self.end + c,
+            radius: self.radius,
+            scale: self.scale + c.abs(),
+        }
     }
 
     /// True if the function stays at or below `limit` over the whole step.
     fn below(&self, limit: f64) -> bool {
-        self.start.max(self.end) + self.radius + self.margin() <= limit
+        self.start.max(self.end) + self.radius + MARGIN * self.scale <= limit
     }
 
     /// True if the function stays at or above `limit` over the whole step.
     fn above(&self, limit: f64) -> bool {
-        self.start.min(self.end) - self.radius - self.margin() >= limit
+        self.start.min(self.end) - self.radius - MARGIN * self.scale >= limit
     }
 }
 
@@ -67,38 +90,20 @@ pub(super) fn no_guard_fires(
 ) -> bool {
     let p = &model.params;
     let radius = (dense.d[0].abs() + dense.d[1].abs() + dense.d[2].abs()) * 0.25;
-    let (y0, y1) = (&dense.y0, &dense.y1);
-    let component = |i: usize| Span::new(y0[i], y1[i], radius[i]);
+    let component = |i: usize| Span::component(dense, &radius, i);
     let foot_y = component(FOOT_Y);
     let foot_v = component(FOOT_V);
-    let stroke = Span::new(
-        model.stroke(y0),
-        model.stroke(y1),
-        radius[FOOT_Y] + radius[BODY_Y],
-    );
-    let stroke_rate = Span::new(
-        model.stroke_rate(y0),
-        model.stroke_rate(y1),
-        radius[FOOT_V] + radius[BODY_V],
-    );
+    let stroke = component(BODY_Y)
+        .combine(1.0, -1.0, foot_y)
+        .plus(-p.body_cog_offset_m);
+    let stroke_rate = component(BODY_V).combine(1.0, -1.0, foot_v);
     let (kg, bg) = (p.ground_stiffness_n_m, p.ground_damping_n_s_m);
     let (kx, bx) = (p.stop_stiffness_n_m, p.stop_damping_n_s_m);
     // Depth (positive when penetrating), rate and force of each contact.
     let contact = |depth: Span, rate: Span, k: f64, b: f64| (depth, depth.combine(k, b, rate));
-    let ground = contact(
-        foot_y.combine(-1.0, 0.0, foot_y),
-        foot_v.combine(-1.0, 0.0, foot_v),
-        kg,
-        bg,
-    );
-    let bottom = contact(
-        stroke.combine(-1.0, 0.0, stroke),
-        stroke_rate.combine(-1.0, 0.0, stroke_rate),
-        kx,
-        bx,
-    );
-    let top_depth = Span::new(stroke.start - p.stroke_m, stroke.end - p.stroke_m, stroke.radius);
-    let top = contact(top_depth, stroke_rate, kx, bx);
+    let ground = contact(foot_y.times(-1.0), foot_v.times(-1.0), kg, bg);
+    let bottom = contact(stroke.times(-1.0), stroke_rate.times(-1.0), kx, bx);
+    let top = contact(stroke.plus(-p.stroke_m), stroke_rate, kx, bx);
     // An open contact closes only when it penetrates beyond the slack while pushing; a closed one
     // opens when its force would pull.
     let holds = |active: bool, (depth, force): (Span, Span)| {
@@ -117,8 +122,10 @@ pub(super) fn no_guard_fires(
         Friction::SlipRetracting => stroke_rate.below(0.0),
         Friction::Stick => {
             // Model::friction_to_stick: M_2 F_ground / M - (gas + bottom stop - top stop).
-            let gas = |y: &State| p.piston_area_m2 * (y[PRESSURE] - p.atmospheric_pressure_pa);
-            let mut needed = Span::new(-gas(y0), -gas(y1), p.piston_area_m2 * radius[PRESSURE]);
+            let gas = component(PRESSURE)
+                .plus(-p.atmospheric_pressure_pa)
+                .times(p.piston_area_m2);
+            let mut needed = gas.times(-1.0);
             if modes.ground {
                 needed = needed.combine(1.0, p.body_mass_kg / (p.leg_mass_kg + p.body_mass_kg), ground.1);
             }
@@ -141,12 +148,8 @@ pub(super) fn no_guard_fires(
         }
     }
     if hop.apex_armed {
-        let com = Span::new(
-            model.com_velocity(y0),
-            model.com_velocity(y1),
-            (p.leg_mass_kg * radius[FOOT_V] + p.body_mass_kg * radius[BODY_V])
-                / (p.leg_mass_kg + p.body_mass_kg),
-        );
+        let total = p.leg_mass_kg + p.body_mass_kg;
+        let com = foot_v.combine(p.leg_mass_kg / total, p.body_mass_kg / total, component(BODY_V));
         if !com.above(0.0) {
             return false;
         }
@@ -157,6 +160,75 @@ pub(super) fn no_guard_fires(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Valve;
+    use crate::params::Params;
+    use crate::sim::{HopRecord, Simulation};
+
+    /// Leg and body stuck in flight, valve closed, the gas force within a few ulp of a tiny
+    /// static friction: the pressure is a large number whose small excess over P_a matters, and
+    /// the interpolant of a constant pressure rounds by an ulp inside the step (times the area,
+    /// 3e-14 N). A margin relative to the force's value (2e-16 N here) called such steps safe
+    /// while a sample inside them was positive (found by a review); one relative to the terms'
+    /// size does not.
+    #[test]
+    fn a_gas_force_at_a_tiny_static_friction_is_not_called_safe_by_rounding() {
+        let modes = Modes {
+            ground: false,
+            bottom_stop: false,
+            top_stop: false,
+            friction: Friction::Stick,
+            valve: Valve::Closed,
+        };
+        let hop = HopState::new(HopRecord::new(0, 0.0, 0.0), false);
+        let (mut safe, mut missed) = (0, 0);
+        for j in 0..3000 {
+            let params = Params {
+                static_friction_n: 1e-4 * (1.0 + f64::from(j) * 1e-3),
+                dynamic_friction_n: 0.0,
+                ..Params::default()
+            };
+            let model = Model::new(&params);
+            let threshold = params.atmospheric_pressure_pa + params.static_friction_n / params.piston_area_m2;
+            let near = threshold * (1.0 - 1e-15);
+            // Twelve pressures an ulp apart at the limit, and the atmospheric one (safe).
+            for step in 1..=13 {
+                let pressure = if step == 13 {
+                    params.atmospheric_pressure_pa
+                } else {
+                    f64::from_bits(near.to_bits() + step)
+                };
+                let y = State::from([0.1, 0.0, 0.1 + params.body_cog_offset_m + 0.05, 0.0, pressure]);
+                let dense = Dense {
+                    t0: 0.0,
+                    h: 1e-3,
+                    t1: 1e-3,
+                    y0: y,
+                    y1: y,
+                    d: [State::zeros(); 3],
+                };
+                if !no_guard_fires(&model, &modes, &hop, Timing::Stroke, &dense) {
+                    continue;
+                }
+                safe += 1;
+                let positive = (1..64).any(|k| {
+                    let g = Simulation::all_guards(
+                        &model,
+                        &modes,
+                        &hop,
+                        Timing::Stroke,
+                        &dense.at_fraction(f64::from(k) / 64.0),
+                    );
+                    g.iter().any(|v| *v > 0.0)
+                });
+                missed += usize::from(positive);
+            }
+        }
+        assert!(safe > 0, "some states are safe");
+        assert_eq!(
+            missed, 0,
+            "the bound called {missed} of {safe} steps safe with a positive guard inside"
+        );
+    }
 
     /// The bound holds on random dense outputs: no sample of a linear function leaves it.
     #[test]
@@ -179,8 +251,8 @@ mod tests {
                 d: [random() * 3.0, random() * 3.0, random() * 3.0],
             };
             let radius = (d.d[0].abs() + d.d[1].abs() + d.d[2].abs()) * 0.25;
-            let a = Span::new(d.y0[0], d.y1[0], radius[0]);
-            let b = Span::new(d.y0[3], d.y1[3], radius[3]);
+            let a = Span::component(&d, &radius, 0);
+            let b = Span::component(&d, &radius, 3);
             let span = a.combine(1.0, -0.7, b);
             let (lo, hi) = (
                 span.start.min(span.end) - span.radius,
