@@ -541,3 +541,13 @@ def test_a_dask_sweep_keeps_at_most_max_in_flight_tasks_per_worker(tmp_path, mon
     assert report.chunks_run == 20 and len(futures) == 20
     assert max(outstanding) <= 1, outstanding
     assert_same(rows(local), rows(tmp_path / "dask"))
+
+
+def test_a_corrupt_spec_marker_is_named(tmp_path) -> None:
+    out = tmp_path / "out"
+    sweep.run_sweep(SPEC, out, quiet=True)
+    marker = next(p for p in out.iterdir() if p.suffix == ".json")
+    marker.write_text(marker.read_text()[:20])  # a crash mid-write of the old, non-atomic marker
+    with pytest.raises(ParameterError, match="not readable JSON") as err:
+        sweep.run_sweep(SPEC, out, resume=True, quiet=True)
+    assert err.value.name == "out"

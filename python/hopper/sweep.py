@@ -530,20 +530,27 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
         "n_runs": spec.n_runs,
     }
     marker = out / SPEC_FILE
-    if marker.exists():
-        old = json.loads(marker.read_text())
-        if old.get("digest") != meta["digest"] or old.get("chunk_runs") != spec.chunk_runs:
-            raise _bad("out", f"{out} holds a different sweep (spec or chunk size differs)")
-        if not resume:
-            raise _bad("out", f"{out} already holds this sweep; pass resume=True (--resume) to finish it")
-    else:
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise _bad("out", f"{out} exists and is not a sweep output folder")
-        try:
+    try:
+        found = marker.exists()
+        if found:
+            try:
+                old = json.loads(marker.read_text())
+            except ValueError as err:
+                raise _bad("out", f"{out}: its {SPEC_FILE} is not readable JSON ({err})") from err
+            if old.get("digest") != meta["digest"] or old.get("chunk_runs") != spec.chunk_runs:
+                raise _bad("out", f"{out} holds a different sweep (spec or chunk size differs)")
+            if not resume:
+                raise _bad("out", f"{out} already holds this sweep; pass resume=True (--resume) to finish it")
+        else:
+            if out.exists() and (not out.is_dir() or any(out.iterdir())):
+                raise _bad("out", f"{out} exists and is not a sweep output folder")
             out.mkdir(parents=True, exist_ok=True)
-            marker.write_text(json.dumps(meta, indent=1, sort_keys=True))
-        except OSError as err:
-            raise _bad("out", f"cannot write the output folder {out}: {err.strerror or err}") from err
+            # Written whole or not at all: a crash mid-write leaves no half marker behind.
+            tmp = out / f"{SPEC_FILE}.tmp-{os.getpid()}"
+            tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+            os.replace(tmp, marker)
+    except OSError as err:
+        raise _bad("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
     for stale in out.glob("*.tmp-*"):
         stale.unlink()
     return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]

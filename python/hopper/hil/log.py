@@ -91,13 +91,15 @@ class RunLog:
 
     def sample(
         self, t_s: float, stroke_m: float, body_height_m: float, valve: int, hop: int, seq: int
-    ) -> None:
-        """One telemetry row; `t_s` must increase (a repeated or older time is dropped)."""
+    ) -> bool:
+        """One telemetry row; `t_s` must increase (a repeated or older time is dropped). True if
+        the row was kept."""
         if not t_s > self._last_t:
-            return
+            return False
         self._last_t = t_s
         self._samples.add((t_s, stroke_m, body_height_m, valve, hop, seq))
         self.n_samples += 1
+        return True
 
     def hop(self, record: dict[str, Any]) -> None:
         """One hop row from a record with the HOP_COLUMNS keys (missing: NaN)."""

@@ -269,10 +269,10 @@ def run_control(
     count = [0]
 
     def sink(t_s: float, stroke_m: float, body_m: float, valve: int, hop: int, seq: int) -> None:
-        # Counted once logged, so that a Ctrl-C landing between the two leaves them equal.
-        if log is not None:
-            log.sample(t_s, stroke_m, body_m, valve, hop, seq)
-        count[0] += 1
+        # Counted once logged (and only if kept), so that the count and the log agree, also when
+        # a Ctrl-C lands between the two.
+        if log is None or log.sample(t_s, stroke_m, body_m, valve, hop, seq):
+            count[0] += 1
 
     def decide(index: int, last: dict[str, Any] | None) -> tuple[float, float]:
         return setpoint_of(controller, index), float(controller.control(index, last))

@@ -198,7 +198,8 @@ def train(
     progress: bool = True,
 ) -> TrainedModel:
     """Trains the inverse model on `data` (from `training_arrays`): inputs and output are
-    normalised with the training split's mean and std (stored with the weights), whole runs
+    normalised from the training split (mean and std, or onto [-1, 1] with
+    `settings.scaling="minmax"`; stored with the weights), whole runs
     go to one split, and the weights of the best validation epoch are kept. Needs torch (the
     `train` extra). Ctrl-C stops training and keeps the best weights so far."""
     import torch
@@ -256,6 +257,7 @@ def train(
 
     metrics: dict[str, Any] = {
         "method": settings.method,
+        "scaling": settings.scaling,
         "hidden": list(settings.hidden),
         "epochs": len(history),
         "stop_reason": stop,
