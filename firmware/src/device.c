@@ -68,10 +68,15 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     make_safe(d);
 }
 
+/* The PWM duty of the current command: its control in duty mode, the fixed one in stroke mode. */
+static void use_current(device_t *d) {
+    d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
+}
+
 static void take_pending(device_t *d) {
     d->current = d->pending;
     d->have_pending = 0;
-    d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
+    use_current(d);
 }
 
 static void begin_hop(device_t *d, uint32_t now_us) {
@@ -83,7 +88,7 @@ static void begin_hop(device_t *d, uint32_t now_us) {
         take_pending(d);
     } else {
         d->current.hop_index++; /* no command yet: the last control, until this hop's arrives */
-        d->duty_ppm = d->config.control_variable ? d->current.control : d->p.stroke_duty_ppm;
+        use_current(d);
     }
     d->have_current = 1;
     d->touchdown_us = MISSING_U32;

@@ -20,7 +20,6 @@ against 0.7 mm for a tuned PD).
 from __future__ import annotations
 
 import math
-import numbers
 from collections import deque
 from collections.abc import Mapping
 from typing import Any
@@ -32,7 +31,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._checks import integer
+from ._checks import integer, real
 from .control import Sensors, control_limits
 from .errors import ParameterError
 
@@ -50,16 +49,15 @@ _NO_RENDER_MODE = (
 
 def _setpoint(value: Any, name: str) -> float:
     """A set-point (m) the observation can hold: finite, in (0, SETPOINT_MAX_M]."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, numbers.Real)
-        or not math.isfinite(value)
-        or not 0.0 < float(value) <= SETPOINT_MAX_M
-    ):
+    try:
+        height = real(name, value, finite=True)
+    except ParameterError:
+        height = math.nan
+    if not 0.0 < height <= SETPOINT_MAX_M:
         raise ParameterError(
             f"{name} must be a finite height in (0, {SETPOINT_MAX_M}] m, got {value!r}", name
         )
-    return float(value)
+    return height
 
 
 def _render_mode(value: Any) -> str | None:

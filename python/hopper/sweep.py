@@ -509,12 +509,18 @@ def run_chunk(spec_dict: dict[str, Any], out: str, chunk: int, threads: int = 0)
     return _write_chunk(spec, Path(out), chunk, threads)
 
 
+def _temporary(final: Path) -> Path:
+    """Where `final` is written before its rename: whole or not at all (`_prepare` removes the
+    leftovers of a crash)."""
+    return final.with_name(f"{final.name}.tmp-{os.getpid()}")
+
+
 def _write_chunk(spec: SweepSpec, out: Path, chunk: int, threads: int) -> int:
     import pyarrow.parquet as pq
 
     table = _chunk_table(spec, chunk, threads)
     final = _part(out, chunk)
-    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
+    tmp = _temporary(final)
     pq.write_table(table, tmp)
     os.replace(tmp, final)
     return int(np.count_nonzero(table.column("hop").to_numpy() >= 0))
@@ -545,8 +551,7 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
             if out.exists() and (not out.is_dir() or any(out.iterdir())):
                 raise _bad("out", f"{out} exists and is not a sweep output folder")
             out.mkdir(parents=True, exist_ok=True)
-            # Written whole or not at all: a crash mid-write leaves no half marker behind.
-            tmp = out / f"{SPEC_FILE}.tmp-{os.getpid()}"
+            tmp = _temporary(marker)
             tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
             os.replace(tmp, marker)
     except OSError as err:
@@ -613,10 +618,8 @@ def run_sweep(
         spec = dataclasses.replace(SweepSpec.from_dict(spec.to_dict(inline_base=True)), base=spec.base)
     else:
         spec = SweepSpec.from_dict(spec)
-    if isinstance(threads, bool) or not isinstance(threads, int) or not 0 <= threads <= MAX_THREADS:
-        raise _bad("threads", f"must be an integer in [0, {MAX_THREADS}], got {threads!r}")
-    if isinstance(max_in_flight, bool) or not isinstance(max_in_flight, int) or max_in_flight < 1:
-        raise _bad("max_in_flight", f"must be a positive integer, got {max_in_flight!r}")
+    threads = _integer({"threads": threads}, "threads", 0, 0, MAX_THREADS)
+    max_in_flight = _integer({"max_in_flight": max_in_flight}, "max_in_flight", 1, 1)
     if scheduler is not None and threads == 0:
         threads = 1  # one thread per task: the workers' own thread count sets the parallelism
     # Everything that can fail before the work (the options, the cluster) fails before the

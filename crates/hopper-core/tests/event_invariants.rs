@@ -132,6 +132,18 @@ fn touchdown(snapshots: &[Snapshot]) -> (&Snapshot, &Snapshot) {
     (&snapshots[k - 1], &snapshots[k])
 }
 
+/// The touchdown's snapshots, asserting that the supply opened in its discrete update (zero
+/// valve delay) together with at least `events` events at that instant.
+fn supply_opens_at_touchdown(snapshots: &[Snapshot], events: u64) -> (&Snapshot, &Snapshot) {
+    let (before, after) = touchdown(snapshots);
+    assert_eq!(
+        (before.modes.valve, after.modes.valve),
+        (Valve::Exhaust, Valve::Supply)
+    );
+    assert!(after.events - before.events >= events);
+    (before, after)
+}
+
 fn no_valve_delay() -> Params {
     Params {
         valve_delay_s: 0.0,
@@ -165,12 +177,7 @@ fn a_touchdown_that_breaks_the_stick_leaves_consistent_modes() {
 fn valve_switches_without_delay_inside_contact_events_leave_consistent_modes() {
     let snapshots = replay(10_000, starter(no_valve_delay(), dropped(Timing::Touchdown), 0.8));
     assert!(assert_consistent("zero delay, touchdown timing", &snapshots, None) >= 2);
-    let (before, after) = touchdown(&snapshots);
-    assert_eq!(
-        (before.modes.valve, after.modes.valve),
-        (Valve::Exhaust, Valve::Supply)
-    );
-    assert!(after.events - before.events >= 2);
+    supply_opens_at_touchdown(&snapshots, 2);
 }
 
 /// Stroke timing with the trigger stroke passed before touchdown (the leg stuck at 0.13 m in
@@ -186,13 +193,8 @@ fn a_trigger_stroke_passed_at_touchdown_fires_with_it() {
     let trigger = params.control_stroke_max_m;
     let snapshots = replay(10_000, starter(params, passed, 0.15));
     assert!(assert_consistent("trigger passed at touchdown", &snapshots, Some(trigger)) >= 3);
-    let (before, after) = touchdown(&snapshots);
+    let (_, after) = supply_opens_at_touchdown(&snapshots, 3);
     assert!(after.stroke < trigger);
-    assert_eq!(
-        (before.modes.valve, after.modes.valve),
-        (Valve::Exhaust, Valve::Supply)
-    );
-    assert!(after.events - before.events >= 3);
 }
 
 /// A robot whose foot reaches the ground as its body reaches the bottom stop: the motion is

@@ -89,6 +89,7 @@ pub(super) fn no_guard_fires(
     dense: &Dense,
 ) -> bool {
     let p = &model.params;
+    let total_mass = p.leg_mass_kg + p.body_mass_kg;
     let radius = (dense.d[0].abs() + dense.d[1].abs() + dense.d[2].abs()) * 0.25;
     let component = |i: usize| Span::component(dense, &radius, i);
     let foot_y = component(FOOT_Y);
@@ -127,7 +128,7 @@ pub(super) fn no_guard_fires(
                 .times(p.piston_area_m2);
             let mut needed = gas.times(-1.0);
             if modes.ground {
-                needed = needed.combine(1.0, p.body_mass_kg / (p.leg_mass_kg + p.body_mass_kg), ground.1);
+                needed = needed.combine(1.0, p.body_mass_kg / total_mass, ground.1);
             }
             if modes.bottom_stop {
                 needed = needed.combine(1.0, -1.0, bottom.1);
@@ -148,8 +149,11 @@ pub(super) fn no_guard_fires(
         }
     }
     if hop.apex_armed {
-        let total = p.leg_mass_kg + p.body_mass_kg;
-        let com = foot_v.combine(p.leg_mass_kg / total, p.body_mass_kg / total, component(BODY_V));
+        let com = foot_v.combine(
+            p.leg_mass_kg / total_mass,
+            p.body_mass_kg / total_mass,
+            component(BODY_V),
+        );
         if !com.above(0.0) {
             return false;
         }

@@ -90,6 +90,7 @@ pub fn pool(threads: usize) -> Result<Arc<ThreadPool>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::{HopController, Law, Schedule};
 
     #[test]
     fn pools_are_built_once_per_thread_count() {
@@ -98,7 +99,6 @@ mod tests {
         assert_eq!(a.current_num_threads(), 2);
         assert!(!Arc::ptr_eq(&a, &pool(1).unwrap()));
     }
-    use crate::control::{HopController, Law, Schedule};
 
     fn jobs() -> Vec<Job> {
         let base = Params::default();
