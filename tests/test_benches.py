@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCHES = Path(__file__).resolve().parents[1] / "benches"
@@ -57,6 +58,55 @@ def test_bench_scipy_prints_rates_and_errors_of_both_sides() -> None:
         # Both solvers at rtol 1e-6 against LSODA at 1e-8: errors of the order of the tolerance.
         assert 0 <= _number(foot_err) < 1e-4 and 0 <= _number(body_err) < 1e-4
     assert _number(rows["hopper (Rust, auto)"][2]) == 1.0  # the ratio column is relative to hopper
+
+
+def test_bench_scipy_work_precision_prints_ratios_at_equal_error_and_saves_a_plot(tmp_path: Path) -> None:
+    plot = tmp_path / "wp.png"
+    out = _run(
+        "bench_scipy.py",
+        "--work-precision",
+        "1e-5,1e-6",
+        "--hops",
+        "20",
+        "--scipy-hops",
+        "2",
+        "--repeats",
+        "1",
+        "--methods",
+        "LSODA",
+        "--ref-rtol",
+        "1e-8",
+        "--plot",
+        str(plot),
+    )
+    rows = re.findall(
+        rf"^(hopper auto|hopper rodas5p|scipy LSODA)\s+(1e-0[56])\s+{NUMBER}\s+{NUMBER}\s+(.*)$", out, re.M
+    )
+    assert sorted((name, rtol) for name, rtol, *_ in rows) == sorted(
+        (name, rtol)
+        for name in ("hopper auto", "hopper rodas5p", "scipy LSODA")
+        for rtol in ("1e-05", "1e-06")
+    ), out
+    for name, _, rate, err, ratio in rows:
+        assert _number(rate) > 0 and 0 <= _number(err) < 1e-3
+        if name.startswith("hopper"):
+            assert ratio.strip() == "-"
+        else:  # a ratio, or a scipy error outside the range hopper's two runs span
+            assert re.fullmatch(NUMBER, ratio.strip()) or ratio.strip() == "outside hopper's range", ratio
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_equal_error_rate_interpolates_the_fastest_envelope_log_log() -> None:
+    sys.path.insert(0, str(BENCHES))
+    from bench_scipy import equal_error_rate
+
+    points = sorted([(1e-6, 1000.0), (1e-4, 4000.0), (1e-5, 1500.0), (1e-5, 2000.0)])
+    # Between (1e-6, 1000) and the faster of the two at 1e-5 (2000): half way in log error.
+    assert equal_error_rate(points, 10**-5.5) == pytest.approx(10 ** ((3 + np.log10(2000)) / 2))
+    assert equal_error_rate(points, 1e-4) == pytest.approx(4000.0)
+    assert equal_error_rate(points, 1e-7) is None and equal_error_rate(points, 1e-3) is None
+    # A slower point at a larger error never lowers the envelope.
+    assert equal_error_rate(sorted([*points, (5e-5, 100.0)]), 5e-5) > 2000.0
 
 
 def test_bench_sweep_prints_speed_up_accuracy_and_memory() -> None:
