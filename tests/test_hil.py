@@ -393,10 +393,12 @@ def test_the_log_records_the_commanded_valve_a_delay_before_the_valve(tmp_path: 
     telemetry, _, _ = read_log(path)
     valve, stroke = telemetry["valve"], telemetry["stroke_m"]
     rises = np.flatnonzero((valve[1:] == 1) & (valve[:-1] != 1)) + 1
-    # The first hop starts from rest with the leg below its control: supplied from the start.
-    assert valve[0] == 1 and rises.size == 3
+    # The log opens at t = 0 with the robot at rest before any command (as a device logs from
+    # boot, so that a replay sees when the first command came); the first hop starts from rest
+    # with the leg below its control: supplied from the next sample on.
+    assert telemetry["t_s"][0] == 0.0 and valve[0] == 2 and rises[0] == 1 and rises.size == 4
     # A sample every 2 ms at up to ~1.5 m/s of stroke rate: within 4 mm of the commanded stroke.
-    np.testing.assert_allclose(stroke[rises], run.hops["control"][1:], atol=4e-3)
+    np.testing.assert_allclose(stroke[rises[1:]], run.hops["control"][1:], atol=4e-3)
 
 
 def test_live_apex_plot_redraws_after_every_hop(tmp_path: Path) -> None:

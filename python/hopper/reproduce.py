@@ -346,8 +346,8 @@ def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
         f"CHR gains: P {_fmt(f5['settle_chr_p'])}, PD {_fmt(f5['settle_chr_pd'])}; lower bound "
         f"{_fmt(f5['bound'])} |",
         "| Fig 7: seven set-point steps, Neuro-PD vs PD | Neuro-PD faster than PD | Neuro-PD (shipped "
-        f"{net_sizes} net): median {np.median(neuro):.0f} hops per step (max {max(neuro)}); inverse map "
-        f"+ PD: median {np.median(pred):.0f} (max {max(pred)}); PD alone: median {np.median(pd):.0f} (max "
+        f"{net_sizes} net): median {np.median(neuro):g} hops per step (max {max(neuro)}); inverse map "
+        f"+ PD: median {np.median(pred):g} (max {max(pred)}); PD alone: median {np.median(pd):g} (max "
         f"{max(pd)}); {len(neuro)} of 6 steps settled by the Neuro-PD |",
         "",
         "![Fig 3](fig3_pid_duty.png)",

@@ -4,7 +4,7 @@ and one control loop that runs a controller against the simulator or a device (d
 from __future__ import annotations
 
 from .controllers import CONTROLLERS, make_controller, register_controller
-from .driver import CommandRefused, DeviceDriver, DeviceFault, DeviceLost, LinkError
+from .driver import CommandRefused, DeviceConfig, DeviceDriver, DeviceFault, DeviceLost, LinkError
 from .link import Link, LinkStats
 from .log import RunLog, read_log
 from .loop import ControlRun, SerialPlant, SimPlant, Stalled, run_control
@@ -14,6 +14,7 @@ __all__ = [
     "CONTROLLERS",
     "CommandRefused",
     "ControlRun",
+    "DeviceConfig",
     "DeviceDriver",
     "DeviceFault",
     "DeviceLost",

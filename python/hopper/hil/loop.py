@@ -70,6 +70,11 @@ class SimPlant:
         self._sink = sink
 
     def run_hop(self, index: int, control: float, setpoint_m: float) -> dict[str, Any]:
+        if self._k == 0 and self._sink is not None:
+            # The robot at rest before the first command, as a device logs it from boot: a
+            # replay (hopper identify) then sees when the first command came.
+            stroke, body = self.robot.measure(self.period_s)
+            self._sink(0.0, stroke, body, self.robot.valve, index, 0)
         self.robot.begin(control)
         while True:
             self._k += 1

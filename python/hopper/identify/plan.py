@@ -8,8 +8,8 @@ PLAN = [
         "what": "drop test: valve closed (chamber sealed at atmospheric pressure), leg hanging at full "
         "stroke, released at rest from a foot height of 0.3 m; log 5 s from the release",
         "make": "hopper identify --make-log drop.parquet --experiment drop --height 0.3 --duration 5",
-        "informs": "ground contact stiffness and damping, end-stop damping, dry and viscous friction "
-        "(the impact, the air spring's rebound and its decay)",
+        "informs": "ground contact stiffness and damping, end-stop damping, dynamic friction (the "
+        "impact, the air spring's rebound and its decay); with the hops log, viscous friction too",
     },
     {
         "name": "hops",
@@ -40,8 +40,9 @@ def plan_text() -> str:
         ]
     lines += [
         "Then fit both logs together, e.g.",
-        "   hopper identify drop.parquet hops.parquet --free static_friction_n,dynamic_friction_n,"
-        "viscous_friction_n_s_m,ground_damping_n_s_m --out fitted.toml --plot fit.png",
+        "   hopper identify drop.parquet hops.parquet --free dynamic_friction_n,viscous_friction_n_s_m,"
+        "stop_damping_n_s_m,ground_damping_n_s_m --out fitted.toml --plot fit.png",
+        "(static friction acts only while the leg is stuck: these logs do not identify it).",
         "Parameters flagged NOT IDENTIFIABLE need another experiment (or stay at their start value).",
     ]
     return "\n".join(lines)
