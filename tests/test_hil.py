@@ -27,8 +27,10 @@ from hopper.hil import (
     RunLog,
     SerialPlant,
     SimPlant,
+    SimulatedRobot,
     make_controller,
     read_log,
+    register_controller,
     run_control,
 )
 from hopper.hil import messages as m
@@ -647,3 +649,42 @@ def test_ctrl_c_on_hopper_control_prints_the_summary(device: Device, tmp_path: P
     assert summary["status"] == "interrupted" and summary["hops"] >= 3
     samples, hops, _ = read_log(log)
     assert hops["index"].size == summary["hops"] and samples["t_s"].size == summary["samples"]
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        # A NaN timeout would wait for ever, a rate without bound never finish a hop.
+        (lambda: DeviceDriver("loop://", timeout_s=math.nan), "timeout_s"),
+        (lambda: DeviceDriver("loop://", reconnect_timeout_s=-1.0), "reconnect_timeout_s"),
+        (lambda: DeviceDriver("loop://", heartbeat_s=0.0), "heartbeat_s"),
+        (lambda: DeviceDriver("loop://", config={"watchdog_ms": 100}), "config"),
+        (lambda: Link(None), "url"),  # type: ignore[arg-type]
+        (lambda: Link("loop://", read_timeout_s=math.nan), "read_timeout_s"),
+        (lambda: Link("loop://", baudrate=-1), "baudrate"),
+        (lambda: SimPlant(PARAMS, rate_hz=1e300), "rate_hz"),
+        (lambda: SimPlant(PARAMS, rate_hz=math.nan), "rate_hz"),
+        (lambda: SimPlant(PARAMS, sensors="x"), "sensors"),  # type: ignore[arg-type]
+        (lambda: SimulatedRobot("params"), "params"),  # type: ignore[arg-type]
+        (lambda: register_controller("pd", 5), "factory"),  # type: ignore[arg-type]
+        (lambda: make_controller(None, PARAMS, 0.2), "controller"),  # type: ignore[arg-type]
+        (lambda: run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), "x"), "hops"),  # type: ignore[arg-type]
+        (lambda: run_control(None, make_controller("pd", PARAMS, 0.2), 2), "plant"),  # type: ignore[arg-type]
+        (lambda: run_control(SimPlant(PARAMS), None, 2), "controller"),
+    ],
+)
+def test_bad_hil_arguments_are_parameter_errors_naming_them(call, name: str) -> None:
+    with pytest.raises(hopper.ParameterError, match=name) as caught:
+        call()
+    assert caught.value.name == name
+    assert make_controller("pd", PARAMS, 0.2) is not None  # the registry is unchanged
+
+
+def test_the_simulated_robot_rejects_a_bad_sample_interval() -> None:
+    robot = SimulatedRobot(PARAMS)
+    robot.begin(0.13)
+    for dt in (math.nan, 0.0, -1.0, math.inf):
+        with pytest.raises(hopper.ParameterError, match="dt_s"):
+            robot.measure(dt)
+    stroke, body = robot.measure(0.002)
+    assert math.isfinite(stroke) and math.isfinite(body)

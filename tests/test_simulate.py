@@ -80,6 +80,9 @@ def test_trajectory_is_recorded_in_time_order() -> None:
         ({"control": 0.1, "hop_timeout_s": 0.0}, "hop_timeout_s"),
         ({"control": 0.1, "seed": "seven"}, "seed"),
         ({"control": 0.1, "method": "euler"}, "method"),
+        ({"control": 0.1, "sensors": 0}, "sensors"),
+        # An unbounded sampling rate would take the run for ever (each sample is taken).
+        ({"control": 0.1, "sensors": Sensors(ir_rate_hz=1e300)}, "ir_rate_hz"),
         ({}, "control"),
     ],
 )
@@ -88,6 +91,36 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
         hopper.simulate(hopper.Params.default(), hops=2, **kwargs)
     assert isinstance(info.value, ParameterError)
     assert info.value.name == name
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda p: hopper.simulate_many([p, None], hops=1, control=0.13), "params"),
+        (lambda p: hopper.simulate_many(p, hops=1, control=0.13), "params"),
+        (lambda p: hopper.simulate_many([p], hops=1, control=0.13, threads=2**70), "threads"),
+        (lambda p: hopper.Simulator(p, sensors="x"), "sensors"),
+        (lambda p: hopper.Simulator(p, sensors=Sensors(ir_rate_hz=1e9)), "ir_rate_hz"),
+        (lambda p: hopper.Simulator(p, seed=2**64), "seed"),
+        (lambda p: hopper.Simulator(p, seed=-(2**63) - 1), "seed"),
+    ],
+)
+def test_bad_batch_and_stepper_arguments_name_them(call, name: str) -> None:
+    with pytest.raises(ParameterError, match=name) as info:
+        call(hopper.Params.default())
+    assert info.value.name == name
+
+
+def test_the_stepper_takes_the_seeds_simulate_takes() -> None:
+    # simulate maps a negative seed onto 2^64 + seed; the stepper does the same, and NumPy
+    # integers and the threads of simulate_many as NumPy integers are accepted.
+    p, sensors = hopper.Params.default(), Sensors()
+    by_simulate = hopper.simulate(p, hops=3, control=0.13, sensors=sensors, seed=-1)
+    for seed in (-1, 2**64 - 1, np.uint64(2**64 - 1)):
+        sim = hopper.Simulator(p, sensors=sensors, seed=seed)
+        apexes = [sim.hop(0.13)["measured_apex_m"] for _ in range(3)]
+        np.testing.assert_array_equal(apexes, by_simulate.hops["measured_apex_m"])
+    assert len(hopper.simulate_many([p], hops=1, control=0.13, threads=np.int64(1))) == 1
 
 
 def test_solver_failure_carries_time_and_state() -> None:

@@ -323,3 +323,48 @@ def test_the_gym_environment_checks_its_arguments() -> None:
     assert info["setpoint_m"] == 0.12
     *_, terminated, truncated, _ = env.step(np.array([0.8], dtype=np.float32))
     assert truncated and not terminated
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ([np.inf], "finite"),
+        ([np.nan], "finite"),
+        ([0.5, 0.6], "1 value"),
+        ([], "1 value"),
+        ("x", "numbers"),
+    ],
+)
+def test_the_gym_environment_rejects_actions_it_would_have_to_guess(action, message: str) -> None:
+    from hopper.gym import HopEnv
+
+    env = HopEnv()
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(hopper.ParameterError, match=message) as caught:
+        env.step(np.asarray(action) if not isinstance(action, str) else action)
+    assert caught.value.name == "action"
+    # The episode goes on as if the bad step had not been tried.
+    after, *_ = env.step(np.array([0.13], dtype=np.float32))
+    fresh = HopEnv()
+    fresh.reset(seed=0)
+    np.testing.assert_array_equal(after, fresh.step(np.array([0.13], dtype=np.float32))[0])
+
+
+def test_the_vector_environment_checks_actions_seeds_and_order() -> None:
+    from hopper.gym import HopEnv, VectorHopEnv
+
+    envs = VectorHopEnv(num_envs=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        envs.step(np.full((2, 1), 0.13))
+    envs.reset(seed=0)
+    for actions, message in ((np.zeros((2, 3)), "2 value"), (np.array([0.13, np.inf]), "finite")):
+        with pytest.raises(hopper.ParameterError, match=message):
+            envs.step(actions)
+    for seed in ([1], "x", -1):
+        with pytest.raises(hopper.ParameterError, match="seed"):
+            envs.reset(seed=seed)
+    with pytest.raises(hopper.ParameterError, match="seed"):
+        HopEnv().reset(seed=-1)
+    for kwargs, name in (({"sensors": "x"}, "sensors"), ({"params": "x"}, "params")):
+        with pytest.raises(hopper.ParameterError, match=name):
+            HopEnv(**kwargs)

@@ -30,3 +30,14 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     if not minimum <= int(value) <= maximum:
         raise ParameterError(f"{name} must lie in [{minimum}, {maximum}], got {value}", name)
     return int(value)
+
+
+def sensors(value: Any) -> tuple[float, float, float, float] | None:
+    """The core's tuple of a `hopper.control.Sensors` (None stays None: perfect measurements)."""
+    from .control import Sensors
+
+    if value is None:
+        return None
+    if not isinstance(value, Sensors):
+        raise ParameterError(f"sensors must be a hopper.control.Sensors or None, got {value!r}", "sensors")
+    return value.as_tuple()

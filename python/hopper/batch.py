@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
 
 from . import _core
-from ._checks import integer, real
+from ._checks import MAX_THREADS, integer, real
 from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
 
@@ -48,10 +48,12 @@ def simulate_many(
     that fails does not stop the batch: its `status` is "failed" and `error` says why. Ctrl-C
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
     """
+    if isinstance(params, _core.Params) or not isinstance(params, Iterable):
+        raise ParameterError(f"params must be a sequence of hopper.Params, got a {type(params).__name__}", "params")
     params_list = list(params)
-    bad = next((p for p in params_list if not isinstance(p, _core.Params)), None)
-    if bad is not None:
-        raise ParameterError(f"params must be hopper.Params, got a {type(bad).__name__}", "params")
+    bad = [p for p in params_list if not isinstance(p, _core.Params)]
+    if bad:
+        raise ParameterError(f"params must be hopper.Params, got a {type(bad[0]).__name__}", "params")
     hops = integer("hops", hops)
     if not params_list:
         return []
@@ -75,8 +77,7 @@ def simulate_many(
     elif timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
     heights = np.atleast_1d(np.asarray(initial_foot_height_m, dtype=np.float64)).tolist()
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
-        raise ParameterError(f"threads must be a non-negative integer, got {threads!r}", "threads")
+    threads = integer("threads", threads, maximum=MAX_THREADS)
     try:
         raw = _core.simulate_batch(
             params_list,

@@ -32,6 +32,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _core
 from ._checks import integer, real
+from ._checks import sensors as checked_sensors
 from .control import Sensors, control_limits
 from .errors import ParameterError
 
@@ -58,6 +59,20 @@ def _setpoint(value: Any, name: str) -> float:
             f"{name} must be a finite height in (0, {SETPOINT_MAX_M}] m, got {value!r}", name
         )
     return height
+
+
+def _controls(value: Any, n: int, name: str) -> np.ndarray:
+    """`n` finite controls from an action (any array-like of `n` numbers, e.g. shape (n,) or
+    (n, 1)): NaN, an infinity, the wrong count or a non-number is a ParameterError naming it."""
+    try:
+        a = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be an array of {n} numbers, got {value!r}", name) from None
+    if a.size != n:
+        raise ParameterError(f"{name} must hold {n} value(s), got {a.size}", name)
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"{name} must be finite, got {a.tolist()!r}", name)
+    return a
 
 
 def _render_mode(value: Any) -> str | None:
@@ -102,6 +117,8 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 f"setpoint_range_m must have lo <= hi, got {setpoint_range_m!r}", "setpoint_range_m"
             )
         self.setpoint_range_m = (lo_m, hi_m)
+        if params is not None and not isinstance(params, _core.Params):
+            raise ParameterError(f"params must be hopper.Params, got {params!r}", "params")
         self.params = params or _core.Params.default()
         self.control_variable = control_variable
         lo, hi = control_limits(self.params, control_variable)
@@ -110,6 +127,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._observations = spaces.Box(-high, high, dtype=np.float32)
         self.action_space = self._actions
         self.observation_space = self._observations
+        checked_sensors(sensors)
         self.sensors = sensors
         self._sim: Any = None
         self._setpoint = 0.0
@@ -137,6 +155,8 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 )
             if "setpoint_m" in options:
                 setpoint = _setpoint(options["setpoint_m"], "setpoint_m")
+        if seed is not None:
+            seed = integer("seed", seed, minimum=0)
         super().reset(seed=seed)
         # Drawn even when fixed by the options, so that the noise seed follows `seed` alone.
         self._setpoint = float(self.np_random.uniform(*self.setpoint_range_m))
@@ -146,7 +166,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._sim = _core.Simulator(
             self.params,
             control_variable=self.control_variable,
-            sensors=None if self.sensors is None else self.sensors.as_tuple(),
+            sensors=checked_sensors(self.sensors),
             seed=noise_seed,
         )
         self._hops = 0
@@ -158,11 +178,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self._sim is None:
             raise RuntimeError("call reset() first")
         control = float(
-            np.clip(
-                np.asarray(action, dtype=np.float64).reshape(-1)[0],
-                self._actions.low[0],
-                self._actions.high[0],
-            )
+            np.clip(_controls(action, 1, "action")[0], self._actions.low[0], self._actions.high[0])
         )
         record = self._sim.hop(control)
         obs, reward, terminated, truncated = self._after_hop(control, record)
@@ -262,11 +278,15 @@ class VectorHopEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        seeds = (
-            seed
-            if isinstance(seed, list)
-            else [None if seed is None else seed + i for i in range(self.num_envs)]
-        )
+        if isinstance(seed, list):
+            if len(seed) != self.num_envs:
+                raise ParameterError(
+                    f"seed must be one int or a list of {self.num_envs}, got {seed!r}", "seed"
+                )
+            seeds = [None if s is None else integer("seed", s) for s in seed]
+        else:
+            base = None if seed is None else integer("seed", seed)
+            seeds = [None if base is None else base + i for i in range(self.num_envs)]
         obs = np.stack(
             [env.reset(seed=s, options=options)[0] for env, s in zip(self.envs, seeds, strict=True)]
         )
@@ -277,7 +297,9 @@ class VectorHopEnv(VectorEnv):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)[:, 0]
+        if any(env._sim is None for env in self.envs):
+            raise RuntimeError("call reset() first")
+        actions = _controls(actions, self.num_envs, "actions")
         obs = np.zeros((self.num_envs, 4), dtype=np.float32)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)

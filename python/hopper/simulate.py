@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from . import _core
 from ._checks import integer, real
+from ._checks import sensors as checked_sensors
 from .control import BuiltinController, HopControllerProtocol, Sensors
 from .errors import InterruptedRun, ParameterError
 
@@ -202,7 +203,7 @@ def simulate(
         "max_time_s": None if max_time_s is None else real("max_time_s", max_time_s),
         "max_steps_per_hop": integer("max_steps_per_hop", max_steps_per_hop, minimum=1),
         "record": bool(record),
-        "sensors": None if sensors is None else sensors.as_tuple(),
+        "sensors": checked_sensors(sensors),
         "seed": 0 if seed is None else seed % 2**64,
     }
     raw = _core.simulate(params, hops, controls, controller=controller, **options)

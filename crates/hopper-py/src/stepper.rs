@@ -5,6 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hopper_core::model::{FOOT_Y, STATE_LEN};
 use hopper_core::sim::{ControlVariable, RunOptions, Simulation, Stop, Timing};
+use hopper_core::HopperError;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -54,14 +55,42 @@ impl PySimulator {
         initial_foot_height_m: f64,
         hop_timeout_s: f64,
         sensors: Option<&Bound<'_, PyAny>>,
-        seed: u64,
+        seed: i128,
     ) -> PyResult<Self> {
+        let invalid = |name: &str, reason: String| {
+            to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: name.to_string(),
+                    reason,
+                },
+            )
+        };
         // A `hopper.control.Sensors` (as `simulate` takes it) or its `as_tuple()`.
         let sensors: Option<(f64, f64, f64, f64)> = match sensors {
-            Some(s) if s.hasattr("as_tuple")? => Some(s.call_method0("as_tuple")?.extract()?),
-            Some(s) => Some(s.extract()?),
+            Some(s) => {
+                let tuple = if s.hasattr("as_tuple")? {
+                    s.call_method0("as_tuple")?
+                } else {
+                    s.clone()
+                };
+                Some(tuple.extract().map_err(|_| {
+                    invalid(
+                        "sensors",
+                        format!("must be a hopper.control.Sensors or None, got {s}"),
+                    )
+                })?)
+            }
             None => None,
         };
+        // Any 64-bit seed, signed or not, as `simulate` takes it (a negative one wraps).
+        if !(-(1i128 << 63)..1i128 << 64).contains(&seed) {
+            return Err(invalid(
+                "seed",
+                format!("must lie in [-2^63, 2^64 - 1], got {seed}"),
+            ));
+        }
+        let seed = seed.rem_euclid(1i128 << 64) as u64;
         let timing = Timing::parse(timing).map_err(|e| to_pyerr(py, e))?;
         let control_variable = control_variable
             .map(ControlVariable::parse)

@@ -72,6 +72,10 @@ def register_controller(name: str, factory: ControllerFactory) -> None:
     """Makes `hopper control --controller NAME` build `factory(params, setpoint,
     control_variable, options)`: any object with `control(index, last_hop)` (and optionally
     `setpoint(index)`)."""
+    if not isinstance(name, str) or not name:
+        raise ParameterError(f"name must be a non-empty string, got {name!r}", "name")
+    if not callable(factory):
+        raise ParameterError(f"factory must be callable, got {factory!r}", "factory")
     CONTROLLERS[name.lower()] = factory
 
 
@@ -83,6 +87,8 @@ def make_controller(
     options: dict[str, float] | None = None,
 ) -> Any:
     """The controller registered as `name` (case-insensitive)."""
+    if not isinstance(name, str):
+        raise ParameterError(f"controller must be a name, got {name!r}", "controller")
     try:
         factory = CONTROLLERS[name.lower()]
     except KeyError:

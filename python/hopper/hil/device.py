@@ -95,7 +95,7 @@ class VirtualDevice:
     def _clamp_config(self, c: dict[str, int]) -> tuple[dict[str, int], bool]:
         out = dict(c)
         rate = c["telemetry_rate_hz"]
-        out["telemetry_rate_hz"] = 0 if rate == 0 else min(1000, max(10, rate))
+        out["telemetry_rate_hz"] = 0 if rate == 0 else min(m.MAX_TELEMETRY_HZ, max(m.MIN_TELEMETRY_HZ, rate))
         out["watchdog_ms"] = m.applied_watchdog_ms(c["watchdog_ms"])
         lo, hi = self.hard_limits[m.CONTROL_VARIABLES[c["control_variable"]]]
         a, b = (min(hi, max(lo, c["control_min"])), min(hi, max(lo, c["control_max"])))

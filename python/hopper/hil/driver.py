@@ -12,6 +12,7 @@ from typing import Any
 
 import serial
 
+from .._checks import real
 from ..errors import HopperError, ParameterError
 from . import messages as m
 from .link import Link, LinkStats
@@ -53,6 +54,14 @@ class CommandRefused(LinkError):
         super().__init__(f"the device refused the command of hop {hop_index}: {name} (status {status})")
         self.hop_index = hop_index
         self.status = status
+
+
+def _positive_s(name: str, value: float) -> float:
+    """A duration in seconds: finite and > 0 (a NaN timeout would wait for ever)."""
+    seconds = real(name, value, finite=True)
+    if seconds <= 0:
+        raise ParameterError(f"{name} must be > 0 s, got {value!r}", name)
+    return seconds
 
 
 @dataclass(frozen=True)
@@ -135,13 +144,17 @@ class DeviceDriver:
         on_telemetry: Callable[[Telemetry], None] | None = None,
         baudrate: int = 115200,
     ) -> None:
+        if config is not None and not isinstance(config, DeviceConfig):
+            raise ParameterError(f"config must be a DeviceConfig, got {config!r}", "config")
         self.config = config or DeviceConfig()
         self.config.fields()
         self.link = Link(url, baudrate=baudrate)
-        self.timeout_s = timeout_s
-        self.reconnect_timeout_s = reconnect_timeout_s
+        self.timeout_s = _positive_s("timeout_s", timeout_s)
+        self.reconnect_timeout_s = _positive_s("reconnect_timeout_s", reconnect_timeout_s)
         applied_ms = m.applied_watchdog_ms(self.config.watchdog_ms)
-        self.heartbeat_s = applied_ms / 4000.0 if heartbeat_s is None else heartbeat_s
+        self.heartbeat_s = (
+            applied_ms / 4000.0 if heartbeat_s is None else _positive_s("heartbeat_s", heartbeat_s)
+        )
         self.on_telemetry = on_telemetry
         self.heartbeats_enabled = True
         self.device_hello: dict[str, int] | None = None

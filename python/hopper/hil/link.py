@@ -9,6 +9,8 @@ from typing import Any
 import serial
 
 from .. import _core
+from .._checks import integer, real
+from ..errors import ParameterError
 from .messages import Message, frame
 
 
@@ -40,9 +42,13 @@ class Link:
     for tests and tools; `DeviceDriver` adds the handshake, heartbeats and reconnects."""
 
     def __init__(self, url: str, *, baudrate: int = 115200, read_timeout_s: float = 0.005) -> None:
+        if not isinstance(url, str) or not url:
+            raise ParameterError(f"url must be a port path or pyserial URL, got {url!r}", "url")
         self.url = port_url(url)
-        self.baudrate = baudrate
-        self.read_timeout_s = read_timeout_s
+        self.baudrate = integer("baudrate", baudrate, minimum=1)
+        self.read_timeout_s = real("read_timeout_s", read_timeout_s, finite=True)
+        if self.read_timeout_s < 0:
+            raise ParameterError(f"read_timeout_s must be >= 0, got {read_timeout_s!r}", "read_timeout_s")
         self.port: Any = None
         self.stats = LinkStats()
         self._decoder = _core.FrameDecoder()

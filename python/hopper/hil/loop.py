@@ -14,8 +14,9 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from .. import _core
+from .._checks import integer, real
 from ..control import Sensors
-from ..errors import HopperError, InterruptedRun
+from ..errors import HopperError, InterruptedRun, ParameterError
 from . import messages as m
 from .controllers import setpoint_of
 from .driver import CommandRefused, DeviceConfig, DeviceDriver, DeviceFault, LinkError, Telemetry
@@ -59,10 +60,14 @@ class SimPlant:
         rate_hz: float = 500.0,
         sensors: Sensors | None = None,
     ) -> None:
-        if not rate_hz > 0:
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        rate = real("rate_hz", rate_hz, finite=True)
+        if not 0 < rate <= m.MAX_TELEMETRY_HZ:
+            # The protocol's telemetry range; a rate without bound would never finish a hop.
+            raise ParameterError(
+                f"rate_hz must lie in (0, {m.MAX_TELEMETRY_HZ}] Hz, got {rate_hz!r}", "rate_hz"
+            )
         self.robot = SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)
-        self.period_s = 1.0 / rate_hz
+        self.period_s = 1.0 / rate
         self._k = 0
         self._sink: SampleSink | None = None
 
@@ -268,8 +273,13 @@ def run_control(
     newest hop the plant reports, so the run ends after hop `hops - 1` with fewer records.
     Ctrl-C stops the plant too and raises `InterruptedRun`, whose `result` is the run so far
     (status "interrupted")."""
-    if hops < 1:
-        raise ValueError(f"hops must be at least 1, got {hops}")
+    hops = integer("hops", hops, minimum=1)
+    if not callable(getattr(controller, "control", None)):
+        raise ParameterError(
+            f"controller must have a control(index, last_hop) method, got {controller!r}", "controller"
+        )
+    if not callable(getattr(plant, "run_hop", None)):
+        raise ParameterError(f"plant must be a SimPlant, a SerialPlant or a Plant, got {plant!r}", "plant")
     records: list[dict[str, Any]] = []
     count = [0]
 

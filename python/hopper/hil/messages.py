@@ -29,6 +29,8 @@ MISSING_I32 = -(2**31)
 MISSING_U32 = 2**32 - 1
 TIME_WRAP_US = 2**32
 WATCHDOG_MIN_MS, WATCHDOG_MAX_MS = 50, 2000
+#: The telemetry rates a device applies (a configured rate is clamped into them; 0 is off), Hz.
+MIN_TELEMETRY_HZ, MAX_TELEMETRY_HZ = 10, 1000
 FAULT_NAMES = {
     FAULT_WATCHDOG: "watchdog",
     FAULT_STALLED: "stalled",

@@ -9,7 +9,10 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import real
+from .._checks import sensors as checked_sensors
 from ..control import Sensors, control_limits
+from ..errors import ParameterError
 
 #: Pressurisation starts at a stroke for both control variables (with the duty cycle, at the
 #: preset's `pressurise_stroke_m`), as in `simulate(control_variable=...)`: pressurised at
@@ -34,6 +37,9 @@ class SimulatedRobot:
     ) -> None:
         if control_variable not in TIMINGS:
             raise ValueError(f"control_variable must be 'stroke' or 'duty', got {control_variable!r}")
+        if not isinstance(params, _core.Params):
+            raise ParameterError(f"params must be hopper.Params, got {params!r}", "params")
+        checked_sensors(sensors)
         self.params = params
         self.control_variable = control_variable
         self.sensors = sensors or Sensors()
@@ -133,6 +139,8 @@ class SimulatedRobot:
 
     def measure(self, dt_s: float) -> tuple[float, float]:
         """One telemetry sample (stroke m, body height m) `dt_s` after the previous one."""
+        if not real("dt_s", dt_s, finite=True) > 0:
+            raise ParameterError(f"dt_s must be > 0, got {dt_s!r}", "dt_s")
         s = self.sensors
         stroke = float(self._sim.stroke_m)
         if s.encoder_resolution_m > 0:

@@ -31,6 +31,9 @@ impl Default for SensorModel {
     }
 }
 
+/// Fastest IR sampling rate accepted, Hz (a real IR sensor delivers at most a few kHz).
+pub const MAX_IR_RATE_HZ: f64 = 1e5;
+
 impl SensorModel {
     /// Checks every field; the error names it.
     pub fn validate(&self) -> Result<()> {
@@ -49,6 +52,14 @@ impl SensorModel {
             }
         };
         check("ir_rate_hz", self.ir_rate_hz, true)?;
+        if self.ir_rate_hz > MAX_IR_RATE_HZ {
+            // Every sample is taken from the dense output: a rate without bound would take
+            // the run as long (1e7 Hz: half a second per hop).
+            return Err(HopperError::invalid(
+                "ir_rate_hz",
+                format!("must be at most {MAX_IR_RATE_HZ} Hz, got {}", self.ir_rate_hz),
+            ));
+        }
         check("ir_noise_m", self.ir_noise_m, false)?;
         check("ir_cutoff_hz", self.ir_cutoff_hz, false)?;
         check("encoder_resolution_m", self.encoder_resolution_m, false)?;
@@ -169,6 +180,19 @@ mod tests {
         assert!(mean.abs() < 0.01 && (var - 1.0).abs() < 0.01, "{mean} {var}");
         assert_eq!(normal(7, 12345), normal(7, 12345));
         assert_ne!(normal(7, 12345), normal(8, 12345));
+    }
+
+    #[test]
+    fn the_sampling_rate_is_bounded() {
+        let at = |ir_rate_hz: f64| SensorModel {
+            ir_rate_hz,
+            ..SensorModel::default()
+        };
+        assert!(at(MAX_IR_RATE_HZ).validate().is_ok());
+        for bad in [MAX_IR_RATE_HZ * 1.000_001, 1e300, f64::INFINITY, f64::NAN, 0.0] {
+            let err = at(bad).validate().unwrap_err().to_string();
+            assert!(err.contains("ir_rate_hz"), "{bad}: {err}");
+        }
     }
 
     #[test]
