@@ -81,6 +81,8 @@ def test_trajectory_is_recorded_in_time_order() -> None:
         ({"control": 0.1, "seed": "seven"}, "seed"),
         ({"control": 0.1, "method": "euler"}, "method"),
         ({"control": 0.1, "sensors": 0}, "sensors"),
+        ({"control": True}, "control"),
+        ({"control": 0.1, "timing": np.array([1.0, 2.0])}, "timing"),
         # An unbounded sampling rate would take the run for ever (each sample is taken).
         ({"control": 0.1, "sensors": Sensors(ir_rate_hz=1e300)}, "ir_rate_hz"),
         ({}, "control"),
@@ -99,6 +101,18 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
         (lambda p: hopper.simulate_many([p, None], hops=1, control=0.13), "params"),
         (lambda p: hopper.simulate_many(p, hops=1, control=0.13), "params"),
         (lambda p: hopper.simulate_many([p], hops=1, control=0.13, threads=2**70), "threads"),
+        (
+            lambda p: hopper.simulate_many([p], hops=1, control=0.13, initial_foot_height_m="x"),
+            "initial_foot_height_m",
+        ),
+        (
+            lambda p: hopper.simulate_many([p], hops=1, control=0.13, initial_foot_height_m=[[0.1]]),
+            "initial_foot_height_m",
+        ),
+        (
+            lambda p: hopper.simulate_many([p], hops=1, control=0.13, exhaust_delay_after_liftoff_s=True),
+            "exhaust_delay_after_liftoff_s",
+        ),
         (lambda p: hopper.Simulator(p, sensors="x"), "sensors"),
         (lambda p: hopper.Simulator(p, sensors=Sensors(ir_rate_hz=1e9)), "ir_rate_hz"),
         (lambda p: hopper.Simulator(p, seed=2**64), "seed"),

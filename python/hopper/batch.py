@@ -25,6 +25,14 @@ class BatchRun:
     error: str | None
 
 
+def _per_run(name: str, value: Any) -> list[float]:
+    """One number, or one per run (a 1-D sequence of numbers; the core checks its length)."""
+    raw = np.asarray(value)
+    if raw.ndim > 1 or raw.dtype == np.bool_ or not np.issubdtype(raw.dtype, np.number):
+        raise ParameterError(f"{name} must be a number or a 1-D sequence of numbers, got {value!r}", name)
+    return np.atleast_1d(raw.astype(np.float64)).tolist()
+
+
 def simulate_many(
     params: Sequence[_core.Params],
     *,
@@ -49,7 +57,9 @@ def simulate_many(
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
     """
     if isinstance(params, _core.Params) or not isinstance(params, Iterable):
-        raise ParameterError(f"params must be a sequence of hopper.Params, got a {type(params).__name__}", "params")
+        raise ParameterError(
+            f"params must be a sequence of hopper.Params, got a {type(params).__name__}", "params"
+        )
     params_list = list(params)
     bad = [p for p in params_list if not isinstance(p, _core.Params)]
     if bad:
@@ -76,7 +86,8 @@ def simulate_many(
             raise ParameterError("control must be a number, a 1-D or a 2-D sequence", "control")
     elif timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
-    heights = np.atleast_1d(np.asarray(initial_foot_height_m, dtype=np.float64)).tolist()
+    heights = _per_run("initial_foot_height_m", initial_foot_height_m)
+    delays = _per_run("exhaust_delay_after_liftoff_s", exhaust_delay_after_liftoff_s)
     threads = integer("threads", threads, maximum=MAX_THREADS)
     try:
         raw = _core.simulate_batch(
@@ -89,9 +100,7 @@ def simulate_many(
             rtol=real("rtol", rtol),
             method=method,
             initial_foot_height_m=heights,
-            exhaust_delay_after_liftoff_s=np.atleast_1d(
-                np.asarray(exhaust_delay_after_liftoff_s, dtype=np.float64)
-            ).tolist(),
+            exhaust_delay_after_liftoff_s=delays,
             hop_timeout_s=real("hop_timeout_s", hop_timeout_s),
             threads=threads,
         )

@@ -94,10 +94,10 @@ class SimulationResult:
 def _controls(control: ControlLike, hops: int, timing: str) -> np.ndarray:
     if timing == "closed" and control is None:
         return np.zeros(1)
-    try:
-        values = np.asarray(control, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise ParameterError(f"control must be numbers, got {control!r}", "control") from err
+    raw = np.asarray(control)
+    if raw.dtype == np.bool_ or not np.issubdtype(raw.dtype, np.number):
+        raise ParameterError(f"control must be numbers, got {control!r}", "control")
+    values = raw.astype(np.float64)
     if values.ndim == 0:
         values = values.reshape(1)
     if values.ndim != 1 or values.size == 0:
@@ -157,7 +157,7 @@ def simulate(
     """
     if not isinstance(params, _core.Params):
         raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")
-    if timing not in TIMINGS:
+    if not isinstance(timing, str) or timing not in TIMINGS:
         raise ParameterError(f"timing must be one of {TIMINGS}, got {timing!r}", "timing")
     if method not in METHODS:
         raise ParameterError(f"method must be one of {METHODS}, got {method!r}", "method")
