@@ -176,7 +176,7 @@ def test_fewest_hops_accepts_the_edges_of_the_map(duty_map) -> None:
         ((10.0, 0.2), {}, "start_m"),  # above the map
         ((0.0, 0.0), {}, "target_m"),
         ((0.0, 0.2), {"max_hops": 0}, "max_hops"),
-        ((0.0, 0.2), {"band": analysis.Band(float("nan"), 0.01)}, "band"),
+        ((0.0, 0.2), {"band": (0.05, 0.01)}, "band"),  # not a Band (a Band checks its widths)
     ],
 )
 def test_fewest_hops_rejects_values_outside_the_map(duty_map, args, kwargs, name) -> None:
@@ -217,7 +217,11 @@ def test_monte_carlo_is_reproducible_by_default() -> None:
         ({"runs": -1}, "runs"),
         ({"runs": 2.5}, "runs"),
         ({"hops": 0}, "hops"),
-        ({"band": analysis.Band(0.05, float("nan"))}, "band"),
+        ({"band": None}, "band"),
+        ({"spread": "x"}, "spread"),
+        ({"spread": None}, "spread"),
+        ({"spread": float("nan")}, "spread"),
+        ({"spread": 1.0}, "spread"),
         ({"controllers": {}}, "controllers"),
         ({"controllers": {"bare": PD(setpoint=0.2)}}, "controllers"),
         ({"controllers": {"PD": (PD(setpoint=0.2, kp=float("nan")), None)}}, "kp"),
@@ -267,3 +271,171 @@ def test_monte_carlo_takes_a_constant_time_based_setpoint() -> None:
 def test_monte_carlo_table_of_no_runs_has_no_nan_share() -> None:
     empty = analysis.MonteCarloResult(hops_to_settle={"PD": np.array([])}, runs=0, spread=0.1, setpoint_m=0.2)
     assert "nan%" not in empty.table() and "no runs" in empty.table()
+
+
+# --- argument checks --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"hops": 0}, "hops"),
+        ({"hops": 2.5}, "hops"),
+        ({"fields": 1.0}, "fields"),
+        ({"fields": "leg_mass_kg"}, "fields"),  # a string is not a list of names
+        ({"fields": [1]}, "fields"),
+        ({"relative_step": float("nan")}, "relative_step"),
+        ({"relative_step": "0.1"}, "relative_step"),
+    ],
+)
+def test_sensitivity_rejects_bad_arguments_by_name(kwargs, name) -> None:
+    with pytest.raises(ParameterError) as err:
+        analysis.sensitivity(PARAMS, 0.13, **{"hops": 5, **kwargs})
+    assert err.value.name == name and name in str(err.value)
+
+
+def test_sensitivity_takes_numpy_steps() -> None:
+    a = analysis.sensitivity(PARAMS, 0.13, fields=["gravity_m_s2"], hops=10, relative_step=np.float32(0.0625))
+    b = analysis.sensitivity(PARAMS, 0.13, fields=["gravity_m_s2"], hops=10, relative_step=0.0625)
+    np.testing.assert_array_equal(a.elasticities, b.elasticities)
+
+
+def test_sensitivity_says_which_stepped_robot_stalls() -> None:
+    """Halving the valve port stalls the robot: no NaN elasticity, an error naming the step and
+    the parameter; a smaller step measures it."""
+    with pytest.raises(ParameterError, match="valve_port_area_m2.*smaller relative_step") as err:
+        analysis.sensitivity(PARAMS, 0.13, fields=["valve_port_area_m2"], relative_step=0.5, hops=10)
+    assert err.value.name == "relative_step"
+    with pytest.raises(ParameterError, match="does not hop steadily") as err:
+        analysis.sensitivity(PARAMS, 0.13, relative_step=0.5, hops=10)  # every field, by default
+    assert err.value.name == "relative_step"
+    small = analysis.sensitivity(PARAMS, 0.13, fields=["valve_port_area_m2"], relative_step=0.05, hops=10)
+    assert np.isfinite(small.elasticities).all() and small.elasticities[0] > 0
+
+
+def test_sensitivity_of_a_robot_that_does_not_hop_is_an_error() -> None:
+    with pytest.raises(ParameterError, match="does not hop steadily") as err:
+        analysis.sensitivity(PARAMS.replace(supply_pressure_pa=1.1e5), 0.13, hops=10)
+    assert err.value.name == "control"
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: analysis.sensitivity(None, 0.13),
+        lambda: analysis.perturbed(None, 3),
+        lambda: analysis.ziegler_nichols(None, 0.2, 0.13, 0.14),
+        lambda: analysis.closed_loop_monte_carlo(None, PID_DUTY, runs=2, hops=3),
+        lambda: analysis.actuator_sizing(None, [2.4e5], [0.13]),
+        lambda: analysis.timing_map("default", [0.12], [0.0]),
+        lambda: analysis.one_hop_map(None, [0.0], [0.5], "duty"),
+    ],
+)
+def test_analyses_need_a_parameter_set(call) -> None:
+    with pytest.raises(ParameterError, match="params") as err:
+        call()
+    assert err.value.name == "params"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"hops": 0}, "hops"),
+        ({"supply_pressures_pa": 2.4e5}, "supply_pressures_pa"),  # a scalar, not a grid
+        ({"supply_pressures_pa": [[2.4e5]]}, "supply_pressures_pa"),
+        ({"supply_pressures_pa": []}, "supply_pressures_pa"),
+        ({"supply_pressures_pa": [float("nan")]}, "supply_pressures_pa"),
+        ({"supply_pressures_pa": ["x"]}, "supply_pressures_pa"),
+        ({"supply_pressures_pa": [1e4]}, "supply_pressures_pa"),  # below atmospheric
+        ({"controls": 0.13}, "controls"),
+        ({"controls": [float("inf")]}, "controls"),
+    ],
+)
+def test_actuator_sizing_rejects_bad_grids_by_name(kwargs, name) -> None:
+    args = {"supply_pressures_pa": [2.4e5], "controls": [0.13], "hops": 3, **kwargs}
+    with pytest.raises(ParameterError, match=name) as err:
+        analysis.actuator_sizing(PARAMS, **args)
+    assert err.value.name == name
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"hops": 0}, "hops"),
+        ({"pressurise_strokes_m": 0.12}, "pressurise_strokes_m"),
+        ({"pressurise_strokes_m": [[0.12, 0.13]]}, "pressurise_strokes_m"),
+        ({"pressurise_strokes_m": [0.2]}, "pressurise_strokes_m"),  # beyond the 0.15 m stroke
+        ({"pressurise_strokes_m": [-0.01]}, "pressurise_strokes_m"),
+        ({"exhaust_delays_s": []}, "exhaust_delays_s"),
+        ({"exhaust_delays_s": [-0.01]}, "exhaust_delays_s"),
+        ({"exhaust_delays_s": [float("nan")]}, "exhaust_delays_s"),
+    ],
+)
+def test_timing_map_rejects_bad_grids_by_name(kwargs, name) -> None:
+    args = {"pressurise_strokes_m": [0.12, 0.13], "exhaust_delays_s": [0.0, 0.01], "hops": 3, **kwargs}
+    with pytest.raises(ParameterError, match=name) as err:
+        analysis.timing_map(PARAMS, **args)
+    assert err.value.name == name
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"fields": ["bogus"]}, "fields"),
+        ({"fields": "leg_mass_kg"}, "fields"),
+        ({"fields": 1}, "fields"),
+        ({"fields": None}, "fields"),
+        ({"spread": "x"}, "spread"),
+        ({"spread": None}, "spread"),
+        ({"spread": float("nan")}, "spread"),
+        ({"spread": -0.1}, "spread"),
+        ({"fields": ["stroke_m"]}, "spread"),  # the stroke is at its upper limit: no room to draw
+    ],
+)
+def test_perturbed_rejects_bad_fields_and_spreads_by_name(kwargs, name) -> None:
+    with pytest.raises(ParameterError, match=name) as err:
+        analysis.perturbed(PARAMS, 3, **kwargs)
+    assert err.value.name == name
+
+
+def test_perturbed_takes_a_tuple_of_fields_and_a_numpy_spread() -> None:
+    a = analysis.perturbed(PARAMS, 3, spread=np.float32(0.25), fields=("leg_mass_kg",), seed=2)
+    b = analysis.perturbed(PARAMS, 3, spread=0.25, fields=["leg_mass_kg"], seed=2)
+    assert a == b
+    assert a[0].body_mass_kg == PARAMS.body_mass_kg and a[0].leg_mass_kg != PARAMS.leg_mass_kg
+
+
+def test_a_one_hop_map_of_lists_is_a_map(duty_map) -> None:
+    lists = analysis.OneHopMap(
+        duty_map.heights_m.tolist(), duty_map.controls.tolist(), duty_map.next_m.tolist(), "duty"
+    )
+    assert isinstance(lists.heights_m, np.ndarray) and lists.next_m.shape == duty_map.next_m.shape
+    assert analysis.fewest_hops(lists, 0.0, 0.2) == analysis.fewest_hops(duty_map, 0.0, 0.2) == 2
+    assert lists.reachable(0.1) == duty_map.reachable(0.1)
+    tiny = analysis.OneHopMap([0.1, 0.2], [0.12], [[0.15], [0.16]], "stroke")
+    assert analysis.fewest_hops(tiny, 0.15, 0.16) == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (([0.1, 0.2], [0.12], [[0.15]], "stroke"), "next_m"),  # one row for two heights
+        (([0.1, 0.2], [0.12], [0.15, 0.16], "stroke"), "next_m"),  # 1-D
+        (([0.1, 0.2], [0.12], "x", "stroke"), "next_m"),
+        ((0.1, [0.12], [[0.15]], "stroke"), "heights_m"),
+        (([], [0.12], [[0.15]], "stroke"), "heights_m"),
+        (([0.1], [float("nan")], [[0.15]], "stroke"), "controls"),
+        (([0.1], [0.12], [[0.15]], "height"), "control_variable"),
+    ],
+)
+def test_a_malformed_one_hop_map_is_rejected_by_name(args, name) -> None:
+    with pytest.raises(ParameterError, match=name) as err:
+        analysis.OneHopMap(*args)
+    assert err.value.name == name
+
+
+def test_the_bound_needs_increasing_start_heights() -> None:
+    backwards = analysis.OneHopMap([0.2, 0.1], [0.12], [[0.16], [0.15]], "stroke")
+    with pytest.raises(ParameterError, match="increase") as err:
+        analysis.fewest_hops(backwards, 0.15, 0.16)
+    assert err.value.name == "hop_map"

@@ -7,7 +7,7 @@ import pytest
 
 import hopper
 from hopper import analysis
-from hopper.control import PD, PID, NeuroPD, settling_hops, step_responses
+from hopper.control import PD, PID, RLS, Band, NeuroPD, control_limits, settling_hops, step_responses
 from hopper.errors import ParameterError
 
 PARAMS = hopper.Params.default()
@@ -215,3 +215,196 @@ def test_the_shipped_neuro_pd_brings_the_robot_up_from_rest(setpoint: float) -> 
     )
     assert res.status == "completed"
     assert abs(res.hops["apex_foot_height_m"][-1] - setpoint) < 0.015
+
+
+# --- argument checks --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("setpoint", [np.float32(0.2), np.float64(0.2), np.int64(1), np.array(0.2), 1])
+def test_numpy_scalar_setpoints_are_numbers(setpoint) -> None:
+    law = PD(setpoint=setpoint, initial=0.14)
+    assert law.spec()["setpoints"] == [(0.0, float(setpoint))]
+    res = hopper.simulate(PARAMS, hops=2, control=law)
+    np.testing.assert_array_equal(res.hops["setpoint_m"], float(setpoint))
+
+
+@pytest.mark.parametrize(
+    "setpoint",
+    [
+        None,
+        "x",
+        b"x",
+        [],
+        [0.2],
+        [(0, 0.2, 1)],
+        [("0", 0.2)],
+        [(0, True)],
+        {0: 0.2},
+        [(5, 0.2)],  # no height before the first change point
+        [(0, 0.2), (float("nan"), 0.1)],
+        [(0, 0.2), (10, 0.19), (5, 0.21)],  # change points must increase
+        float("nan"),
+        11.0,  # above 10 m
+    ],
+)
+def test_bad_setpoints_are_rejected_naming_setpoint(setpoint) -> None:
+    law = PD(setpoint=setpoint)
+    with pytest.raises(ParameterError, match="setpoint") as err:
+        law.spec()
+    assert err.value.name == "setpoint"
+    with pytest.raises(ParameterError, match="setpoint"):
+        law.setpoints(3)
+
+
+def test_setpoints_follow_the_schedule_from_hop_0() -> None:
+    law = PD(setpoint=np.array([[0, 0.2], [10, 0.19], [20, 0.21]]))
+    res = hopper.simulate(
+        PARAMS, hops=30, control=PD(setpoint=[(0, 0.2), (10, 0.19), (20, 0.21)], initial=0.14)
+    )
+    np.testing.assert_array_equal(law.setpoints(30), res.hops["setpoint_m"])
+    assert PD(setpoint=0.2).setpoints(0).shape == (0,)
+    with pytest.raises(ParameterError) as err:
+        PD(setpoint=0.2).setpoints(2.5)
+    assert err.value.name == "n_hops"
+    with pytest.raises(ParameterError) as err:
+        PD(setpoint=0.2, basis="time").setpoints(3)
+    assert err.value.name == "basis"
+
+
+def test_limits_are_any_pair() -> None:
+    as_tuple = hopper.simulate(PARAMS, hops=4, control=PD(setpoint=0.2, limits=(0.12, 0.14)))
+    for limits in ([0.12, 0.14], np.array([0.12, 0.14])):
+        res = hopper.simulate(PARAMS, hops=4, control=PD(setpoint=0.2, limits=limits))
+        np.testing.assert_array_equal(res.hops["control"], as_tuple.hops["control"])
+
+
+@pytest.mark.parametrize(
+    ("controller", "name"),
+    [
+        (PD(setpoint=0.2, limits=(0.12,)), "limits"),
+        (PD(setpoint=0.2, limits=0.12), "limits"),
+        (PD(setpoint=0.2, limits=("a", "b")), "limits"),
+        (PD(setpoint=0.2, basis=1), "basis"),
+        (PD(setpoint=0.2, basis="hops"), "basis"),
+        (PD(setpoint=0.2, initial=float("nan")), "initial"),
+        (PD(setpoint=0.2, initial="0.13"), "initial"),
+        (PID(setpoint=0.2, windup=1), "windup"),
+        (NeuroPD(setpoint=0.2, mode=1), "mode"),
+        (NeuroPD(setpoint=0.2, mode="sometimes"), "mode"),
+        (NeuroPD(setpoint=0.2, model=None), "model"),
+        (NeuroPD(setpoint=0.2, model=1.0), "model"),
+        (NeuroPD(setpoint=0.2, model=b"junk"), "model"),
+        (NeuroPD(setpoint=0.2, adapt=1), "adapt"),
+        (NeuroPD(setpoint=0.2, adapt={"forgetting": 0.9}), "adapt"),
+        (NeuroPD(setpoint=0.2, band=1), "band"),
+        (NeuroPD(setpoint=0.2, band=(0.05, 0.01)), "band"),
+        (NeuroPD(setpoint=0.2, initial_apex_m="x"), "initial_apex_m"),
+        (NeuroPD(setpoint=0.2, initial_apex_m=float("nan")), "initial_apex_m"),
+        (NeuroPD(setpoint=0.2, initial_apex_m=float("inf")), "initial_apex_m"),
+        (NeuroPD(setpoint=0.2, initial_apex_m=-1.0), "initial_apex_m"),
+        (NeuroPD(setpoint=0.2, initial_apex_m=1e300), "initial_apex_m"),
+    ],
+)
+def test_bad_controller_fields_are_rejected_by_the_argument_name(controller, name) -> None:
+    with pytest.raises(ParameterError, match=name) as err:
+        hopper.simulate(PARAMS, hops=2, control=controller, control_variable="duty")
+    assert err.value.name == name
+
+
+def test_a_neuro_pd_takes_its_documented_options() -> None:
+    law = NeuroPD(setpoint=0.15, initial_apex_m=np.float32(0.0), band=Band(0.1, 0.0), adapt=RLS())
+    res = hopper.simulate(PARAMS, hops=6, control=law, control_variable="duty")
+    assert res.status == "completed"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"relative": float("nan")}, "relative"),
+        ({"relative": -0.05}, "relative"),
+        ({"relative": "5 %"}, "relative"),
+        ({"relative": None}, "relative"),
+        ({"absolute_m": -1.0}, "absolute_m"),
+        ({"absolute_m": float("inf")}, "absolute_m"),
+        ({"relative": 0.0, "absolute_m": 0.0}, "absolute_m"),  # no width at all
+    ],
+)
+def test_a_band_checks_its_widths(kwargs, name) -> None:
+    with pytest.raises(ParameterError, match=name) as err:
+        Band(**kwargs)
+    assert err.value.name == name
+
+
+def test_a_band_of_numpy_numbers_is_a_band_of_floats() -> None:
+    band = Band(np.float32(0.25), 0)
+    assert band == Band(0.25, 0.0) and type(band.relative) is float
+    assert settling_hops([0.1, 0.2], [0.2, 0.2], 0, band) == 2
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "name"),
+    [
+        ((None, None), {}, "heights"),
+        ((0.2, 0.2), {}, "heights"),  # scalars, not series
+        (([[0.2]], [[0.2]]), {}, "heights"),
+        ((["x"], [0.2]), {}, "heights"),
+        (([float("inf")], [0.2]), {}, "heights"),
+        (([0.2], [float("nan")]), {}, "setpoints"),
+        (([0.2, 0.2], [0.2]), {}, "setpoints"),
+        (([0.2, 0.2], [0.2, 0.2]), {"start": 1.5}, "start"),
+        (([0.2, 0.2], [0.2, 0.2]), {"start": -1}, "start"),
+        (([0.2, 0.2], [0.2, 0.2]), {"start": 2}, "start"),
+        (([0.2, 0.2], [0.2, 0.2]), {"start": 2**70}, "start"),
+        (([0.2, 0.2], [0.2, 0.2]), {"band": None}, "band"),
+        (([0.2, 0.2], [0.2, 0.2]), {"band": 0.05}, "band"),
+    ],
+)
+def test_settling_hops_rejects_bad_series_by_name(args, kwargs, name) -> None:
+    with pytest.raises(ParameterError, match=name) as err:
+        settling_hops(*args, **kwargs)
+    assert err.value.name == name
+
+
+def test_settling_hops_takes_lists_and_empty_series() -> None:
+    assert settling_hops([0.1, 0.2, 0.2], [0.2, 0.2, 0.2]) == 2
+    assert settling_hops([0.1, 0.2, 0.2], [0.2, 0.2, 0.2], start=1) == 1
+    assert settling_hops([], []) is None
+    # A lost reading (NaN) counts as outside the band, it does not stop the count.
+    assert settling_hops([0.2, float("nan"), 0.2, 0.2], [0.2] * 4) == 3
+    assert settling_hops([0.2, 0.2, float("nan")], [0.2] * 3) is None
+
+
+@pytest.mark.parametrize(
+    "hops",
+    [
+        {},
+        None,
+        [0.2, 0.2],
+        {"setpoint_m": [0.2, 0.2]},
+        {"setpoint_m": [0.2, 0.2], "apex_foot_height_m": [0.2]},
+        {"setpoint_m": [[0.2]], "apex_foot_height_m": [[0.2]]},
+        {"setpoint_m": ["x"], "apex_foot_height_m": [0.2]},
+        {"setpoint_m": [float("nan")], "apex_foot_height_m": [0.2]},  # open loop: no set-points
+        {"setpoint_m": [0.2], "apex_foot_height_m": [float("nan")]},
+    ],
+)
+def test_step_responses_rejects_records_without_the_columns(hops) -> None:
+    with pytest.raises(ParameterError) as err:
+        step_responses(hops)
+    assert err.value.name == "hops"
+
+
+def test_step_responses_takes_list_columns() -> None:
+    res = hopper.simulate(PARAMS, hops=20, control=PD(setpoint=[(0, 0.2), (10, 0.19)], initial=0.14))
+    as_lists = {k: v.tolist() for k, v in res.hops.items()}
+    assert step_responses(as_lists) == step_responses(res.hops)
+    with pytest.raises(ParameterError) as err:
+        step_responses(res.hops, band=None)
+    assert err.value.name == "band"
+
+
+@pytest.mark.parametrize("params", [None, "default", {}])
+def test_control_limits_need_a_parameter_set(params) -> None:
+    with pytest.raises(ParameterError, match="params") as err:
+        control_limits(params, "stroke")
+    assert err.value.name == "params"

@@ -4,10 +4,9 @@ bound, and Ziegler-Nichols step-response tuning."""
 from __future__ import annotations
 
 import math
-import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -15,7 +14,19 @@ import numpy.typing as npt
 from . import _core
 from ._checks import integer, real
 from .batch import simulate_many
-from .control import DEFAULT_BAND, PD, PID, Band, BuiltinController, P, _points, settling_hops
+from .control import (
+    DEFAULT_BAND,
+    PD,
+    PID,
+    Band,
+    BuiltinController,
+    P,
+    _check_band,
+    _check_params,
+    _choice,
+    _points,
+    settling_hops,
+)
 from .errors import HopperError, ParameterError
 
 #: Parameters perturbed by default in the closed-loop Monte-Carlo (issue: masses, friction,
@@ -31,12 +42,39 @@ MONTE_CARLO_FIELDS = (
 )
 
 
-def _check_band(band: Band) -> None:
-    ok = isinstance(band, Band) and all(
-        isinstance(v, numbers.Real) and math.isfinite(v) and v >= 0 for v in (band.relative, band.absolute_m)
-    )
-    if not ok:
-        raise ParameterError(f"band must be a Band with finite widths >= 0, got {band!r}", "band")
+def _spread(value: Any) -> float:
+    spread = real("spread", value, finite=True)
+    if not 0.0 <= spread < 1.0:
+        raise ParameterError(f"spread must lie in [0, 1), got {spread:g}", "spread")
+    return spread
+
+
+def _fields(fields: Any, base: dict[str, Any], *, allow_empty: bool) -> list[str]:
+    """`fields` as a list of the names of numeric parameters, else a `ParameterError` naming it."""
+    if isinstance(fields, (str, bytes)) or not isinstance(fields, Iterable):
+        raise ParameterError(f"fields must be a list of parameter names, got {fields!r}", "fields")
+    names = list(fields)
+    known = {f["name"] for f in _core.param_fields()}
+    unknown = [f for f in names if not (isinstance(f, str) and f in known)]
+    if unknown or not (names or allow_empty):
+        raise ParameterError(f"fields: {unknown or 'none'} given, not numeric parameters", "fields")
+    text = [f for f in names if isinstance(base[f], str)]
+    if text:
+        raise ParameterError(f"fields: {text} are not numeric parameters", "fields")
+    return names
+
+
+def _grid(name: str, values: Any) -> np.ndarray:
+    """`values` as a 1-D, non-empty array of finite numbers, else a `ParameterError` naming it."""
+    try:
+        grid = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a 1-D sequence of numbers, got {values!r}", name) from None
+    if grid.ndim != 1 or grid.size == 0:
+        raise ParameterError(f"{name} must be a non-empty 1-D sequence, got shape {grid.shape}", name)
+    if not np.all(np.isfinite(grid)):
+        raise ParameterError(f"{name} must be finite, got {grid.tolist()}", name)
+    return grid
 
 
 def perturbed(
@@ -50,13 +88,16 @@ def perturbed(
     The draws depend only on `seed` (not on threads); the static friction is kept at or above
     the sliding one, as the model requires.
 
-    `runs` and `seed` are integers >= 0, else a `ParameterError` naming them."""
+    `runs` and `seed` are integers >= 0, `spread` a number in [0, 1) and `fields` a list of
+    numeric parameter names, else a `ParameterError` naming them; so is a draw that takes a
+    parameter out of its range (`spread`)."""
+    _check_params(params)
     runs = integer("runs", runs, 0)
     seed = integer("seed", seed, 0)
-    if not 0.0 <= spread < 1.0:
-        raise ParameterError(f"spread must lie in [0, 1), got {spread}", "spread")
-    rng = np.random.default_rng(seed)
+    spread = _spread(spread)
     base = params.to_dict()
+    fields = _fields(fields, base, allow_empty=True)
+    rng = np.random.default_rng(seed)
     factors = rng.uniform(1.0 - spread, 1.0 + spread, size=(runs, len(fields)))
     out = []
     for row in factors:
@@ -65,7 +106,14 @@ def perturbed(
             sf = changes.get("static_friction_n", float(base["static_friction_n"]))
             df = changes.get("dynamic_friction_n", float(base["dynamic_friction_n"]))
             changes["dynamic_friction_n"] = min(df, sf)
-        out.append(params.replace(**changes))
+        try:
+            out.append(params.replace(**changes))
+        except ParameterError as err:
+            raise ParameterError(
+                f"spread: +-{spread:g} takes {err.name or 'a parameter'} out of its range ({err}); use a "
+                "smaller spread, or leave the parameter out of fields",
+                "spread",
+            ) from err
     return out
 
 
@@ -110,11 +158,14 @@ def closed_loop_monte_carlo(
     The set-point of each controller must be constant (a number, or a schedule, on either basis,
     whose heights are all the same): the count is the hops to settle from the standing start.
     `seed` is an integer >= 0 (default 0): the same seed gives the same robots and the same
-    counts, for any `threads`. `runs` and `hops` are integers >= 1. Everything, the controllers
-    included, is checked before the first run; a bad argument is a `ParameterError` naming it."""
+    counts, for any `threads`. `runs` and `hops` are integers >= 1, `spread` a number in [0, 1).
+    Everything, the controllers included, is checked before the first run; a bad argument is a
+    `ParameterError` naming it."""
+    _check_params(params)
     runs = integer("runs", runs, 1)
     hops = integer("hops", hops, 1)
     seed = integer("seed", seed, 0)
+    spread = _spread(spread)
     _check_band(band)
     if not isinstance(controllers, Mapping) or not controllers:
         raise ParameterError(
@@ -164,12 +215,33 @@ def closed_loop_monte_carlo(
 @dataclass(frozen=True)
 class OneHopMap:
     """Apex height after one hop (`next_m[i, j]`) from an apex at `heights_m[i]` with the
-    control `controls[j]` (leg hanging at full stroke, chamber exhausted: the state at an apex)."""
+    control `controls[j]` (leg hanging at full stroke, chamber exhausted: the state at an apex).
+
+    Array-likes are stored as float arrays: `heights_m` and `controls` 1-D, non-empty and
+    finite, `next_m` of shape `(heights, controls)` (NaN: a stalled hop), `control_variable`
+    "stroke" or "duty"; anything else is a `ParameterError` naming it."""
 
     heights_m: np.ndarray
     controls: np.ndarray
     next_m: np.ndarray
     control_variable: str
+
+    def __post_init__(self) -> None:
+        for name in ("heights_m", "controls"):
+            object.__setattr__(self, name, _grid(name, getattr(self, name)))
+        try:
+            nxt = np.asarray(self.next_m, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"next_m must be a 2-D array of numbers, got {self.next_m!r}", "next_m"
+            ) from None
+        shape = (self.heights_m.size, self.controls.size)
+        if nxt.shape != shape:
+            raise ParameterError(
+                f"next_m must have the shape (heights, controls) {shape}, got {nxt.shape}", "next_m"
+            )
+        object.__setattr__(self, "next_m", nxt)
+        _choice("control_variable", self.control_variable, ("stroke", "duty"))
 
     def reachable(self, height_m: float) -> tuple[float, float]:
         """Lowest and highest apex reachable in one hop from `height_m` (interpolated)."""
@@ -186,9 +258,11 @@ def one_hop_map(
     threads: int = 0,
 ) -> OneHopMap:
     """The simulator's one-hop map on a grid of start heights and controls (one batch run per
-    grid point; a start height of 0 is the standing start). Stalled hops give NaN."""
-    h = np.asarray(heights_m, dtype=np.float64)
-    u = np.asarray(controls, dtype=np.float64)
+    grid point; a start height of 0 is the standing start). Stalled hops give NaN. The grids are
+    1-D, non-empty and finite, else a `ParameterError` naming them."""
+    _check_params(params)
+    h = _grid("heights_m", heights_m)
+    u = _grid("controls", controls)
     hh, uu = np.meshgrid(h, u, indexing="ij")
     runs = simulate_many(
         [params] * hh.size,
@@ -213,14 +287,19 @@ def fewest_hops(
 
     The map is not extrapolated: `start_m` must lie within its start heights (`heights_m`), and
     `target_m` be a set-point in (0, 10] m, else a `ParameterError` naming the argument; if the
-    propagated interval leaves the map's heights before the band is reached, the map is too
-    small for the bound and that is a `ParameterError` naming `hop_map`."""
+    propagated interval leaves the map's heights before the band is reached, or its start
+    heights do not increase, the map does not fit the bound and that is a `ParameterError`
+    naming `hop_map`."""
     start = real("start_m", start_m, finite=True)
     target = real("target_m", target_m, finite=True)
     _check_band(band)
     max_hops = integer("max_hops", max_hops, 1)
-    if not isinstance(hop_map, OneHopMap) or hop_map.heights_m.size == 0:
-        raise ParameterError("hop_map must be a OneHopMap with at least one start height", "hop_map")
+    if not isinstance(hop_map, OneHopMap):
+        raise ParameterError(f"hop_map must be a OneHopMap, got {hop_map!r}", "hop_map")
+    if np.any(np.diff(hop_map.heights_m) <= 0):
+        raise ParameterError(
+            "hop_map: the bound interpolates between start heights: they must increase", "hop_map"
+        )
     h_lo, h_hi = float(np.min(hop_map.heights_m)), float(np.max(hop_map.heights_m))
     if not h_lo <= start <= h_hi:
         raise ParameterError(
@@ -299,6 +378,7 @@ def ziegler_nichols(
     gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule.
     `rule="chr"` uses the Chien-Hrones-Reswick set-point rules without overshoot instead, which
     are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
+    _check_params(params)
     if rule not in ("ziegler-nichols", "chr"):
         raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
     setpoint_m = real("setpoint_m", setpoint_m, finite=True)
@@ -442,10 +522,16 @@ def actuator_sizing(
     threads: int = 0,
 ) -> Map2D:
     """Steady apex height against supply pressure and control (section 3: sizing the actuator and
-    the air supply)."""
-    ps = np.asarray(supply_pressures_pa, dtype=np.float64)
-    us = np.asarray(controls, dtype=np.float64)
-    robots = [params.replace(supply_pressure_pa=float(p)) for p in ps for _ in us]
+    the air supply). The grids are 1-D, non-empty and finite (the pressures valid supply
+    pressures of `params`) and `hops` an integer >= 1, else a `ParameterError` naming them."""
+    _check_params(params)
+    ps = _grid("supply_pressures_pa", supply_pressures_pa)
+    us = _grid("controls", controls)
+    hops = integer("hops", hops, 1)
+    try:
+        robots = [params.replace(supply_pressure_pa=float(p)) for p in ps for _ in us]
+    except ParameterError as err:
+        raise ParameterError(f"supply_pressures_pa: {err}", "supply_pressures_pa") from err
     runs = simulate_many(
         robots, hops=hops, control=[[float(u)] for _ in ps for u in us], control_variable=control_variable,
         threads=threads,
@@ -464,9 +550,21 @@ def timing_map(
 ) -> Map2D:
     """Steady apex height against the moment pressurisation starts (the stroke during the
     compression) and the moment the chamber exhausts (delay after lift-off): the paper's
-    proposed test bed for the timing of muscle activation in jumping."""
-    xs = np.asarray(pressurise_strokes_m, dtype=np.float64)
-    ds = np.asarray(exhaust_delays_s, dtype=np.float64)
+    proposed test bed for the timing of muscle activation in jumping.
+
+    The grids are 1-D, non-empty and finite, the strokes within `0 .. params.stroke_m` and the
+    delays >= 0, and `hops` an integer >= 1, else a `ParameterError` naming them."""
+    _check_params(params)
+    xs = _grid("pressurise_strokes_m", pressurise_strokes_m)
+    ds = _grid("exhaust_delays_s", exhaust_delays_s)
+    hops = integer("hops", hops, 1)
+    if np.any(xs < 0.0) or np.any(xs > params.stroke_m):
+        raise ParameterError(
+            f"pressurise_strokes_m must lie in [0, stroke_m = {params.stroke_m:g}] m, got {xs.tolist()}",
+            "pressurise_strokes_m",
+        )
+    if np.any(ds < 0.0):
+        raise ParameterError(f"exhaust_delays_s must be >= 0, got {ds.tolist()}", "exhaust_delays_s")
     # The map explores timings beyond the controllers' operating limits.
     free = params.replace(control_stroke_min_m=0.0, control_stroke_max_m=float(params.stroke_m))
     runs = simulate_many(
@@ -510,15 +608,21 @@ def sensitivity(
     `fields`. Where one side of the step would leave the parameter's range or break a relation
     (the stroke at its limit, a polytropic factor at the heat-capacity ratio), the difference is
     one-sided; a parameter that can move neither way is left out, or, when named in `fields`,
-    is a `ParameterError`."""
-    if not (isinstance(relative_step, (int, float)) and 0 < relative_step <= 0.5):
+    is a `ParameterError`.
+
+    `relative_step` lies in (0, 0.5], `fields` is None or a non-empty list of numeric parameter
+    names, `hops` an integer >= 1. Every run must hop steadily to the last hop: if the robot of
+    `params` does not at `control`, that is a `ParameterError` naming `control` (a `HopperError`
+    if its run failed), and if a stepped robot does not, a `ParameterError` naming
+    `relative_step` that says which parameter (a smaller step may keep it hopping)."""
+    _check_params(params)
+    relative_step = real("relative_step", relative_step, finite=True)
+    if not 0 < relative_step <= 0.5:
         raise ParameterError(f"relative_step must lie in (0, 0.5], got {relative_step!r}", "relative_step")
+    hops = integer("hops", hops, 1)
     base = params.to_dict()
-    known = {f["name"] for f in _core.param_fields()}
     if fields is not None:
-        unknown = [f for f in fields if f not in known]
-        if unknown or not fields:
-            raise ParameterError(f"fields: {unknown or 'none'} given, not numeric parameters", "fields")
+        fields = _fields(fields, base, allow_empty=False)
     settings = ("control_stroke_", "duty_cycle_", "flow_linearisation_ratio")
     names = [
         f["name"]
@@ -527,6 +631,7 @@ def sensitivity(
         or (fields is None and not f["name"].startswith(settings) and base[f["name"]] != 0.0)
     ]
     robots: list[_core.Params] = []
+    stepped: list[tuple[str, float]] = []  # per robot: the parameter and its factor
     plan: list[tuple[str, list[tuple[int, float]]]] = []  # name, [(robot index, ln p step)]
     for name in names:
         value = base[name]
@@ -540,6 +645,7 @@ def sensitivity(
                 robots.append(params.replace(**{name: float(value) * (1 + sign * relative_step)}))
             except ParameterError:
                 continue  # this side would leave the parameter's range or break a relation
+            stepped.append((name, 1 + sign * relative_step))
             sides.append((len(robots), float(np.log1p(sign * relative_step))))
         if not sides:
             if fields is not None:
@@ -550,11 +656,29 @@ def sensitivity(
     runs = simulate_many(
         [params, *robots], hops=hops, control=control, control_variable=control_variable, threads=threads
     )
-    ln_h = [np.log(_steady(run.hops, hops)) for run in runs]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ln_h = [np.log(_steady(run.hops, hops)) for run in runs]
+    for k, (run, value) in enumerate(zip(runs, ln_h, strict=True)):
+        if np.isfinite(value):
+            continue
+        what = f"{run.status} after {run.hops['hop'].size} of {hops} hops" + (
+            f": {run.error}" if run.error else ""
+        )
+        if k == 0:
+            message = f"the robot of params does not hop steadily at control = {control!r} ({what})"
+            if run.status == "failed":
+                raise HopperError(f"{message}: no sensitivity to measure")
+            raise ParameterError(f"{message}: no sensitivity to measure; choose another control", "control")
+        name, factor = stepped[k - 1]
+        raise ParameterError(
+            f"relative_step: with {name} at {factor:g} times its value the robot does not hop steadily "
+            f"({what}); choose a smaller relative_step, or leave {name} out of fields",
+            "relative_step",
+        )
     e = []
     for _, sides in plan:
         # Central where both sides exist, else one-sided against the base robot (index 0).
         (i, di), (j, dj) = sides if len(sides) == 2 else ((0, 0.0), sides[0])
         e.append((ln_h[j] - ln_h[i]) / (dj - di))
-    order = np.argsort(-np.abs(np.nan_to_num(np.array(e), nan=0.0)))
+    order = np.argsort(-np.abs(np.array(e)))
     return Sensitivity([plan[k][0] for k in order], np.array(e)[order], float(np.exp(ln_h[0])))

@@ -30,7 +30,8 @@ def _per_run(name: str, value: Any) -> list[float]:
     raw = np.asarray(value)
     if raw.ndim > 1 or raw.dtype == np.bool_ or not np.issubdtype(raw.dtype, np.number):
         raise ParameterError(f"{name} must be a number or a 1-D sequence of numbers, got {value!r}", name)
-    return np.atleast_1d(raw.astype(np.float64)).tolist()
+    values: list[float] = np.atleast_1d(raw.astype(np.float64)).tolist()
+    return values
 
 
 def simulate_many(

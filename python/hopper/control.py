@@ -24,16 +24,24 @@ Every control is clamped to the actuator limits (eqs 16 and 19) of the parameter
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import numbers
+import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from . import _core
+from ._checks import integer, real
 from .errors import ParameterError
 
 SetpointLike = float | Sequence[tuple[float, float]]
+
+#: The highest set-point (m) a schedule may ask for, and the highest start apex a Neuro-PD takes.
+MAX_HEIGHT_M = 10.0
+#: The most hops `BuiltinController.setpoints` lists (as many as a sweep's run may have).
+MAX_SETPOINT_HOPS = 10_000_000
 
 
 class HopControllerProtocol(Protocol):
@@ -42,8 +50,20 @@ class HopControllerProtocol(Protocol):
     def control(self, index: int, last_hop: dict[str, float] | None) -> float: ...
 
 
+def _check_params(params: Any) -> None:
+    if not isinstance(params, _core.Params):
+        raise ParameterError(f"params must be a hopper.Params, got a {type(params).__name__}", "params")
+
+
+def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
+    if not (isinstance(value, str) and value in options):
+        raise ParameterError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}", name)
+    return value
+
+
 def control_limits(params: _core.Params, control_variable: str) -> tuple[float, float]:
     """The actuator limits of a control variable: ``"stroke"`` (m, eq 19) or ``"duty"`` (eq 16)."""
+    _check_params(params)
     if control_variable == "duty":
         return float(params.duty_cycle_min), float(params.duty_cycle_max)
     if control_variable == "stroke":
@@ -54,18 +74,76 @@ def control_limits(params: _core.Params, control_variable: str) -> tuple[float, 
 
 
 def _points(setpoint: SetpointLike) -> list[tuple[float, float]]:
-    if isinstance(setpoint, (int, float)):
-        return [(0.0, float(setpoint))]
-    points = [(float(a), float(h)) for a, h in setpoint]
-    if not points:
-        raise ParameterError("the set-point schedule needs at least one point", "setpoint")
+    """The ``(from, height_m)`` steps of a set-point (a number: one step at 0), checked as the core
+    checks them: the first step at 0 (the schedule sets the height from the start), change points
+    finite and increasing, heights in (0, 10] m; anything else is a `ParameterError` naming
+    ``setpoint``."""
+    if isinstance(setpoint, np.ndarray) and setpoint.ndim == 0:
+        setpoint = setpoint.item()
+    if isinstance(setpoint, numbers.Real) and not isinstance(setpoint, bool):
+        steps: list[Any] = [(0, setpoint)]
+    elif isinstance(setpoint, Iterable) and not isinstance(setpoint, (str, bytes, Mapping)):
+        steps = list(setpoint)
+    else:
+        raise ParameterError(
+            f"setpoint must be a height (m) or a schedule of (from, height_m) pairs, got {setpoint!r}",
+            "setpoint",
+        )
+    if not steps:
+        raise ParameterError("setpoint: the schedule needs at least one (from, height_m) step", "setpoint")
+    points: list[tuple[float, float]] = []
+    for i, step in enumerate(steps):
+        pair = _pair(step)
+        if len(pair) != 2 or not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in pair):
+            raise ParameterError(
+                f"setpoint: step {i} must be a (from, height_m) pair of numbers, got {step!r}", "setpoint"
+            )
+        at, height = float(pair[0]), float(pair[1])
+        if i == 0 and at != 0.0:
+            raise ParameterError(
+                f"setpoint: the first change point must be 0 (the schedule sets the height from the "
+                f"start), got {at:g}",
+                "setpoint",
+            )
+        if not np.isfinite(at) or (points and at <= points[-1][0]):
+            previous = f"{points[-1][0]:g} then " if points else ""
+            raise ParameterError(
+                f"setpoint: change points must be finite and increase: {previous}{at:g}", "setpoint"
+            )
+        if not (np.isfinite(height) and 0.0 < height <= MAX_HEIGHT_M):
+            raise ParameterError(
+                f"setpoint: height {i} must lie in (0, {MAX_HEIGHT_M:g}] m, got {height:g}", "setpoint"
+            )
+        points.append((at, height))
     return points
+
+
+def _pair(value: Any) -> tuple[Any, ...]:
+    """The items of a sequence (a tuple, a list, an array row); () for a string or a non-sequence."""
+    if isinstance(value, (str, bytes, Mapping)):
+        return ()
+    try:
+        return tuple(value)
+    except TypeError:
+        return ()
+
+
+def _limits(limits: Any) -> tuple[float, float] | None:
+    """``limits`` as a (low, high) pair of floats (any 2-sequence; the core checks low <= high)."""
+    if limits is None:
+        return None
+    pair = _pair(limits)
+    if len(pair) != 2:
+        raise ParameterError(f"limits must be a (low, high) pair, got {limits!r}", "limits")
+    return real("limits", pair[0]), real("limits", pair[1])
 
 
 @dataclass(frozen=True)
 class BuiltinController:
     """Base of the controllers that run in Rust. ``setpoint`` is a height (m) or a schedule of
-    ``(from, height_m)`` steps counted in hops (``basis="hop"``) or seconds (``basis="time"``)."""
+    ``(from, height_m)`` steps counted in hops (``basis="hop"``) or seconds (``basis="time"``),
+    the first from 0, the next at increasing change points, with heights in (0, 10] m.
+    ``limits`` is None (the parameter set's actuator limits) or a ``(low, high)`` pair."""
 
     setpoint: SetpointLike
     initial: float | None = None
@@ -74,13 +152,14 @@ class BuiltinController:
     basis: str = "hop"
 
     def spec(self) -> dict[str, Any]:
-        """The dict the core builds the controller from."""
+        """The dict the core builds the controller from. The fields are checked here (a bad one is a
+        `ParameterError` naming it), the gains and the sign by the core."""
         spec: dict[str, Any] = {
             "setpoints": _points(self.setpoint),
-            "basis": self.basis,
-            "initial": self.initial,
+            "basis": _choice("basis", self.basis, ("hop", "time")),
+            "initial": None if self.initial is None else real("initial", self.initial, finite=True),
             "sign": self.sign,
-            "limits": self.limits,
+            "limits": _limits(self.limits),
         }
         spec.update(self._law())
         return spec
@@ -89,14 +168,17 @@ class BuiltinController:
         raise NotImplementedError
 
     def setpoints(self, n_hops: int) -> np.ndarray:
-        """The set-point of each of the first ``n_hops`` hops (hop basis only)."""
-        if self.basis != "hop":
-            raise ValueError("setpoints(n) needs a hop-based schedule; use the hop records instead")
+        """The set-point of each of the first ``n_hops`` hops (hop basis only: a time-based schedule
+        is a `ParameterError` naming ``basis``)."""
+        if _choice("basis", self.basis, ("hop", "time")) != "hop":
+            raise ParameterError(
+                "setpoints(n) needs a hop-based schedule; use the hop records instead", "basis"
+            )
+        n_hops = integer("n_hops", n_hops, 0, MAX_SETPOINT_HOPS)
         points = _points(self.setpoint)
-        out = np.empty(n_hops)
-        for i in range(n_hops):
-            out[i] = [h for a, h in points if a <= i][-1]
-        return out
+        at = np.array([a for a, _ in points])
+        heights = np.array([h for _, h in points])
+        return heights[np.searchsorted(at, np.arange(n_hops), side="right") - 1]
 
 
 @dataclass(frozen=True)
@@ -131,7 +213,8 @@ class PID(BuiltinController):
     windup: str = "clamp"
 
     def _law(self) -> dict[str, Any]:
-        return {"law": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd, "windup": self.windup}
+        windup = _choice("windup", self.windup, ("clamp", "none"))
+        return {"law": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd, "windup": windup}
 
 
 @dataclass(frozen=True)
@@ -153,8 +236,9 @@ class NeuroPD(BuiltinController):
     incremental PD (eq 20) takes over; ``mode="feedforward"`` adds the net's control every hop
     to an integrating PD correction. ``adapt=RLS()`` updates the net's output layer from every
     hop. ``initial_apex_m``: the height the run starts from, if known (lets a net that does not
-    read the last hop act on the first hop). `band` (default +-5 % or +-1 cm) ends the net's
-    hops after a change."""
+    read the last hop act on the first hop), in [0, 10] m. `band` (a `Band`, default +-5 % or
+    +-1 cm) ends the net's hops after a change. `model` is a `Network`, a shipped net's name or a
+    weights file's path."""
 
     kp: float = 0.3
     kd: float = 0.1
@@ -167,22 +251,42 @@ class NeuroPD(BuiltinController):
     def network(self) -> Any:
         from .neural import Network
 
-        return self.model if isinstance(self.model, Network) else Network.load(self.model)
+        if isinstance(self.model, Network):
+            return self.model
+        if not isinstance(self.model, (str, os.PathLike)):
+            raise ParameterError(
+                f"model must be a hopper.neural.Network, a shipped net's name or a weights file's path, "
+                f"got {self.model!r}",
+                "model",
+            )
+        return Network.load(self.model)
 
     def _law(self) -> dict[str, Any]:
+        mode = _choice("mode", self.mode, ("on_change", "feedforward"))
         adapt = None
         if self.adapt is not None:
+            if not isinstance(self.adapt, RLS):
+                raise ParameterError(f"adapt must be None or an RLS, got {self.adapt!r}", "adapt")
             adapt = {"forgetting": self.adapt.forgetting, "initial_covariance": self.adapt.initial_covariance}
+        initial_apex_m = self.initial_apex_m
+        if initial_apex_m is not None:
+            initial_apex_m = real("initial_apex_m", initial_apex_m, finite=True)
+            if not 0.0 <= initial_apex_m <= MAX_HEIGHT_M:
+                raise ParameterError(
+                    f"initial_apex_m must lie in [0, {MAX_HEIGHT_M:g}] m, got {initial_apex_m:g}",
+                    "initial_apex_m",
+                )
+        band = DEFAULT_BAND if self.band is None else _check_band(self.band)
         return {
             "law": "neuro",
             "kp": self.kp,
             "kd": self.kd,
             "model": self.network().core,
-            "mode": self.mode,
+            "mode": mode,
             "adapt": adapt,
-            "initial_apex_m": self.initial_apex_m,
-            "band_relative": (self.band or DEFAULT_BAND).relative,
-            "band_absolute_m": (self.band or DEFAULT_BAND).absolute_m,
+            "initial_apex_m": initial_apex_m,
+            "band_relative": band.relative,
+            "band_absolute_m": band.absolute_m,
         }
 
 
@@ -206,13 +310,48 @@ class Sensors:
 @dataclass(frozen=True)
 class Band:
     """The settling band: ``|H - H_d| <= max(relative * H_d, absolute_m)``; by default +-5 % or
-    +-1 cm, whichever is wider."""
+    +-1 cm, whichever is wider. Both widths are finite numbers >= 0, at least one of them > 0
+    (else a `ParameterError` naming it)."""
 
     relative: float = 0.05
     absolute_m: float = 0.01
 
+    def __post_init__(self) -> None:
+        for name in ("relative", "absolute_m"):
+            value = real(name, getattr(self, name), finite=True)
+            if value < 0.0:
+                raise ParameterError(f"{name} must be >= 0, got {value:g}", name)
+            object.__setattr__(self, name, value)
+        if self.relative == 0.0 and self.absolute_m == 0.0:
+            raise ParameterError(
+                "relative and absolute_m are both 0: a band of zero width, no height settles", "absolute_m"
+            )
+
 
 DEFAULT_BAND = Band()
+
+
+def _check_band(band: Any) -> Band:
+    """``band`` if it is a `Band` (which checks its own widths), else a `ParameterError` naming it."""
+    if not isinstance(band, Band):
+        raise ParameterError(f"band must be a hopper.control.Band, got {band!r}", "band")
+    return band
+
+
+def _series(name: str, values: Any, *, missing: bool = False) -> np.ndarray:
+    """``values`` as a 1-D contiguous float array of finite numbers (with ``missing``, NaN too:
+    a reading that was lost), else a `ParameterError` naming it."""
+    try:
+        array = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a 1-D array of numbers, got {values!r}", name) from None
+    if array.ndim != 1:
+        raise ParameterError(f"{name} must be a 1-D array, got shape {array.shape}", name)
+    ok = np.isfinite(array) | (np.isnan(array) if missing else False)
+    if not np.all(ok):
+        first = int(np.argmin(ok))
+        raise ParameterError(f"{name} must be finite, got {array[first]} at index {first}", name)
+    return np.ascontiguousarray(array)
 
 
 def settling_hops(
@@ -220,12 +359,18 @@ def settling_hops(
 ) -> int | None:
     """Hops after ``start`` until the apex heights enter the band around their set-points and
     stay there to the end of the series (1 = already inside on hop ``start``); None if they
-    never do. The one definition of settling used everywhere in hopper."""
-    h = np.ascontiguousarray(heights, dtype=np.float64)
-    s = np.ascontiguousarray(setpoints, dtype=np.float64)
+    never do. The one definition of settling used everywhere in hopper.
+
+    ``heights`` and ``setpoints`` are 1-D arrays of finite numbers of one length (a NaN height, a
+    lost reading, counts as outside the band), ``start`` an integer in ``0 .. len - 1`` (0 for an
+    empty series) and ``band`` a `Band`; anything else is a `ParameterError` naming it."""
+    h = _series("heights", heights, missing=True)
+    s = _series("setpoints", setpoints)
     if h.shape != s.shape:
-        raise ValueError(f"heights {h.shape} and setpoints {s.shape} differ in shape")
-    result: int | None = _core.settling_hop(h, s, int(start), band.relative, band.absolute_m)
+        raise ParameterError(f"heights {h.shape} and setpoints {s.shape} differ in shape", "setpoints")
+    start = integer("start", start, 0, max(h.size - 1, 0))
+    band = _check_band(band)
+    result: int | None = _core.settling_hop(h, s, start, band.relative, band.absolute_m)
     return result
 
 
@@ -240,11 +385,33 @@ class StepResponse:
 
 def step_responses(hops: dict[str, np.ndarray], band: Band = DEFAULT_BAND) -> StepResponse:
     """Settling after every set-point change in a run's hop records (each change is judged up
-    to the next one)."""
-    sp = hops["setpoint_m"]
-    h = hops["apex_foot_height_m"]
+    to the next one). ``hops`` maps ``"setpoint_m"`` and ``"apex_foot_height_m"`` to 1-D arrays
+    (or lists) of one length; records without them, or without set-points (an open-loop run),
+    are a `ParameterError` naming ``hops``."""
+    columns = ("setpoint_m", "apex_foot_height_m")
+    if not (isinstance(hops, Mapping) and all(c in hops for c in columns)):
+        got = (
+            f"the columns {sorted(map(str, hops))}"
+            if isinstance(hops, Mapping)
+            else f"a {type(hops).__name__}"
+        )
+        raise ParameterError(
+            f"hops must be a run's hop records with the columns {columns}, got {got}", "hops"
+        )
+    try:
+        sp = np.asarray(hops["setpoint_m"], dtype=np.float64)
+        h = np.asarray(hops["apex_foot_height_m"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"hops: {columns} must be arrays of numbers", "hops") from None
+    if sp.ndim != 1 or h.shape != sp.shape:
+        raise ParameterError(
+            f"hops: {columns} must be 1-D of one length, got shapes {sp.shape}, {h.shape}", "hops"
+        )
     if sp.size == 0 or not np.all(np.isfinite(sp)):
-        raise ValueError("the run has no set-points (open-loop controls)")
+        raise ParameterError("the run has no set-points (open-loop controls)", "hops")
+    if not np.all(np.isfinite(h)):
+        raise ParameterError("hops: the apex heights must be finite", "hops")
+    band = _check_band(band)
     changes = [0] + [i for i in range(1, sp.size) if sp[i] != sp[i - 1]]
     out = StepResponse()
     for k, start in enumerate(changes):

@@ -283,7 +283,7 @@ class VectorHopEnv(VectorEnv):
                 raise ParameterError(
                     f"seed must be one int or a list of {self.num_envs}, got {seed!r}", "seed"
                 )
-            seeds = [None if s is None else integer("seed", s) for s in seed]
+            seeds: list[int | None] = [None if s is None else integer("seed", s) for s in seed]
         else:
             base = None if seed is None else integer("seed", seed)
             seeds = [None if base is None else base + i for i in range(self.num_envs)]
