@@ -152,6 +152,35 @@ def test_unknown_extensions_and_missing_folders_are_parameter_errors(tmp_path) -
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda: plot.output_path(None), "plot"),  # type: ignore[arg-type]
+        (lambda: plot.output_path(5), "plot"),  # type: ignore[arg-type]
+        (lambda: plot.trajectory(None), "result"),  # type: ignore[arg-type]
+        (lambda: plot.apex_heights({"hops": {}}), "result"),  # type: ignore[arg-type]
+        (lambda: plot.map2d(None), "result"),
+        (lambda: plot.sensitivity(None), "result"),
+    ],
+)
+def test_plots_name_what_they_cannot_draw(call, name: str) -> None:
+    with pytest.raises(hopper.ParameterError, match=name) as caught:
+        call()
+    assert caught.value.name == name
+
+
+def test_sensitivity_plot_checks_top() -> None:
+    sens = analysis.sensitivity(
+        hopper.Params.default(), 0.13, fields=["leg_mass_kg", "gravity_m_s2"], hops=10
+    )
+    for top in (0, "x", True, 1.5):
+        with pytest.raises(hopper.ParameterError, match="top"):
+            plot.sensitivity(sens, top=top)
+    fig = plot.sensitivity(sens, top=1)
+    assert len(fig.axes[0].patches) == 1
+    plt.close(fig)
+
+
 def test_the_extension_picks_the_format_in_any_case(tmp_path) -> None:
     pdf, svg = tmp_path / "run.PDF", tmp_path / "run.svg"
     plot.trajectory(_demo(hops=2), pdf)

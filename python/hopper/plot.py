@@ -36,6 +36,8 @@ def output_path(path: str | Path, name: str = "plot") -> Path:
     not an existing folder, in an existing folder, with a suffix naming a format matplotlib
     writes (`.png`, `.pdf`, `.svg`...). Else a `ParameterError` naming the path and `name`;
     matplotlib itself would silently append `.png` to a path without a suffix."""
+    if not isinstance(path, (str, Path)):
+        raise ParameterError(f"{name}: the path must be a str or a Path, got {path!r}", name)
     p = Path(path)
     formats = _formats()
     if str(path) == "" or p.is_dir():
@@ -64,6 +66,15 @@ def _save(fig: Any, path: Path, dpi: int = 110) -> Path:
     """Writes `fig` to `path` (checked by `output_path`) exactly as named; returns the path."""
     fig.savefig(path, dpi=dpi, format=path.suffix[1:].lower())
     return path
+
+
+def _result(value: Any, kind: type | str, what: str) -> Any:
+    """`value` if it is the result a plot draws (a class, or a class name from hopper.analysis,
+    imported lazily), else a `ParameterError` naming `result`."""
+    ok = isinstance(value, kind) if isinstance(kind, type) else type(value).__name__ == kind
+    if not ok:
+        raise ParameterError(f"result must be {what}, got {value!r}", "result")
+    return value
 
 
 def _status_note(n_hops: int, status: str) -> str:
@@ -122,6 +133,7 @@ def trajectory(result: SimulationResult, path: str | Path | None = None, title: 
     `.svg`...); a path that is a folder, has no extension or one matplotlib does not write, or
     lies in a missing folder is a `ParameterError` naming `plot`, raised before any drawing. A
     run that stalled or finished no hop says so in the title."""
+    _result(result, SimulationResult, "a hopper.simulate result")
     out = output_path(path) if path is not None else None
     if result.trajectory is None:
         raise ValueError("the result has no trajectory: simulate with record=True")
@@ -168,6 +180,7 @@ def apex_heights(
     Hops are numbered from 0, as in `SimulationResult.table()`; the set-point is drawn as a
     segment over each hop, so that it shows for a single hop too; a run without a hop shows a
     note instead of empty axes. `path` is checked and written as in `trajectory`."""
+    _result(result, SimulationResult, "a hopper.simulate result")
     out = output_path(path) if path is not None else None
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -199,6 +212,7 @@ def map2d(result: Any, path: str | Path | None = None, title: str = "") -> Any:
     The axes show `Map2D.axis` labels with units, the values scaled for display (kPa, cm, ms);
     cells where the robot stalled are left blank. `path` is checked and written as in
     `trajectory`."""
+    _result(result, "Map2D", "a hopper.analysis map (actuator_sizing, timing_map)")
     out = output_path(path) if path is not None else None
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 5))
@@ -229,6 +243,9 @@ def sensitivity(result: Any, path: str | Path | None = None, top: int = 15) -> A
     """Elasticities of the apex height per parameter, largest first (`hopper.analysis.sensitivity`).
 
     `path` is checked and written as in `trajectory`."""
+    _result(result, "Sensitivity", "a hopper.analysis.sensitivity result")
+    if isinstance(top, bool) or not isinstance(top, int) or top < 1:
+        raise ParameterError(f"top must be an integer >= 1, got {top!r}", "top")
     out = output_path(path) if path is not None else None
     plt = _pyplot()
     names, e = result.names[:top][::-1], result.elasticities[:top][::-1]
