@@ -244,6 +244,7 @@ def _good(n: int = 50) -> dict[str, list[float]]:
         (lambda c: {**c, "valve": [256.0, 258.0] * 25}, "valve .* codes 256, 258"),
         (lambda c: {**c, "valve": [0.0] * 49 + [1.5]}, "valve .* codes 1.5"),
         (lambda c: {**c, "valve": [-1.0] * 50}, "valve .* codes -1"),
+        (lambda c: {**c, "stroke_m": [0.15] * 7 + [float("inf")] * 43}, r"stroke_m .* infinite at row 7"),
     ],
     ids=[
         "empty",
@@ -258,6 +259,7 @@ def _good(n: int = 50) -> dict[str, list[float]]:
         "valve-256-258",
         "valve-fraction",
         "valve-negative",
+        "stroke-inf",
     ],
 )
 def test_bad_logs_name_the_problem(tmp_path, suffix: str, change, message: str) -> None:
@@ -382,3 +384,168 @@ def test_cli_rejects_bad_fit_options_naming_them(tmp_path, capsys, args: list[st
         assert err.startswith(f"hopper: error: {option}:") and len(err.splitlines()) == 1, err
     assert code == 2
     assert not out.exists()
+
+
+# Input validation: a bad argument is a ParameterError naming it, never a TypeError from deep
+# inside or a silent NaN result.
+
+
+@pytest.fixture(scope="module")
+def short_log() -> RunLog:
+    return record_log(START, "drop", seed=1, duration_s=0.5)
+
+
+@pytest.mark.parametrize(
+    "horizons",
+    [(float("nan"),), (float("inf"),), (2.0,), (0.0,), (-0.1,), (0.5, 1.5), (), "x", None, 0.5, ("a",)],
+)
+def test_bad_horizons_are_named(short_log: RunLog, horizons) -> None:
+    with pytest.raises(hopper.ParameterError, match="horizons") as info:
+        identify([short_log], ["dynamic_friction_n"], START, max_nfev=2, horizons=horizons)
+    assert info.value.name == "horizons"
+
+
+def test_one_log_and_one_free_name_need_no_list(short_log: RunLog) -> None:
+    one = identify(short_log, "dynamic_friction_n", START, max_nfev=2, horizons=[1.0])
+    listed = identify([short_log], ["dynamic_friction_n"], START, max_nfev=2, horizons=(1.0,))
+    assert one.free == ["dynamic_friction_n"]
+    np.testing.assert_array_equal(one.values, listed.values)
+    assert all(np.isfinite(v) for v in one.rms.values())
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "name"),
+    [
+        (("LOG", ["dynamic_friction_n"], None), {}, "params"),
+        (("LOG", ["dynamic_friction_n"], "default"), {}, "params"),
+        ((None, ["dynamic_friction_n"], START), {}, "logs"),
+        (([None], ["dynamic_friction_n"], START), {}, "logs"),
+        (([], ["dynamic_friction_n"], START), {}, "logs"),
+        (("LOG", 3, START), {}, "free"),
+        (("LOG", [3], START), {}, "free"),
+        (("LOG", ["dynamic_friction_n"], START), {"max_nfev": float("nan")}, "max_nfev"),
+        (("LOG", ["dynamic_friction_n"], START), {"max_nfev": 0}, "max_nfev"),
+        (("LOG", ["dynamic_friction_n"], START), {"max_nfev": "x"}, "max_nfev"),
+        (("LOG", ["dynamic_friction_n"], START), {"max_rse": "x"}, "max_rse"),
+        (("LOG", ["dynamic_friction_n"], START), {"f_scale": float("nan")}, "f_scale"),
+        (("LOG", ["dynamic_friction_n"], START), {"f_scale": 0.0}, "f_scale"),
+        (("LOG", ["dynamic_friction_n"], START), {"loss": "quadratic"}, "loss"),
+        (("LOG", ["dynamic_friction_n"], START), {"threads": "x"}, "threads"),
+        (("LOG", ["dynamic_friction_n"], START), {"rtol": "x"}, "rtol"),
+        (("LOG", ["dynamic_friction_n"], START), {"ir_cutoff_hz": "x"}, "ir_cutoff_hz"),
+        (("LOG", ["dynamic_friction_n"], START), {"restart_uncertainty": "no"}, "restart_uncertainty"),
+        (("LOG", ["dynamic_friction_n"], START), {"valve": None}, "valve"),
+    ],
+)
+def test_bad_identify_arguments_are_named(short_log: RunLog, args: tuple, kwargs: dict, name: str) -> None:
+    args = tuple(short_log if a == "LOG" else a for a in args)
+    with pytest.raises(hopper.ParameterError, match=name) as info:
+        identify(*args, **{"max_nfev": 2, **kwargs})
+    assert info.value.name == name
+
+
+def _log(**columns) -> RunLog:
+    base = {"t_s": [0.0, 0.002, 0.004], "stroke_m": [0.1] * 3, "body_height_m": [0.3] * 3, "valve": [0, 0, 0]}
+    return RunLog(**{**base, **columns})
+
+
+@pytest.mark.parametrize(
+    ("columns", "match", "name"),
+    [
+        ({"stroke_m": [0.1, float("inf"), 0.1]}, r"stroke_m is infinite at row 1", "stroke_m"),
+        (
+            {"body_height_m": [0.3, 0.3, -float("inf")]},
+            r"body_height_m is infinite at row 2",
+            "body_height_m",
+        ),
+        ({"valve": [0.5, 0.0, 0.0]}, r"valve has codes 0\.5 \(first at row 0\)", "valve"),
+        ({"valve": [0, 1, 3]}, r"valve has codes 3 \(first at row 2\)", "valve"),
+        ({"valve": [0.0, float("nan"), 0.0]}, r"valve is missing at row 1", "valve"),
+        ({"t_s": [[0.0, 0.002, 0.004]]}, "t_s must be one-dimensional", "t_s"),
+        ({"stroke_m": [0.1, 0.1]}, "column stroke_m", "stroke_m"),
+    ],
+)
+def test_validate_rejects_infinite_readings_and_unknown_valve_codes(
+    columns: dict, match: str, name: str
+) -> None:
+    from hopper.identify import validate
+
+    with pytest.raises(hopper.ParameterError, match=match) as info:
+        validate(_log(**columns))
+    assert info.value.name == name
+
+
+def test_a_log_built_from_lists_holds_arrays_and_validates() -> None:
+    from hopper.identify import validate
+
+    log = validate(_log(stroke_m=[0.1, float("nan"), 0.1]))  # NaN: a missing reading
+    assert isinstance(log.t_s, np.ndarray) and log.t_s.dtype == np.float64
+    assert isinstance(log.valve, np.ndarray) and len(log) == 3
+    assert log.valve_changes()[0].size == 0
+
+
+@pytest.mark.parametrize(
+    ("columns", "name"),
+    [
+        ({"t_s": None}, "t_s"),
+        ({"stroke_m": ["a", "b", "c"]}, "stroke_m"),
+        ({"valve": [True, False, True]}, "valve"),
+    ],
+)
+def test_a_log_column_that_is_not_numbers_is_named(columns: dict, name: str) -> None:
+    with pytest.raises(hopper.ParameterError, match=name) as info:
+        _log(**columns)
+    assert info.value.name == name
+
+
+def test_validate_and_the_log_functions_name_a_non_log() -> None:
+    from hopper.identify import validate
+
+    with pytest.raises(hopper.ParameterError, match="log must be") as info:
+        validate(None)  # type: ignore[arg-type]
+    assert info.value.name == "log"
+    with pytest.raises(hopper.ParameterError, match="path"):
+        read_log(None)  # type: ignore[arg-type]
+    with pytest.raises(hopper.ParameterError, match="log must be"):
+        write_log(None, "x.csv")  # type: ignore[arg-type]
+    with pytest.raises(hopper.ParameterError, match="log must be"):
+        Replayer(None, START)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"duration_s": "x"}, "duration_s"),
+        ({"height_m": "x"}, "height_m"),
+        ({"dropout": "x"}, "dropout"),
+        ({"dropout": float("nan")}, "dropout"),
+        ({"dropout": 1.0}, "dropout"),
+        ({"controls": "x"}, "controls"),
+        ({"controls": [0.13, float("nan")]}, "controls"),
+        ({"controls": []}, "controls"),
+        ({"seed": 2**70}, "seed"),
+        ({"seed": -(2**63) - 1}, "seed"),
+        ({"seed": 1.5}, "seed"),
+        ({"sensors": "x"}, "sensors"),
+        ({"path": 3}, "path"),
+        ({"experiment": "jump"}, "experiment"),
+        ({"experiment": 1}, "experiment"),
+        ({"params": None}, "params"),
+    ],
+)
+def test_bad_record_log_arguments_are_named(kwargs: dict, name: str) -> None:
+    args = {"params": START, "experiment": "hops", "duration_s": 0.1, **kwargs}
+    with pytest.raises(hopper.ParameterError, match=name) as info:
+        record_log(**args)
+    assert info.value.name == name
+
+
+def test_record_log_takes_the_seeds_simulate_takes() -> None:
+    # As hopper.simulate: an integer in [-2^63, 2^64), taken modulo 2^64.
+    a = record_log(START, "drop", seed=-1, duration_s=0.2, dropout=0.1)
+    b = record_log(START, "drop", seed=2**64 - 1, duration_s=0.2, dropout=0.1)
+    np.testing.assert_array_equal(a.stroke_m, b.stroke_m)
+    assert record_log(START, "drop", seed=-(2**63), duration_s=0.1).t_s.size > 0
+    one = record_log(START, "hops", seed=3, duration_s=1.0, controls=0.13)
+    listed = record_log(START, "hops", seed=3, duration_s=1.0, controls=np.array([0.13]))
+    np.testing.assert_array_equal(one.stroke_m, listed.stroke_m)

@@ -688,3 +688,143 @@ def test_train_checks_the_output_before_training(
     assert main(["train", str(tmp_path / "data"), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("hopper: error: --out:") and len(err.splitlines()) == 1, err
+
+
+# Input validation: a bad argument is a ParameterError (or, for a file, a ModelFileError) naming it.
+
+
+@pytest.fixture(scope="module")
+def shipped() -> neural.Network:
+    return neural.Network.load("default")
+
+
+def _row(net: neural.Network, **values: float) -> np.ndarray:
+    return np.array([[values.get(name, 0.1) for name in net.inputs]])
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("column", [0, -1])
+def test_predict_rejects_non_finite_inputs_naming_the_feature(
+    shipped: neural.Network, bad: float, column: int
+) -> None:
+    x = np.vstack([_row(shipped), _row(shipped)])
+    x[1, column] = bad
+    feature = shipped.inputs[column]
+    with pytest.raises(ParameterError, match=f"inputs: {feature} is not finite at row 1") as info:
+        shipped.predict(x)
+    assert info.value.name == "inputs"
+    values = {name: [0.1, 0.1] for name in shipped.inputs}
+    values[feature] = [0.1, bad]
+    with pytest.raises(ParameterError, match=f"{feature} is not finite at row 1"):
+        shipped.predict(values)
+
+
+@pytest.mark.parametrize(
+    ("inputs", "match"),
+    [
+        (np.zeros((2, 2, 3)), r"shape \(n, \d\) of apex_m"),
+        (None, r"shape \(n, \d\) of apex_m"),
+        ("x", r"shape \(n, \d\) of apex_m"),
+        (np.zeros((2, 7)), r"expected \d columns"),
+        ({"apex_m": [0.1]}, "missing"),
+        ("STRING-COLUMN", "apex_m must be an array of numbers"),
+        ("RAGGED", "differ in length"),
+    ],
+)
+def test_predict_names_a_wrong_shape(shipped: neural.Network, inputs, match: str) -> None:
+    if isinstance(inputs, str) and inputs == "STRING-COLUMN":
+        inputs = {name: ["x"] if name == "apex_m" else [0.1] for name in shipped.inputs}
+    elif isinstance(inputs, str) and inputs == "RAGGED":
+        inputs = {name: [0.1, 0.2] if name == "apex_m" else [0.1] for name in shipped.inputs}
+    with pytest.raises(ParameterError, match=match) as info:
+        shipped.predict(inputs)
+    assert info.value.name == "inputs"
+
+
+def test_predict_keeps_its_valid_forms(shipped: neural.Network) -> None:
+    x = np.vstack([_row(shipped, target_apex_m=0.12), _row(shipped, target_apex_m=0.15)])
+    u = shipped.predict(x)
+    assert u.shape == (2,) and np.all(np.isfinite(u))
+    np.testing.assert_array_equal(shipped.predict(x[0]), u[:1])
+    np.testing.assert_array_equal(shipped.predict({n: x[:, i] for i, n in enumerate(shipped.inputs)}), u)
+    assert shipped.predict(np.zeros((0, len(shipped.inputs)))).shape == (0,)
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "name"),
+    [
+        ((2,), {"hops": 3, "randomise": float("nan")}, "randomise"),
+        ((2,), {"randomise": -1.0}, "randomise"),
+        ((2,), {"randomise": 1.0}, "randomise"),
+        ((2,), {"randomise": "x"}, "randomise"),
+        (("x",), {}, "runs"),
+        ((None,), {}, "runs"),
+        ((0,), {}, "runs"),
+        ((2.5,), {}, "runs"),
+        ((2,), {"hops": "x"}, "hops"),
+        ((2,), {"hops": 1}, "hops"),
+        ((2,), {"seed": -1}, "seed"),
+        ((2,), {"control_range": 0.5}, "control_range"),
+        ((2,), {"control_range": (0.12,)}, "control_range"),
+        ((2,), {"control_range": ("a", "b")}, "control_range"),
+        ((2,), {"base": None}, "base"),
+        ((2,), {"fields": ["body_mas_kg"], "randomise": 0.1}, "fields"),
+        ((2,), {"max_initial_height_m": float("nan")}, "max_initial_height_m"),
+        ((2,), {"max_initial_height_m": 0.0}, "max_initial_height_m"),
+        ((2,), {"chunk_runs": "x"}, "chunk_runs"),
+    ],
+)
+def test_bad_dataset_spec_arguments_are_named(args: tuple, kwargs: dict, name: str) -> None:
+    with pytest.raises(ParameterError, match=name) as info:
+        neural.dataset_spec(*args, **kwargs)
+    assert info.value.name == name
+
+
+def test_dataset_spec_randomises_within_the_unit_width() -> None:
+    spec = neural.dataset_spec(2, randomise=0.1, fields=["body_mass_kg"])
+    assert spec["random"] == {"body_mass_kg": {"dist": "relative", "width": 0.1}}
+    assert "random" not in neural.dataset_spec(2, randomise=0)
+    assert neural.dataset_spec(2, randomise=0.2, fields="leg_mass_kg")["random"].keys() == {"leg_mass_kg"}
+
+
+def test_bad_arguments_of_the_training_helpers_are_named(shipped: neural.Network) -> None:
+    from hopper.neural.evaluate import closed_loop_error
+
+    p = hopper.Params.default()
+    for source in [None, 1, [1, 2]]:
+        with pytest.raises(ParameterError, match="source") as info:
+            neural.training_arrays(source)
+        assert info.value.name == "source"
+    with pytest.raises(ParameterError, match="control_variable"):
+        neural.training_arrays(_table(), control_variable="force")
+    with pytest.raises(ParameterError, match="network") as info:
+        closed_loop_error(None, p)  # type: ignore[arg-type]
+    assert info.value.name == "network"
+    with pytest.raises(ParameterError, match="params"):
+        closed_loop_error(shipped, None)  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="starts_m"):
+        closed_loop_error(shipped, p, starts_m=[float("nan")])
+    with pytest.raises(ParameterError, match="targets_m"):
+        closed_loop_error(shipped, p, targets_m=[[0.1]])
+    with pytest.raises(ParameterError, match="threads"):
+        closed_loop_error(shipped, p, threads="x")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="params") as info:
+        neural.params_hash(None)  # type: ignore[arg-type]
+    assert info.value.name == "params"
+
+
+def test_loading_something_that_is_not_a_model_file_is_named(shipped: neural.Network, tmp_path) -> None:
+    for source in [None, 1, ""]:
+        with pytest.raises(ParameterError, match="source") as info:
+            neural.Network.load(source)  # type: ignore[arg-type]
+        assert info.value.name == "source"
+    for folder in [tmp_path, str(tmp_path)]:
+        with pytest.raises(ModelFileError, match="is a folder, not a model file"):
+            neural.Network.load(folder)
+    for data in ["x", None, [1, 2]]:
+        with pytest.raises(ParameterError, match="data") as info:
+            neural.Network.from_bytes(data)  # type: ignore[arg-type]
+        assert info.value.name == "data"
+    good = shipped.to_bytes()
+    for data in [bytearray(good), memoryview(good)]:
+        assert neural.Network.from_bytes(data).layer_sizes == shipped.layer_sizes  # type: ignore[arg-type]

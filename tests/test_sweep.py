@@ -551,3 +551,96 @@ def test_a_corrupt_spec_marker_is_named(tmp_path) -> None:
     with pytest.raises(ParameterError, match="not readable JSON") as err:
         sweep.run_sweep(SPEC, out, resume=True, quiet=True)
     assert err.value.name == "out"
+
+
+# Input validation: a bad argument is a ParameterError naming it, never a KeyError from the
+# Parquet schema, a "math domain error" or a silent run outside the sweep.
+
+
+@pytest.mark.parametrize("chunk", [3, 5, 2**70, -1, 1.5, "x", True, None])
+def test_a_chunk_outside_the_spec_is_named(tmp_path, chunk) -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    assert spec.n_chunks == 3
+    with pytest.raises(ParameterError, match="chunk") as info:
+        sweep.run_chunk(spec.to_dict(inline_base=True), str(tmp_path), chunk)
+    assert info.value.name == "chunk"
+    assert not any(tmp_path.iterdir())
+
+
+def test_run_chunk_writes_the_last_chunk(tmp_path) -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    assert sweep.run_chunk(spec.to_dict(inline_base=True), str(tmp_path), spec.n_chunks - 1) == 2 * 4
+    with pytest.raises(ParameterError, match="out"):
+        sweep.run_chunk(spec.to_dict(inline_base=True), None, 0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("index", [-1, 12, 10**6, 1.5, "x", True])
+def test_a_run_index_outside_the_spec_is_named(index) -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    assert spec.n_runs == 12
+    for method in (spec.run, spec.run_controls):
+        with pytest.raises(ParameterError, match="index") as info:
+            method(index)
+        assert info.value.name == "index"
+    assert spec.run(11)[1] == 0.14
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "name"),
+    [
+        (("loguniform", -1.0, 2.0), {}, "low"),
+        (("loguniform", 0.0, 2.0), {}, "low"),
+        (("uniform", 2.0, 1.0), {}, "low"),
+        (("uniform", float("nan"), 1.0), {}, "low"),
+        (("uniform", 0.0, "1"), {}, "high"),
+        (("normal",), {"mean": 1.0, "std": 0.0}, "std"),
+        (("normal",), {"mean": float("inf"), "std": 1.0}, "mean"),
+        (("relative",), {"width": 1.5}, "width"),
+        (("relative",), {}, "width"),
+        (("gamma",), {}, "dist"),
+    ],
+)
+def test_a_distribution_checks_its_own_parameters(args: tuple, kwargs: dict, name: str) -> None:
+    with pytest.raises(ParameterError, match=name) as info:
+        sweep.Distribution(*args, **kwargs)
+    assert info.value.name == name
+
+
+def test_the_spec_reports_a_distributions_check_under_its_label() -> None:
+    bad = {"random": {"body_mass_kg": {"dist": "loguniform", "low": -1.0, "high": 2.0}}}
+    with pytest.raises(ParameterError, match=r"random\.body_mass_kg: loguniform needs low > 0") as info:
+        sweep.SweepSpec.from_dict({**SPEC, **bad})
+    assert info.value.name == "random.body_mass_kg"
+    draw = sweep.Distribution("loguniform", 1.0, 2.0).draw(np.random.default_rng(0), 0.0)
+    assert 1.0 <= draw <= 2.0
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda out: sweep.run_sweep(None, out), "spec"),  # type: ignore[arg-type]
+        (lambda out: sweep.run_sweep([1, 2], out), "spec"),  # type: ignore[arg-type]
+        (lambda out: sweep.run_sweep(SPEC, None), "out"),  # type: ignore[arg-type]
+        (lambda out: sweep.run_sweep(SPEC, out, scheduler=1), "scheduler"),  # type: ignore[arg-type]
+        (lambda out: sweep.run_sweep(SPEC, out, scheduler=""), "scheduler"),
+        (lambda out: sweep.run_sweep(SPEC, out, resume="x"), "resume"),  # type: ignore[arg-type]
+        (lambda out: sweep.run_sweep(SPEC, out, quiet=None), "quiet"),  # type: ignore[arg-type]
+        (lambda out: sweep.SweepSpec.from_dict(None), "spec"),  # type: ignore[arg-type]
+        (lambda out: sweep.SweepSpec.from_toml(None), "path"),  # type: ignore[arg-type]
+        (lambda out: sweep.read(None), "out"),  # type: ignore[arg-type]
+        (lambda out: sweep.iter_runs(None), "spec"),  # type: ignore[arg-type]
+    ],
+)
+def test_bad_sweep_arguments_are_named_before_any_work(tmp_path, call, name: str) -> None:
+    out = tmp_path / "never"
+    with pytest.raises(ParameterError, match=name) as info:
+        call(out)
+    assert info.value.name == name
+    assert not out.exists()
+
+
+def test_iter_runs_takes_a_spec_or_its_dict() -> None:
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    from_dict = list(sweep.iter_runs(SPEC))
+    assert len(from_dict) == spec.n_runs
+    assert from_dict == list(sweep.iter_runs(spec))

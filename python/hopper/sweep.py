@@ -60,6 +60,13 @@ MAX_INITIAL_HEIGHT_M = 100.0
 #: How long a sweep waits for a Dask scheduler to answer.
 CONNECT_TIMEOUT = "10s"
 DISTRIBUTIONS = ("uniform", "normal", "loguniform", "relative")
+#: The parameters each distribution takes.
+_DIST_KEYS = {
+    "uniform": ("low", "high"),
+    "loguniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "relative": ("width",),
+}
 _FIELDS = {f["name"]: f for f in _core.param_fields()}
 
 
@@ -78,6 +85,22 @@ class Distribution:
     mean: float = math.nan
     std: float = math.nan
     width: float = math.nan
+
+    def __post_init__(self) -> None:
+        """Checks the parameters the distribution uses (finite, low < high, loguniform low > 0,
+        std > 0, width in (0, 1)); a bad one is a `ParameterError` naming it."""
+        if not isinstance(self.dist, str) or self.dist not in DISTRIBUTIONS:
+            raise ParameterError(f"dist must be one of {DISTRIBUTIONS}, got {self.dist!r}", "dist")
+        for key in _DIST_KEYS[self.dist]:
+            object.__setattr__(self, key, real(key, getattr(self, key), finite=True))
+        if self.dist in ("uniform", "loguniform") and not self.low < self.high:
+            raise ParameterError(f"low must be below high, got {self.low} and {self.high}", "low")
+        if self.dist == "loguniform" and self.low <= 0:
+            raise ParameterError(f"loguniform needs low > 0, got {self.low}", "low")
+        if self.dist == "normal" and self.std <= 0:
+            raise ParameterError(f"std must be > 0, got {self.std}", "std")
+        if self.dist == "relative" and not 0 < self.width < 1:
+            raise ParameterError(f"width must lie in (0, 1), got {self.width}", "width")
 
     def support(self, base: float) -> tuple[float, float]:
         """The range the draws can take (normal: mean +- 6 std)."""
@@ -98,8 +121,7 @@ class Distribution:
 
     def to_dict(self) -> dict[str, Any]:
         """The table `dist = ...` it was read from."""
-        keys = {"uniform": ("low", "high"), "loguniform": ("low", "high"), "normal": ("mean", "std")}
-        return {"dist": self.dist, **{k: getattr(self, k) for k in keys.get(self.dist, ("width",))}}
+        return {"dist": self.dist, **{k: getattr(self, k) for k in _DIST_KEYS[self.dist]}}
 
 
 def _in_range(name: str, lo: float, hi: float, label: str) -> None:
@@ -143,6 +165,8 @@ class SweepSpec:
     @staticmethod
     def from_toml(path: str | os.PathLike[str]) -> SweepSpec:
         """Reads a spec file; a relative `base` file is found next to it."""
+        if not isinstance(path, (str, os.PathLike)):
+            raise ParameterError(f"path must be a spec file's path, got {path!r:.80}", "path")
         with open(path, "rb") as f:
             data = tomllib.load(f)
         base = data.get("base", "default")
@@ -157,6 +181,10 @@ class SweepSpec:
         """Validates everything before any work starts; a bad field is a `ParameterError` naming it.
         (`check_relations=False` skips the check of every grid point, for the tasks of a spec
         already checked.)"""
+        if not isinstance(data, Mapping):
+            raise ParameterError(
+                f"spec must be a SweepSpec or a table (dict) of its fields, got {data!r:.80}", "spec"
+            )
         known = {
             "base", "hops", "seed", "timing", "control_variable", "controls", "initial_foot_height_m",
             "grid", "random", "samples", "chunk_runs", "rtol", "random_controls", "method",
@@ -337,7 +365,8 @@ class SweepSpec:
 
     def run(self, index: int) -> tuple[_core.Params, float, float, dict[str, float]]:
         """Run `index`: its parameters, control (NaN with `random_controls`: see
-        `run_controls`), initial height and the sampled values."""
+        `run_controls`), initial height and the sampled values. `index` lies in [0, n_runs)."""
+        index = self._index(index)
         rest, sample = divmod(index, self.samples)
         rest, h_index = divmod(rest, len(self.initial_foot_height_m))
         g_index, c_index = divmod(rest, len(self.controls))
@@ -359,12 +388,18 @@ class SweepSpec:
             raise _bad(err.name or "random", f"run {index} draws an invalid set: {err}") from err
         return params, self.controls[c_index], height, values
 
+    def _index(self, index: Any) -> int:
+        """A run's index, checked: an integer in [0, n_runs)."""
+        return integer("index", index, 0, self.n_runs - 1)
+
     def _rng(self, index: int) -> np.random.Generator:
         return np.random.Generator(np.random.Philox(key=[self.seed, index]))
 
     def run_controls(self, index: int) -> list[float]:
         """The per-hop controls of run `index`: its fixed control, or with `random_controls` one
-        uniform draw per hop from the run's own stream (independent of the parameter draws)."""
+        uniform draw per hop from the run's own stream (independent of the parameter draws).
+        `index` lies in [0, n_runs)."""
+        index = self._index(index)
         if self.random_controls is None:
             return [self.run(index)[1]]
         low, high = self.random_controls
@@ -419,8 +454,7 @@ def _random_controls(d: Any) -> tuple[float, float] | None:
 def _distribution(label: str, d: Any) -> Distribution:
     if not isinstance(d, Mapping) or d.get("dist") not in DISTRIBUTIONS:
         raise _bad(label, f"needs dist = one of {DISTRIBUTIONS}")
-    allowed = {"uniform": ("low", "high"), "loguniform": ("low", "high"), "normal": ("mean", "std")}
-    keys = allowed.get(d["dist"], ("width",))
+    keys = _DIST_KEYS[d["dist"]]
     extra = set(d) - {"dist", *keys}
     if extra:
         raise _bad(label, f"unknown keys {sorted(extra)} for {d['dist']}")
@@ -428,15 +462,10 @@ def _distribution(label: str, d: Any) -> Distribution:
     if missing:
         raise _bad(label, f"{d['dist']} needs {keys}")
     args = {k: _number(f"{label}.{k}", d[k]) for k in keys}
-    if "low" in args and not args["low"] < args["high"]:
-        raise _bad(label, f"low must be below high, got {args['low']} and {args['high']}")
-    if d["dist"] == "loguniform" and args["low"] <= 0:
-        raise _bad(label, "loguniform needs low > 0")
-    if "std" in args and args["std"] <= 0:
-        raise _bad(label, f"std must be > 0, got {args['std']}")
-    if "width" in args and not 0 < args["width"] < 1:
-        raise _bad(label, f"width must lie in (0, 1), got {args['width']}")
-    return Distribution(dist=str(d["dist"]), **args)
+    try:
+        return Distribution(dist=str(d["dist"]), **args)
+    except ParameterError as err:  # the distribution's own checks, in one place
+        raise _bad(label, str(err)) from None
 
 
 def _chunk_runs(spec: SweepSpec, chunk: int) -> range:
@@ -504,9 +533,24 @@ def _part(out: Path, chunk: int) -> Path:
 def run_chunk(spec_dict: dict[str, Any], out: str, chunk: int, threads: int = 0) -> int:
     """Runs one chunk of the spec `SweepSpec.to_dict(inline_base=True)` and writes its Parquet
     part atomically; returns the hops written (not counting the row of a run that finished
-    none). This is the task a Dask worker runs."""
+    none). This is the task a Dask worker runs. `chunk` lies in [0, n_chunks)."""
     spec = SweepSpec.from_dict(spec_dict, check_relations=False)
-    return _write_chunk(spec, Path(out), chunk, threads)
+    out_path = _folder("out", out)
+    chunk = integer("chunk", chunk, 0, spec.n_chunks - 1)
+    return _write_chunk(spec, out_path, chunk, threads)
+
+
+def _folder(name: str, value: Any) -> Path:
+    """A folder argument: a str or a path (not None, a number, ...)."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise ParameterError(f"{name} must be a folder path, got {value!r:.80}", name)
+    return Path(value)
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be True or False, got {value!r}", name)
+    return bool(value)
 
 
 def _temporary(final: Path) -> Path:
@@ -611,21 +655,23 @@ def run_sweep(
     process) leaves only complete parts, and `resume=True` runs the missing ones: the result has
     exactly the rows of an uninterrupted run. With `scheduler` (a Dask address such as
     `tcp://host:8786`, or a `distributed.Client`), chunks run as Dask tasks on the workers,
-    at most `max_in_flight` per worker at a time."""
+    at most `max_in_flight` per worker at a time. A bad argument is a `ParameterError` naming it."""
     # A SweepSpec built by hand or copied with dataclasses.replace is validated like a dict.
     if isinstance(spec, SweepSpec):
         # Validated from its values, keeping the base's name (a preset or file) for the record.
         spec = dataclasses.replace(SweepSpec.from_dict(spec.to_dict(inline_base=True)), base=spec.base)
     else:
         spec = SweepSpec.from_dict(spec)
+    out_path = _folder("out", out)
     threads = _integer({"threads": threads}, "threads", 0, 0, MAX_THREADS)
     max_in_flight = _integer({"max_in_flight": max_in_flight}, "max_in_flight", 1, 1)
+    resume = _flag("resume", resume)
+    quiet = _flag("quiet", quiet)
     if scheduler is not None and threads == 0:
         threads = 1  # one thread per task: the workers' own thread count sets the parallelism
     # Everything that can fail before the work (the options, the cluster) fails before the
     # folder is made, so a corrected call starts afresh instead of needing --resume.
     client, own_client = (None, False) if scheduler is None else _connect(scheduler)
-    out_path = Path(out)
     try:
         todo = _prepare(spec, out_path, resume)
     except BaseException:
@@ -652,11 +698,21 @@ def run_sweep(
 
 
 def _connect(scheduler: Any) -> tuple[Any, bool]:
-    """A Dask client for `scheduler` (an address or a Client) and whether this call owns it."""
+    """A Dask client for `scheduler` (an address, a Client or a Dask cluster) and whether this
+    call owns it."""
+    if isinstance(scheduler, str) and not scheduler.strip():
+        raise _bad("scheduler", "an empty address: give a Dask address such as tcp://host:8786")
     from distributed import Client
+    from distributed.deploy.cluster import Cluster
 
     if isinstance(scheduler, Client):
         return scheduler, False
+    if not isinstance(scheduler, (str, Cluster)):
+        raise _bad(
+            "scheduler",
+            f"must be a Dask address such as tcp://host:8786, a distributed.Client or a cluster, "
+            f"got {scheduler!r:.80}",
+        )
     try:
         return Client(scheduler, timeout=CONNECT_TIMEOUT), True
     except (OSError, TimeoutError) as err:
@@ -714,7 +770,7 @@ def read(out: str | os.PathLike[str]) -> Any:
     """The sweep's rows as one `pyarrow.Table`, ordered by run and hop."""
     import pyarrow.parquet as pq
 
-    parts = sorted(Path(out).glob("part-*.parquet"))
+    parts = sorted(_folder("out", out).glob("part-*.parquet"))
     if not parts:
         raise FileNotFoundError(f"no sweep parts in {out}")
     table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])
@@ -727,7 +783,11 @@ def _concat(tables: list[Any]) -> Any:
     return pa.concat_tables(tables)
 
 
-def iter_runs(spec: SweepSpec) -> Iterator[tuple[_core.Params, float, float, dict[str, float]]]:
-    """Every run of a spec, in order (for inspection; sweeps run them in chunks)."""
-    for i in range(spec.n_runs):
-        yield spec.run(i)
+def iter_runs(
+    spec: SweepSpec | Mapping[str, Any],
+) -> Iterator[tuple[_core.Params, float, float, dict[str, float]]]:
+    """Every run of a spec (a `SweepSpec`, or the dict `SweepSpec.from_dict` reads), in order
+    (for inspection; sweeps run them in chunks)."""
+    if not isinstance(spec, SweepSpec):
+        spec = SweepSpec.from_dict(spec)
+    return (spec.run(i) for i in range(spec.n_runs))

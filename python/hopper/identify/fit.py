@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .._checks import MAX_THREADS, integer, real
 from .._core import Params, param_fields
 from ..errors import HopperError, ParameterError
-from .log import RunLog
+from .log import RunLog, validate
 from .replay import Replayer, Response
 
 FD_STEP = 1e-3  # forward-difference step in scaled units (0.1 % of the start value)
@@ -27,6 +29,8 @@ PENALTY = 1e3  # residual (in noise units) of a parameter set that is invalid or
 # the previous stage's result (the late samples of a drop test, where the leg sticks wherever
 # friction leaves it, make the full objective rugged far from the optimum).
 HORIZONS = (0.15, 0.3, 0.5, 1.0)
+#: The robust losses of scipy's least_squares.
+LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 
 
 @dataclass
@@ -140,17 +144,61 @@ def _bounds(free: list[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def check_free(free: list[str], params: Params) -> list[str]:
-    """The free parameter names, checked: numeric fields of the parameter set, each once."""
+    """The free parameter names, checked: numeric fields of the parameter set, each once (one
+    name alone may be given as a str)."""
     known = [f["name"] for f in param_fields()]
+    if isinstance(free, str):
+        free = [free]
+    if free is not None and not isinstance(free, Sequence):
+        raise ParameterError(f"free must be a list of parameter names, got {free!r:.80}", "free")
     if not free:
         raise ParameterError("free: name at least one parameter to fit", "free")
     for name in free:
-        if name not in known:
+        if not isinstance(name, str) or name not in known:
             message = f"free: {name!r} is not a numeric parameter; known: {', '.join(known)}"
             raise ParameterError(message, "free")
     if len(set(free)) != len(free):
         raise ParameterError(f"free: a parameter is named twice in {free}", "free")
     return list(free)
+
+
+def _check_logs(logs: Any) -> list[RunLog]:
+    """The logs of a fit, each validated: a list of `RunLog`s (or one alone)."""
+    if isinstance(logs, RunLog):
+        logs = [logs]
+    if not isinstance(logs, Sequence) or isinstance(logs, str):
+        raise ParameterError(f"logs must be a list of RunLogs, got {logs!r:.80}", "logs")
+    if not logs:
+        raise ParameterError("logs: give at least one log", "logs")
+    for k, log in enumerate(logs):
+        if not isinstance(log, RunLog):
+            raise ParameterError(
+                f"logs[{k}] must be a RunLog (read_log, record_log), got {log!r:.80}", "logs"
+            )
+        validate(log)
+    return list(logs)
+
+
+def _check_horizons(horizons: Any) -> tuple[float, ...]:
+    """The fit's stages: a non-empty sequence of fractions of each log in (0, 1]."""
+    if isinstance(horizons, str) or not isinstance(horizons, (Sequence, np.ndarray)):
+        raise ParameterError(
+            f"horizons must be a sequence of fractions of each log in (0, 1], got {horizons!r:.80}",
+            "horizons",
+        )
+    values = tuple(real("horizons", h, finite=True) for h in horizons)
+    if not values:
+        raise ParameterError("horizons must hold at least one fraction of each log (e.g. (1.0,))", "horizons")
+    for h in values:
+        if not 0.0 < h <= 1.0:
+            raise ParameterError(f"horizons must be fractions of each log in (0, 1], got {h!r}", "horizons")
+    return values
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be True or False, got {value!r}", name)
+    return bool(value)
 
 
 class _Objective:
@@ -348,36 +396,51 @@ def identify(
     sample, each in its noise units. scipy's bounded trust-region least squares (trf) works on
     the parameters scaled by their start values, within their physical ranges, with a robust
     loss; the Jacobian is a forward difference whose perturbed sets are replayed in parallel.
-    The horizon grows in stages (`horizons`, fractions of each log), each stage starting from
-    the last; the channel noise is then re-estimated from the residuals and the fit polished
-    once with it. `valve="physical"` reads the logs' valve column as the valve's physical state
-    (replayed with no delay) instead of the command (format v1). The standard errors include
-    the sensor noise (inflated for its autocorrelation) and, with `restart_uncertainty`, the
-    measurement error of the restart states."""
+    The horizon grows in stages (`horizons`: a non-empty sequence of fractions of each log in
+    (0, 1], the last normally 1), each stage starting from the last; the channel noise is then
+    re-estimated from the residuals and the fit polished once with it. `valve="physical"` reads
+    the logs' valve column as the valve's physical state (replayed with no delay) instead of the
+    command (format v1). The standard errors include the sensor noise (inflated for its
+    autocorrelation) and, with `restart_uncertainty`, the measurement error of the restart
+    states. `logs` is a list of logs (or one log), each checked by `validate`; a bad argument
+    is a `ParameterError` naming it."""
     try:
         from scipy.optimize import least_squares
     except ImportError as err:  # pragma: no cover - scipy is in the identify extra
         raise ImportError('hopper identify needs scipy: pip install "hopper[identify]"') from err
 
     t0 = time.perf_counter()
+    if not isinstance(params, Params):
+        raise ParameterError(f"params must be a hopper.Params (the start), got {params!r:.80}", "params")
     free = check_free(free, params)
     given = params
-    if valve not in ("commanded", "physical"):
-        raise ParameterError(f"valve: {valve!r} is not one of ['commanded', 'physical']")
+    if not isinstance(valve, str) or valve not in ("commanded", "physical"):
+        raise ParameterError(f"valve: {valve!r} is not one of ['commanded', 'physical']", "valve")
     if valve == "physical":
         if "valve_delay_s" in free:
             raise ParameterError(
-                "free: valve_delay_s cannot be fitted from a log of the physical valve state"
+                "free: valve_delay_s cannot be fitted from a log of the physical valve state", "free"
             )
         params = params.replace(valve_delay_s=0.0)
-    if not logs:
-        raise ValueError("logs: give at least one log")
+    logs = _check_logs(logs)
+    max_rse = real("max_rse", max_rse)
     if not max_rse > 0.0:
         raise ParameterError(
             f"max_rse: the relative standard error above which a parameter is flagged must be > 0, "
             f"got {max_rse}",
             "max_rse",
         )
+    if not isinstance(loss, str) or loss not in LOSSES:
+        raise ParameterError(f"loss must be one of {list(LOSSES)}, got {loss!r}", "loss")
+    f_scale = real("f_scale", f_scale, finite=True)
+    if not f_scale > 0.0:
+        raise ParameterError(f"f_scale must be > 0 (noise units), got {f_scale}", "f_scale")
+    max_nfev = integer("max_nfev", max_nfev, minimum=1)
+    horizons = _check_horizons(horizons)
+    restart_uncertainty = _flag("restart_uncertainty", restart_uncertainty)
+    threads = integer("threads", threads, 0, MAX_THREADS)
+    ir_cutoff_hz = real("ir_cutoff_hz", ir_cutoff_hz)
+    rtol = real("rtol", rtol)
     start_values = np.array([float(getattr(params, n)) for n in free])
     scale = np.where(np.abs(start_values) > 0, np.abs(start_values), 1.0)
     lo, hi = _bounds(free, scale)

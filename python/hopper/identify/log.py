@@ -7,6 +7,8 @@ import csv
 import dataclasses
 import json
 import math
+import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,8 +16,10 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import integer, real
 from .._core import Params
 from ..control import Sensors
+from ..errors import ParameterError
 
 LOG_VERSION = "1"
 REQUIRED_COLUMNS = ("t_s", "stroke_m", "body_height_m", "valve")
@@ -31,7 +35,9 @@ _MAX_HEIGHT_M = 20.0  # a body 20 m above the ground is millimetres
 @dataclass
 class RunLog:
     """A telemetry table of one run (log format v1): one sample per row, NaN where a reading is
-    missing. Read one with `read_log`, make one with `record_log`."""
+    missing. Read one with `read_log`, make one with `record_log`. The columns may be given as
+    lists: they are stored as NumPy arrays (the readings as float64), a column that is not
+    numeric is a `ParameterError` naming it; `validate` checks the values."""
 
     t_s: np.ndarray
     stroke_m: np.ndarray
@@ -39,6 +45,16 @@ class RunLog:
     valve: np.ndarray
     metadata: dict[str, str] = field(default_factory=dict)
     source: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("t_s", "stroke_m", "body_height_m"):
+            setattr(self, name, _numeric_column(name, getattr(self, name), np.float64))
+        self.valve = _numeric_column("valve", self.valve, None)
+        if not isinstance(self.metadata, Mapping):
+            raise ParameterError(f"metadata must be a dict of str, got {self.metadata!r}", "metadata")
+        self.metadata = dict(self.metadata)
+        if not isinstance(self.source, str):
+            raise ParameterError(f"source must be a str, got {self.source!r}", "source")
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -64,54 +80,98 @@ class RunLog:
         return Params.from_toml_str(text) if text else None
 
 
+def _numeric_column(name: str, values: Any, dtype: Any) -> np.ndarray:
+    """A log column as a NumPy array (of `dtype`, or any real type when None); a `ParameterError`
+    naming it when it is not numbers (strings, None, a bool column)."""
+    try:
+        array = np.asarray(values, dtype=dtype)
+    except (TypeError, ValueError) as err:
+        raise ParameterError(f"{name} must be an array of numbers, got {values!r:.80}", name) from err
+    if values is None or array.dtype.kind not in "iuf":
+        raise ParameterError(f"{name} must be an array of numbers, got {values!r:.80}", name)
+    return array
+
+
 def validate(log: RunLog) -> RunLog:
-    """Checks a log and returns it; raises ValueError naming the problem: no rows,
-    time not strictly increasing, a column in the wrong unit (a factor of 1000: millimetres,
-    milliseconds), no valid sample of a reading, unknown valve codes. NaN readings are allowed."""
+    """Checks a log and returns it; raises a `ParameterError` (a ValueError) naming the problem:
+    no rows, a column that is not one-dimensional or not as long as `t_s`, time not strictly
+    increasing, a column in the wrong unit (a factor of 1000: millimetres, milliseconds), no
+    valid sample of a reading, an infinite reading, a missing or unknown valve code (0 closed,
+    1 supply, 2 exhaust; a fraction is unknown). NaN readings are allowed (a missing reading)."""
+    if not isinstance(log, RunLog):
+        raise ParameterError(f"log must be a hopper.identify.RunLog, got {log!r:.80}", "log")
     where = f" in {log.source}" if log.source else ""
+    if log.t_s.ndim != 1:
+        raise ParameterError(f"t_s{where} must be one-dimensional, got shape {log.t_s.shape}", "t_s")
     n = len(log)
     if n == 0:
-        raise ValueError(f"the log{where} is empty: no samples")
+        raise ParameterError(f"the log{where} is empty: no samples", "t_s")
     for name in REQUIRED_COLUMNS:
         if getattr(log, name).shape != (n,):
-            raise ValueError(f"column {name}{where} has {getattr(log, name).shape} rows, t_s has {n}")
+            raise ParameterError(
+                f"column {name}{where} has {getattr(log, name).shape} rows, t_s has {n}", name
+            )
     t = log.t_s
     if not np.all(np.isfinite(t)):
         row = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise ValueError(f"t_s{where} is missing or not finite at row {row}")
+        raise ParameterError(f"t_s{where} is missing or not finite at row {row}", "t_s")
     if n < 2:
-        raise ValueError(f"the log{where} has one sample; a fit needs a time series")
+        raise ParameterError(f"the log{where} has one sample; a fit needs a time series", "t_s")
     dt = np.diff(t)
     if np.any(dt <= 0):
         row = int(np.flatnonzero(dt <= 0)[0]) + 1
-        raise ValueError(
-            f"t_s{where} is not strictly increasing: row {row} has t = {t[row]} s after {t[row - 1]} s"
+        raise ParameterError(
+            f"t_s{where} is not strictly increasing: row {row} has t = {t[row]} s after {t[row - 1]} s",
+            "t_s",
         )
     median_dt = float(np.median(dt))
     if median_dt > _MAX_INTERVAL_S:
-        raise ValueError(
+        raise ParameterError(
             f"t_s{where} looks like milliseconds, not seconds: median sample interval {median_dt:g} "
-            f"(a 500 Hz log has 0.002 s); divide by 1000"
+            f"(a 500 Hz log has 0.002 s); divide by 1000",
+            "t_s",
         )
     for name, limit, unit in (
         ("stroke_m", _MAX_STROKE_M, "stroke"),
         ("body_height_m", _MAX_HEIGHT_M, "height"),
     ):
         values = getattr(log, name)
+        infinite = np.flatnonzero(np.isinf(values))
+        if infinite.size:
+            row = int(infinite[0])
+            raise ParameterError(
+                f"{name}{where} is infinite at row {row} ({values[row]}); a missing reading is NaN", name
+            )
         finite = values[np.isfinite(values)]
         if finite.size == 0:
-            raise ValueError(f"{name}{where} has no valid sample (all NaN)")
+            raise ParameterError(f"{name}{where} has no valid sample (all NaN)", name)
         top = float(np.max(np.abs(finite)))
         if top > limit:
-            raise ValueError(
+            raise ParameterError(
                 f"{name}{where} looks like millimetres, not metres: |{unit}| up to {top:g} "
-                f"(the physical range ends near {limit:g} m); divide by 1000"
+                f"(the physical range ends near {limit:g} m); divide by 1000",
+                name,
             )
-    codes = np.unique(log.valve)
-    bad = [int(c) for c in codes if int(c) not in VALVE_CODES]
-    if bad:
-        raise ValueError(f"valve{where} has codes {bad}; allowed 0 closed, 1 supply, 2 exhaust")
+    _check_valve(np.asarray(log.valve, dtype=np.float64), where)
     return log
+
+
+def _check_valve(valve: np.ndarray, where: str) -> None:
+    """Raises a `ParameterError` naming the first row of a missing (NaN) or unknown valve code
+    (a fraction too: the cast to int8 would truncate 1.5 to 1, and wrap 256 to 0)."""
+    if valve.size and not np.all(np.isfinite(valve)):
+        row = int(np.flatnonzero(~np.isfinite(valve))[0])
+        raise ParameterError(
+            f"valve{where} is missing at row {row}; the commanded valve must be logged", "valve"
+        )
+    bad_codes = [c for c in np.unique(valve) if c not in VALVE_CODES]
+    if bad_codes:
+        row = int(np.flatnonzero(np.isin(valve, bad_codes))[0])
+        raise ParameterError(
+            f"valve{where} has codes {', '.join(f'{c:g}' for c in bad_codes)} (first at row {row}); "
+            "allowed 0 closed, 1 supply, 2 exhaust",
+            "valve",
+        )
 
 
 def _float_column(table: dict[str, Any], name: str) -> np.ndarray:
@@ -126,17 +186,8 @@ def _from_columns(columns: dict[str, Any], metadata: dict[str, str], source: str
             f"format v1 needs {', '.join(REQUIRED_COLUMNS)}"
         )
     valve_raw = np.asarray(columns["valve"], dtype=np.float64)
-    if valve_raw.size and not np.all(np.isfinite(valve_raw)):
-        row = int(np.flatnonzero(~np.isfinite(valve_raw))[0])
-        raise ValueError(f"valve in {source} is missing at row {row}; the commanded valve must be logged")
     # Checked before the cast to int8, which would wrap 256 to 0 (and truncate 1.5 to 1).
-    bad_codes = [c for c in np.unique(valve_raw) if c not in VALVE_CODES]
-    if bad_codes:
-        row = int(np.flatnonzero(np.isin(valve_raw, bad_codes))[0])
-        raise ValueError(
-            f"valve in {source} has codes {', '.join(f'{c:g}' for c in bad_codes)} (first at row {row}); "
-            "allowed 0 closed, 1 supply, 2 exhaust"
-        )
+    _check_valve(valve_raw, f" in {source}")
     log = RunLog(
         t_s=_float_column(columns, "t_s"),
         stroke_m=_float_column(columns, "stroke_m"),
@@ -171,6 +222,8 @@ def _read_csv(path: Path) -> dict[str, list[float]]:
 def read_log(path: str | Path) -> RunLog:
     """Reads and validates a run log (`.parquet` or `.csv`, format v1). Bad logs raise
     ValueError naming the problem (see `validate`); a missing file raises OSError."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"path must be a file path, got {path!r:.80}", "path")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no log file {path}")
@@ -194,6 +247,10 @@ def read_log(path: str | Path) -> RunLog:
 def write_log(log: RunLog, path: str | Path, extra: dict[str, np.ndarray] | None = None) -> Path:
     """Writes a log in format v1 (`.parquet` with its metadata, or `.csv`); `extra` columns
     (e.g. `hop`) are appended."""
+    if not isinstance(log, RunLog):
+        raise ParameterError(f"log must be a hopper.identify.RunLog, got {log!r:.80}", "log")
+    if not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"path must be a file path, got {path!r:.80}", "path")
     path = Path(path)
     columns: dict[str, np.ndarray] = {
         "t_s": log.t_s,
@@ -257,6 +314,20 @@ def _write_hops(hops: dict[str, Any], log: RunLog, path: Path, offset_m: float) 
         pq.write_table(pa.table(table), sibling)
 
 
+def _controls(controls: Any) -> list[float]:
+    """`record_log`'s per-hop strokes: None (0.13 m), one number, or a non-empty list of finite numbers."""
+    if controls is None:
+        return [0.13]
+    if isinstance(controls, np.ndarray):
+        controls = controls.reshape(-1).tolist()
+    elif isinstance(controls, (str, bytes)) or not isinstance(controls, Sequence):
+        controls = [controls]
+    values = [real("controls", v, finite=True) for v in controls]
+    if not values:
+        raise ParameterError("controls must hold at least one stroke (m), got an empty list", "controls")
+    return values
+
+
 def record_log(
     params: Params,
     experiment: str = "drop",
@@ -273,34 +344,54 @@ def record_log(
     loop at the IR rate (500 Hz) reads the encoder (quantised) and the IR (noise, low-pass),
     commands the valve on its ticks and logs the command. `experiment` is "drop" (valve closed,
     released at rest with the foot at `height_m`) or "hops" (open-loop stroke timing from
-    standing, one `controls` value per hop, the last repeating). `dropout` is the fraction of
-    readings lost (NaN, drawn from `seed`). Written to `path` (with the `.hops` sibling for
-    hops) if given; use it to try `hopper identify` without hardware."""
-    if experiment not in EXPERIMENTS:
-        raise ValueError(f"experiment {experiment!r} is not one of {list(EXPERIMENTS)}")
+    standing, one `controls` value per hop, the last repeating; default 0.13 m). `dropout` is
+    the fraction of readings lost (NaN, drawn from `seed`, an integer in [-2^63, 2^64) taken
+    modulo 2^64 as by `hopper.simulate`). Written to `path` (with the `.hops` sibling for
+    hops) if given; use it to try `hopper identify` without hardware. A bad argument is a
+    `ParameterError` naming it."""
+    if not isinstance(params, Params):
+        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+    if not isinstance(experiment, str) or experiment not in EXPERIMENTS:
+        raise ParameterError(
+            f"experiment must be one of {list(EXPERIMENTS)}, got {experiment!r}", "experiment"
+        )
+    # The seed rule of `hopper.simulate`: an integer in [-2^63, 2^64), taken modulo 2^64.
+    seed = integer("seed", seed, minimum=-(2**63))
+    core_seed = seed % 2**64
+    if path is not None and not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"path must be a file path or None, got {path!r:.80}", "path")
+    duration_s = real("duration_s", duration_s)
+    height_m = real("height_m", height_m)
+    dropout = real("dropout", dropout)
     if not 0.0 <= dropout < 1.0:
-        raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
-    sensors = sensors or Sensors()
+        raise ParameterError(f"dropout must lie in [0, 1), got {dropout}", "dropout")
+    control_list = _controls(controls)
+    if sensors is None:
+        sensors = Sensors()
+    elif not isinstance(sensors, Sensors):
+        raise ParameterError(
+            f"sensors must be a hopper.control.Sensors or None, got {sensors!r:.80}", "sensors"
+        )
     raw = _core.record_experiment(
         params,
         experiment,
         duration_s=duration_s,
         height_m=height_m,
-        controls=list(controls or [0.13]),
+        controls=control_list,
         sensors=sensors.as_tuple(),
-        seed=seed,
+        seed=core_seed,
     )
     stroke = np.array(raw["stroke_m"], dtype=np.float64)
     body = np.array(raw["body_height_m"], dtype=np.float64)
     if dropout > 0.0:
-        rng = np.random.default_rng(seed + 0x5EED)
+        rng = np.random.default_rng(core_seed + 0x5EED)
         stroke[rng.random(stroke.size) < dropout] = math.nan
         body[rng.random(body.size) < dropout] = math.nan
     experiment_meta = {"experiment": experiment, "duration_s": duration_s, "seed": seed}
     if experiment == "drop":
         experiment_meta["height_m"] = height_m
     else:
-        experiment_meta["controls"] = list(controls or [0.13])
+        experiment_meta["controls"] = control_list
     log = RunLog(
         t_s=np.asarray(raw["t_s"], dtype=np.float64),
         stroke_m=stroke,

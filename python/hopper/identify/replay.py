@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
+from .._checks import MAX_THREADS, integer, real
 from .._core import Params
 from ..errors import ParameterError
 from .log import RunLog
@@ -51,8 +52,12 @@ class Replayer:
         threads: int = 0,
         restarts: bool = True,
     ) -> None:
-        if int(threads) < 0:
-            raise ParameterError(f"threads: must be >= 0 (0: one per core), got {threads}", "threads")
+        if not isinstance(log, RunLog):
+            raise ParameterError(f"log must be a hopper.identify.RunLog, got {log!r:.80}", "log")
+        if not isinstance(params, Params):
+            raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+        threads = integer("threads", threads, 0, MAX_THREADS)
+        rtol = real("rtol", rtol)
         if not (math.isfinite(rtol) and rtol > 0.0):
             raise ParameterError(f"rtol: the replay tolerance must be finite and > 0, got {rtol}", "rtol")
         self.log = log

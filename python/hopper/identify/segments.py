@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._checks import real
 from .._core import Params
 from ..errors import ParameterError
 from .log import RunLog
@@ -23,6 +24,7 @@ MAX_FLIGHT_GAP_S = 0.02
 def filter_alpha(ir_cutoff_hz: float, interval_s: float) -> float:
     """Gain of the IR's first-order low-pass per sample (1: unfiltered), as in the sensor model;
     a cutoff of 0 means no filter, a negative or NaN one is a `ParameterError`."""
+    ir_cutoff_hz = real("ir_cutoff_hz", ir_cutoff_hz)
     if not ir_cutoff_hz >= 0.0:
         raise ParameterError(
             f"ir_cutoff_hz: the IR low-pass cutoff must be >= 0 Hz (0: no filter), got {ir_cutoff_hz}",

@@ -12,11 +12,13 @@ from typing import Any
 
 import numpy as np
 
+from .. import _core
+from .._checks import integer, real
 from .._loading import load_params
 from ..analysis import MONTE_CARLO_FIELDS
 from ..control import control_limits
 from ..errors import ParameterError
-from ..sweep import SPEC_FILE
+from ..sweep import MAX_HOPS_PER_RUN, MAX_INITIAL_HEIGHT_M, SPEC_FILE
 
 #: Inputs an inverse model may take (`h_k` is the apex the hop starts from, the target the apex
 #: it should reach); the Rust controller computes the same ones from the apexes it measures.
@@ -51,14 +53,39 @@ def dataset_spec(
     random height in ``[0, max_initial_height_m]``; with ``randomise > 0`` every field in
     `fields` is drawn within +-randomise of the preset (domain randomisation). `control_range`
     narrows the controls drawn (default: the actuator limits; for the duty cycle from 0.35,
-    since below about 0.3 the `default` robot stops hopping, which ends the run)."""
-    if runs < 1 or hops < 2:
-        raise ParameterError("a dataset needs runs >= 1 and hops >= 2", "runs")
+    since below about 0.3 the `default` robot stops hopping, which ends the run).
+    `randomise` lies in [0, 1) (a relative width), `max_initial_height_m` in (0, 100] m, `seed`
+    in [0, 2^64); a bad argument is a `ParameterError` naming it."""
+    runs = integer("runs", runs, 1, 2**63 - 1)
+    hops = integer("hops", hops, 2, MAX_HOPS_PER_RUN)
+    seed = integer("seed", seed, 0, 2**64 - 1)
+    chunk_runs = integer("chunk_runs", chunk_runs, 1, 2**63 - 1)
+    if not isinstance(base, (str, os.PathLike)):
+        raise ParameterError(f"base must be a preset name or a parameter file, got {base!r:.80}", "base")
+    base = os.fspath(base)
+    randomise = real("randomise", randomise, finite=True)
+    if not 0.0 <= randomise < 1.0:
+        raise ParameterError(
+            f"randomise must lie in [0, 1) (+-randomise of each field; 0: none), got {randomise}", "randomise"
+        )
+    fields = _names("fields", fields, [f["name"] for f in _core.param_fields()])
+    max_initial_height_m = real("max_initial_height_m", max_initial_height_m, finite=True)
+    if not 0.0 < max_initial_height_m <= MAX_INITIAL_HEIGHT_M:
+        raise ParameterError(
+            f"max_initial_height_m must lie in (0, {MAX_INITIAL_HEIGHT_M:g}] m, got {max_initial_height_m}",
+            "max_initial_height_m",
+        )
     params = load_params(base)
     d = params.to_dict()
     limit_low, limit_high = control_limits(params, control_variable or "stroke")
     if control_range is not None:
-        low, high = (float(v) for v in control_range)
+        try:
+            low_in, high_in = control_range
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"control_range must be a pair (LOW, HIGH), got {control_range!r:.80}", "control_range"
+            ) from None
+        low, high = real("control_range", low_in), real("control_range", high_in)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ParameterError(
                 f"control_range: need finite LOW < HIGH, got ({low:g}, {high:g})", "control_range"
@@ -95,6 +122,18 @@ def dataset_spec(
             if gap < 0:
                 del spec["random"]["dynamic_friction_n"]
     return spec
+
+
+def _names(name: str, values: Any, known: Sequence[str]) -> tuple[str, ...]:
+    """A sequence of names each in `known` (one name alone may be a str), else a `ParameterError`."""
+    if isinstance(values, str):
+        values = (values,)
+    if not isinstance(values, Sequence):
+        raise ParameterError(f"{name} must be a sequence of names, got {values!r:.80}", name)
+    unknown = [v for v in values if not isinstance(v, str) or v not in known]
+    if unknown:
+        raise ParameterError(f"{name}: unknown {unknown} (known: {list(known)})", name)
+    return tuple(values)
 
 
 def make_dataset(
@@ -138,10 +177,16 @@ def training_arrays(
     `pyarrow.Table` of its rows): hop ``i`` of a run gives ``inputs -> control`` with the
     apex it started from (the previous hop's, or the release height for the first hop) and
     the apex it reached as the target. Rows whose inputs are unknown (e.g. the apex change of
-    a run's first hop) are dropped."""
-    unknown = [name for name in inputs if name not in FEATURES]
-    if unknown or not inputs:
-        raise ParameterError(f"inputs: unknown {unknown} (known: {list(FEATURES)})", "inputs")
+    a run's first hop) are dropped. A bad argument is a `ParameterError` naming it."""
+    inputs = _names("inputs", inputs, list(FEATURES))
+    if not inputs:
+        raise ParameterError(f"inputs: name at least one (known: {list(FEATURES)})", "inputs")
+    if control_variable not in ("stroke", "duty"):
+        raise ParameterError(
+            f"control_variable must be 'stroke' or 'duty', got {control_variable!r}", "control_variable"
+        )
+    if not isinstance(base, str):
+        raise ParameterError(f"base must be a preset name or a parameter file, got {base!r:.80}", "base")
     if isinstance(source, (str, os.PathLike)):
         from ..sweep import read
 
@@ -150,9 +195,15 @@ def training_arrays(
         meta = _spec_of(source)
         control_variable = meta.get("control_variable") or control_variable
         base = meta.get("base", base)
-    else:
+    elif isinstance(getattr(source, "column_names", None), list) and hasattr(source, "sort_by"):
         _check_columns(source.column_names, "the table")
         table = source.sort_by([("run", "ascending"), ("hop", "ascending")])
+    else:
+        raise ParameterError(
+            "source must be a dataset folder (make_dataset) or a pyarrow.Table of its rows, "
+            f"got {source!r:.80}",
+            "source",
+        )
     run = table.column("run").to_numpy()
     hop = table.column("hop").to_numpy()
     u = table.column("control").to_numpy()

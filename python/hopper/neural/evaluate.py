@@ -7,8 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
+from .._checks import MAX_THREADS, integer
 from ..batch import simulate_many
 from ..control import control_limits
+from ..errors import ParameterError
 from .network import Network
 
 #: The inputs known when a robot is released at an apex: the rest of the history is not.
@@ -60,6 +62,22 @@ class ClosedLoopError:
         }
 
 
+def _heights(name: str, values: np.ndarray | None) -> np.ndarray:
+    """Apex heights (m): nine from 0.05 to 0.22 m when None, else a non-empty 1-D array of finite
+    heights >= 0."""
+    if values is None:
+        return np.linspace(0.05, 0.22, 9)
+    try:
+        heights = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ParameterError(f"{name} must be a 1-D array of heights (m), got {values!r:.80}", name) from err
+    if heights.ndim != 1 or heights.size == 0:
+        raise ParameterError(f"{name} must be a non-empty 1-D array of heights (m), got {values!r:.80}", name)
+    if not (np.all(np.isfinite(heights)) and np.all(heights >= 0.0)):
+        raise ParameterError(f"{name} must be finite heights >= 0 m, got {values!r:.80}", name)
+    return heights
+
+
 def closed_loop_error(
     network: Network,
     params: _core.Params,
@@ -73,12 +91,18 @@ def closed_loop_error(
     change 0 and, for a net that reads the last hop, previous apex = start and previous control
     = the control that holds it (from the one-hop map). The error is NaN for a target out of one
     hop's reach from its start (per the one-hop map at 201 controls) and for a start no control
-    holds."""
-    starts = np.linspace(0.05, 0.22, 9) if starts_m is None else np.asarray(starts_m, dtype=np.float64)
-    targets = np.linspace(0.05, 0.22, 9) if targets_m is None else np.asarray(targets_m, dtype=np.float64)
+    holds. `starts_m` and `targets_m` are 1-D arrays of finite heights >= 0 (default: nine from
+    0.05 to 0.22 m); a bad argument is a `ParameterError` naming it."""
+    if not isinstance(network, Network):
+        raise ParameterError(f"network must be a hopper.neural.Network, got {network!r:.80}", "network")
+    if not isinstance(params, _core.Params):
+        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+    starts = _heights("starts_m", starts_m)
+    targets = _heights("targets_m", targets_m)
+    threads = integer("threads", threads, 0, MAX_THREADS)
     unknown = [name for name in network.inputs if name not in HOLD_INPUTS]
     if unknown:
-        raise ValueError(f"closed_loop_error: the inputs {unknown} are not known at a release")
+        raise ParameterError(f"closed_loop_error: the inputs {unknown} are not known at a release", "network")
     s, t = np.meshgrid(starts, targets, indexing="ij")
     values = {"apex_m": s.ravel(), "apex_change_m": np.zeros(s.size), "target_apex_m": t.ravel()}
     hold, lowest, highest = _hold_and_reach(params, starts, network.control_variable)

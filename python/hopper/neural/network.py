@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from ..errors import HopperError, ModelFileError
+from ..errors import HopperError, ModelFileError, ParameterError
 
 #: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
 #: `hopper train` recreates it (docs/neural.md gives the commands).
@@ -23,6 +23,8 @@ DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "default.saf
 
 def params_hash(params: _core.Params) -> str:
     """The hash stored with a net of the parameter set it was trained on (of its TOML form)."""
+    if not isinstance(params, _core.Params):
+        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
     return hashlib.sha256(params.to_toml().encode()).hexdigest()[:16]
 
 
@@ -94,6 +96,19 @@ def _check_hashes(core: _core.Network, data: bytes) -> None:
             )
 
 
+def _column(name: str, values: Any) -> np.ndarray:
+    """One input of `Network.predict` given by name: a number or a 1-D array of numbers."""
+    try:
+        column = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ParameterError(
+            f"inputs: {name} must be an array of numbers, got {values!r:.80}", "inputs"
+        ) from err
+    if values is None or column.ndim > 1:
+        raise ParameterError(f"inputs: {name} must be a 1-D array of numbers, got {values!r:.80}", "inputs")
+    return column.reshape(-1)
+
+
 class Network:
     """A trained net (see `docs/neural.md` for the file layout). The weights are parsed and
     evaluated by the Rust core, the same code that runs inside closed-loop sweeps; loading
@@ -107,7 +122,12 @@ class Network:
     def load(cls, source: str | os.PathLike[str] = "default") -> Network:
         """Reads a weights file, or a shipped net by name: ``"default"`` (duty cycle) or
         ``"default-stroke"`` (pressurisation stroke), both for the `default` preset. A corrupt
-        or foreign file raises `ModelFileError` saying what is wrong."""
+        or foreign file, a folder or a missing file raises `ModelFileError` saying what is wrong;
+        a `source` that is not a name or a path (or is empty) is a `ParameterError`."""
+        if not isinstance(source, (str, os.PathLike)) or not os.fspath(source):
+            raise ParameterError(
+                f"source must be a shipped net's name or a weights file's path, got {source!r:.80}", "source"
+            )
         shipped = DEFAULT_MODEL.parent / f"{source}.safetensors"
         path = (
             shipped if isinstance(source, str) and "/" not in source and shipped.is_file() else Path(source)
@@ -117,6 +137,10 @@ class Network:
         except FileNotFoundError as err:
             shipped_names = sorted(p.stem for p in DEFAULT_MODEL.parent.glob("*.safetensors"))
             raise ModelFileError(f"no model file at {path} (nets shipped: {shipped_names})") from err
+        except IsADirectoryError as err:
+            raise ModelFileError(f"{path} is a folder, not a model file (a .safetensors file)") from err
+        except OSError as err:
+            raise ModelFileError(f"cannot read the model file {path}: {err.strerror or err}") from err
         try:
             core = _core.Network(data)
             _check_hashes(core, data)
@@ -126,7 +150,11 @@ class Network:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Network:
-        """A net from the bytes of a weights file, checked like `load`."""
+        """A net from the bytes of a weights file (`bytes`, `bytearray` or `memoryview`), checked
+        like `load`."""
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            raise ParameterError(f"data must be the bytes of a weights file, got {data!r:.80}", "data")
+        data = bytes(data)
         core = _core.Network(data)
         _check_hashes(core, data)
         return cls(core)
@@ -162,17 +190,47 @@ class Network:
         return dict(json.loads(raw)) if raw else {}
 
     def predict(self, inputs: Any) -> np.ndarray:
-        """The control for each row: `inputs` is an array of shape ``(n, n_inputs)`` or a
-        mapping from input name to a 1-D array."""
-        if hasattr(inputs, "keys"):
-            missing = [name for name in self.inputs if name not in inputs]
+        """The control for each row: `inputs` is an array of shape ``(n, n_inputs)`` (one row
+        alone may be 1-D) or a mapping from input name to a 1-D array, all of one length. A
+        NaN or infinite input, a wrong shape or a non-numeric value is a `ParameterError`
+        naming `inputs` (and the input and row of a non-finite value)."""
+        names = self.inputs
+        shape = f"(n, {len(names)}) of {', '.join(names)}"
+        if hasattr(inputs, "keys"):  # a dict, or a table with named columns (a DataFrame)
+            missing = [name for name in names if name not in inputs]
             if missing:
-                raise ValueError(f"inputs: missing {missing} (the net takes {self.inputs})")
-            x = np.column_stack([np.asarray(inputs[name], dtype=np.float64) for name in self.inputs])
+                raise ParameterError(f"inputs: missing {missing} (the net takes {names})", "inputs")
+            columns = [_column(name, inputs[name]) for name in names]
+            lengths = {c.size for c in columns}
+            if len(lengths) > 1:
+                found = {name: c.size for name, c in zip(names, columns, strict=True)}
+                raise ParameterError(f"inputs: the columns differ in length: {found}", "inputs")
+            x = np.column_stack(columns) if columns else np.zeros((0, 0))
         else:
-            x = np.asarray(inputs, dtype=np.float64)
+            try:
+                x = np.asarray(inputs, dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise ParameterError(
+                    f"inputs must be an array of shape {shape}, got {inputs!r:.80}", "inputs"
+                ) from err
+            if inputs is None or x.ndim not in (1, 2):
+                got = f"shape {x.shape}" if isinstance(inputs, np.ndarray) else f"{inputs!r:.80}"
+                raise ParameterError(f"inputs must be an array of shape {shape}, got {got}", "inputs")
             if x.ndim == 1:
                 x = x[None, :]
+            if x.shape[1] != len(names):
+                raise ParameterError(
+                    f"inputs: expected {len(names)} columns ({', '.join(names)}), got shape {x.shape}",
+                    "inputs",
+                )
+        bad = np.argwhere(~np.isfinite(x))
+        if bad.size:
+            row, col = (int(v) for v in bad[0])
+            raise ParameterError(
+                f"inputs: {names[col]} is not finite at row {row} ({x[row, col]}); the net needs "
+                "finite inputs",
+                "inputs",
+            )
         return np.asarray(self.core.predict(np.ascontiguousarray(x)))
 
     def __repr__(self) -> str:
