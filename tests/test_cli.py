@@ -119,7 +119,18 @@ def test_bench_rejects_empty_work(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--method must be among" in capsys.readouterr().err
 
 
-BAD_VALUES = {"0", "-3", "nan", "-1", "99999999999999999999999", "-0.1", "100000", "2000000000000"}
+BAD_VALUES = {
+    "0",
+    "-3",
+    "nan",
+    "-1",
+    "99999999999999999999999",
+    "-0.1",
+    "1.5",
+    "1e300",
+    "100000",
+    "2000000000000",
+}
 
 
 @pytest.mark.parametrize(
@@ -134,6 +145,8 @@ BAD_VALUES = {"0", "-3", "nan", "-1", "99999999999999999999999", "-0.1", "100000
         ("hil", "--pty", "--duration-s", "nan"),
         ("hil", "--pty", "--watchdog-ms", "-1"),
         ("dataset", "--randomise", "-0.1", "--out", "never"),
+        ("dataset", "--randomise", "1.5", "--out", "never"),
+        ("control", "--rate-hz", "1e300"),
         ("sweep", "examples/sweep.toml", "--out", "never", "--threads", "100000"),
         ("bench", "--runs", "2000000000000"),
     ],

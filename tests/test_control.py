@@ -294,6 +294,7 @@ def test_limits_are_any_pair() -> None:
         (NeuroPD(setpoint=0.2, model=None), "model"),
         (NeuroPD(setpoint=0.2, model=1.0), "model"),
         (NeuroPD(setpoint=0.2, model=b"junk"), "model"),
+        (NeuroPD(setpoint=0.2, model=""), "model"),
         (NeuroPD(setpoint=0.2, adapt=1), "adapt"),
         (NeuroPD(setpoint=0.2, adapt={"forgetting": 0.9}), "adapt"),
         (NeuroPD(setpoint=0.2, band=1), "band"),

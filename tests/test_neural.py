@@ -137,6 +137,11 @@ def test_mu_never_underflows_to_zero() -> None:
         ("min_grad", -1.0),
         ("goal", -1.0),
         ("chunk", 0),
+        ("chunk", 1.5),
+        ("epochs", "x"),
+        ("min_grad", float("nan")),
+        ("goal", float("inf")),
+        ("mu", "x"),
     ],
 )
 def test_bad_lm_settings_are_named(field: str, value: float) -> None:
@@ -372,6 +377,16 @@ def test_bad_settings_are_named(small_data: neural.TrainingData) -> None:
         (TrainSettings(split=(0, 0, 1)), "split"),
         (TrainSettings(split=(float("nan"), 0.5, 0.5)), "split"),
         (TrainSettings(scaling="zscore"), "scaling"),
+        # A NaN learning rate would train NaN weights; the others reach torch or numpy unchecked.
+        (TrainSettings(method="adam", learning_rate=float("nan")), "learning_rate"),
+        (TrainSettings(hidden=(1.5,)), "hidden"),
+        (TrainSettings(hidden="15"), "hidden"),  # type: ignore[arg-type]
+        (TrainSettings(epochs=2.5), "epochs"),  # type: ignore[arg-type]
+        (TrainSettings(seed=-1), "seed"),
+        (TrainSettings(batch_size=0), "batch_size"),
+        (TrainSettings(max_fail=0), "max_fail"),
+        (TrainSettings(chunk=True), "chunk"),
+        (TrainSettings(split=("a", 0.5, 0.5)), "split"),  # type: ignore[arg-type]
     ]:
         with pytest.raises(ParameterError, match=name) as info:
             neural.train(small_data, settings, progress=False)

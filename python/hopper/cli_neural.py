@@ -127,7 +127,7 @@ def add_subcommands(sub: Any) -> None:
         "--control-range", metavar="LOW,HIGH", help="controls drawn in this range (default: limits)"
     )
     ds.add_argument(
-        "--randomise", type=_args.non_negative, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%"
+        "--randomise", type=_args.fraction, default=0.0, help="domain randomisation, e.g. 0.1 = +-10 %%"
     )
     ds.add_argument("--seed", type=_args.seed, default=0)
     ds.add_argument("--threads", type=_args.threads, default=0, help="threads (0: one per core)")

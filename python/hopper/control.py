@@ -253,7 +253,7 @@ class NeuroPD(BuiltinController):
 
         if isinstance(self.model, Network):
             return self.model
-        if not isinstance(self.model, (str, os.PathLike)):
+        if not isinstance(self.model, (str, os.PathLike)) or self.model == "":
             raise ParameterError(
                 f"model must be a hopper.neural.Network, a shipped net's name or a weights file's path, "
                 f"got {self.model!r}",

@@ -12,9 +12,18 @@ from typing import Any
 from .. import _args
 from .._loading import load_params
 from ..errors import InterruptedRun, ParameterError
+from . import messages as m
 from .controllers import CONTROLLERS, make_controller
 
 # The device, driver, log and loop modules (pyserial, pyarrow, ptys) load when a command runs.
+
+
+def _rate_hz(text: str) -> float:
+    """A telemetry rate a device applies: above 0, at most the protocol's 1000 Hz."""
+    value = _args.positive(text)
+    if value > m.MAX_TELEMETRY_HZ:
+        raise argparse.ArgumentTypeError(f"must be at most {m.MAX_TELEMETRY_HZ} Hz, got {text}")
+    return value
 
 
 def _schedule(text: str) -> float | list[tuple[float, float]]:
@@ -193,7 +202,7 @@ def add_subcommands(sub: Any) -> None:
     ctl.add_argument("--ki", type=_args.finite)
     ctl.add_argument("--kd", type=_args.finite)
     ctl.add_argument("--initial", type=_args.finite, help="control of the first hop (m or duty)")
-    ctl.add_argument("--rate-hz", type=_args.positive, default=500.0, help="telemetry rate (default 500)")
+    ctl.add_argument("--rate-hz", type=_rate_hz, default=500.0, help="telemetry rate (default 500)")
     ctl.add_argument("--watchdog-ms", type=_args.count, default=200, help="device watchdog to configure (ms)")
     ctl.add_argument("--baud", type=_args.count, default=115200, help="serial line speed (default 115200)")
     ctl.add_argument(

@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 
+from .._checks import integer, real
 from ..errors import ParameterError
 
 Tensor = torch.Tensor
@@ -37,6 +38,10 @@ class LMSettings:
     chunk: int = 8192
 
     def __post_init__(self) -> None:
+        for name in ("epochs", "max_fail", "chunk"):
+            integer(name, getattr(self, name), minimum=1)
+        for name in ("mu", "mu_dec", "mu_inc", "mu_max", "min_grad", "goal"):
+            real(name, getattr(self, name), finite=True)
         checks = [
             ("epochs", self.epochs >= 1, ">= 1"),
             ("mu", math.isfinite(self.mu) and self.mu > 0, "> 0 and finite (mu_inc could never raise 0)"),

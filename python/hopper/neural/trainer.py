@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 import time
 from collections.abc import Sequence
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._checks import integer, real
 from .._loading import load_params
 from ..errors import ParameterError
 from .data import TrainingData
@@ -48,20 +50,32 @@ class TrainSettings:
         return self.epochs or {"lm": 1750, "adam": 300, "lbfgs": 200}[self.method]
 
     def validate(self) -> None:
+        """Every field checked: a bad one is a `ParameterError` naming it."""
         if self.method not in METHODS:
             raise ParameterError(f"method: {self.method!r} is not one of {METHODS}", "method")
-        if not self.hidden or any(int(h) < 1 for h in self.hidden):
-            raise ParameterError(f"hidden: need widths >= 1, got {self.hidden}", "hidden")
+        if (
+            isinstance(self.hidden, (str, bytes))
+            or not isinstance(self.hidden, Sequence)
+            or not self.hidden
+            or any(isinstance(h, bool) or not isinstance(h, numbers.Integral) or h < 1 for h in self.hidden)
+        ):
+            raise ParameterError(f"hidden: need a sequence of widths >= 1, got {self.hidden!r}", "hidden")
         if self.scaling not in SCALINGS:
             raise ParameterError(f"scaling: {self.scaling!r} is not one of {SCALINGS}", "scaling")
-        if self.epochs is not None and self.epochs < 1:
-            raise ParameterError(f"epochs: must be >= 1, got {self.epochs}", "epochs")
+        if self.epochs is not None:
+            integer("epochs", self.epochs, minimum=1)
+        integer("seed", self.seed)
+        for name in ("batch_size", "max_fail", "chunk"):
+            integer(name, getattr(self, name), minimum=1)
+        if not real("learning_rate", self.learning_rate, finite=True) > 0:
+            raise ParameterError(f"learning_rate: must be > 0, got {self.learning_rate!r}", "learning_rate")
+        split = self.split if isinstance(self.split, Sequence) and not isinstance(self.split, str) else ()
         if (
-            len(self.split) != 3
-            or not all(math.isfinite(f) and f >= 0 for f in self.split)
-            or not math.isclose(sum(self.split), 1.0)
+            len(split) != 3
+            or not all(isinstance(f, numbers.Real) and math.isfinite(f) and f >= 0 for f in split)
+            or not math.isclose(sum(split), 1.0)
         ):
-            raise ParameterError(f"split: three fractions summing to 1, got {self.split}", "split")
+            raise ParameterError(f"split: three fractions summing to 1, got {self.split!r}", "split")
         if self.split[0] <= 0:
             raise ParameterError(
                 f"split: the training fraction must be above 0 (the net is fitted to it), got {self.split}",
