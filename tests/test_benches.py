@@ -17,6 +17,21 @@ NUMBER = r"([0-9][0-9,]*\.?[0-9]*(?:e[-+]?[0-9]+)?)"
 pytestmark = pytest.mark.benchmark
 
 
+# bench_scipy.py at a small size: 20 hopper hops, 2 LSODA hops, one timing, a loose reference.
+SMALL_SCIPY = (
+    "--hops",
+    "20",
+    "--scipy-hops",
+    "2",
+    "--repeats",
+    "1",
+    "--methods",
+    "LSODA",
+    "--ref-rtol",
+    "1e-8",
+)
+
+
 def _run(script: str, *args: str) -> str:
     done = subprocess.run(
         [sys.executable, str(BENCHES / script), *args], capture_output=True, text=True, timeout=300
@@ -30,19 +45,7 @@ def _number(text: str) -> float:
 
 
 def test_bench_scipy_prints_rates_and_errors_of_both_sides() -> None:
-    out = _run(
-        "bench_scipy.py",
-        "--hops",
-        "20",
-        "--scipy-hops",
-        "2",
-        "--repeats",
-        "1",
-        "--methods",
-        "LSODA",
-        "--ref-rtol",
-        "1e-8",
-    )
+    out = _run("bench_scipy.py", *SMALL_SCIPY)
     rows = {
         m.group(1): m.groups()[1:]
         for m in re.finditer(
@@ -62,23 +65,7 @@ def test_bench_scipy_prints_rates_and_errors_of_both_sides() -> None:
 
 def test_bench_scipy_work_precision_prints_ratios_at_equal_error_and_saves_a_plot(tmp_path: Path) -> None:
     plot = tmp_path / "wp.png"
-    out = _run(
-        "bench_scipy.py",
-        "--work-precision",
-        "1e-5,1e-6",
-        "--hops",
-        "20",
-        "--scipy-hops",
-        "2",
-        "--repeats",
-        "1",
-        "--methods",
-        "LSODA",
-        "--ref-rtol",
-        "1e-8",
-        "--plot",
-        str(plot),
-    )
+    out = _run("bench_scipy.py", *SMALL_SCIPY, "--work-precision", "1e-5,1e-6", "--plot", str(plot))
     rows = re.findall(
         rf"^(hopper auto|hopper rodas5p|scipy LSODA)\s+(1e-0[56])\s+{NUMBER}\s+{NUMBER}\s+(.*)$", out, re.M
     )
