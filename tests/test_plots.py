@@ -214,12 +214,13 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 def test_cli_refuses_a_folder_or_a_bare_name_in_one_line(tmp_path) -> None:
     (tmp_path / "existing").mkdir()
-    for target in ("existing", "noext"):
+    for target in ("existing", "noext", ""):
         out = _cli("simulate", "--hops", "2", "--plot", target, cwd=tmp_path)
         assert out.returncode == 2, out.stderr
         lines = out.stderr.strip().splitlines()
-        assert len(lines) == 1 and target in lines[0], out.stderr
-        assert "plot saved" not in out.stdout
+        assert len(lines) == 1 and (target or "(empty)") in lines[0], out.stderr
+        # Refused before the run: no table printed, no plot written.
+        assert "plot saved" not in out.stdout and "apex" not in out.stdout
     assert sorted(p.name for p in tmp_path.iterdir()) == ["existing"]
     assert not any((tmp_path / "existing").iterdir())
 

@@ -125,6 +125,22 @@ def test_bad_batch_and_stepper_arguments_name_them(call, name: str) -> None:
     assert info.value.name == name
 
 
+def test_controls_are_any_real_numbers_and_only_those() -> None:
+    from decimal import Decimal
+    from fractions import Fraction
+
+    p = hopper.Params.default()
+    for control in (Fraction(13, 100), [Decimal("0.13")] * 2, np.float32(0.13), np.array([0.13, 0.13])):
+        np.testing.assert_allclose(
+            hopper.simulate(p, hops=2, control=control).hops["control"], 0.13, rtol=1e-6
+        )
+    # Beyond the actuator range, however large, the control saturates at the limit.
+    assert hopper.simulate(p, hops=1, control=10**20).hops["control"][0] == p.control_stroke_max_m
+    for control in (0.13 + 1j, np.array([0.13 + 0j]), [0.13, True], np.bool_(True)):
+        with pytest.raises(ParameterError, match="control must be real numbers"):
+            hopper.simulate(p, hops=2, control=control)
+
+
 def test_the_stepper_takes_the_seeds_simulate_takes() -> None:
     # simulate maps a negative seed onto 2^64 + seed; the stepper does the same, and NumPy
     # integers and the threads of simulate_many as NumPy integers are accepted.

@@ -360,6 +360,9 @@ def test_the_vector_environment_checks_actions_seeds_and_order() -> None:
     for actions, message in ((np.zeros((2, 3)), "2 value"), (np.array([0.13, np.inf]), "finite")):
         with pytest.raises(hopper.ParameterError, match=message):
             envs.step(actions)
+    first = envs.reset(seed=[3, 4])[0]
+    for same in ((3, 4), np.array([3, 4]), 3):
+        np.testing.assert_array_equal(envs.reset(seed=same)[0], first)
     for seed in ([1], "x", -1):
         with pytest.raises(hopper.ParameterError, match="seed"):
             envs.reset(seed=seed)

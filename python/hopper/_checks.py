@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import math
 import numbers
+from decimal import Decimal
 from typing import Any
+
+import numpy as np
 
 from .errors import ParameterError
 
@@ -41,3 +44,19 @@ def sensors(value: Any) -> tuple[float, float, float, float] | None:
     if not isinstance(value, Sensors):
         raise ParameterError(f"sensors must be a hopper.control.Sensors or None, got {value!r}", "sensors")
     return value.as_tuple()
+
+
+def real_array(name: str, value: Any) -> np.ndarray:
+    """`value` (a real number or an array-like of them: NumPy's, Python's ints of any size,
+    Fraction, Decimal) as a float64 array; a bool, a complex or a non-number is a `ParameterError`
+    naming it."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+        return value.astype(np.float64)  # the common case, without a look at each item
+    raw = np.asarray(value, dtype=object)
+    items = raw.reshape(-1)
+    if any(isinstance(v, (bool, np.bool_)) or not isinstance(v, (numbers.Real, Decimal)) for v in items):
+        raise ParameterError(f"{name} must be real numbers, got {value!r:.80}", name)
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise ParameterError(f"{name} must be real numbers, got {value!r:.80}", name) from err

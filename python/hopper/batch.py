@@ -9,7 +9,7 @@ from typing import Any, cast
 import numpy as np
 
 from . import _core
-from ._checks import MAX_THREADS, integer, real
+from ._checks import MAX_THREADS, integer, real, real_array
 from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
 
@@ -27,10 +27,10 @@ class BatchRun:
 
 def _per_run(name: str, value: Any) -> list[float]:
     """One number, or one per run (a 1-D sequence of numbers; the core checks its length)."""
-    raw = np.asarray(value)
-    if raw.ndim > 1 or raw.dtype == np.bool_ or not np.issubdtype(raw.dtype, np.number):
+    raw = real_array(name, value)
+    if raw.ndim > 1:
         raise ParameterError(f"{name} must be a number or a 1-D sequence of numbers, got {value!r}", name)
-    values: list[float] = np.atleast_1d(raw.astype(np.float64)).tolist()
+    values: list[float] = np.atleast_1d(raw).tolist()
     return values
 
 

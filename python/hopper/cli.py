@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        if getattr(args, "plot", None):
+        if getattr(args, "plot", None) is not None:
             from .plot import output_path
 
             output_path(args.plot)  # a bad plot path fails before the work, not after it

@@ -278,7 +278,9 @@ class VectorHopEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if isinstance(seed, list):
+        if isinstance(seed, np.ndarray):
+            seed = seed.tolist() if seed.ndim else seed.item()
+        if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ParameterError(
                     f"seed must be one int or a list of {self.num_envs}, got {seed!r}", "seed"

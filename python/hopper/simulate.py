@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
-from ._checks import integer, real
+from ._checks import integer, real, real_array
 from ._checks import sensors as checked_sensors
 from .control import BuiltinController, HopControllerProtocol, Sensors
 from .errors import InterruptedRun, ParameterError
@@ -94,10 +94,7 @@ class SimulationResult:
 def _controls(control: ControlLike, hops: int, timing: str) -> np.ndarray:
     if timing == "closed" and control is None:
         return np.zeros(1)
-    raw = np.asarray(control)
-    if raw.dtype == np.bool_ or not np.issubdtype(raw.dtype, np.number):
-        raise ParameterError(f"control must be numbers, got {control!r}", "control")
-    values = raw.astype(np.float64)
+    values = real_array("control", control)
     if values.ndim == 0:
         values = values.reshape(1)
     if values.ndim != 1 or values.size == 0:
