@@ -843,3 +843,162 @@ def test_loading_something_that_is_not_a_model_file_is_named(shipped: neural.Net
     good = shipped.to_bytes()
     for data in [bytearray(good), memoryview(good)]:
         assert neural.Network.from_bytes(data).layer_sizes == shipped.layer_sizes  # type: ignore[arg-type]
+
+
+# Validation of training's arguments: settings, data, LM's arguments, the CLI's --hidden.
+
+
+def test_split_may_be_any_three_element_array(small_data: neural.TrainingData) -> None:
+    for split in [np.array([0.7, 0.15, 0.15]), [0.7, 0.15, 0.15], (0.7, 0.15, 0.15)]:
+        settings = TrainSettings(split=split, epochs=1)  # type: ignore[arg-type]
+        settings.validate()
+        model = neural.train(small_data, settings, progress=False)
+        assert model.metrics["epochs"] == 1
+    for bad in [np.array([0.5, 0.5]), np.array([[0.7, 0.15, 0.15]]), np.array([True, False, False])]:
+        with pytest.raises(ParameterError, match="split") as info:
+            TrainSettings(split=bad).validate()  # type: ignore[arg-type]
+        assert info.value.name == "split"
+
+
+def test_numpy_integers_in_the_settings_train_and_serialise(
+    small_data: neural.TrainingData, tmp_path
+) -> None:
+    settings = TrainSettings(hidden=(np.int64(4),), epochs=np.int64(3), seed=np.int64(3))  # type: ignore[arg-type]
+    model = neural.train(small_data, settings, progress=False)
+    assert model.metrics["hidden"] == [4] and type(model.metrics["seed"]) is int
+    json.dumps(model.metrics)
+    model.save(tmp_path / "n.safetensors")
+    assert neural.Network.load(tmp_path / "n.safetensors").layer_sizes == [3, 4, 1]
+
+
+@pytest.mark.parametrize(
+    ("hidden", "method", "match"),
+    [
+        ((100000,), "adam", "4096"),
+        ((10**9,), "lm", "4096"),
+        ((15,) * 200, "adam", "16"),
+        ((200, 200), "lm", "10000"),
+        ((2000,), "lm", "10001 weights"),  # 4 * 2000 + 2001 with 3 inputs
+    ],
+)
+def test_absurd_net_sizes_are_refused(
+    small_data: neural.TrainingData, hidden: tuple[int, ...], method: str, match: str
+) -> None:
+    with pytest.raises(ParameterError, match=match) as info:
+        neural.train(small_data, TrainSettings(hidden=hidden, method=method), progress=False)
+    assert info.value.name == "hidden"
+    # Within the caps: a wide net for the gradient methods is accepted.
+    TrainSettings(hidden=(4096,) * 16, method="adam").validate()
+
+
+def test_lm_weight_cap_counts_the_inputs(small_data: neural.TrainingData) -> None:
+    # 1 input: 2w + (w + 1) = 10000 for w = 3333, within the cap; 3 inputs: 4w + (w + 1) above it.
+    TrainSettings(hidden=(3333,)).validate()
+    with pytest.raises(ParameterError, match="hidden") as info:
+        neural.train(small_data, TrainSettings(hidden=(3333,), epochs=1), progress=False)
+    assert info.value.name == "hidden"
+
+
+def test_train_needs_train_settings_and_training_data(small_data: neural.TrainingData) -> None:
+    for settings in [{"epochs": 3}, "lm", 5]:
+        with pytest.raises(ParameterError, match="settings") as info:
+            neural.train(small_data, settings, progress=False)
+        assert info.value.name == "settings"
+    for data in [None, small_data.x]:
+        with pytest.raises(ParameterError, match="data") as info:
+            neural.train(data, TrainSettings(epochs=1), progress=False)  # type: ignore[arg-type]
+        assert info.value.name == "data"
+
+
+def _changed(d: neural.TrainingData, **fields: object) -> neural.TrainingData:
+    import dataclasses
+
+    return dataclasses.replace(d, **fields)  # type: ignore[arg-type]
+
+
+def test_bad_training_data_is_named_before_training(small_data: neural.TrainingData) -> None:
+    d = small_data
+    x_nan = d.x.copy()
+    x_nan[3, 1] = np.nan
+    y_nan = d.y.copy()
+    y_nan[0] = np.inf
+    for data, match in [
+        (_changed(d, x=d.x.tolist(), y="abc"), "data.y"),
+        (_changed(d, y=d.y[:-1]), "one row per sample"),
+        (_changed(d, run=d.run[:-2]), "one row per sample"),
+        (_changed(d, x=x_nan), "data.x holds NaN"),
+        (_changed(d, y=y_nan), "data.y holds NaN"),
+        (_changed(d, x=d.x[:, :2]), "column"),
+        (_changed(d, x=d.x[:, 0]), "data.x must be a 2-D"),
+        (_changed(d, control_variable="force"), "control_variable"),
+        (_changed(d, inputs=("apex_speed", "a", "b")), "data.inputs"),
+        (_changed(d, x=d.x.astype(str)), "data.x"),
+    ]:
+        with pytest.raises(ParameterError, match=match) as info:
+            neural.train(data, TrainSettings(epochs=1), progress=False)
+        assert info.value.name == "data"
+    # float32 arrays and lists are harmless: they become float64.
+    converted = _changed(d, x=d.x.astype(np.float32), y=d.y.astype(np.float32).tolist())
+    assert neural.train(converted, TrainSettings(epochs=1), progress=False).metrics["epochs"] == 1
+    assert (
+        neural.train(converted, TrainSettings(epochs=1, method="adam"), progress=False).metrics["epochs"] == 1
+    )
+
+
+def test_epoch_limit_and_string_fields_are_checked_first() -> None:
+    for settings, name in [
+        (TrainSettings(method="bogus"), "method"),
+        (TrainSettings(epochs=0), "epochs"),
+        (TrainSettings(method=np.array([1, 2])), "method"),  # type: ignore[arg-type]
+        (TrainSettings(scaling=np.array(["a", "b"])), "scaling"),  # type: ignore[arg-type]
+    ]:
+        with pytest.raises(ParameterError, match=name) as info:
+            _ = settings.epoch_limit
+        assert info.value.name == name
+    assert TrainSettings().epoch_limit == 1750 and TrainSettings(method="adam", epochs=7).epoch_limit == 7
+
+
+def test_bad_lm_arguments_are_named() -> None:
+    w = _net([2, 3, 1], 1)
+    x = torch.zeros(8, 2, dtype=torch.float64)
+    t = torch.zeros(8, dtype=torch.float64)
+    nan_w = [(w[0][0].clone(), w[0][1]), w[1]]
+    nan_w[0][0][0, 0] = float("nan")
+    nan_x = x.clone()
+    nan_x[2, 1] = float("nan")
+    cases: list[tuple[tuple, dict, str]] = [
+        ((nan_w, x, t), {}, "weights"),
+        (([], x, t), {}, "weights"),
+        ((None, x, t), {}, "weights"),
+        (([(w[0][0], w[0][1][:2]), w[1]], x, t), {}, "weights"),
+        (([w[0]], x, t), {}, "weights"),  # 3 outputs, not one
+        ((w, nan_x, t), {}, "x"),
+        ((w, x.numpy(), t), {}, "x"),
+        ((w, None, t), {}, "x"),
+        ((w, torch.zeros(8, 3, dtype=torch.float64), t), {}, "x"),
+        ((w, x, t[:, None]), {}, "t"),
+        ((w, x, t.numpy()), {}, "t"),
+        ((w, x, t, x[:, :1], t), {}, "x_val"),
+        ((w, x, t, x, None), {}, "t_val"),
+        ((w, x, t), {"settings": {"epochs": 3}}, "settings"),
+        ((w, x, t), {"settings": None}, "settings"),
+        ((w, x, t), {"callback": 3}, "callback"),
+        ((_net([2, 200, 60, 1], 1), x, t), {}, "weights"),  # above the LM weight cap
+    ]
+    for args, kwargs, name in cases:
+        with pytest.raises(ParameterError, match=name) as info:
+            lm.levenberg_marquardt(*args, **kwargs)
+        assert info.value.name == name, (name, info.value)
+
+
+def test_cli_hidden_must_be_comma_separated_widths(tmp_path, capsys) -> None:
+    from hopper.cli import main
+
+    for bad in ["15,", "a", "0", "15,-2", ""]:
+        with pytest.raises(SystemExit) as exit_info:
+            main(["train", str(tmp_path / "d"), "--out", str(tmp_path / "m.safetensors"), "--hidden", bad])
+        assert exit_info.value.code == 2
+        assert "argument --hidden:" in capsys.readouterr().err
+    from hopper.cli_neural import _hidden
+
+    assert _hidden("15") == (15,) and _hidden("32, 32") == (32, 32)

@@ -52,6 +52,19 @@ def _range(text: str | None) -> tuple[float, float] | None:
     return low, high
 
 
+def _hidden(text: str) -> tuple[int, ...]:
+    """The argparse type of `--hidden`: comma-separated widths, each a whole number >= 1."""
+    try:
+        widths = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        widths = ()
+    if not widths or any(w < 1 for w in widths):
+        raise argparse.ArgumentTypeError(
+            f"expects comma-separated widths >= 1 such as 15 or 32,32, got {text!r}"
+        )
+    return widths
+
+
 def _check_writable(out: str) -> None:
     """Fails before training, naming `--out`, when the weights file could not be written there."""
     path = Path(out)
@@ -79,7 +92,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
     data = neural.training_arrays(args.data, inputs)
     settings = TrainSettings(
-        hidden=tuple(int(h) for h in args.hidden.split(",")),
+        hidden=args.hidden,
         method=args.method,
         epochs=args.epochs,
         seed=args.seed,
@@ -144,7 +157,9 @@ def add_subcommands(sub: Any) -> None:
     tr.add_argument("data", help="dataset folder written by hopper dataset")
     tr.add_argument("--out", required=True, help="weights file to write (.safetensors)")
     tr.add_argument("--inputs", help="comma-separated inputs (default apex_m,apex_change_m,target_apex_m)")
-    tr.add_argument("--hidden", default="15", help="hidden widths, e.g. 15 or 32,32 (default 15)")
+    tr.add_argument(
+        "--hidden", type=_hidden, default="15", help="hidden widths, e.g. 15 or 32,32 (default 15)"
+    )
     tr.add_argument("--method", choices=["lm", "adam", "lbfgs"], default="lm")
     tr.add_argument("--epochs", type=_args.count, default=None, help="epoch limit (default: 1750 for lm)")
     tr.add_argument("--seed", type=_args.seed, default=0, help="seed of the split and the initial weights")

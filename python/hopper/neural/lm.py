@@ -13,6 +13,7 @@ import torch
 
 from .._checks import integer, real
 from ..errors import ParameterError
+from .trainer import MAX_LM_WEIGHTS  # LM forms a dense p x p matrix each epoch
 
 Tensor = torch.Tensor
 
@@ -252,6 +253,72 @@ def _mats_of(flat: Tensor, shapes: list[tuple[int, int]]) -> list[Tensor]:
     return out
 
 
+def _check_tensor(name: str, value: Any, ndim: int, what: str) -> None:
+    """`value` a finite real torch tensor of `ndim` dimensions, else a `ParameterError` naming it."""
+    if not isinstance(value, torch.Tensor):
+        raise ParameterError(f"{name} must be a torch.Tensor ({what}), got {type(value).__name__}", name)
+    if value.ndim != ndim or not value.dtype.is_floating_point:
+        raise ParameterError(
+            f"{name} must be a floating-point tensor {what}, got shape {tuple(value.shape)} of {value.dtype}",
+            name,
+        )
+    if not bool(torch.isfinite(value).all()):
+        raise ParameterError(f"{name} holds NaN or infinite values", name)
+
+
+def _check_arguments(
+    weights: Any, x: Any, t: Any, x_val: Any, t_val: Any, settings: Any, callback: Any
+) -> None:
+    """The arguments of `levenberg_marquardt`, each checked: a bad one is a `ParameterError` naming it."""
+    if not isinstance(weights, (list, tuple)) or not weights:
+        raise ParameterError(
+            f"weights must be a non-empty list of (W, b) tensor pairs, got {weights!r:.80}", "weights"
+        )
+    n_in: int | None = None
+    for i, pair in enumerate(weights):
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+            raise ParameterError(
+                f"weights[{i}] must be a pair (W, b) of tensors, got {pair!r:.80}", "weights"
+            )
+        w, b = pair
+        _check_tensor("weights", w, 2, f"W of layer {i}, (outputs, inputs)")
+        _check_tensor("weights", b, 1, f"b of layer {i}, (outputs,)")
+        if b.shape[0] != w.shape[0] or w.shape[0] == 0 or (n_in is not None and w.shape[1] != n_in):
+            raise ParameterError(
+                f"weights: layer {i} has W {tuple(w.shape)} and b {tuple(b.shape)}, which do not chain "
+                f"({n_in} inputs expected, as many biases as outputs)",
+                "weights",
+            )
+        n_in = int(w.shape[0])
+    if n_in != 1:
+        raise ParameterError(f"weights: the last layer must have one output, got {n_in}", "weights")
+    p = sizes_of(list(weights))
+    if p > MAX_LM_WEIGHTS:
+        raise ParameterError(
+            f"weights: {p} weights exceed LM's cap of {MAX_LM_WEIGHTS} (it forms a dense p x p matrix); "
+            "use a gradient method for larger nets",
+            "weights",
+        )
+    inputs = int(weights[0][0].shape[1])
+    for xn, tn, xs, ts, required in (("x", "t", x, t, True), ("x_val", "t_val", x_val, t_val, False)):
+        if not required and xs is None and ts is None:
+            continue
+        _check_tensor(xn, xs, 2, f"(samples, {inputs})")
+        _check_tensor(tn, ts, 1, "(samples,)")
+        if xs.shape[1] != inputs:
+            raise ParameterError(f"{xn}: the net takes {inputs} inputs, got {xs.shape[1]} columns", xn)
+        if (required and xs.shape[0] == 0) or xs.shape[0] != ts.shape[0]:
+            raise ParameterError(
+                f"{xn}, {tn}: need as many targets as samples"
+                f"{', at least one' if required else ''}; got {xs.shape[0]} and {ts.shape[0]}",
+                xn,
+            )
+    if not isinstance(settings, LMSettings):
+        raise ParameterError(f"settings must be a LMSettings, got {settings!r:.80}", "settings")
+    if callback is not None and not callable(callback):
+        raise ParameterError(f"callback must be callable or None, got {callback!r:.80}", "callback")
+
+
 #: The smallest ``mu`` LM uses: the smallest normal float64.
 _MU_FLOOR = sys.float_info.min
 
@@ -270,12 +337,14 @@ def levenberg_marquardt(
     with ``mu`` raised by ``mu_inc`` until the MSE falls (then ``mu`` drops by ``mu_dec``).
     Returns the weights of the best validation epoch (the last epoch without validation data).
     `callback` receives each epoch's history entry. Ctrl-C stops training with the best
-    weights so far (``stop_reason == "interrupted"``)."""
+    weights so far (``stop_reason == "interrupted"``).
+
+    `weights` is ``[(W, b), ...]`` (W ``(outputs, inputs)``, b ``(outputs,)``, one output at the
+    end, at most `MAX_LM_WEIGHTS` in all), `x` ``(samples, inputs)``, `t` ``(samples,)``, the
+    validation pair likewise or both None; all finite floating-point tensors. A bad argument is
+    a `ParameterError` naming it."""
     s = settings
-    if x.shape[0] == 0 or x.shape[0] != t.shape[0]:
-        raise ParameterError(
-            f"x, t: need as many targets as samples, at least one; got {x.shape[0]} and {t.shape[0]}", "x"
-        )
+    _check_arguments(weights, x, t, x_val, t_val, settings, callback)
     w = [(a.detach().to(torch.float64).clone(), b.detach().to(torch.float64).clone()) for a, b in weights]
     shapes = [(m.shape[0], m.shape[1]) for m in _augmented(w)]
     flat = _flatten(w)

@@ -8,7 +8,7 @@ import numbers
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -17,11 +17,24 @@ from .. import __version__
 from .._checks import integer, real
 from .._loading import load_params
 from ..errors import ParameterError
-from .data import TrainingData
+from .data import FEATURES, TrainingData
 from .network import Network, model_hash, params_hash
 
 METHODS = ("lm", "adam", "lbfgs")
 SCALINGS = ("standard", "minmax")
+
+#: The widest hidden layer and the most hidden layers `TrainSettings` accepts.
+MAX_WIDTH = 4096
+MAX_LAYERS = 16
+#: The most weights (biases included) of a net trained by LM, which forms a dense p x p matrix.
+MAX_LM_WEIGHTS = 10_000
+
+
+def n_weights(inputs: int, hidden: Sequence[int]) -> int:
+    """The number of weights, biases included, of a net of `inputs` inputs, `hidden` tanh layers
+    and one output."""
+    sizes = [inputs, *hidden, 1]
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
 
 
 @dataclass(frozen=True)
@@ -31,7 +44,13 @@ class TrainSettings:
     `epochs` (None: 1750 for LM, 300 for Adam, 200 for L-BFGS); the split of the runs into
     train, validation and test; `seed` fixes the split and the initial weights; `scaling` of the
     inputs and the output, from the training split: "standard" (mean 0, standard deviation 1) or
-    "minmax" (each onto [-1, 1], MATLAB's `mapminmax`, the default of its `feedforwardnet`)."""
+    "minmax" (each onto [-1, 1], MATLAB's `mapminmax`, the default of its `feedforwardnet`).
+
+    Size caps: at most `MAX_LAYERS` (16) hidden layers of at most `MAX_WIDTH` (4096) each, and
+    for "lm" at most `MAX_LM_WEIGHTS` (10,000) weights in all, biases included (LM forms a dense
+    weights x weights matrix each epoch); the gradient methods suit larger nets. `split` is any
+    three real fractions (a tuple, a list or a NumPy array). A bad field is a `ParameterError`
+    naming it (`validate`, which `train` calls)."""
 
     hidden: tuple[int, ...] = (15,)
     method: str = "lm"
@@ -46,41 +65,90 @@ class TrainSettings:
 
     @property
     def epoch_limit(self) -> int:
-        """`epochs`, or the method's default."""
+        """`epochs`, or the method's default (the settings are validated first)."""
+        self.validate()
         return self.epochs or {"lm": 1750, "adam": 300, "lbfgs": 200}[self.method]
 
-    def validate(self) -> None:
-        """Every field checked: a bad one is a `ParameterError` naming it."""
-        if self.method not in METHODS:
-            raise ParameterError(f"method: {self.method!r} is not one of {METHODS}", "method")
+    def validate(self, inputs: int | None = None) -> None:
+        """Every field checked: a bad one is a `ParameterError` naming it. With `inputs`, the
+        number of inputs of the net, the LM weight cap is checked exactly (without, for one input)."""
+        self.normalised(inputs)
+
+    def normalised(self, inputs: int | None = None) -> TrainSettings:
+        """The settings validated (see `validate`), with plain Python numbers in place of NumPy
+        scalars and arrays (so that they can be written as JSON)."""
+        if not isinstance(self.method, str) or self.method not in METHODS:
+            raise ParameterError(f"method: {self.method!r:.80} is not one of {METHODS}", "method")
+        if not isinstance(self.scaling, str) or self.scaling not in SCALINGS:
+            raise ParameterError(f"scaling: {self.scaling!r:.80} is not one of {SCALINGS}", "scaling")
+        hidden = (
+            self.hidden.tolist()
+            if isinstance(self.hidden, np.ndarray) and self.hidden.ndim == 1
+            else self.hidden
+        )
         if (
-            isinstance(self.hidden, (str, bytes))
-            or not isinstance(self.hidden, Sequence)
-            or not self.hidden
-            or any(isinstance(h, bool) or not isinstance(h, numbers.Integral) or h < 1 for h in self.hidden)
+            isinstance(hidden, (str, bytes))
+            or not isinstance(hidden, Sequence)
+            or not hidden
+            or any(isinstance(h, bool) or not isinstance(h, numbers.Integral) or h < 1 for h in hidden)
         ):
-            raise ParameterError(f"hidden: need a sequence of widths >= 1, got {self.hidden!r}", "hidden")
-        if self.scaling not in SCALINGS:
-            raise ParameterError(f"scaling: {self.scaling!r} is not one of {SCALINGS}", "scaling")
-        if self.epochs is not None:
-            integer("epochs", self.epochs, minimum=1)
-        integer("seed", self.seed)
-        for name in ("batch_size", "max_fail", "chunk"):
-            integer(name, getattr(self, name), minimum=1)
-        if not real("learning_rate", self.learning_rate, finite=True) > 0:
+            raise ParameterError(f"hidden: need a sequence of widths >= 1, got {self.hidden!r:.80}", "hidden")
+        widths = tuple(int(h) for h in hidden)
+        if len(widths) > MAX_LAYERS:
+            raise ParameterError(
+                f"hidden: {len(widths)} hidden layers exceed the cap of {MAX_LAYERS}", "hidden"
+            )
+        if max(widths) > MAX_WIDTH:
+            raise ParameterError(
+                f"hidden: a layer of width {max(widths)} exceeds the cap of {MAX_WIDTH}", "hidden"
+            )
+        if self.method == "lm":
+            p = n_weights(1 if inputs is None else inputs, widths)
+            if p > MAX_LM_WEIGHTS:
+                raise ParameterError(
+                    f"hidden: {widths} gives {p} weights, above the cap of {MAX_LM_WEIGHTS} for method 'lm' "
+                    "(a dense weights x weights matrix each epoch); use 'adam' or 'lbfgs' for larger nets",
+                    "hidden",
+                )
+        epochs = None if self.epochs is None else integer("epochs", self.epochs, minimum=1)
+        seed = integer("seed", self.seed)
+        batch_size = integer("batch_size", self.batch_size, minimum=1)
+        max_fail = integer("max_fail", self.max_fail, minimum=1)
+        chunk = integer("chunk", self.chunk, minimum=1)
+        learning_rate = real("learning_rate", self.learning_rate, finite=True)
+        if not learning_rate > 0:
             raise ParameterError(f"learning_rate: must be > 0, got {self.learning_rate!r}", "learning_rate")
-        split = self.split if isinstance(self.split, Sequence) and not isinstance(self.split, str) else ()
+        split: Any = self.split
+        if isinstance(split, np.ndarray):
+            split = split.tolist() if split.ndim == 1 else ()
+        elif isinstance(split, (str, bytes)) or not isinstance(split, Sequence):
+            split = ()
         if (
             len(split) != 3
-            or not all(isinstance(f, numbers.Real) and math.isfinite(f) and f >= 0 for f in split)
+            or not all(
+                not isinstance(f, bool) and isinstance(f, numbers.Real) and math.isfinite(f) and float(f) >= 0
+                for f in split
+            )
             or not math.isclose(sum(split), 1.0)
         ):
-            raise ParameterError(f"split: three fractions summing to 1, got {self.split!r}", "split")
-        if self.split[0] <= 0:
+            raise ParameterError(f"split: three fractions summing to 1, got {self.split!r:.80}", "split")
+        fractions = (float(split[0]), float(split[1]), float(split[2]))
+        if fractions[0] <= 0:
             raise ParameterError(
-                f"split: the training fraction must be above 0 (the net is fitted to it), got {self.split}",
+                f"split: the training fraction must be above 0 (the net is fitted to it), got {fractions}",
                 "split",
             )
+        return replace(
+            self,
+            hidden=widths,
+            epochs=epochs,
+            split=fractions,
+            seed=seed,
+            learning_rate=learning_rate,
+            batch_size=batch_size,
+            max_fail=max_fail,
+            chunk=chunk,
+        )
 
 
 @dataclass
@@ -221,9 +289,14 @@ def train(
 
     from .lm import LMSettings, levenberg_marquardt
 
-    settings.validate()
-    if len(data) < 10:
-        raise ParameterError(f"data: need at least 10 samples, got {len(data)}", "data")
+    if not isinstance(settings, TrainSettings):
+        raise ParameterError(
+            f"settings must be a hopper.neural.trainer.TrainSettings, got {settings!r:.80}", "settings"
+        )
+    settings = settings.normalised()
+    data = _checked_data(data)
+    settings = settings.normalised(inputs=data.x.shape[1])
+    load_params(data.base)  # an unknown preset fails now, not after training
     train_m, val_m, test_m = split_by_run(data.run, settings.split, settings.seed)
     x_mean, x_std = _scaling(data.x[train_m], settings.scaling)
     y_offset, y_scale = _scaling(data.y[train_m][:, None], settings.scaling)
@@ -284,6 +357,65 @@ def train(
     }
     network = _to_network(weights, data, (x_mean, x_std, y_mean, y_std), metrics)
     return TrainedModel(network=network, metrics=metrics, history=history)
+
+
+def _real_array(field_name: str, value: Any, ndim: int) -> np.ndarray:
+    """A field of `TrainingData` as a finite array of real numbers of `ndim` dimensions (floats as
+    float64), else a `ParameterError` naming `data` and the field."""
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        array = np.asarray(None)
+    if array.dtype.kind not in "iuf" or array.ndim != ndim:
+        raise ParameterError(
+            f"data.{field_name} must be a {ndim}-D array of real numbers, got "
+            f"{type(value).__name__} of shape {array.shape} and dtype {array.dtype}",
+            "data",
+        )
+    array = np.ascontiguousarray(array, dtype=np.float64) if array.dtype.kind == "f" else array
+    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+        raise ParameterError(f"data.{field_name} holds NaN or infinite values", "data")
+    return array
+
+
+def _checked_data(data: Any) -> TrainingData:
+    """`data` checked before any training (float32 arrays and lists become float64 arrays)."""
+    if not isinstance(data, TrainingData):
+        raise ParameterError(
+            f"data must be a hopper.neural.TrainingData (from training_arrays), got {type(data).__name__}",
+            "data",
+        )
+    x = np.ascontiguousarray(_real_array("x", data.x, 2), dtype=np.float64)
+    y = np.ascontiguousarray(_real_array("y", data.y, 1), dtype=np.float64)
+    run = _real_array("run", data.run, 1)
+    inputs = data.inputs
+    if (
+        isinstance(inputs, str)
+        or not isinstance(inputs, Sequence)
+        or not inputs
+        or any(not isinstance(name, str) or name not in FEATURES for name in inputs)
+    ):
+        raise ParameterError(f"data.inputs: need names among {list(FEATURES)}, got {inputs!r:.80}", "data")
+    if x.shape[1] != len(inputs):
+        raise ParameterError(
+            f"data.x has {x.shape[1]} column(s) but data.inputs names {len(inputs)}: {list(inputs)}", "data"
+        )
+    if not (x.shape[0] == y.shape[0] == run.shape[0]):
+        raise ParameterError(
+            f"data: x, y and run need one row per sample, got {x.shape[0]}, {y.shape[0]} and {run.shape[0]}",
+            "data",
+        )
+    if data.control_variable not in ("stroke", "duty"):
+        raise ParameterError(
+            f"data.control_variable must be 'stroke' or 'duty', got {data.control_variable!r:.80}", "data"
+        )
+    if not isinstance(data.base, str):
+        raise ParameterError(
+            f"data.base must be a preset name or a parameter file, got {data.base!r:.80}", "data"
+        )
+    if y.shape[0] < 10:
+        raise ParameterError(f"data: need at least 10 samples, got {y.shape[0]}", "data")
+    return replace(data, x=x, y=y, run=run, inputs=tuple(inputs))
 
 
 def _to_network(
