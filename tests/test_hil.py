@@ -688,3 +688,104 @@ def test_the_simulated_robot_rejects_a_bad_sample_interval() -> None:
             robot.measure(dt)
     stroke, body = robot.measure(0.002)
     assert math.isfinite(stroke) and math.isfinite(body)
+
+
+@pytest.fixture
+def pty_master() -> Iterator[int]:
+    master, slave, _ = open_pty()
+    try:
+        yield master
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"speed": 1e-300}, "speed"),
+        ({"speed": 1e300}, "speed"),
+        ({"speed": -1.0}, "speed"),
+        ({"speed": math.nan}, "speed"),
+        ({"speed": "x"}, "speed"),
+        ({"hold_ms": math.nan}, "hold_ms"),
+        ({"hold_ms": math.inf}, "hold_ms"),
+        ({"hold_ms": -1.0}, "hold_ms"),
+        ({"rate_hz": "x"}, "rate_hz"),
+        ({"rate_hz": None}, "rate_hz"),
+        ({"rate_hz": math.nan}, "rate_hz"),
+        ({"rate_hz": -1}, "rate_hz"),
+        ({"rate_hz": 1.5}, "rate_hz"),
+        ({"watchdog_ms": "x"}, "watchdog_ms"),
+        ({"watchdog_ms": None}, "watchdog_ms"),
+        ({"watchdog_ms": math.nan}, "watchdog_ms"),
+        ({"watchdog_ms": -1}, "watchdog_ms"),
+        ({"watchdog_ms": 1.5}, "watchdog_ms"),
+        ({"device_id": "x"}, "device_id"),
+        ({"device_id": -1}, "device_id"),
+        ({"device_id": 2**40}, "device_id"),
+        ({"device_id": math.nan}, "device_id"),
+        ({"log": "x"}, "log"),
+        ({"robot": "x"}, "robot"),
+        ({"fd": -1}, "fd"),
+        ({"fd": "x"}, "fd"),
+        ({"fd": None}, "fd"),
+    ],
+)
+def test_bad_virtual_device_arguments_are_parameter_errors(pty_master: int, kwargs: dict, name: str) -> None:
+    args: dict[str, Any] = {"fd": pty_master, "robot": make_robot(PARAMS, "stroke", 0), **kwargs}
+    with pytest.raises(hopper.ParameterError, match=name) as caught:
+        VirtualDevice(args.pop("fd"), args.pop("robot"), **args)
+    assert caught.value.name == name
+
+
+def test_the_virtual_device_keeps_clamping_valid_integers(pty_master: int) -> None:
+    device = VirtualDevice(
+        pty_master, make_robot(PARAMS, "stroke", 0), rate_hz=100_000, watchdog_ms=0, device_id=2**32 - 1
+    )
+    assert device.config["telemetry_rate_hz"] == m.MAX_TELEMETRY_HZ
+    assert device.config["watchdog_ms"] == m.WATCHDOG_MIN_MS
+    for speed in (VirtualDevice.MIN_SPEED, VirtualDevice.MAX_SPEED):
+        VirtualDevice(pty_master, make_robot(PARAMS, "stroke", 0), speed=speed)
+
+
+@pytest.mark.parametrize("duration", [math.nan, math.inf, -1.0, "x", [1, 2]])
+def test_a_bad_device_duration_is_a_parameter_error(pty_master: int, duration: Any) -> None:
+    device = VirtualDevice(pty_master, make_robot(PARAMS, "stroke", 0), speed=1000.0)
+    with pytest.raises(hopper.ParameterError, match="duration_s") as caught:
+        device.run(duration_s=duration)
+    assert caught.value.name == "duration_s"
+    assert device.run(duration_s=0.01).telemetry > 0  # a good one still runs
+
+
+@pytest.mark.parametrize("seed", [1.5, math.nan, None, "x", 2**64, -(2**63) - 1])
+def test_make_robot_checks_its_seed(seed: Any) -> None:
+    with pytest.raises(hopper.ParameterError, match="seed") as caught:
+        make_robot(PARAMS, "stroke", seed)
+    assert caught.value.name == "seed"
+
+
+def test_make_robot_takes_the_seeds_simulate_takes() -> None:
+    # An integer in [-2^63, 2^64), taken modulo 2^64, as hopper.simulate.
+    assert make_robot(PARAMS, "stroke", -1).seed == 2**64 - 1
+    assert make_robot(PARAMS, "stroke", -(2**63)).seed == 2**63
+    assert make_robot(PARAMS, "stroke", np.int64(3)).seed == 3
+
+
+@pytest.mark.parametrize("link", [5, b"/tmp/link", 1.5])
+def test_open_pty_rejects_a_bad_link(link: Any) -> None:
+    with pytest.raises(hopper.ParameterError, match="link") as caught:
+        open_pty(link)
+    assert caught.value.name == "link"
+
+
+def test_the_hil_cli_reports_an_out_of_range_speed_without_a_traceback() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "hopper.cli", "hil", "--pty", "--duration-s", "0.2", "--speed", "1e-300"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "argument --speed" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.stdout == ""  # refused by argparse, before a pty is opened and printed

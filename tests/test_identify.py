@@ -549,3 +549,25 @@ def test_record_log_takes_the_seeds_simulate_takes() -> None:
     one = record_log(START, "hops", seed=3, duration_s=1.0, controls=0.13)
     listed = record_log(START, "hops", seed=3, duration_s=1.0, controls=np.array([0.13]))
     np.testing.assert_array_equal(one.stroke_m, listed.stroke_m)
+
+
+@pytest.mark.parametrize("column", ["t_s", "stroke_m", "body_height_m", "valve"])
+def test_write_log_refuses_an_extra_column_overwriting_a_standard_one(tmp_path, column: str) -> None:
+    log = _log()
+    with pytest.raises(hopper.ParameterError, match="extra") as info:
+        write_log(log, tmp_path / "run.csv", extra={column: np.zeros(3)})
+    assert info.value.name == "extra"
+    assert not (tmp_path / "run.csv").exists()
+
+
+@pytest.mark.parametrize("extra", ["x", [1, 2, 3], 5, {1: np.zeros(3)}, {"hop": np.zeros(2)}])
+def test_write_log_checks_its_extra_columns(tmp_path, extra) -> None:
+    with pytest.raises(hopper.ParameterError, match="extra") as info:
+        write_log(_log(), tmp_path / "run.csv", extra=extra)
+    assert info.value.name == "extra"
+
+
+def test_write_log_still_appends_a_new_extra_column(tmp_path) -> None:
+    path = write_log(_log(), tmp_path / "run.csv", extra={"hop": np.array([0, 0, 1], dtype=np.int64)})
+    assert path.read_text().splitlines()[0] == "t_s,stroke_m,body_height_m,valve,hop"
+    np.testing.assert_array_equal(read_log(path).t_s, [0.0, 0.002, 0.004])

@@ -2,20 +2,58 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import _core, analysis
+from ._checks import integer
 from .batch import simulate_many
 from .control import DEFAULT_BAND, PD, PID, RLS, InverseMapPD, NeuroPD, step_responses
+from .errors import ParameterError
 from .plot import _hop_axis, _legend_right, _pyplot, _setpoint_stairs, output_path
 from .plot import _save as _write
 from .simulate import SimulationResult, simulate
 
 #: Set-point steps of the Fig 7 experiment (hop, foot elevation m): seven changes on the fly.
 FIG7_SCHEDULE = [(0, 0.12), (8, 0.18), (16, 0.15), (24, 0.20), (32, 0.10), (40, 0.17), (48, 0.13)]
+
+
+#: The most runs the Monte-Carlo stages take (as the CLI's counts).
+MAX_RUNS = 10**9
+
+
+def _out_dir(out: Any) -> Path:
+    """`out` (a folder for the figures: a str or an os.PathLike) as a Path, else a `ParameterError`."""
+    if isinstance(out, os.PathLike):
+        out = os.fspath(out)
+    if not isinstance(out, str) or out == "":
+        raise ParameterError(f"out must be a folder path (a str or an os.PathLike), got {out!r:.80}", "out")
+    return Path(out)
+
+
+def _runs(runs: Any) -> int:
+    return integer("runs", runs, 1, MAX_RUNS)
+
+
+def _seed(seed: Any) -> int:
+    return integer("seed", seed, 0)
+
+
+def _hop_map(hop_map: Any) -> analysis.OneHopMap:
+    if not isinstance(hop_map, analysis.OneHopMap):
+        message = f"hop_map must be a hopper.analysis.OneHopMap (see duty_map), got {hop_map!r:.80}"
+        raise ParameterError(message, "hop_map")
+    return hop_map
+
+
+def _zn(zn: Any) -> analysis.ZieglerNichols:
+    if not isinstance(zn, analysis.ZieglerNichols):
+        message = f"zn must be a hopper.analysis.ZieglerNichols (see stroke_tuning), got {zn!r:.80}"
+        raise ParameterError(message, "zn")
+    return zn
 
 
 def _settle(res: SimulationResult) -> int | None:
@@ -70,6 +108,7 @@ def _apex_axes(ax: Any, res: SimulationResult, label: str, style: str = "o-") ->
 def fig3_pid(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
     """PID on the PWM duty cycle to 0.2 m (Fig 3), with stroke-based pressurisation, and the
     same PID with the paper's touchdown timing."""
+    out, hop_map = _out_dir(out), _hop_map(hop_map)
     law = PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.8)
     stroke = simulate(params, hops=20, control=law, control_variable="duty")
     # From the standing start the touchdown timing needs full duty to leave the ground at all.
@@ -108,9 +147,18 @@ def _stroke_reversals(res: SimulationResult) -> float:
 
 
 def fig4_vibration(params: _core.Params, out: Path) -> dict[str, Any]:
-    """The stroke over a hop with touchdown/lift-off timing and with stroke-based timing (Fig 4)."""
+    """The stroke over a hop with touchdown/lift-off timing and with stroke-based timing (Fig 4).
+    The figure shows the fourth hop: a robot (`params`) that makes fewer is a `ParameterError`."""
+    out = _out_dir(out)
     touchdown = simulate(params, hops=6, control=1.0, timing="touchdown", record=True)
     stroke = simulate(params, hops=6, control=0.12, record=True)
+    for res, name in ((touchdown, "touchdown"), (stroke, "stroke")):
+        if res.n_hops < 4 or not np.all(np.isfinite(res.hops["touchdown_time_s"][:4])):
+            message = (
+                f"params: the robot does not hop enough for Fig 4 (it needs 4 hops with {name} timing, "
+                f"made {res.n_hops})"
+            )
+            raise ParameterError(message, "params")
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for ax, res, name in (
@@ -146,7 +194,9 @@ def stroke_tuning(params: _core.Params) -> analysis.ZieglerNichols:
 
 
 def fig5_p_vs_pd(params: _core.Params, out: Path, zn: analysis.ZieglerNichols) -> dict[str, Any]:
-    """P against PD on the pressurisation stroke, Ziegler-Nichols gains (Fig 5)."""
+    """P against PD on the pressurisation stroke, Ziegler-Nichols gains (Fig 5); `zn` is
+    `stroke_tuning(params)`."""
+    out, zn = _out_dir(out), _zn(zn)
     p_run = simulate(params, hops=30, control=zn.p)
     pd_run = simulate(params, hops=30, control=zn.pd)
     chr_ = analysis.ziegler_nichols(params, 0.2, 0.14, 0.125, rule="chr")
@@ -175,7 +225,9 @@ def fig5_p_vs_pd(params: _core.Params, out: Path, zn: analysis.ZieglerNichols) -
 
 def fig7_setpoint_steps(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> dict[str, Any]:
     """Seven set-point steps on the fly on the duty cycle (Fig 7): the Neuro-PD with the shipped
-    net, the same with RLS adaptation, the one-hop-map inverse + PD, and PD alone."""
+    net, the same with RLS adaptation, the one-hop-map inverse + PD, and PD alone; `hop_map` is
+    `duty_map(params)`."""
+    out, hop_map = _out_dir(out), _hop_map(hop_map)
     hops = FIG7_SCHEDULE[-1][0] + 8
     runs = {
         "Neuro-PD (shipped net)": simulate(params, hops=hops, control=_neuro_pd(), control_variable="duty"),
@@ -210,7 +262,9 @@ def step_monte_carlo(params: _core.Params, out: Path, runs: int, seed: int) -> d
     """Hops to settle after each of Fig 7's six set-point changes (the start from rest is left
     out), on `runs` robots with +-10 % on masses, friction, supply pressure and valve delay. A
     step whose set-point lies above what the robot reaches at full duty (less the band) can be
-    settled by no controller: it is counted apart, not as a failure of the controllers."""
+    settled by no controller: it is counted apart, not as a failure of the controllers.
+    `runs` is an integer >= 1, `seed` an integer >= 0."""
+    out, runs, seed = _out_dir(out), _runs(runs), _seed(seed)
     robots = analysis.perturbed(params, runs, 0.10, seed=seed)
     full = simulate_many(robots, hops=25, control=1.0, control_variable="duty")
     reach = np.array([r.hops["apex_foot_height_m"][-1] if r.hops["hop"].size == 25 else 0.0 for r in full])
@@ -265,7 +319,9 @@ def _step_table(counts: dict[str, np.ndarray]) -> str:
 def monte_carlo(
     params: _core.Params, out: Path, runs: int, seed: int, zn: analysis.ZieglerNichols
 ) -> analysis.MonteCarloResult:
-    """Hops to settle under +-10 % on masses, friction, supply pressure and valve delay."""
+    """Hops to settle under +-10 % on masses, friction, supply pressure and valve delay; `zn` is
+    `stroke_tuning(params)`, `runs` an integer >= 1, `seed` an integer >= 0."""
+    out, runs, seed, zn = _out_dir(out), _runs(runs), _seed(seed), _zn(zn)
     controllers = {
         "P, stroke, 0.20 m": (zn.p, None),
         "PD, stroke, 0.20 m": (zn.pd, None),
@@ -293,12 +349,14 @@ def monte_carlo(
     return mc
 
 
-def run(out: Path, runs: int = 1000, seed: int = 0) -> Path:
-    """Regenerates every figure and `report.md` in `out`; returns the report's path."""
+def run(out: str | os.PathLike[str], runs: int = 1000, seed: int = 0) -> Path:
+    """Regenerates every figure and `report.md` in `out` (a folder: a str or an os.PathLike);
+    returns the report's path. `runs` is an integer >= 1, `seed` an integer >= 0."""
     import sys
 
     from tqdm import tqdm
 
+    out, runs, seed = _out_dir(out), _runs(runs), _seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     params = _core.Params.default()
     bar = tqdm(total=8, unit="stage", disable=not sys.stderr.isatty(), leave=False)

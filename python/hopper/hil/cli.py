@@ -18,6 +18,18 @@ from .controllers import CONTROLLERS, make_controller
 # The device, driver, log and loop modules (pyserial, pyarrow, ptys) load when a command runs.
 
 
+def _speed(text: str) -> float:
+    """A virtual device's clock speed-up, within the bounds it accepts (checked before the pty opens)."""
+    from .device import VirtualDevice
+
+    value = _args.positive(text)
+    if not VirtualDevice.MIN_SPEED <= value <= VirtualDevice.MAX_SPEED:
+        raise argparse.ArgumentTypeError(
+            f"must lie in [{VirtualDevice.MIN_SPEED:g}, {VirtualDevice.MAX_SPEED:g}], got {text}"
+        )
+    return value
+
+
 def _rate_hz(text: str) -> float:
     """A telemetry rate a device applies: above 0, at most the protocol's 1000 Hz."""
     value = _args.positive(text)
@@ -177,9 +189,7 @@ def add_subcommands(sub: Any) -> None:
     hil.add_argument(
         "--watchdog-ms", type=_args.count, default=200, help="watchdog (wall-clock ms, default 200)"
     )
-    hil.add_argument(
-        "--speed", type=_args.positive, default=1.0, help="device clock / wall clock (default 1)"
-    )
+    hil.add_argument("--speed", type=_speed, default=1.0, help="device clock / wall clock (default 1)")
     hil.add_argument(
         "--hold-ms", type=_args.non_negative, default=50.0, help="longest wait at an apex for a command"
     )

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import _core
+from .._checks import integer, real
 from ..control import Sensors
 from ..errors import ParameterError
 from . import messages as m
@@ -39,9 +40,14 @@ class DeviceStats:
 
 class VirtualDevice:
     """The device side of the protocol on file descriptor `fd` (a pty master, or any byte
-    stream), running `robot` on a clock `speed` times faster than the wall clock. The watchdog
-    counts wall-clock milliseconds (the link's time). `run()` loops until `stop()` or
-    `duration_s` of device time."""
+    stream), running `robot` on a clock `speed` times faster than the wall clock (`speed` lies in
+    [MIN_SPEED, MAX_SPEED] = [1e-3, 1e3]). The watchdog counts wall-clock milliseconds (the link's
+    time). `rate_hz` and `watchdog_ms` are integers (clamped to the protocol's ranges), `hold_ms`
+    a finite number >= 0 and `device_id` an integer in [0, 2^32) (the HELLO field). `run()` loops
+    until `stop()` or `duration_s` of device time."""
+
+    MIN_SPEED: float = 1e-3
+    MAX_SPEED: float = 1e3
 
     def __init__(
         self,
@@ -55,8 +61,23 @@ class VirtualDevice:
         device_id: int = 0x0D0E,
         log: RunLog | None = None,
     ) -> None:
+        fd = integer("fd", fd, minimum=0, maximum=2**31 - 1)  # an open file descriptor
+        if not isinstance(robot, SimulatedRobot):
+            raise ParameterError(f"robot must be a hopper.hil.robot.SimulatedRobot, got {robot!r}", "robot")
+        if log is not None and not isinstance(log, RunLog):
+            raise ParameterError(f"log must be a hopper.hil.log.RunLog or None, got {log!r}", "log")
+        rate_hz = integer("rate_hz", rate_hz, minimum=0, maximum=2**64 - 1)
+        watchdog_ms = integer("watchdog_ms", watchdog_ms, minimum=0, maximum=2**64 - 1)
+        speed = real("speed", speed, finite=True)
         if not speed > 0:
-            raise ValueError(f"speed must be > 0, got {speed}")
+            raise ParameterError(f"speed must be > 0, got {speed}", "speed")
+        if not self.MIN_SPEED <= speed <= self.MAX_SPEED:
+            message = f"speed must lie in [{self.MIN_SPEED:g}, {self.MAX_SPEED:g}], got {speed:g}"
+            raise ParameterError(message, "speed")
+        hold_ms = real("hold_ms", hold_ms, finite=True)
+        if hold_ms < 0:
+            raise ParameterError(f"hold_ms must be >= 0, got {hold_ms}", "hold_ms")
+        device_id = integer("device_id", device_id, minimum=0, maximum=2**32 - 1)
         self.fd = fd
         self.robot = robot
         lo, hi = robot.limits
@@ -298,7 +319,12 @@ class VirtualDevice:
 
     def run(self, duration_s: float | None = None) -> DeviceStats:
         """The device loop: boots disarmed with the valve exhausted, then ticks in real time
-        (times `speed`), answering frames between ticks, until `stop()` or `duration_s`."""
+        (times `speed`), answering frames between ticks, until `stop()` or `duration_s` (None:
+        no end; otherwise a finite number of seconds >= 0)."""
+        if duration_s is not None:
+            duration_s = real("duration_s", duration_s, finite=True)
+            if duration_s < 0:
+                raise ParameterError(f"duration_s must be >= 0 or None, got {duration_s}", "duration_s")
         self.robot.vent()
         wall0 = time.monotonic()
         self._last_frame_wall = wall0
@@ -331,6 +357,11 @@ def open_pty(link: str | None = None) -> tuple[int, int, str]:
     slave path (a stable name across restarts). POSIX only."""
     import tty
 
+    if link is not None and not isinstance(link, (str, os.PathLike)):
+        raise ParameterError(f"link must be a path (str or os.PathLike) or None, got {link!r}", "link")
+    if isinstance(link, os.PathLike) and not isinstance(os.fspath(link), str):
+        raise ParameterError(f"link must be a text path, got {link!r}", "link")
+
     master, slave = os.openpty()
     tty.setraw(slave)
     path = os.ttyname(slave)
@@ -350,5 +381,7 @@ def open_pty(link: str | None = None) -> tuple[int, int, str]:
 def make_robot(
     params: _core.Params, control_variable: str, seed: int, sensors: Sensors | None = None
 ) -> SimulatedRobot:
-    """The robot a virtual device simulates (the same one as the `sim` plant's)."""
+    """The robot a virtual device simulates (the same one as the `sim` plant's). `seed` is an
+    integer in [-2^63, 2^64), taken mod 2^64 (as `hopper.simulate` does)."""
+    seed = integer("seed", seed, minimum=-(2**63)) % 2**64
     return SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)

@@ -246,12 +246,24 @@ def read_log(path: str | Path) -> RunLog:
 
 def write_log(log: RunLog, path: str | Path, extra: dict[str, np.ndarray] | None = None) -> Path:
     """Writes a log in format v1 (`.parquet` with its metadata, or `.csv`); `extra` columns
-    (e.g. `hop`) are appended."""
+    (e.g. `hop`: a mapping of new column names, not the standard ones, to one value a sample)
+    are appended."""
     if not isinstance(log, RunLog):
         raise ParameterError(f"log must be a hopper.identify.RunLog, got {log!r:.80}", "log")
     if not isinstance(path, (str, os.PathLike)):
         raise ParameterError(f"path must be a file path, got {path!r:.80}", "path")
     path = Path(path)
+    if extra is not None and not isinstance(extra, Mapping):
+        raise ParameterError(f"extra must be a mapping of column name to values, got {extra!r:.80}", "extra")
+    for name, values in (extra or {}).items():
+        if not isinstance(name, str) or name in REQUIRED_COLUMNS:
+            message = (
+                f"extra column {name!r} is not a new column name (the standard ones are {REQUIRED_COLUMNS})"
+            )
+            raise ParameterError(message, "extra")
+        if np.shape(values) != (len(log),):
+            message = f"extra column {name!r} must hold {len(log)} values, got shape {np.shape(values)}"
+            raise ParameterError(message, "extra")
     columns: dict[str, np.ndarray] = {
         "t_s": log.t_s,
         "stroke_m": log.stroke_m,
