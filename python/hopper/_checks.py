@@ -35,6 +35,12 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     return int(value)
 
 
+def seed(name: str, value: Any) -> int:
+    """A noise seed as the core takes it: any 64-bit integer, signed or not (in [-2^63, 2^64)),
+    taken modulo 2^64, so that -1 and 2^64 - 1 are the same seed."""
+    return integer(name, value, minimum=-(2**63)) % 2**64
+
+
 def sensors(value: Any) -> tuple[float, float, float, float] | None:
     """The core's tuple of a `hopper.control.Sensors` (None stays None: perfect measurements)."""
     from .control import Sensors

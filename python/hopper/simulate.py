@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from . import _core
 from ._checks import integer, real, real_array
+from ._checks import seed as checked_seed
 from ._checks import sensors as checked_sensors
 from .control import BuiltinController, HopControllerProtocol, Sensors
 from .errors import InterruptedRun, ParameterError
@@ -201,7 +202,7 @@ def simulate(
         "max_steps_per_hop": integer("max_steps_per_hop", max_steps_per_hop, minimum=1),
         "record": bool(record),
         "sensors": checked_sensors(sensors),
-        "seed": 0 if seed is None else seed % 2**64,
+        "seed": 0 if seed is None else checked_seed("seed", seed),
     }
     raw = _core.simulate(params, hops, controls, controller=controller, **options)
     result = SimulationResult(

@@ -14,6 +14,7 @@ from typing import Any
 
 from .. import _core
 from .._checks import integer, real
+from .._checks import seed as checked_seed
 from ..control import Sensors
 from ..errors import ParameterError
 from . import messages as m
@@ -383,5 +384,5 @@ def make_robot(
 ) -> SimulatedRobot:
     """The robot a virtual device simulates (the same one as the `sim` plant's). `seed` is an
     integer in [-2^63, 2^64), taken mod 2^64 (as `hopper.simulate` does)."""
-    seed = integer("seed", seed, minimum=-(2**63)) % 2**64
+    seed = checked_seed("seed", seed)
     return SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)

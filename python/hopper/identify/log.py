@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from .._checks import integer, real
+from .._checks import real
+from .._checks import seed as checked_seed
 from .._core import Params
 from ..control import Sensors
 from ..errors import ParameterError
@@ -367,9 +368,7 @@ def record_log(
         raise ParameterError(
             f"experiment must be one of {list(EXPERIMENTS)}, got {experiment!r}", "experiment"
         )
-    # The seed rule of `hopper.simulate`: an integer in [-2^63, 2^64), taken modulo 2^64.
-    seed = integer("seed", seed, minimum=-(2**63))
-    core_seed = seed % 2**64
+    core_seed = checked_seed("seed", seed)  # as `hopper.simulate` takes it
     if path is not None and not isinstance(path, (str, os.PathLike)):
         raise ParameterError(f"path must be a file path or None, got {path!r:.80}", "path")
     duration_s = real("duration_s", duration_s)
