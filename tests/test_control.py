@@ -370,6 +370,9 @@ def test_settling_hops_takes_lists_and_empty_series() -> None:
     assert settling_hops([0.1, 0.2, 0.2], [0.2, 0.2, 0.2]) == 2
     assert settling_hops([0.1, 0.2, 0.2], [0.2, 0.2, 0.2], start=1) == 1
     assert settling_hops([], []) is None
+    # step_responses counts the same way.
+    nan_run = {"setpoint_m": [0.2] * 4 + [0.1] * 2, "apex_foot_height_m": [0.2, np.nan, 0.2, 0.2, 0.1, 0.1]}
+    assert step_responses(nan_run).hops_to_settle == [3, 1]
     # A lost reading (NaN) counts as outside the band, it does not stop the count.
     assert settling_hops([0.2, float("nan"), 0.2, 0.2], [0.2] * 4) == 3
     assert settling_hops([0.2, 0.2, float("nan")], [0.2] * 3) is None
@@ -386,7 +389,7 @@ def test_settling_hops_takes_lists_and_empty_series() -> None:
         {"setpoint_m": [[0.2]], "apex_foot_height_m": [[0.2]]},
         {"setpoint_m": ["x"], "apex_foot_height_m": [0.2]},
         {"setpoint_m": [float("nan")], "apex_foot_height_m": [0.2]},  # open loop: no set-points
-        {"setpoint_m": [0.2], "apex_foot_height_m": [float("nan")]},
+        {"setpoint_m": [0.2], "apex_foot_height_m": [float("inf")]},  # NaN is a lost reading, inf is not
     ],
 )
 def test_step_responses_rejects_records_without_the_columns(hops) -> None:

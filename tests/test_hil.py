@@ -789,3 +789,13 @@ def test_the_hil_cli_reports_an_out_of_range_speed_without_a_traceback() -> None
     assert proc.returncode == 2
     assert "argument --speed" in proc.stderr and "Traceback" not in proc.stderr
     assert proc.stdout == ""  # refused by argparse, before a pty is opened and printed
+
+
+def test_the_sim_plant_takes_the_seeds_simulate_takes() -> None:
+    # -1 and 2^64 - 1 are one seed, as in hopper.simulate (the robot's noise generator too).
+    a, b = SimulatedRobot(PARAMS, seed=-1), SimulatedRobot(PARAMS, seed=2**64 - 1)
+    for robot in (a, b):
+        robot.begin(0.13)
+        robot.advance(0.01)
+    assert a.measure(0.002) == b.measure(0.002)
+    assert SimPlant(PARAMS, seed=-1).robot.seed == 2**64 - 1

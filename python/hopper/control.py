@@ -409,8 +409,8 @@ def step_responses(hops: dict[str, np.ndarray], band: Band = DEFAULT_BAND) -> St
         )
     if sp.size == 0 or not np.all(np.isfinite(sp)):
         raise ParameterError("the run has no set-points (open-loop controls)", "hops")
-    if not np.all(np.isfinite(h)):
-        raise ParameterError("hops: the apex heights must be finite", "hops")
+    if np.any(np.isinf(h)):
+        raise ParameterError("hops: the apex heights must be finite (NaN: a lost reading)", "hops")
     band = _check_band(band)
     changes = [0] + [i for i in range(1, sp.size) if sp[i] != sp[i - 1]]
     out = StepResponse()
@@ -418,7 +418,9 @@ def step_responses(hops: dict[str, np.ndarray], band: Band = DEFAULT_BAND) -> St
         end = changes[k + 1] if k + 1 < len(changes) else sp.size
         out.change_hops.append(start)
         out.setpoints_m.append(float(sp[start]))
-        out.hops_to_settle.append(settling_hops(h[start:end], sp[start:end], 0, band))
+        # Checked once above: the core's count directly (a NaN height counts as outside the band).
+        h_step, sp_step = np.ascontiguousarray(h[start:end]), np.ascontiguousarray(sp[start:end])
+        out.hops_to_settle.append(_core.settling_hop(h_step, sp_step, 0, band.relative, band.absolute_m))
     return out
 
 

@@ -14,7 +14,6 @@ from typing import Any
 
 from .. import _core
 from .._checks import integer, real
-from .._checks import seed as checked_seed
 from ..control import Sensors
 from ..errors import ParameterError
 from . import messages as m
@@ -67,11 +66,9 @@ class VirtualDevice:
             raise ParameterError(f"robot must be a hopper.hil.robot.SimulatedRobot, got {robot!r}", "robot")
         if log is not None and not isinstance(log, RunLog):
             raise ParameterError(f"log must be a hopper.hil.log.RunLog or None, got {log!r}", "log")
-        rate_hz = integer("rate_hz", rate_hz, minimum=0, maximum=2**64 - 1)
-        watchdog_ms = integer("watchdog_ms", watchdog_ms, minimum=0, maximum=2**64 - 1)
+        rate_hz = integer("rate_hz", rate_hz)
+        watchdog_ms = integer("watchdog_ms", watchdog_ms)
         speed = real("speed", speed, finite=True)
-        if not speed > 0:
-            raise ParameterError(f"speed must be > 0, got {speed}", "speed")
         if not self.MIN_SPEED <= speed <= self.MAX_SPEED:
             message = f"speed must lie in [{self.MIN_SPEED:g}, {self.MAX_SPEED:g}], got {speed:g}"
             raise ParameterError(message, "speed")
@@ -384,5 +381,4 @@ def make_robot(
 ) -> SimulatedRobot:
     """The robot a virtual device simulates (the same one as the `sim` plant's). `seed` is an
     integer in [-2^63, 2^64), taken mod 2^64 (as `hopper.simulate` does)."""
-    seed = checked_seed("seed", seed)
     return SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from .._checks import real
+from .._checks import seed as checked_seed
 from .._checks import sensors as checked_sensors
 from ..control import Sensors, control_limits
 from ..errors import ParameterError
@@ -36,15 +36,17 @@ class SimulatedRobot:
         seed: int = 0,
     ) -> None:
         if control_variable not in TIMINGS:
-            raise ValueError(f"control_variable must be 'stroke' or 'duty', got {control_variable!r}")
+            raise ParameterError(
+                f"control_variable must be 'stroke' or 'duty', got {control_variable!r}", "control_variable"
+            )
         if not isinstance(params, _core.Params):
             raise ParameterError(f"params must be hopper.Params, got {params!r}", "params")
         checked_sensors(sensors)
         self.params = params
         self.control_variable = control_variable
         self.sensors = sensors or Sensors()
-        self.seed = seed
-        self._rng = np.random.default_rng([seed, 7])
+        self.seed = checked_seed("seed", seed)  # as `hopper.simulate` takes it
+        self._rng = np.random.default_rng([self.seed, 7])
         self.time_s = 0.0
         self.reset()
 
@@ -139,8 +141,13 @@ class SimulatedRobot:
 
     def measure(self, dt_s: float) -> tuple[float, float]:
         """One telemetry sample (stroke m, body height m) `dt_s` after the previous one."""
-        if not real("dt_s", dt_s, finite=True) > 0:
-            raise ParameterError(f"dt_s must be > 0, got {dt_s!r}", "dt_s")
+        # Called for every sample: a comparison, not a full check (NaN fails it too).
+        try:
+            ok = 0.0 < dt_s < math.inf
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ParameterError(f"dt_s must be a finite number > 0, got {dt_s!r}", "dt_s")
         s = self.sensors
         stroke = float(self._sim.stroke_m)
         if s.encoder_resolution_m > 0:

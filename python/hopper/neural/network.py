@@ -223,9 +223,8 @@ class Network:
                     f"inputs: expected {len(names)} columns ({', '.join(names)}), got shape {x.shape}",
                     "inputs",
                 )
-        bad = np.argwhere(~np.isfinite(x))
-        if bad.size:
-            row, col = (int(v) for v in bad[0])
+        if not np.isfinite(x).all():  # only then find the first bad cell
+            row, col = (int(v) for v in np.argwhere(~np.isfinite(x))[0])
             raise ParameterError(
                 f"inputs: {names[col]} is not finite at row {row} ({x[row, col]}); the net needs "
                 "finite inputs",
