@@ -350,6 +350,7 @@ def test_a_band_of_numpy_numbers_is_a_band_of_floats() -> None:
         (([[0.2]], [[0.2]]), {}, "heights"),
         ((["x"], [0.2]), {}, "heights"),
         (([float("inf")], [0.2]), {}, "heights"),
+        (([True, True], [0.2, 0.2]), {}, "heights"),  # bools are not heights
         (([0.2], [float("nan")]), {}, "setpoints"),
         (([0.2, 0.2], [0.2]), {}, "setpoints"),
         (([0.2, 0.2], [0.2, 0.2]), {"start": 1.5}, "start"),

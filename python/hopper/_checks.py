@@ -35,6 +35,13 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     return int(value)
 
 
+def flag(name: str, value: Any) -> bool:
+    """`value` as a bool: True or False (NumPy's too), not 0, 1 or a string."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be True or False, got {value!r}", name)
+    return bool(value)
+
+
 def seed(name: str, value: Any) -> int:
     """A noise seed as the core takes it: any 64-bit integer, signed or not (in [-2^63, 2^64)),
     taken modulo 2^64, so that -1 and 2^64 - 1 are the same seed."""

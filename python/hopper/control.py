@@ -33,7 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from . import _core
-from ._checks import integer, real
+from ._checks import integer, real, real_array
 from .errors import ParameterError
 
 SetpointLike = float | Sequence[tuple[float, float]]
@@ -341,10 +341,7 @@ def _check_band(band: Any) -> Band:
 def _series(name: str, values: Any, *, missing: bool = False) -> np.ndarray:
     """``values`` as a 1-D contiguous float array of finite numbers (with ``missing``, NaN too:
     a reading that was lost), else a `ParameterError` naming it."""
-    try:
-        array = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a 1-D array of numbers, got {values!r}", name) from None
+    array = real_array(name, values)
     if array.ndim != 1:
         raise ParameterError(f"{name} must be a 1-D array, got shape {array.shape}", name)
     ok = np.isfinite(array) | (np.isnan(array) if missing else False)

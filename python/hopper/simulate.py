@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
-from ._checks import integer, real, real_array
+from ._checks import flag, integer, real, real_array
 from ._checks import seed as checked_seed
 from ._checks import sensors as checked_sensors
 from .control import BuiltinController, HopControllerProtocol, Sensors
@@ -162,8 +162,7 @@ def simulate(
     hops = integer("hops", hops)
     if seed is not None:
         seed = integer("seed", seed, minimum=-(2**63))
-    if not isinstance(record, (bool, np.bool_)):
-        raise ParameterError(f"record must be True or False, got {record!r}", "record")
+    record = flag("record", record)
     if control is None and timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
     controller: Any = None

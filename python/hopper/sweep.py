@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._checks import MAX_THREADS, integer, real
+from ._checks import MAX_THREADS, flag, integer, real
 from ._loading import load_params
 from .batch import simulate_many
 from .errors import HopperError, InterruptedRun, ParameterError
@@ -547,12 +547,6 @@ def _folder(name: str, value: Any) -> Path:
     return Path(value)
 
 
-def _flag(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ParameterError(f"{name} must be True or False, got {value!r}", name)
-    return bool(value)
-
-
 def _temporary(final: Path) -> Path:
     """Where `final` is written before its rename: whole or not at all (`_prepare` removes the
     leftovers of a crash)."""
@@ -665,8 +659,8 @@ def run_sweep(
     out_path = _folder("out", out)
     threads = _integer({"threads": threads}, "threads", 0, 0, MAX_THREADS)
     max_in_flight = _integer({"max_in_flight": max_in_flight}, "max_in_flight", 1, 1)
-    resume = _flag("resume", resume)
-    quiet = _flag("quiet", quiet)
+    resume = flag("resume", resume)
+    quiet = flag("quiet", quiet)
     if scheduler is not None and threads == 0:
         threads = 1  # one thread per task: the workers' own thread count sets the parallelism
     # Everything that can fail before the work (the options, the cluster) fails before the

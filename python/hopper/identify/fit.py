@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .._checks import MAX_THREADS, integer, real
+from .._checks import MAX_THREADS, flag, integer, real
 from .._core import Params, param_fields
 from ..errors import HopperError, ParameterError
 from .log import RunLog, validate
@@ -193,12 +193,6 @@ def _check_horizons(horizons: Any) -> tuple[float, ...]:
         if not 0.0 < h <= 1.0:
             raise ParameterError(f"horizons must be fractions of each log in (0, 1], got {h!r}", "horizons")
     return values
-
-
-def _flag(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ParameterError(f"{name} must be True or False, got {value!r}", name)
-    return bool(value)
 
 
 class _Objective:
@@ -437,7 +431,7 @@ def identify(
         raise ParameterError(f"f_scale must be > 0 (noise units), got {f_scale}", "f_scale")
     max_nfev = integer("max_nfev", max_nfev, minimum=1)
     horizons = _check_horizons(horizons)
-    restart_uncertainty = _flag("restart_uncertainty", restart_uncertainty)
+    restart_uncertainty = flag("restart_uncertainty", restart_uncertainty)
     threads = integer("threads", threads, 0, MAX_THREADS)
     ir_cutoff_hz = real("ir_cutoff_hz", ir_cutoff_hz)
     rtol = real("rtol", rtol)
