@@ -35,6 +35,15 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     return int(value)
 
 
+def params(value: Any, name: str = "params") -> Any:
+    """`value` if it is a `hopper.Params`, else a `ParameterError` naming it."""
+    from . import _core
+
+    if not isinstance(value, _core.Params):
+        raise ParameterError(f"{name} must be a hopper.Params, got {value!r:.80}", name)
+    return value
+
+
 def flag(name: str, value: Any) -> bool:
     """`value` as a bool: True or False (NumPy's too), not 0, 1 or a string."""
     if not isinstance(value, (bool, np.bool_)):

@@ -13,6 +13,7 @@ import numpy.typing as npt
 
 from . import _core
 from ._checks import integer, real
+from ._checks import params as checked_params
 from .batch import simulate_many
 from .control import (
     DEFAULT_BAND,
@@ -22,7 +23,6 @@ from .control import (
     BuiltinController,
     P,
     _check_band,
-    _check_params,
     _choice,
     _points,
     settling_hops,
@@ -91,7 +91,7 @@ def perturbed(
     `runs` and `seed` are integers >= 0, `spread` a number in [0, 1) and `fields` a list of
     numeric parameter names, else a `ParameterError` naming them; so is a draw that takes a
     parameter out of its range (`spread`)."""
-    _check_params(params)
+    checked_params(params)
     runs = integer("runs", runs, 0)
     seed = integer("seed", seed, 0)
     spread = _spread(spread)
@@ -161,7 +161,7 @@ def closed_loop_monte_carlo(
     counts, for any `threads`. `runs` and `hops` are integers >= 1, `spread` a number in [0, 1).
     Everything, the controllers included, is checked before the first run; a bad argument is a
     `ParameterError` naming it."""
-    _check_params(params)
+    checked_params(params)
     runs = integer("runs", runs, 1)
     hops = integer("hops", hops, 1)
     seed = integer("seed", seed, 0)
@@ -260,7 +260,7 @@ def one_hop_map(
     """The simulator's one-hop map on a grid of start heights and controls (one batch run per
     grid point; a start height of 0 is the standing start). Stalled hops give NaN. The grids are
     1-D, non-empty and finite, else a `ParameterError` naming them."""
-    _check_params(params)
+    checked_params(params)
     h = _grid("heights_m", heights_m)
     u = _grid("controls", controls)
     hh, uu = np.meshgrid(h, u, indexing="ij")
@@ -378,7 +378,7 @@ def ziegler_nichols(
     gain `K_I = K_P / T_i` and its `kd` is the proportional gain. The PID gets the PID rule.
     `rule="chr"` uses the Chien-Hrones-Reswick set-point rules without overshoot instead, which
     are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
-    _check_params(params)
+    checked_params(params)
     if rule not in ("ziegler-nichols", "chr"):
         raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
     setpoint_m = real("setpoint_m", setpoint_m, finite=True)
@@ -524,7 +524,7 @@ def actuator_sizing(
     """Steady apex height against supply pressure and control (section 3: sizing the actuator and
     the air supply). The grids are 1-D, non-empty and finite (the pressures valid supply
     pressures of `params`) and `hops` an integer >= 1, else a `ParameterError` naming them."""
-    _check_params(params)
+    checked_params(params)
     ps = _grid("supply_pressures_pa", supply_pressures_pa)
     us = _grid("controls", controls)
     hops = integer("hops", hops, 1)
@@ -554,7 +554,7 @@ def timing_map(
 
     The grids are 1-D, non-empty and finite, the strokes within `0 .. params.stroke_m` and the
     delays >= 0, and `hops` an integer >= 1, else a `ParameterError` naming them."""
-    _check_params(params)
+    checked_params(params)
     xs = _grid("pressurise_strokes_m", pressurise_strokes_m)
     ds = _grid("exhaust_delays_s", exhaust_delays_s)
     hops = integer("hops", hops, 1)
@@ -615,7 +615,7 @@ def sensitivity(
     `params` does not at `control`, that is a `ParameterError` naming `control` (a `HopperError`
     if its run failed), and if a stepped robot does not, a `ParameterError` naming
     `relative_step` that says which parameter (a smaller step may keep it hopping)."""
-    _check_params(params)
+    checked_params(params)
     relative_step = real("relative_step", relative_step, finite=True)
     if not 0 < relative_step <= 0.5:
         raise ParameterError(f"relative_step must lie in (0, 0.5], got {relative_step!r}", "relative_step")

@@ -34,6 +34,7 @@ import numpy as np
 
 from . import _core
 from ._checks import integer, real, real_array
+from ._checks import params as checked_params
 from .errors import ParameterError
 
 SetpointLike = float | Sequence[tuple[float, float]]
@@ -50,11 +51,6 @@ class HopControllerProtocol(Protocol):
     def control(self, index: int, last_hop: dict[str, float] | None) -> float: ...
 
 
-def _check_params(params: Any) -> None:
-    if not isinstance(params, _core.Params):
-        raise ParameterError(f"params must be a hopper.Params, got a {type(params).__name__}", "params")
-
-
 def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
     if not (isinstance(value, str) and value in options):
         raise ParameterError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}", name)
@@ -63,7 +59,7 @@ def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
 
 def control_limits(params: _core.Params, control_variable: str) -> tuple[float, float]:
     """The actuator limits of a control variable: ``"stroke"`` (m, eq 19) or ``"duty"`` (eq 16)."""
-    _check_params(params)
+    checked_params(params)
     if control_variable == "duty":
         return float(params.duty_cycle_min), float(params.duty_cycle_max)
     if control_variable == "stroke":

@@ -32,6 +32,7 @@ from gymnasium.vector.utils import batch_space
 
 from . import _core
 from ._checks import integer, real
+from ._checks import params as checked_params
 from ._checks import sensors as checked_sensors
 from .control import Sensors, control_limits
 from .errors import ParameterError
@@ -117,9 +118,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
                 f"setpoint_range_m must have lo <= hi, got {setpoint_range_m!r}", "setpoint_range_m"
             )
         self.setpoint_range_m = (lo_m, hi_m)
-        if params is not None and not isinstance(params, _core.Params):
-            raise ParameterError(f"params must be hopper.Params, got {params!r}", "params")
-        self.params = params or _core.Params.default()
+        self.params = _core.Params.default() if params is None else checked_params(params)
         self.control_variable = control_variable
         lo, hi = control_limits(self.params, control_variable)
         self._actions = spaces.Box(np.float32(lo), np.float32(hi), shape=(1,), dtype=np.float32)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import params as checked_params
 from .._checks import seed as checked_seed
 from .._checks import sensors as checked_sensors
 from ..control import Sensors, control_limits
@@ -39,8 +40,7 @@ class SimulatedRobot:
             raise ParameterError(
                 f"control_variable must be 'stroke' or 'duty', got {control_variable!r}", "control_variable"
             )
-        if not isinstance(params, _core.Params):
-            raise ParameterError(f"params must be hopper.Params, got {params!r}", "params")
+        checked_params(params)
         checked_sensors(sensors)
         self.params = params
         self.control_variable = control_variable

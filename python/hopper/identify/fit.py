@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from .._checks import MAX_THREADS, flag, integer, real
+from .._checks import params as checked_params
 from .._core import Params, param_fields
 from ..errors import HopperError, ParameterError
 from .log import RunLog, validate
@@ -404,8 +405,7 @@ def identify(
         raise ImportError('hopper identify needs scipy: pip install "hopper[identify]"') from err
 
     t0 = time.perf_counter()
-    if not isinstance(params, Params):
-        raise ParameterError(f"params must be a hopper.Params (the start), got {params!r:.80}", "params")
+    checked_params(params)  # the start
     free = check_free(free, params)
     given = params
     if not isinstance(valve, str) or valve not in ("commanded", "physical"):

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import params as checked_params
 from .._checks import real
 from .._checks import seed as checked_seed
 from .._core import Params
@@ -362,8 +363,7 @@ def record_log(
     modulo 2^64 as by `hopper.simulate`). Written to `path` (with the `.hops` sibling for
     hops) if given; use it to try `hopper identify` without hardware. A bad argument is a
     `ParameterError` naming it."""
-    if not isinstance(params, Params):
-        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+    checked_params(params)
     if not isinstance(experiment, str) or experiment not in EXPERIMENTS:
         raise ParameterError(
             f"experiment must be one of {list(EXPERIMENTS)}, got {experiment!r}", "experiment"

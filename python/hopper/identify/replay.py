@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import _core
 from .._checks import MAX_THREADS, integer, real
+from .._checks import params as checked_params
 from .._core import Params
 from ..errors import ParameterError
 from .log import RunLog
@@ -54,8 +55,7 @@ class Replayer:
     ) -> None:
         if not isinstance(log, RunLog):
             raise ParameterError(f"log must be a hopper.identify.RunLog, got {log!r:.80}", "log")
-        if not isinstance(params, Params):
-            raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+        checked_params(params)
         threads = integer("threads", threads, 0, MAX_THREADS)
         rtol = real("rtol", rtol)
         if not (math.isfinite(rtol) and rtol > 0.0):

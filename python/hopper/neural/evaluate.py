@@ -8,6 +8,7 @@ import numpy as np
 
 from .. import _core
 from .._checks import MAX_THREADS, integer
+from .._checks import params as checked_params
 from ..batch import simulate_many
 from ..control import control_limits
 from ..errors import ParameterError
@@ -95,8 +96,7 @@ def closed_loop_error(
     0.05 to 0.22 m); a bad argument is a `ParameterError` naming it."""
     if not isinstance(network, Network):
         raise ParameterError(f"network must be a hopper.neural.Network, got {network!r:.80}", "network")
-    if not isinstance(params, _core.Params):
-        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+    checked_params(params)
     starts = _heights("starts_m", starts_m)
     targets = _heights("targets_m", targets_m)
     threads = integer("threads", threads, 0, MAX_THREADS)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from .._checks import params as checked_params
 from ..errors import HopperError, ModelFileError, ParameterError
 
 #: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
@@ -23,8 +24,7 @@ DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "default.saf
 
 def params_hash(params: _core.Params) -> str:
     """The hash stored with a net of the parameter set it was trained on (of its TOML form)."""
-    if not isinstance(params, _core.Params):
-        raise ParameterError(f"params must be a hopper.Params, got {params!r:.80}", "params")
+    checked_params(params)
     return hashlib.sha256(params.to_toml().encode()).hexdigest()[:16]
 
 
