@@ -439,3 +439,86 @@ def test_the_bound_needs_increasing_start_heights() -> None:
     with pytest.raises(ParameterError, match="increase") as err:
         analysis.fewest_hops(backwards, 0.15, 0.16)
     assert err.value.name == "hop_map"
+
+
+# --- the shared argument checks: bools refused, exact numbers taken, options named -------------
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (([True, False], [0.12], [[0.15], [0.16]], "stroke"), "heights_m"),
+        (([0.1, 0.2], np.array([True]), [[0.15], [0.16]], "stroke"), "controls"),
+        (([0.1, 0.2], [0.12], [[True], [0.16]], "stroke"), "next_m"),
+        (([0.1, 0.2], [0.12], [[0.15], [0.16]], 1), "control_variable"),
+    ],
+)
+def test_a_one_hop_map_refuses_bools_and_non_string_options_by_name(args, name) -> None:
+    # np.asarray(True, dtype=float) is 1.0: before the shared check a bool passed as a height.
+    with pytest.raises(ParameterError, match=name) as err:
+        analysis.OneHopMap(*args)
+    assert err.value.name == name
+
+
+def test_a_one_hop_map_takes_fractions_decimals_and_numpy_scalars() -> None:
+    from decimal import Decimal
+    from fractions import Fraction
+
+    exact = analysis.OneHopMap(
+        [Fraction(1, 10), Decimal("0.2")],
+        (np.float32(0.12),),
+        [[Fraction(3, 20)], [np.float64(0.16)]],
+        "stroke",
+    )
+    plain = analysis.OneHopMap([0.1, 0.2], [0.12], [[0.15], [0.16]], "stroke")
+    np.testing.assert_allclose(exact.heights_m, plain.heights_m)
+    np.testing.assert_allclose(exact.next_m, plain.next_m)
+    assert exact.heights_m.dtype == np.float64 and exact.reachable(0.15) == pytest.approx(
+        plain.reachable(0.15)
+    )
+
+
+def test_grid_errors_are_the_shared_ones() -> None:
+    with pytest.raises(
+        ParameterError, match=r"supply_pressures_pa must be finite, got nan at index 1"
+    ) as err:
+        analysis.actuator_sizing(PARAMS, [2.4e5, float("nan")], [0.13], hops=3)
+    assert err.value.name == "supply_pressures_pa"
+    with pytest.raises(ParameterError, match="controls must be real numbers") as err:
+        analysis.actuator_sizing(PARAMS, [2.4e5], [True], hops=3)
+    assert err.value.name == "controls"
+    with pytest.raises(ParameterError, match=r"non-empty 1-D array of numbers, got shape \(1, 2\)") as err:
+        analysis.timing_map(PARAMS, [[0.12, 0.13]], [0.0], hops=3)
+    assert err.value.name == "pressurise_strokes_m"
+
+
+def test_reachable_refuses_start_heights_that_do_not_increase() -> None:
+    # Before the check, np.interp on decreasing heights answered wrongly without a word: from
+    # 0.2 m this map reaches 0.16 m, but reachable(0.2) gave 0.15 m (the value stored at 0.1 m).
+    backwards = analysis.OneHopMap([0.2, 0.1], [0.12, 0.13], [[0.16, 0.17], [0.15, 0.155]], "stroke")
+    forwards = analysis.OneHopMap([0.1, 0.2], [0.12, 0.13], [[0.15, 0.155], [0.16, 0.17]], "stroke")
+    assert forwards.reachable(0.2) == (0.16, 0.17)
+    assert forwards.reachable(0.15) == pytest.approx((0.155, 0.1625))
+    for bad in (backwards, analysis.OneHopMap([0.1, 0.1], [0.12], [[0.15], [0.16]], "stroke")):
+        with pytest.raises(ParameterError, match="increase") as err:
+            bad.reachable(0.15)
+        assert err.value.name == "heights_m"
+        # fewest_hops refuses the same maps, naming its argument.
+        with pytest.raises(ParameterError, match="increase") as err:
+            analysis.fewest_hops(bad, 0.15, 0.16)
+        assert err.value.name == "hop_map"
+
+
+@pytest.mark.parametrize("rule", ["zn", "", 1, None])
+def test_ziegler_nichols_names_an_unknown_rule(rule) -> None:
+    with pytest.raises(ParameterError, match="rule must be one of 'ziegler-nichols', 'chr'") as err:
+        analysis.ziegler_nichols(PARAMS, 0.2, 0.12, 0.13, rule=rule)
+    assert err.value.name == "rule"
+
+
+@pytest.mark.parametrize("which", ["z", "X", 0, None])
+def test_map_axis_names_an_unknown_axis(which) -> None:
+    m = analysis.Map2D("stroke", np.array([0.12]), "duty", np.array([0.5]), np.array([[0.2]]))
+    with pytest.raises(ParameterError, match="which must be one of 'x', 'y'") as err:
+        m.axis(which)
+    assert err.value.name == "which"

@@ -413,3 +413,67 @@ def test_control_limits_need_a_parameter_set(params) -> None:
     with pytest.raises(ParameterError, match="params") as err:
         control_limits(params, "stroke")
     assert err.value.name == "params"
+
+
+# --- the shared checks: one option check, bools refused in every series ------------------------
+
+
+def test_choice_names_the_argument_and_lists_the_options() -> None:
+    from hopper._checks import choice
+
+    assert choice("basis", "time", ("hop", "time")) == "time"
+    for bad in ("hops", "", 1, None, b"hop", ["hop"]):
+        with pytest.raises(ParameterError, match=r"basis must be one of 'hop', 'time', got ") as err:
+            choice("basis", bad, ("hop", "time"))
+        assert err.value.name == "basis"
+        assert isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize("variable", ["force", "", None, 1, "Duty"])
+def test_control_limits_name_an_unknown_control_variable(variable) -> None:
+    with pytest.raises(ParameterError, match="control_variable must be one of 'stroke', 'duty'") as err:
+        control_limits(PARAMS, variable)
+    assert err.value.name == "control_variable"
+
+
+def test_control_limits_of_both_variables() -> None:
+    assert control_limits(PARAMS, "duty") == (PARAMS.duty_cycle_min, PARAMS.duty_cycle_max)
+    assert control_limits(PARAMS, "stroke") == (PARAMS.control_stroke_min_m, PARAMS.control_stroke_max_m)
+
+
+def test_the_controllers_options_use_the_shared_message() -> None:
+    for controller, name, options in (
+        (PD(setpoint=0.2, basis="hops"), "basis", "'hop', 'time'"),
+        (PID(setpoint=0.2, windup="sometimes"), "windup", "'clamp', 'none'"),
+        (NeuroPD(setpoint=0.2, mode="sometimes"), "mode", "'on_change', 'feedforward'"),
+    ):
+        with pytest.raises(ParameterError, match=f"{name} must be one of {options}") as err:
+            controller.spec()
+        assert err.value.name == name
+
+
+def test_step_responses_refuses_bool_columns_but_takes_exact_numbers() -> None:
+    from fractions import Fraction
+
+    res = hopper.simulate(PARAMS, hops=12, control=PD(setpoint=[(0, 0.2), (6, 0.19)], initial=0.14))
+    # np.asarray(True, dtype=float) is 1.0: before the shared check a bool set-point passed.
+    flags = {**res.hops, "setpoint_m": [True] * res.hops["setpoint_m"].size}
+    with pytest.raises(ParameterError, match="real numbers") as err:
+        step_responses(flags)
+    assert err.value.name == "hops"
+    exact = {**res.hops, "setpoint_m": [Fraction(s).limit_denominator(1000) for s in res.hops["setpoint_m"]]}
+    assert step_responses(exact) == step_responses(res.hops)
+
+
+def test_settling_series_name_the_first_bad_value() -> None:
+    with pytest.raises(ParameterError, match=r"setpoints must be finite, got inf at index 2") as err:
+        settling_hops([0.2, 0.2, 0.2], [0.2, 0.2, float("inf")])
+    assert err.value.name == "setpoints"
+    with pytest.raises(ParameterError, match=r"heights must be finite, got inf at index 1"):
+        settling_hops([0.2, float("inf")], [0.2, 0.2])
+    assert settling_hops([0.2, float("nan"), 0.2], [0.2, 0.2, 0.2]) == 3  # NaN: a lost reading
+    with pytest.raises(ParameterError, match=r"heights must be a 1-D array of numbers, got shape \(1, 2\)"):
+        settling_hops([[0.2, 0.2]], [0.2, 0.2])
+    with pytest.raises(ParameterError, match="heights must be real numbers") as err:
+        settling_hops([True, 0.2], [0.2, 0.2])
+    assert err.value.name == "heights"

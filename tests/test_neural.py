@@ -1002,3 +1002,82 @@ def test_cli_hidden_must_be_comma_separated_widths(tmp_path, capsys) -> None:
     from hopper.cli_neural import _hidden
 
     assert _hidden("15") == (15,) and _hidden("32, 32") == (32, 32)
+
+
+# --- the shared argument checks: bools refused, exact numbers taken, options named -------------
+
+
+def test_predict_refuses_bools_in_both_forms(shipped: neural.Network) -> None:
+    # np.asarray(True, dtype=float) is 1.0: before the shared check a bool passed as an input.
+    x = _row(shipped)
+    flags = np.ones_like(x, dtype=bool)
+    with pytest.raises(ParameterError, match="inputs must be an array of real numbers") as info:
+        shipped.predict(flags)
+    assert info.value.name == "inputs"
+    with pytest.raises(ParameterError, match="inputs must be an array of real numbers") as info:
+        shipped.predict([[True] * len(shipped.inputs)])
+    assert info.value.name == "inputs"
+    first = shipped.inputs[0]
+    columns: dict[str, object] = {name: [0.1] for name in shipped.inputs}
+    columns[first] = [True]
+    with pytest.raises(ParameterError, match=f"inputs: {first} must be an array of numbers") as info:
+        shipped.predict(columns)
+    assert info.value.name == "inputs"
+
+
+def test_predict_takes_exact_numbers_and_scalar_columns(shipped: neural.Network) -> None:
+    from decimal import Decimal
+    from fractions import Fraction
+
+    x = _row(shipped)  # 0.1 everywhere
+    u = shipped.predict(x)
+    np.testing.assert_array_equal(shipped.predict([[Fraction(1, 10)] * len(shipped.inputs)]), u)
+    np.testing.assert_array_equal(shipped.predict({name: Decimal("0.1") for name in shipped.inputs}), u)
+    single = np.float32(0.1)  # a NumPy scalar column: its float64 value, one row
+    widened = shipped.predict(np.full_like(x, float(single)))
+    np.testing.assert_array_equal(shipped.predict({name: single for name in shipped.inputs}), widened)
+    np.testing.assert_array_equal(shipped.predict(x.astype(np.float32)), widened)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name", "match"),
+    [
+        ({"starts_m": [True]}, "starts_m", "real numbers"),
+        ({"targets_m": np.array([True, False])}, "targets_m", "real numbers"),
+        ({"starts_m": []}, "starts_m", "non-empty 1-D"),
+        ({"starts_m": 0.1}, "starts_m", "non-empty 1-D"),
+        ({"targets_m": [0.1, float("inf")]}, "targets_m", "finite, got inf at index 1"),
+        ({"starts_m": [0.1, -0.01]}, "starts_m", ">= 0"),
+    ],
+)
+def test_closed_loop_error_names_bad_heights(shipped: neural.Network, kwargs, name: str, match: str) -> None:
+    from hopper.neural.evaluate import closed_loop_error
+
+    with pytest.raises(ParameterError, match=match) as info:
+        closed_loop_error(shipped, hopper.Params.default(), **kwargs)
+    assert info.value.name == name
+
+
+def test_closed_loop_error_takes_exact_heights() -> None:
+    from decimal import Decimal
+    from fractions import Fraction
+
+    from hopper.neural.evaluate import _heights
+
+    np.testing.assert_array_equal(_heights("starts_m", [Fraction(1, 10), Decimal("0.2"), 0]), [0.1, 0.2, 0.0])
+    np.testing.assert_array_equal(_heights("starts_m", None), np.linspace(0.05, 0.22, 9))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "options"),
+    [
+        ("method", "sgd", "'lm', 'adam', 'lbfgs'"),
+        ("method", None, "'lm', 'adam', 'lbfgs'"),
+        ("scaling", "zscore", "'standard', 'minmax'"),
+        ("scaling", 1, "'standard', 'minmax'"),
+    ],
+)
+def test_train_settings_name_an_unknown_option(field: str, value, options: str) -> None:
+    with pytest.raises(ParameterError, match=f"{field} must be one of {options}") as info:
+        TrainSettings(**{field: value}).validate()
+    assert info.value.name == field

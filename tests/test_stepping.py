@@ -371,3 +371,46 @@ def test_the_vector_environment_checks_actions_seeds_and_order() -> None:
     for kwargs, name in (({"sensors": "x"}, "sensors"), ({"params": "x"}, "params")):
         with pytest.raises(hopper.ParameterError, match=name):
             HopEnv(**kwargs)
+
+
+@pytest.mark.parametrize("action", [np.array([True]), [True], np.array([[False]])])
+def test_the_gym_environment_refuses_bool_actions(action) -> None:
+    # np.asarray(True, dtype=float) is 1.0: before the shared check a bool was a full-duty hop.
+    from hopper.gym import HopEnv
+
+    env = HopEnv()
+    env.reset(seed=0)
+    with pytest.raises(hopper.ParameterError, match="action must be real numbers") as caught:
+        env.step(action)
+    assert caught.value.name == "action"
+
+
+def test_the_gym_environments_take_exact_and_nested_actions() -> None:
+    from fractions import Fraction
+
+    from hopper.gym import HopEnv, VectorHopEnv
+
+    runs = []
+    for action in (np.array([0.5], dtype=np.float32), [Fraction(1, 2)], np.array([[0.5]]), np.float64(0.5)):
+        env = HopEnv()
+        env.reset(seed=0)
+        runs.append(env.step(action)[0])
+    for obs in runs[1:]:
+        np.testing.assert_array_equal(obs, runs[0])
+    envs = VectorHopEnv(num_envs=2)
+    envs.reset(seed=0)
+    with pytest.raises(hopper.ParameterError, match="actions must be real numbers") as caught:
+        envs.step(np.array([[True], [False]]))
+    assert caught.value.name == "actions"
+    with pytest.raises(hopper.ParameterError, match="actions must be finite, got nan at index 1"):
+        envs.step([0.5, float("nan")])
+
+
+@pytest.mark.parametrize("mode", ["human", 1, b"rgb_array"])
+def test_a_bad_render_mode_lists_the_modes(mode) -> None:
+    from hopper.gym import HopEnv
+
+    with pytest.raises(hopper.ParameterError, match="render_mode must be one of 'rgb_array'") as caught:
+        HopEnv(render_mode=mode)
+    assert caught.value.name == "render_mode"
+    assert HopEnv(render_mode=None).render_mode is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Sequence
 from decimal import Decimal
 from typing import Any
 
@@ -70,10 +71,12 @@ def sensors(value: Any) -> tuple[float, float, float, float] | None:
 
 def real_array(name: str, value: Any) -> np.ndarray:
     """`value` (a real number or an array-like of them: NumPy's, Python's ints of any size,
-    Fraction, Decimal) as a float64 array; a bool, a complex or a non-number is a `ParameterError`
-    naming it."""
-    if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
-        return value.astype(np.float64)  # the common case, without a look at each item
+    Fraction, Decimal) as a new float64 array; a bool, a complex or a non-number is a
+    `ParameterError` naming it."""
+    dtype = getattr(value, "dtype", None)
+    if isinstance(dtype, np.dtype) and dtype.kind in "iuf":
+        # The common case (a NumPy array or scalar, a pandas column), without a look at each item.
+        return np.array(value, dtype=np.float64)
     raw = np.asarray(value, dtype=object)
     items = raw.reshape(-1)
     if any(isinstance(v, (bool, np.bool_)) or not isinstance(v, (numbers.Real, Decimal)) for v in items):
@@ -82,3 +85,40 @@ def real_array(name: str, value: Any) -> np.ndarray:
         return np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError, OverflowError) as err:
         raise ParameterError(f"{name} must be real numbers, got {value!r:.80}", name) from err
+
+
+def all_finite(name: str, array: np.ndarray, *, nan: bool = False) -> np.ndarray:
+    """`array` if it holds no infinity and no NaN (with `nan`, NaN is allowed: a lost reading),
+    else a `ParameterError` naming it and the first bad value."""
+    ok = np.isfinite(array) | (np.isnan(array) if nan else False)
+    if not np.all(ok):
+        flat = int(np.argmin(ok.reshape(-1)))
+        index = tuple(int(i) for i in np.unravel_index(flat, array.shape))
+        at = "" if array.ndim == 0 else f" at index {index[0] if array.ndim == 1 else index}"
+        raise ParameterError(f"{name} must be finite, got {array.reshape(-1)[flat]}{at}", name)
+    return array
+
+
+def real_vector(name: str, value: Any, *, min_len: int = 0, finite: bool = False) -> np.ndarray:
+    """`value` as a 1-D float64 array (see `real_array`) of at least `min_len` numbers; with
+    `finite`, no NaN or infinity either; else a `ParameterError` naming it."""
+    array = real_array(name, value)
+    if array.ndim != 1 or array.size < min_len:
+        what = (
+            "a 1-D array"
+            if min_len == 0
+            else "a non-empty 1-D array"
+            if min_len == 1
+            else f"a 1-D array of at least {min_len}"
+        )
+        raise ParameterError(f"{name} must be {what} of numbers, got shape {array.shape}", name)
+    return all_finite(name, array) if finite else array
+
+
+def choice(name: str, value: Any, allowed: Sequence[str]) -> str:
+    """`value` if it is one of the strings `allowed`, else a `ParameterError` naming it."""
+    if not (isinstance(value, str) and value in allowed):
+        raise ParameterError(
+            f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r:.80}", name
+        )
+    return value

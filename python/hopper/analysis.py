@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _core
-from ._checks import integer, real
+from ._checks import choice, integer, real, real_array, real_vector
 from ._checks import params as checked_params
 from .batch import simulate_many
 from .control import (
@@ -23,7 +23,6 @@ from .control import (
     BuiltinController,
     P,
     _check_band,
-    _choice,
     _points,
     settling_hops,
 )
@@ -65,16 +64,19 @@ def _fields(fields: Any, base: dict[str, Any], *, allow_empty: bool) -> list[str
 
 
 def _grid(name: str, values: Any) -> np.ndarray:
-    """`values` as a 1-D, non-empty array of finite numbers, else a `ParameterError` naming it."""
-    try:
-        grid = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a 1-D sequence of numbers, got {values!r}", name) from None
-    if grid.ndim != 1 or grid.size == 0:
-        raise ParameterError(f"{name} must be a non-empty 1-D sequence, got shape {grid.shape}", name)
-    if not np.all(np.isfinite(grid)):
-        raise ParameterError(f"{name} must be finite, got {grid.tolist()}", name)
-    return grid
+    """`values` as a 1-D, non-empty array of finite real numbers (not bools), else a
+    `ParameterError` naming it."""
+    return real_vector(name, values, min_len=1, finite=True)
+
+
+def _increasing(heights_m: np.ndarray, name: str) -> None:
+    """A one-hop map's start heights are interpolated between: they must increase."""
+    if np.any(np.diff(heights_m) <= 0):
+        raise ParameterError(
+            f"{name}: the one-hop map interpolates between its start heights (heights_m): they must "
+            f"increase, got {heights_m.tolist()!r:.80}",
+            name,
+        )
 
 
 def perturbed(
@@ -229,22 +231,21 @@ class OneHopMap:
     def __post_init__(self) -> None:
         for name in ("heights_m", "controls"):
             object.__setattr__(self, name, _grid(name, getattr(self, name)))
-        try:
-            nxt = np.asarray(self.next_m, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"next_m must be a 2-D array of numbers, got {self.next_m!r}", "next_m"
-            ) from None
+        nxt = real_array("next_m", self.next_m)
         shape = (self.heights_m.size, self.controls.size)
         if nxt.shape != shape:
             raise ParameterError(
                 f"next_m must have the shape (heights, controls) {shape}, got {nxt.shape}", "next_m"
             )
         object.__setattr__(self, "next_m", nxt)
-        _choice("control_variable", self.control_variable, ("stroke", "duty"))
+        choice("control_variable", self.control_variable, ("stroke", "duty"))
 
     def reachable(self, height_m: float) -> tuple[float, float]:
-        """Lowest and highest apex reachable in one hop from `height_m` (interpolated)."""
+        """Lowest and highest apex reachable in one hop from `height_m` (interpolated).
+
+        Interpolation needs increasing start heights: a map whose `heights_m` do not increase
+        is a `ParameterError` naming `heights_m`, as `fewest_hops` refuses it."""
+        _increasing(self.heights_m, "heights_m")
         lo = np.interp(height_m, self.heights_m, np.nanmin(self.next_m, axis=1))
         hi = np.interp(height_m, self.heights_m, np.nanmax(self.next_m, axis=1))
         return float(lo), float(hi)
@@ -296,10 +297,7 @@ def fewest_hops(
     max_hops = integer("max_hops", max_hops, 1)
     if not isinstance(hop_map, OneHopMap):
         raise ParameterError(f"hop_map must be a OneHopMap, got {hop_map!r}", "hop_map")
-    if np.any(np.diff(hop_map.heights_m) <= 0):
-        raise ParameterError(
-            "hop_map: the bound interpolates between start heights: they must increase", "hop_map"
-        )
+    _increasing(hop_map.heights_m, "hop_map")
     h_lo, h_hi = float(np.min(hop_map.heights_m)), float(np.max(hop_map.heights_m))
     if not h_lo <= start <= h_hi:
         raise ParameterError(
@@ -379,8 +377,7 @@ def ziegler_nichols(
     `rule="chr"` uses the Chien-Hrones-Reswick set-point rules without overshoot instead, which
     are gentler (Ziegler-Nichols aims at a quarter decay ratio)."""
     checked_params(params)
-    if rule not in ("ziegler-nichols", "chr"):
-        raise ParameterError(f"rule must be 'ziegler-nichols' or 'chr', got {rule!r}", "rule")
+    choice("rule", rule, ("ziegler-nichols", "chr"))
     setpoint_m = real("setpoint_m", setpoint_m, finite=True)
     if not 0.0 < setpoint_m <= 10.0:
         raise ParameterError(f"setpoint_m must lie in (0, 10] m, got {setpoint_m:g}", "setpoint_m")
@@ -498,8 +495,7 @@ class Map2D:
     def axis(self, which: str) -> tuple[str, np.ndarray]:
         """The display label with unit and the values scaled to it of axis `which` ("x" or
         "y"); a quantity not in `LABELS` keeps its name and SI values."""
-        if which not in ("x", "y"):
-            raise ParameterError(f"which must be 'x' or 'y', got {which!r}", "which")
+        choice("which", which, ("x", "y"))
         name, values = (self.x_name, self.x) if which == "x" else (self.y_name, self.y)
         label, factor = self.LABELS.get(name, (name, 1.0))
         return label, np.asarray(values, dtype=np.float64) * factor

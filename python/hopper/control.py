@@ -33,7 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from . import _core
-from ._checks import integer, real, real_array
+from ._checks import all_finite, choice, integer, real, real_array, real_vector
 from ._checks import params as checked_params
 from .errors import ParameterError
 
@@ -51,22 +51,12 @@ class HopControllerProtocol(Protocol):
     def control(self, index: int, last_hop: dict[str, float] | None) -> float: ...
 
 
-def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
-    if not (isinstance(value, str) and value in options):
-        raise ParameterError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}", name)
-    return value
-
-
 def control_limits(params: _core.Params, control_variable: str) -> tuple[float, float]:
     """The actuator limits of a control variable: ``"stroke"`` (m, eq 19) or ``"duty"`` (eq 16)."""
     checked_params(params)
-    if control_variable == "duty":
+    if choice("control_variable", control_variable, ("stroke", "duty")) == "duty":
         return float(params.duty_cycle_min), float(params.duty_cycle_max)
-    if control_variable == "stroke":
-        return float(params.control_stroke_min_m), float(params.control_stroke_max_m)
-    raise ParameterError(
-        f"control_variable must be 'stroke' or 'duty', got {control_variable!r}", "control_variable"
-    )
+    return float(params.control_stroke_min_m), float(params.control_stroke_max_m)
 
 
 def _points(setpoint: SetpointLike) -> list[tuple[float, float]]:
@@ -152,7 +142,7 @@ class BuiltinController:
         `ParameterError` naming it), the gains and the sign by the core."""
         spec: dict[str, Any] = {
             "setpoints": _points(self.setpoint),
-            "basis": _choice("basis", self.basis, ("hop", "time")),
+            "basis": choice("basis", self.basis, ("hop", "time")),
             "initial": None if self.initial is None else real("initial", self.initial, finite=True),
             "sign": self.sign,
             "limits": _limits(self.limits),
@@ -166,7 +156,7 @@ class BuiltinController:
     def setpoints(self, n_hops: int) -> np.ndarray:
         """The set-point of each of the first ``n_hops`` hops (hop basis only: a time-based schedule
         is a `ParameterError` naming ``basis``)."""
-        if _choice("basis", self.basis, ("hop", "time")) != "hop":
+        if choice("basis", self.basis, ("hop", "time")) != "hop":
             raise ParameterError(
                 "setpoints(n) needs a hop-based schedule; use the hop records instead", "basis"
             )
@@ -209,7 +199,7 @@ class PID(BuiltinController):
     windup: str = "clamp"
 
     def _law(self) -> dict[str, Any]:
-        windup = _choice("windup", self.windup, ("clamp", "none"))
+        windup = choice("windup", self.windup, ("clamp", "none"))
         return {"law": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd, "windup": windup}
 
 
@@ -258,7 +248,7 @@ class NeuroPD(BuiltinController):
         return Network.load(self.model)
 
     def _law(self) -> dict[str, Any]:
-        mode = _choice("mode", self.mode, ("on_change", "feedforward"))
+        mode = choice("mode", self.mode, ("on_change", "feedforward"))
         adapt = None
         if self.adapt is not None:
             if not isinstance(self.adapt, RLS):
@@ -337,14 +327,7 @@ def _check_band(band: Any) -> Band:
 def _series(name: str, values: Any, *, missing: bool = False) -> np.ndarray:
     """``values`` as a 1-D contiguous float array of finite numbers (with ``missing``, NaN too:
     a reading that was lost), else a `ParameterError` naming it."""
-    array = real_array(name, values)
-    if array.ndim != 1:
-        raise ParameterError(f"{name} must be a 1-D array, got shape {array.shape}", name)
-    ok = np.isfinite(array) | (np.isnan(array) if missing else False)
-    if not np.all(ok):
-        first = int(np.argmin(ok))
-        raise ParameterError(f"{name} must be finite, got {array[first]} at index {first}", name)
-    return np.ascontiguousarray(array)
+    return np.ascontiguousarray(all_finite(name, real_vector(name, values), nan=missing))
 
 
 def settling_hops(
@@ -392,10 +375,10 @@ def step_responses(hops: dict[str, np.ndarray], band: Band = DEFAULT_BAND) -> St
             f"hops must be a run's hop records with the columns {columns}, got {got}", "hops"
         )
     try:
-        sp = np.asarray(hops["setpoint_m"], dtype=np.float64)
-        h = np.asarray(hops["apex_foot_height_m"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError(f"hops: {columns} must be arrays of numbers", "hops") from None
+        sp = real_array("hops", hops["setpoint_m"])
+        h = real_array("hops", hops["apex_foot_height_m"])
+    except ParameterError:
+        raise ParameterError(f"hops: {columns} must be arrays of real numbers", "hops") from None
     if sp.ndim != 1 or h.shape != sp.shape:
         raise ParameterError(
             f"hops: {columns} must be 1-D of one length, got shapes {sp.shape}, {h.shape}", "hops"

@@ -31,7 +31,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._checks import integer, real
+from ._checks import all_finite, choice, integer, real, real_array
 from ._checks import params as checked_params
 from ._checks import sensors as checked_sensors
 from .control import Sensors, control_limits
@@ -63,25 +63,17 @@ def _setpoint(value: Any, name: str) -> float:
 
 
 def _controls(value: Any, n: int, name: str) -> np.ndarray:
-    """`n` finite controls from an action (any array-like of `n` numbers, e.g. shape (n,) or
-    (n, 1)): NaN, an infinity, the wrong count or a non-number is a ParameterError naming it."""
-    try:
-        a = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be an array of {n} numbers, got {value!r}", name) from None
+    """`n` finite controls from an action (any array-like of `n` real numbers, e.g. shape (n,) or
+    (n, 1)): NaN, an infinity, the wrong count, a bool or a non-number is a ParameterError naming it."""
+    a = real_array(name, value).reshape(-1)
     if a.size != n:
         raise ParameterError(f"{name} must hold {n} value(s), got {a.size}", name)
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(f"{name} must be finite, got {a.tolist()!r}", name)
-    return a
+    return all_finite(name, a)
 
 
 def _render_mode(value: Any) -> str | None:
-    if value is not None and value not in RENDER_MODES:
-        raise ParameterError(
-            f"render_mode must be None or one of {list(RENDER_MODES)}, got {value!r}", "render_mode"
-        )
-    return None if value is None else str(value)
+    """None (no rendering) or one of `RENDER_MODES`."""
+    return None if value is None else choice("render_mode", value, RENDER_MODES)
 
 
 class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
-from .._checks import MAX_THREADS, integer
+from .._checks import MAX_THREADS, integer, real_vector
 from .._checks import params as checked_params
 from ..batch import simulate_many
 from ..control import control_limits
@@ -65,17 +65,12 @@ class ClosedLoopError:
 
 def _heights(name: str, values: np.ndarray | None) -> np.ndarray:
     """Apex heights (m): nine from 0.05 to 0.22 m when None, else a non-empty 1-D array of finite
-    heights >= 0."""
+    real heights >= 0 (not bools)."""
     if values is None:
         return np.linspace(0.05, 0.22, 9)
-    try:
-        heights = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise ParameterError(f"{name} must be a 1-D array of heights (m), got {values!r:.80}", name) from err
-    if heights.ndim != 1 or heights.size == 0:
-        raise ParameterError(f"{name} must be a non-empty 1-D array of heights (m), got {values!r:.80}", name)
-    if not (np.all(np.isfinite(heights)) and np.all(heights >= 0.0)):
-        raise ParameterError(f"{name} must be finite heights >= 0 m, got {values!r:.80}", name)
+    heights = real_vector(name, values, min_len=1, finite=True)
+    if np.any(heights < 0.0):
+        raise ParameterError(f"{name} must be heights >= 0 m, got {values!r:.80}", name)
     return heights
 
 

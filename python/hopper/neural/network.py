@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import _core
 from .._checks import params as checked_params
+from .._checks import real_array
 from ..errors import HopperError, ModelFileError, ParameterError
 
 #: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
@@ -97,14 +98,15 @@ def _check_hashes(core: _core.Network, data: bytes) -> None:
 
 
 def _column(name: str, values: Any) -> np.ndarray:
-    """One input of `Network.predict` given by name: a number or a 1-D array of numbers."""
+    """One input of `Network.predict` given by name: a real number or a 1-D array of them (not
+    bools)."""
     try:
-        column = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError) as err:
+        column = real_array(name, values)
+    except ParameterError as err:
         raise ParameterError(
             f"inputs: {name} must be an array of numbers, got {values!r:.80}", "inputs"
         ) from err
-    if values is None or column.ndim > 1:
+    if column.ndim > 1:
         raise ParameterError(f"inputs: {name} must be a 1-D array of numbers, got {values!r:.80}", "inputs")
     return column.reshape(-1)
 
@@ -208,12 +210,12 @@ class Network:
             x = np.column_stack(columns) if columns else np.zeros((0, 0))
         else:
             try:
-                x = np.asarray(inputs, dtype=np.float64)
-            except (TypeError, ValueError) as err:
+                x = real_array("inputs", inputs)
+            except ParameterError as err:
                 raise ParameterError(
-                    f"inputs must be an array of shape {shape}, got {inputs!r:.80}", "inputs"
+                    f"inputs must be an array of real numbers of shape {shape}, got {inputs!r:.80}", "inputs"
                 ) from err
-            if inputs is None or x.ndim not in (1, 2):
+            if x.ndim not in (1, 2):
                 got = f"shape {x.shape}" if isinstance(inputs, np.ndarray) else f"{inputs!r:.80}"
                 raise ParameterError(f"inputs must be an array of shape {shape}, got {got}", "inputs")
             if x.ndim == 1:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from .._checks import integer, real
+from .._checks import choice, integer, real
 from .._loading import load_params
 from ..errors import ParameterError
 from .data import FEATURES, TrainingData
@@ -77,10 +77,8 @@ class TrainSettings:
     def normalised(self, inputs: int | None = None) -> TrainSettings:
         """The settings validated (see `validate`), with plain Python numbers in place of NumPy
         scalars and arrays (so that they can be written as JSON)."""
-        if not isinstance(self.method, str) or self.method not in METHODS:
-            raise ParameterError(f"method: {self.method!r:.80} is not one of {METHODS}", "method")
-        if not isinstance(self.scaling, str) or self.scaling not in SCALINGS:
-            raise ParameterError(f"scaling: {self.scaling!r:.80} is not one of {SCALINGS}", "scaling")
+        choice("method", self.method, METHODS)
+        choice("scaling", self.scaling, SCALINGS)
         hidden = (
             self.hidden.tolist()
             if isinstance(self.hidden, np.ndarray) and self.hidden.ndim == 1
