@@ -44,9 +44,9 @@ IR_NOISE_M = 0.002
 
 class Device:
     """A `hopper hil --pty` subprocess; `path` is the port it printed first. Like `ThreadDevice`
-    it waits long at an apex for the next command (`--hold-ms 2000`, not the default 50 ms), so a
-    host slowed by a loaded machine does not make it repeat the last control: the hops are the
-    ones commanded, and the same as the simulator's."""
+    pauses its clock long after an apex for the next command (`--hold-ms 2000`, not the default
+    50 ms), so a host slowed by a loaded machine does not make a hop fly with the last control:
+    the hops are the ones commanded, and the same as the simulator's."""
 
     def __init__(self, *args: str) -> None:
         cmd = [sys.executable, "-m", "hopper.cli", "hil", "--pty", "--speed", str(SPEED), "--json"]
@@ -86,8 +86,8 @@ LENIENT_CLI = ["--watchdog-ms", str(LENIENT.watchdog_ms)]  # the same for `hoppe
 class ThreadDevice:
     """A virtual device on a pty in a thread of the test process (`cls` may inject faults);
     `reboot()` restarts it on the same pty, as a device reset leaves the host's port open. It
-    waits long at an apex for the next command (`hold_ms`), so a slow host does not make it
-    repeat the last control: the hops are the ones commanded."""
+    pauses its clock long after an apex for the next command (`hold_ms`), so a slow host does not
+    make a hop fly with the last control: the hops are the ones commanded."""
 
     def __init__(self, cls: type[VirtualDevice] = VirtualDevice, **options: Any) -> None:
         self.cls, self.options = cls, {"speed": SPEED, "hold_ms": 2000.0, **options}
@@ -364,7 +364,78 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
     run = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 12)
     ref = hopper.simulate(PARAMS, hops=12, control=PD(setpoint=0.2), sensors=Sensors(), seed=0)
     np.testing.assert_allclose(run.hops["control"], ref.hops["control"], atol=1e-5)
-    np.testing.assert_allclose(run.hops["measured_apex_m"], ref.hops["measured_apex_m"], atol=1e-4)
+    np.testing.assert_allclose(run.hops["measured_apex_m"], ref.hops["measured_apex_m"], atol=2e-5)
+    # The plant flies on from each apex as the simulator does (a robot held there until the next
+    # sample would fall behind by up to a sample period per hop: 12 ms over these 12 hops).
+    for key in ("apex_time_s", "touchdown_time_s", "liftoff_time_s"):
+        np.testing.assert_allclose(run.hops[key][1:], ref.hops[key][1:], atol=1e-4, err_msg=key)
+
+
+def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its_touchdown() -> None:
+    robot = SimulatedRobot(PARAMS)
+    assert robot.begin(0.13) == 0.13
+    with pytest.raises(RuntimeError, match="hopping"):
+        robot.begin(0.13)
+    t_s, record = 0.0, None
+    while record is None:
+        t_s += 0.002
+        record = robot.advance(t_s)
+    apex_body_m = record["apex_body_height_m"]
+    assert robot.hopping and t_s > record["apex_time_s"]
+    # 50 ms after the apex the body has fallen freely (leg and body locked together), not waited.
+    fall_s = 0.05
+    robot.advance(record["apex_time_s"] + fall_s)
+    expected = apex_body_m - 0.5 * PARAMS.gravity_m_s2 * fall_s**2
+    assert abs(float(robot._sim.state[2]) - expected) < 1e-6
+    lo, hi = robot.limits
+    assert robot.set_control(0.2) == hi  # clamped, for the hop in progress
+    while not robot.ground_contact:
+        t_s += 0.002
+        assert robot.advance(t_s) is None
+    assert robot.set_control(0.125) is None  # too late: the touchdown has passed
+    while (record := robot.advance(t_s)) is None:
+        t_s += 0.002
+    assert record["control"] == hi
+    robot.vent()
+    with pytest.raises(RuntimeError, match="no hop in progress"):
+        robot.set_control(0.13)
+
+
+def test_simulator_set_control_checks_its_call_and_its_value() -> None:
+    sim = hopper.Simulator(PARAMS, control_variable="duty")
+    with pytest.raises(RuntimeError, match="begin_hop"):
+        sim.set_control(0.5)
+    sim.begin_hop(0.5)
+    assert sim.set_control(0.7) is None  # the hop from rest began on the ground
+    sim.finish_hop()
+    sim.begin_hop(0.5)
+    with pytest.raises(hopper.ParameterError, match="control"):
+        sim.set_control(math.nan)
+    assert sim.set_control(2.0) == PARAMS.duty_cycle_max
+    assert sim.finish_hop()["control"] == PARAMS.duty_cycle_max
+
+
+def test_without_a_hold_a_command_in_the_descent_applies_and_a_late_one_waits_for_the_next_apex() -> None:
+    """The reference firmware's hop cycle (docs/protocol.md, "Hop cycle"): the device flies on
+    from each apex with the last control and takes the answer to its report until the touchdown."""
+    dev = ThreadDevice(hold_ms=0.0, watchdog_ms=LENIENT.watchdog_ms, speed=1.0)
+    driver = DeviceDriver(dev.path, LENIENT)
+    try:
+        driver.connect()
+        driver.command(0, 0.13, 0.2)
+        driver.wait_hop(0)
+        driver.command(1, 0.125, 0.2)  # at once: during the descent of hop 1
+        assert driver.wait_hop(1)["control"] == pytest.approx(0.125)
+        # A host that answers after the touchdown and before the apex (0.2 and 0.5 s after the
+        # last apex, on a real-time clock):
+        time.sleep(0.3)
+        driver.command(2, 0.14, 0.2)
+        late = driver.wait_hop(2)
+        assert late["control"] == pytest.approx(0.125), "hop 2 flew with the last control"
+        assert driver.wait_hop(3)["control"] == pytest.approx(0.14), "the late command is the next hop's"
+    finally:
+        driver.stop()
+        dev.close()
 
 
 def test_duty_cycle_control_on_the_virtual_device_matches_the_simulator(device: Device) -> None:
@@ -488,7 +559,7 @@ class LosesHopReport(VirtualDevice):
 def test_a_lost_hop_report_is_skipped_and_the_loop_goes_on(rate_hz: int) -> None:
     """The device repeats the last control when no command comes: the host sees it in a later
     hop (from telemetry, or with telemetry off from that hop's report) and goes on from there."""
-    # It repeats after 1.5 s without a command: long for a loaded host to be late by, at any hop.
+    # It flies on after 1.5 s without a command: long for a loaded host to be late by, at any hop.
     dev = ThreadDevice(LosesHopReport, hold_ms=1500.0)
     try:
         config = DeviceConfig(telemetry_rate_hz=rate_hz, watchdog_ms=1000)
@@ -506,7 +577,7 @@ def test_a_lost_hop_report_is_skipped_and_the_loop_goes_on(rate_hz: int) -> None
 
 def test_a_slow_controller_keeps_the_link_alive() -> None:
     """The controller takes three watchdog times for one hop: the link is serviced meanwhile (the
-    device holds the robot at the apex for the command, rather than repeating the last one)."""
+    device pauses its clock after the apex for the command, rather than repeating the last one)."""
     dev = ThreadDevice(watchdog_ms=500)
     inner = pd()
 

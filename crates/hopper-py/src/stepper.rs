@@ -118,6 +118,19 @@ impl PySimulator {
         Ok(applied)
     }
 
+    /// Replaces the control of the hop in progress (clamped; the applied value is returned), as
+    /// a device applies a command that arrives during the descent. Returns None once the hop has
+    /// touched down (or began on the ground): its control may be in use; keep the command for
+    /// the next `begin_hop`.
+    fn set_control(&mut self, py: Python<'_>, control: f64) -> PyResult<Option<f64>> {
+        if !self.in_hop {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "no hop in progress: begin_hop(control) first",
+            ));
+        }
+        self.sim.set_control(control).map_err(|e| to_pyerr(py, e))
+    }
+
     /// Integrates until `t_s` or the end of the hop in progress, whichever comes first; returns
     /// `("time", None)`, `("hop", record)` (begin the next hop before advancing again) or
     /// `("stalled", None)`.

@@ -191,7 +191,10 @@ def add_subcommands(sub: Any) -> None:
     )
     hil.add_argument("--speed", type=_speed, default=1.0, help="device clock / wall clock (default 1)")
     hil.add_argument(
-        "--hold-ms", type=_args.non_negative, default=50.0, help="longest wait at an apex for a command"
+        "--hold-ms",
+        type=_args.non_negative,
+        default=50.0,
+        help="longest wall-clock wait after an apex for the next command, the device clock paused (0: none)",
     )
     hil.add_argument("--duration-s", type=_args.positive, help="stop after this much device time")
     hil.add_argument("--log", metavar="FILE", help="the device's own log (.csv or .parquet)")

@@ -43,8 +43,10 @@ class VirtualDevice:
     stream), running `robot` on a clock `speed` times faster than the wall clock (`speed` lies in
     [MIN_SPEED, MAX_SPEED] = [1e-3, 1e3]). The watchdog counts wall-clock milliseconds (the link's
     time). `rate_hz` and `watchdog_ms` are integers (clamped to the protocol's ranges), `hold_ms`
-    a finite number >= 0 and `device_id` an integer in [0, 2^32) (the HELLO field). `run()` loops
-    until `stop()` or `duration_s` of device time."""
+    a finite number >= 0: the longest wall-clock wait after an apex report for the next hop's
+    command, the device clock paused (the robot flies on in any case and takes a later command
+    during the descent, as a physical device does; 0 never waits). `device_id` is an integer in
+    [0, 2^32) (the HELLO field). `run()` loops until `stop()` or `duration_s` of device time."""
 
     MIN_SPEED: float = 1e-3
     MAX_SPEED: float = 1e3
@@ -100,9 +102,8 @@ class VirtualDevice:
         self.fault: int | None = None
         self.hop_index = 0
         self._pending: dict[str, int] | None = None
-        self._last_command: dict[str, int] | None = None
         self._current: dict[str, int] | None = None
-        self._apex_since: float | None = None
+        self._awaiting_command = False
         self._decoder = _core.FrameDecoder()
         self._out = bytearray()
         self._seq = 0
@@ -245,12 +246,26 @@ class VirtualDevice:
             flags |= m.FLAG_IN_HOP
         return flags
 
-    def _begin(self, command: dict[str, int]) -> None:
+    def _take(self, command: dict[str, int]) -> None:
+        self._pending = None
         self._current = command
-        self._last_command = command
         self.hop_index = command["hop_index"]
-        self.robot.begin(m.from_micro(command["control"]))
-        self._apex_since = None
+
+    def _next_hop(self) -> None:
+        """At an apex, as the reference firmware begins a hop: the robot flies on with the last
+        control, which the pending command (if any) replaces; a command for the hop just flown
+        came too late for it and is the next one's. Without one the hop index advances."""
+        pending = self._pending
+        if pending is None:
+            assert self._current is not None
+            self._current = dict(self._current, hop_index=(self.hop_index + 1) & 0xFFFF)
+            self.hop_index = self._current["hop_index"]
+            self._awaiting_command = self.hold_s > 0
+            return
+        if pending["hop_index"] == self.hop_index:
+            pending = dict(pending, hop_index=(pending["hop_index"] + 1) & 0xFFFF)
+        self._take(pending)
+        self.robot.set_control(m.from_micro(pending["control"]))  # the descent has just begun
 
     def tick(self, t_s: float) -> None:
         """One device tick at device time `t_s`: the hop cycle, then a telemetry sample."""
@@ -260,14 +275,17 @@ class VirtualDevice:
                 self._raise_fault(m.FAULT_STALLED)
             else:
                 self._report_hop(record)
-                self._apex_since = t_s
-        if self.armed and not self.robot.hopping:
-            if self._pending is not None:
-                command, self._pending = self._pending, None
-                self._begin(command)
-            elif self._apex_since is not None and self._last_command is not None:
-                if t_s - self._apex_since > self.hold_s * self.speed:
-                    self._begin(dict(self._last_command, hop_index=(self.hop_index + 1) & 0xFFFF))
+                self._next_hop()
+        if self.armed and self._pending is not None:
+            command = self._pending
+            if not self.robot.hopping:  # standing: the first command starts a hop from the ground
+                self._take(command)
+                self.robot.begin(m.from_micro(command["control"]))
+            elif command["hop_index"] == self.hop_index:
+                # The answer to an apex report, for the hop in progress: it applies if it comes
+                # before the touchdown (later, it waits for the next apex).
+                if self.robot.set_control(m.from_micro(command["control"])) is not None:
+                    self._take(command)
         if self.config["telemetry_rate_hz"]:
             stroke, body = self.robot.measure(self.period_s)
             valve = self.robot.valve
@@ -346,8 +364,30 @@ class VirtualDevice:
             if self.armed and silent_ms > self.config["watchdog_ms"]:
                 self._raise_fault(m.FAULT_WATCHDOG, min(65535, int(silent_ms)))
             self.tick(t_dev)
+            if self._awaiting_command:
+                wall0 += self._hold_for_command()
             k += 1
         return self.stats
+
+    def _hold_for_command(self) -> float:
+        """After an apex report: waits up to `hold_ms` of wall clock for the next hop's command,
+        the device clock paused, so that a host's answering time does not change the motion.
+        A silent host ends the wait when the watchdog runs out (the loop then trips it).
+        Returns the wall-clock time waited."""
+        self._awaiting_command = False
+        start = time.monotonic()
+        deadline = start + self.hold_s
+        while self._pending is None and not self._stop.is_set():
+            watchdog_end = self._last_frame_wall + self.config["watchdog_ms"] * 1e-3
+            wait = min(deadline, watchdog_end) - time.monotonic()
+            if wait <= 0:
+                break
+            readable, writable, _ = select.select([self.fd], [self.fd] if self._out else [], [], wait)
+            if readable:
+                self._read()
+            if writable:
+                self._flush()
+        return time.monotonic() - start
 
 
 def open_pty(link: str | None = None) -> tuple[int, int, str]:

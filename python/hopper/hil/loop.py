@@ -80,7 +80,11 @@ class SimPlant:
             # replay (hopper identify) then sees when the first command came.
             stroke, body = self.robot.measure(self.period_s)
             self._sink(0.0, stroke, body, self.robot.valve, index, 0)
-        self.robot.begin(control)
+        if not self.robot.hopping:
+            self.robot.begin(control)
+        elif self.robot.set_control(control) is None:
+            # The robot flew on from the last apex a sample ago: its touchdown is far off.
+            raise RuntimeError(f"hop {index}: the robot touched down before its control came")
         while True:
             self._k += 1
             t_s = self._k * self.period_s

@@ -1,5 +1,5 @@
 """The simulated robot behind a device: the simulator stepped on the device's clock, measured
-through the sensor models, held at each apex until its next command, vented on a fault."""
+through the sensor models, flying on from each apex, vented on a fault."""
 
 from __future__ import annotations
 
@@ -22,11 +22,13 @@ TIMINGS = {"stroke": "stroke", "duty": "stroke"}
 
 
 class SimulatedRobot:
-    """A robot for the virtual device and the `sim` plant. `begin(control)` starts a hop (at an
-    apex or from rest), `advance(t_s)` moves the device clock and returns the hop record when an
-    apex passed (times on the device clock), and `measure(dt_s)` gives one telemetry sample:
-    the encoder stroke (quantised) and the IR body height (noise, first-order low-pass). `vent()`
-    drops the robot with the valve vented (disarm, fault): it comes to rest by itself."""
+    """A robot for the virtual device and the `sim` plant. `begin(control)` starts the first hop
+    from rest; `advance(t_s)` moves the device clock and returns the hop record when an apex
+    passed (times on the device clock): the robot flies on into the next hop with the same
+    control, which `set_control(control)` replaces until that hop's touchdown, as a device
+    applies the command that answers an apex report. `measure(dt_s)` gives one telemetry
+    sample: the encoder stroke (quantised) and the IR body height (noise, first-order low-pass).
+    `vent()` drops the robot with the valve vented (disarm, fault): it comes to rest by itself."""
 
     def __init__(
         self,
@@ -77,13 +79,25 @@ class SimulatedRobot:
         self.reset()
 
     def begin(self, control: float) -> float:
-        """Starts the next hop with `control`; returns the control applied (clamped)."""
+        """Starts a hop from rest with `control` (the robot standing, or vented: it is reset to
+        standing); returns the control applied (clamped). A hopping robot begins its hops
+        itself: `set_control` changes the one in progress."""
+        if self.hopping:
+            raise RuntimeError("the robot is hopping: set_control() changes the hop in progress")
         if self._vented:
             self.reset()
         self._offset_s = self.time_s - self._sim.time_s
         applied = self._sim.begin_hop(control)
         self.hopping = True
         return applied
+
+    def set_control(self, control: float) -> float | None:
+        """Replaces the control of the hop in progress if it has not touched down (a command
+        that arrives during the descent); returns the control applied (clamped), or None when it
+        came too late for this hop (the caller keeps it for the next one)."""
+        if not self.hopping:
+            raise RuntimeError("no hop in progress: begin(control) first")
+        return self._sim.set_control(control)
 
     def vent(self) -> None:
         """Valve to exhaust: the robot drops from its current foot height and settles."""
@@ -103,7 +117,8 @@ class SimulatedRobot:
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
         """Moves the device clock to `t_s`; returns the hop record if an apex passed, with its
-        times on the device clock. A robot that stops hopping ends the hop with `stalled`."""
+        times on the device clock, the robot flying on into the next hop with the same control.
+        A robot that stops hopping ends the hop with `stalled`."""
         self.time_s = t_s
         if self._vented:
             if self._sim.in_hop:
@@ -116,11 +131,18 @@ class SimulatedRobot:
         kind, record = self._sim.advance_to(self._target(t_s))
         if kind == "time":
             return None
-        self.hopping = False
         if record is None:
+            self.hopping = False
             return {"stalled": True}
         for key in ("start_time_s", "touchdown_time_s", "liftoff_time_s", "apex_time_s"):
             record[key] = record[key] + self._offset_s
+        # A robot does not wait at its apex: the next hop begins there with the same control
+        # (a device's last command) and the slice goes on; no hop is shorter than a slice.
+        self._sim.begin_hop(record["control"])
+        kind, _ = self._sim.advance_to(self._target(t_s))
+        if kind != "time":
+            self.hopping = False
+            raise RuntimeError(f"a hop ended {kind} within one slice at t = {t_s} s")
         return record
 
     @property
@@ -131,8 +153,7 @@ class SimulatedRobot:
     @property
     def valve(self) -> int:
         """The commanded valve (the device's output pin, which the log records; the valve
-        follows it after its delay): the hop cycle's while hopping or held at an apex, else
-        exhaust."""
+        follows it after its delay): the hop cycle's while hopping or standing, else exhaust."""
         return 2 if self._vented else int(self._sim.commanded_valve)
 
     @property

@@ -51,6 +51,19 @@ impl Simulation {
         Ok(())
     }
 
+    /// Replaces the control of the hop in progress, as a device applies a command that arrives
+    /// during the descent: clamped to the actuator limits as in [`Simulation::begin_hop`], and
+    /// returned. `None` once the hop has touched down (or began on the ground): the hop cycle may
+    /// already use its control, so the caller keeps the command for the next hop.
+    pub fn set_control(&mut self, control: f64) -> Result<Option<f64>> {
+        let control = self.options.clamp_control(&self.model.params, control)?;
+        if self.hop.touched_down || self.hop.supply_commanded {
+            return Ok(None);
+        }
+        self.use_control(control);
+        Ok(Some(control))
+    }
+
     /// Replaces the positions and velocities (foot height, foot velocity, body height, body
     /// velocity) by `motion`, keeping the time, the chamber pressure and the valve; the modes
     /// are made consistent with the new state. Used to restart each hop of a replay from the
@@ -156,6 +169,80 @@ mod tests {
     fn advance(sim: &mut Simulation, t_s: f64) {
         while !matches!(sim.advance(t_s, None).unwrap(), Stop::Time) {
             sim.begin_hop(f64::NAN).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_control_set_during_the_descent_is_the_hops_and_one_after_the_touchdown_waits() {
+        use crate::sim::ControlVariable;
+        for variable in [ControlVariable::Stroke, ControlVariable::Duty] {
+            let (first, second) = match variable {
+                ControlVariable::Stroke => (0.145, 0.125),
+                ControlVariable::Duty => (0.6, 1.0),
+            };
+            let options = RunOptions {
+                timing: Timing::Stroke,
+                control_variable: Some(variable),
+                ..RunOptions::default()
+            };
+            let run = |late_control: Option<f64>| {
+                let mut sim = Simulation::new(&Params::default(), options.clone()).unwrap();
+                assert_eq!(sim.begin_hop(first).unwrap(), first);
+                assert_eq!(
+                    sim.set_control(second).unwrap(),
+                    None,
+                    "the hop from rest began on the ground"
+                );
+                let Stop::Hop(hop0) = sim.advance(f64::INFINITY, None).unwrap() else {
+                    panic!("no apex")
+                };
+                sim.begin_hop(first).unwrap();
+                // 50 ms into the descent: the new control replaces the first one.
+                assert!(matches!(
+                    sim.advance(hop0.apex_time_s + 0.05, None).unwrap(),
+                    Stop::Time
+                ));
+                assert!(
+                    matches!(sim.set_control(f64::NAN), Err(HopperError::InvalidParameter { ref name, .. }) if name == "control")
+                );
+                if let Some(control) = late_control {
+                    assert_eq!(sim.set_control(control).unwrap(), Some(control));
+                }
+                let Stop::Hop(hop1) = sim.advance(f64::INFINITY, None).unwrap() else {
+                    panic!("no apex")
+                };
+                // After the touchdown the control may be in use: it is kept for the next hop.
+                sim.begin_hop(first).unwrap();
+                assert!(matches!(
+                    sim.advance(hop1.apex_time_s + 0.3, None).unwrap(),
+                    Stop::Time
+                ));
+                assert!(sim.modes().ground || sim.hop.touched_down);
+                assert_eq!(sim.set_control(second).unwrap(), None);
+                (hop1, sim)
+            };
+            let (set_late, _) = run(Some(second));
+            let (fixed, _) = run(None);
+            assert_eq!(set_late.control, second);
+            assert_eq!(fixed.control, first);
+            assert!(
+                (set_late.apex_foot_height_m - fixed.apex_foot_height_m).abs() > 1e-3,
+                "{variable:?}: the control set in the descent changed nothing"
+            );
+            // The same as a hop begun with it at the apex.
+            let mut direct = Simulation::new(&Params::default(), options.clone()).unwrap();
+            direct.begin_hop(first).unwrap();
+            direct.advance(f64::INFINITY, None).unwrap();
+            direct.begin_hop(second).unwrap();
+            let Stop::Hop(reference) = direct.advance(f64::INFINITY, None).unwrap() else {
+                panic!("no apex")
+            };
+            assert!(
+                (set_late.apex_foot_height_m - reference.apex_foot_height_m).abs() < 1e-6,
+                "{variable:?}: {} against {}",
+                set_late.apex_foot_height_m,
+                reference.apex_foot_height_m
+            );
         }
     }
 

@@ -238,11 +238,7 @@ impl Simulation {
     pub fn begin_hop(&mut self, control: f64) -> Result<f64> {
         let control = self.options.clamp_control(&self.model.params, control)?;
         self.hop = HopState::new(HopRecord::new(self.hops_done, self.t, control), self.modes.ground);
-        let p = &self.model.params;
-        (self.hop.trigger_stroke_m, self.hop.duty) = match self.options.variable() {
-            ControlVariable::Stroke => (control, p.duty_cycle),
-            ControlVariable::Duty => (p.pressurise_stroke_m, control),
-        };
+        self.use_control(control);
         let valve_before = self.modes.valve;
         if self.hop.touched_down {
             self.hop.record.touchdown_time_s = self.t;
@@ -254,6 +250,16 @@ impl Simulation {
             self.record_point();
         }
         Ok(control)
+    }
+
+    /// Makes `control` (clamped) the hop's: its trigger stroke and duty cycle.
+    fn use_control(&mut self, control: f64) {
+        let p = &self.model.params;
+        self.hop.record.control = control;
+        (self.hop.trigger_stroke_m, self.hop.duty) = match self.options.variable() {
+            ControlVariable::Stroke => (control, p.duty_cycle),
+            ControlVariable::Duty => (p.pressurise_stroke_m, control),
+        };
     }
 
     /// Runs `hops` hops, asking `controller` for each hop's control at each apex. Ends early,
