@@ -414,3 +414,33 @@ def test_a_bad_render_mode_lists_the_modes(mode) -> None:
         HopEnv(render_mode=mode)
     assert caught.value.name == "render_mode"
     assert HopEnv(render_mode=None).render_mode is None
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda: hopper.Simulator(PARAMS, seed=True), "seed"),
+        (lambda: hopper.Simulator(PARAMS, seed=1.5), "seed"),
+        (lambda: hopper.Simulator(PARAMS).hop(True), "control"),
+        (lambda: hopper.Simulator(PARAMS).begin_hop("0.13"), "control"),
+    ],
+    ids=["bool seed", "fractional seed", "bool control", "str control"],
+)
+def test_the_simulator_refuses_bools_and_non_numbers_naming_the_argument(call, name: str) -> None:
+    with pytest.raises(hopper.ParameterError, match=name) as err:
+        call()
+    assert err.value.name == name
+
+
+def test_the_simulator_takes_the_seeds_and_numbers_simulate_takes() -> None:
+    from fractions import Fraction
+
+    from hopper.control import Sensors
+
+    ref = hopper.simulate(PARAMS, hops=1, control=0.13, sensors=Sensors(), seed=None)
+    for seed in (None, 0):
+        sim = hopper.Simulator(PARAMS, sensors=Sensors(), seed=seed)
+        assert sim.hop(0.13)["measured_apex_m"] == ref.hops["measured_apex_m"][0]
+    wrapped = hopper.Simulator(PARAMS, sensors=Sensors(), seed=-1).hop(np.float64(0.13))
+    same = hopper.Simulator(PARAMS, sensors=Sensors(), seed=2**64 - 1).hop(Fraction(13, 100))
+    assert wrapped["measured_apex_m"] == same["measured_apex_m"]

@@ -40,7 +40,8 @@ fn get_gain(spec: &Bound<'_, PyDict>, key: &str) -> PyResult<f64> {
     }
 }
 
-fn number(key: &str, value: &Bound<'_, PyAny>) -> PyResult<f64> {
+/// `value` as a real number (not a bool), else a `ParameterError` naming `key`.
+pub(crate) fn number(key: &str, value: &Bound<'_, PyAny>) -> PyResult<f64> {
     let is_bool = value.is_instance_of::<pyo3::types::PyBool>();
     match value.extract::<f64>() {
         Ok(x) if !is_bool => Ok(x),

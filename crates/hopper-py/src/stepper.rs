@@ -11,7 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::batch::check_threads;
-use crate::control::hop_dict;
+use crate::control::{hop_dict, number};
 use crate::errors::to_pyerr;
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
@@ -43,7 +43,7 @@ impl PySimulator {
     #[new]
     #[pyo3(signature = (
         params, *, timing = "stroke", control_variable = None, rtol = 1e-6, initial_foot_height_m = 0.0,
-        hop_timeout_s = 5.0, sensors = None, seed = 0
+        hop_timeout_s = 5.0, sensors = None, seed = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -55,7 +55,7 @@ impl PySimulator {
         initial_foot_height_m: f64,
         hop_timeout_s: f64,
         sensors: Option<&Bound<'_, PyAny>>,
-        seed: i128,
+        seed: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let invalid = |name: &str, reason: String| {
             to_pyerr(
@@ -83,7 +83,20 @@ impl PySimulator {
             }
             None => None,
         };
-        // Any 64-bit seed, signed or not, as `simulate` takes it (a negative one wraps).
+        // Any 64-bit seed, signed or not, as `simulate` takes it (a negative one wraps; None is
+        // 0); an integer, not a bool.
+        let seed: i128 = match seed {
+            None => 0,
+            Some(s) if !s.is_instance_of::<pyo3::types::PyBool>() && s.extract::<i128>().is_ok() => {
+                s.extract::<i128>()?
+            }
+            Some(s) => {
+                return Err(invalid(
+                    "seed",
+                    format!("must be an integer or None, got {}", s.repr()?),
+                ))
+            }
+        };
         if !(-(1i128 << 63)..1i128 << 64).contains(&seed) {
             return Err(invalid(
                 "seed",
@@ -111,7 +124,8 @@ impl PySimulator {
 
     /// Starts the next hop with `control` (clamped to the actuator limits; the applied value is
     /// returned). Call at an apex: after construction or after a hop ended.
-    fn begin_hop(&mut self, py: Python<'_>, control: f64) -> PyResult<f64> {
+    fn begin_hop(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<f64> {
+        let control = number("control", control)?;
         self.check_at_apex()?;
         let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;
         self.in_hop = true;
@@ -122,7 +136,8 @@ impl PySimulator {
     /// a device applies a command that arrives during the descent. Returns None once the hop has
     /// touched down (or began on the ground): its control may be in use; keep the command for
     /// the next `begin_hop`.
-    fn set_control(&mut self, py: Python<'_>, control: f64) -> PyResult<Option<f64>> {
+    fn set_control(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+        let control = number("control", control)?;
         if !self.in_hop {
             return Err(pyo3::exceptions::PyRuntimeError::new_err(
                 "no hop in progress: begin_hop(control) first",
@@ -179,7 +194,11 @@ impl PySimulator {
     }
 
     /// `begin_hop(control)` then `finish_hop()`.
-    fn hop<'py>(&mut self, py: Python<'py>, control: f64) -> PyResult<Option<Bound<'py, PyDict>>> {
+    fn hop<'py>(
+        &mut self,
+        py: Python<'py>,
+        control: &Bound<'py, PyAny>,
+    ) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.begin_hop(py, control)?;
         self.finish_hop(py)
     }
