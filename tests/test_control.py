@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -477,3 +479,23 @@ def test_settling_series_name_the_first_bad_value() -> None:
     with pytest.raises(ParameterError, match="heights must be real numbers") as err:
         settling_hops([True, 0.2], [0.2, 0.2])
     assert err.value.name == "heights"
+
+
+def test_the_inverse_map_pd_checks_its_map_gains_and_limits() -> None:
+    from hopper.analysis import OneHopMap
+    from hopper.control import InverseMapPD
+
+    good = OneHopMap([0.1, 0.2], [0.4, 1.0], [[0.1, 0.2], [0.15, 0.25]], "duty")
+    unsorted = OneHopMap([0.2, 0.1], [0.4, 1.0], [[0.1, 0.2], [0.15, 0.25]], "duty")
+    backwards = OneHopMap([0.1, 0.2], [1.0, 0.4], [[0.2, 0.1], [0.25, 0.15]], "duty")
+    args = {"setpoint": 0.2, "kp": 1.0, "kd": 0.5, "sign": 1.0, "limits": (0.0, 1.0)}
+    law = InverseMapPD(good, **args)
+    assert law.limits == (0.0, 1.0)
+    for bad_map in (unsorted, backwards, {"heights_m": [0.1]}):
+        with pytest.raises(hopper.ParameterError, match="hop_map") as err:
+            InverseMapPD(bad_map, **args)
+        assert err.value.name == "hop_map"
+    for name, value in (("kp", math.nan), ("kd", True), ("sign", math.inf), ("limits", (1.0, 0.0))):
+        with pytest.raises(hopper.ParameterError, match=name) as err:
+            InverseMapPD(good, **{**args, name: value})
+        assert err.value.name == name

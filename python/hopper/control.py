@@ -417,10 +417,24 @@ class InverseMapPD:
         sign: float,
         limits: tuple[float, float],
     ) -> None:
+        from .analysis import OneHopMap
+
+        if not isinstance(hop_map, OneHopMap):
+            raise ParameterError(
+                f"hop_map must be a hopper.analysis.OneHopMap, got {hop_map!r:.80}", "hop_map"
+            )
+        for axis in ("heights_m", "controls"):
+            # The inverse interpolates along both axes of the map.
+            if np.any(np.diff(getattr(hop_map, axis)) <= 0):
+                raise ParameterError(f"hop_map: its {axis} must increase (they are interpolated)", "hop_map")
         self.map = hop_map
         self.points = _points(setpoint)
-        self.kp, self.kd, self.sign = kp, kd, sign
-        self.limits = limits
+        self.kp, self.kd = real("kp", kp, finite=True), real("kd", kd, finite=True)
+        self.sign = real("sign", sign, finite=True)
+        pair = _limits(limits)
+        if pair is None or not all(map(np.isfinite, pair)) or pair[0] > pair[1]:
+            raise ParameterError(f"limits must be (low, high) with low <= high, got {limits!r}", "limits")
+        self.limits = pair
         self.u = float("nan")
         self.last_height: float | None = None
         self.hold_next = False
