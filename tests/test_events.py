@@ -92,3 +92,37 @@ def test_damped_bounces_settle_in_finite_time() -> None:
     )
     assert res.status == "stalled"
     assert res.stats["events"] < 2_000
+
+
+def test_too_many_events_at_one_instant_is_a_chattering_error_with_time_and_state() -> None:
+    """The Zeno guard reaches Python: at a touchdown from flight the ground contact closes and
+    breaks the stick of leg and body at one instant, two events where a bound of one is set; the
+    default bound (64) lets the same run through."""
+    p = hopper.Params.default()
+    with pytest.raises(hopper.errors.ChatteringError) as info:
+        hopper.simulate(p, hops=2, control=0.12, max_events_per_instant=1)
+    err = info.value
+    assert isinstance(err, hopper.SolverError)
+    ok = hopper.simulate(p, hops=2, control=0.12)
+    assert ok.n_hops == 2
+    assert err.t == pytest.approx(ok.hops["touchdown_time_s"][1], abs=1e-9), "the first touchdown from flight"
+    assert len(err.state) == 5 and np.all(np.isfinite(err.state))
+    assert abs(err.state[0]) < 1e-9, "the foot at the ground"
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(hopper.ParameterError, match="max_events_per_instant"):
+            hopper.simulate(p, hops=1, control=0.12, max_events_per_instant=bad)
+
+
+@pytest.mark.parametrize(
+    ("method", "steps", "rhs"), [("auto", 140, 950), ("rodas5p", 135, 1200)], ids=["auto", "rodas5p"]
+)
+def test_the_work_per_hop_stays_bounded_across_its_events(method: str, steps: int, rhs: int) -> None:
+    """A one-step method restarts at an event at the step size it had (field notes: multistep
+    methods drop to order 1 at every event). 18 events a hop: a restart that fell back to a small
+    step, or to a first-order start, at each of them would add tens of steps a hop. Counts, not
+    time: the same on every machine (today 110 steps and 735 right-hand sides a hop with auto,
+    106 and 960 with Rodas5P)."""
+    res = hopper.simulate(hopper.Params.default(), hops=50, control=0.13, method=method)
+    per_hop = {k: v / res.n_hops for k, v in res.stats.items()}
+    assert per_hop["events"] >= 17, per_hop
+    assert per_hop["steps"] < steps and per_hop["rhs_evaluations"] < rhs, per_hop

@@ -80,6 +80,7 @@ def simulate(
     hop_timeout_s: float = 5.0,
     max_time_s: float | None = None,
     max_steps_per_hop: int = 200_000,
+    max_events_per_instant: int = 64,
     record: bool = False,
     sensors: tuple[float, float, float, float] | None = None,
     seed: int = 0,

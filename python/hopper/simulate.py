@@ -128,6 +128,7 @@ def simulate(
     hop_timeout_s: float = 5.0,
     max_time_s: float | None = None,
     max_steps_per_hop: int = 200_000,
+    max_events_per_instant: int = 64,
     sensors: Sensors | None = None,
 ) -> SimulationResult:
     """Simulates `hops` hops of the robot, from rest in the air at `initial_foot_height_m`.
@@ -151,7 +152,9 @@ def simulate(
     `method` picks the integrator: `"auto"` (Tsitouras 5(4) on the non-stiff stretches and
     Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"`, `"tsit5"` or
     `"dopri5"` (docs/solver.md).
-    A solver failure raises a `SolverError` subclass carrying the time `t` and `state`.
+    A solver failure raises a `SolverError` subclass carrying the time `t` and `state`: more
+    than `max_events_per_instant` events at one instant (Zeno behaviour) is a `ChatteringError`,
+    more than `max_steps_per_hop` steps in a hop a `TooManyStepsError`.
     """
     if not isinstance(params, _core.Params):
         raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")
@@ -199,6 +202,9 @@ def simulate(
         "hop_timeout_s": real("hop_timeout_s", hop_timeout_s),
         "max_time_s": None if max_time_s is None else real("max_time_s", max_time_s),
         "max_steps_per_hop": integer("max_steps_per_hop", max_steps_per_hop, minimum=1),
+        "max_events_per_instant": integer(
+            "max_events_per_instant", max_events_per_instant, minimum=1, maximum=2**32 - 1
+        ),
         "record": bool(record),
         "sensors": checked_sensors(sensors),
         "seed": 0 if seed is None else checked_seed("seed", seed),

@@ -182,8 +182,8 @@ pub(crate) fn parse_method(py: Python<'_>, name: &str) -> PyResult<MethodChoice>
     params, hops, controls, *, controller = None, timing = "stroke", control_variable = None,
     rtol = 1e-6, atol = None, method = "auto",
     initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
-    hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, record = false,
-    sensors = None, seed = 0
+    hop_timeout_s = 5.0, max_time_s = None, max_steps_per_hop = 200_000, max_events_per_instant = 64,
+    record = false, sensors = None, seed = 0
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn simulate<'py>(
@@ -203,6 +203,7 @@ pub fn simulate<'py>(
     hop_timeout_s: f64,
     max_time_s: Option<f64>,
     max_steps_per_hop: u64,
+    max_events_per_instant: u32,
     record: bool,
     sensors: Option<(f64, f64, f64, f64)>,
     seed: u64,
@@ -238,6 +239,7 @@ pub fn simulate<'py>(
         hop_timeout_s,
         max_time_s: max_time_s.unwrap_or(f64::INFINITY),
         max_steps_per_hop,
+        max_events_per_instant,
         record,
         sensors: sensor_model(sensors, seed),
         ..RunOptions::default()
