@@ -1081,3 +1081,183 @@ def test_train_settings_name_an_unknown_option(field: str, value, options: str) 
     with pytest.raises(ParameterError, match=f"{field} must be one of {options}") as info:
         TrainSettings(**{field: value}).validate()
     assert info.value.name == field
+
+
+# --- trainlm semantics, pinned against the field notes ("Levenberg-Marquardt the way trainlm does it").
+
+
+def _noisy_problem(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`n` samples of two inputs in [-2, 2] and a smooth target with noise, seeded."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, 2, dtype=torch.float64, generator=g) * 4 - 2
+    noise = torch.randn(n, dtype=torch.float64, generator=g)
+    t = torch.sin(x[:, 0]) * torch.cos(0.5 * x[:, 1]) + 0.05 * noise
+    return x, t
+
+
+def test_the_damped_step_gets_the_sum_of_jtj_over_samples_not_a_mean(monkeypatch: pytest.MonkeyPatch) -> None:
+    """trainlm's J^T J and J^T e are SUMS over the samples: with a mean, mu = 1e-3 would damp
+    n times harder. The first damped step of a 2-4-1 net on 3,000 samples gets mu = 1e-3 and
+    exactly J.T @ J and J.T @ (y - t) of the Jacobian from `lm.jacobian` (which is checked
+    against autograd), and the weights after the first epoch are the closed-form damped step."""
+    n = 3000
+    x, t = _noisy_problem(n, 11)
+    start = _net([2, 4, 1], 12)
+    calls: list[tuple[torch.Tensor, torch.Tensor, float]] = []
+    damped_step = lm._damped_step
+
+    def spy(jtj: torch.Tensor, jte: torch.Tensor, mu: float, eye: torch.Tensor) -> torch.Tensor | None:
+        calls.append((jtj.clone(), jte.clone(), mu))
+        return damped_step(jtj, jte, mu, eye)
+
+    monkeypatch.setattr(lm, "_damped_step", spy)
+    result = lm.levenberg_marquardt(start, x, t, settings=lm.LMSettings(epochs=1, chunk=512))
+    assert len(result.history) == 1, result.stop_reason
+    y, j = lm.jacobian(start, x)
+    jtj, jte = j.T @ j, j.T @ (y - t)
+    first_jtj, first_jte, first_mu = calls[0]
+    assert first_mu == 1e-3
+    torch.testing.assert_close(first_jtj, jtj, rtol=1e-10, atol=1e-10 * float(jtj.abs().max()))
+    torch.testing.assert_close(first_jte, jte, rtol=1e-10, atol=1e-10 * float(jte.abs().max()))
+    # The sum, not the mean: its trace grows with n (a mean's would be n times smaller).
+    assert float(torch.trace(first_jtj)) > 0.1 * n
+    # The accepted trial (the last of the epoch): w1 = w0 - (J^T J + mu I)^-1 J^T e, mu then x0.1.
+    accepted_mu = calls[-1][2]
+    assert result.history[0]["mu"] == pytest.approx(accepted_mu * 0.1, rel=1e-15)
+    p = jtj.shape[0]
+    damped = jtj + accepted_mu * torch.eye(p, dtype=torch.float64)
+    expected = lm._flatten(start) - torch.linalg.solve(damped, jte)
+    torch.testing.assert_close(lm._flatten(result.weights), expected, rtol=1e-8, atol=1e-10)
+    # The training MSE recorded is that of those weights.
+    mse = float(torch.mean((lm.forward(result.weights, x) - t) ** 2))
+    assert result.history[0]["mse"] == pytest.approx(mse, rel=1e-12)
+
+
+def test_failed_trials_reuse_the_epochs_normal_equations(monkeypatch: pytest.MonkeyPatch) -> None:
+    """trainlm forms J^T J once per epoch: a failed trial raises mu x10 and solves again with the
+    same matrix, it does not recompute the Jacobian. Every damped step of an epoch gets the very
+    tensors `_normal_equations` returned for it, with mu rising x10 from trial to trial."""
+    x, t = _noisy_problem(1000, 13)
+    formed: list[tuple[torch.Tensor, torch.Tensor]] = []
+    trials: list[tuple[int, torch.Tensor, torch.Tensor, float]] = []
+    normal_equations, damped_step = lm._normal_equations, lm._damped_step
+
+    def spy_normal(*args, **kwargs):  # type: ignore[no-untyped-def]
+        out = normal_equations(*args, **kwargs)
+        formed.append(out)
+        return out
+
+    def spy_step(jtj: torch.Tensor, jte: torch.Tensor, mu: float, eye: torch.Tensor) -> torch.Tensor | None:
+        trials.append((len(formed) - 1, jtj, jte, mu))
+        return damped_step(jtj, jte, mu, eye)
+
+    monkeypatch.setattr(lm, "_normal_equations", spy_normal)
+    monkeypatch.setattr(lm, "_damped_step", spy_step)
+    settings = lm.LMSettings(epochs=40, min_grad=0.0, chunk=256)
+    result = lm.levenberg_marquardt(_net([2, 4, 1], 14), x, t, settings=settings)
+    assert result.stop_reason == "epochs" and len(result.history) == 40
+    assert len(formed) == 40, "the normal equations must be formed once per epoch"
+    per_epoch: dict[int, list[tuple[torch.Tensor, torch.Tensor, float]]] = {}
+    for epoch, jtj, jte, mu in trials:
+        per_epoch.setdefault(epoch, []).append((jtj, jte, mu))
+    assert sorted(per_epoch) == list(range(40))
+    assert any(len(v) > 1 for v in per_epoch.values()), "no trial failed: the test shows nothing"
+    for epoch, steps in per_epoch.items():
+        for jtj, jte, _ in steps:
+            assert jtj is formed[epoch][0] and jte is formed[epoch][1]
+        mus = np.array([mu for _, _, mu in steps])
+        np.testing.assert_allclose(mus[1:] / mus[:-1], 10.0, rtol=1e-12)
+        # The next epoch starts at the accepted mu x 0.1 (as recorded in the history).
+        assert result.history[epoch]["mu"] == pytest.approx(mus[-1] * 0.1, rel=1e-15)
+
+
+def test_lm_reports_the_epoch_limit_as_its_stop_reason() -> None:
+    """Training that is still improving at the epoch limit stops with stop_reason "epochs", the
+    history one entry per epoch, and (without validation data) the last epoch's weights."""
+    x, t = _noisy_problem(500, 15)
+    r = lm.levenberg_marquardt(_net([2, 4, 1], 16), x, t, settings=lm.LMSettings(epochs=3, chunk=128))
+    assert r.stop_reason == "epochs"
+    assert [h["epoch"] for h in r.history] == [1.0, 2.0, 3.0] and r.best_epoch == 3
+    mse = float(torch.mean((lm.forward(r.weights, x) - t) ** 2))
+    assert r.history[-1]["mse"] == pytest.approx(mse, rel=1e-12)
+    # With validation data that keeps improving, likewise.
+    xv, tv = _noisy_problem(200, 17)
+    rv = lm.levenberg_marquardt(_net([2, 4, 1], 16), x, t, xv, tv, lm.LMSettings(epochs=3, chunk=128))
+    assert rv.stop_reason == "epochs" and len(rv.history) == 3
+
+
+def test_train_reports_the_epoch_limit_as_its_stop_reason(small_data: neural.TrainingData) -> None:
+    model = neural.train(small_data, TrainSettings(epochs=2, seed=1), progress=False)
+    assert model.metrics["stop_reason"] == "epochs"
+    assert model.metrics["epochs"] == 2 and len(model.history) == 2
+
+
+def test_the_training_forward_pass_is_tanh_hidden_and_linear_out() -> None:
+    """tansig hidden layers and a purelin output: `forward`, the MSE that training minimises
+    (`_evaluate`) and the output the Jacobian pass gives all equal an independent NumPy formula."""
+    w = _net([3, 5, 4, 1], 18)
+    g = torch.Generator().manual_seed(19)
+    x = torch.rand(700, 3, dtype=torch.float64, generator=g) * 2 - 1
+    t = torch.randn(700, dtype=torch.float64, generator=g)
+    xn, tn = x.numpy(), t.numpy()
+    (w0, b0), (w1, b1), (w2, b2) = [(a.numpy(), b.numpy()) for a, b in w]
+    expected = (np.tanh(np.tanh(xn @ w0.T + b0) @ w1.T + b1) @ w2.T + b2)[:, 0]
+    np.testing.assert_allclose(lm.forward(w, x).numpy(), expected, rtol=1e-12, atol=1e-12)
+    y, _ = lm.jacobian(w, x, chunk=64)
+    np.testing.assert_allclose(y.numpy(), expected, rtol=1e-12, atol=1e-12)
+    mats, xt = lm._augmented(w), lm._inputs_t(x)
+    for chunk in (64, 700, 4096):
+        mse = lm._evaluate(mats, xt, t, chunk, None)
+        assert mse == pytest.approx(float(np.mean((expected - tn) ** 2)), rel=1e-12)
+
+
+def test_the_default_split_is_70_15_15_by_whole_runs_random_and_seeded() -> None:
+    """trainlm's dividerand default, by whole runs: 100 runs of 4 hops go 70 / 15 / 15 runs to
+    training / validation / test, drawn at random (not the first 70), the same for the same seed
+    and different for another."""
+    default = TrainSettings().split
+    assert default == (0.7, 0.15, 0.15)
+    runs = np.repeat(np.arange(100), 4)
+    masks = split_by_run(runs, default, seed=0)
+    parts = [set(runs[m].tolist()) for m in masks]
+    assert [len(p) for p in parts] == [70, 15, 15]
+    assert [int(m.sum()) for m in masks] == [280, 60, 60]
+    assert set().union(*parts) == set(range(100)) and sum(len(p) for p in parts) == 100
+    for m in masks:  # whole runs: a run's hops are all in the part or all out of it
+        assert set(runs[m].tolist()).isdisjoint(runs[~m].tolist())
+    assert parts[0] != set(range(70)), "the training runs must be drawn at random, not the first 70"
+    # Random: the training part takes runs from all over, not one block.
+    assert min(parts[0]) < 15 and max(parts[0]) >= 85 and (parts[1] | parts[2]) & set(range(70))
+    again = split_by_run(runs, default, seed=0)
+    assert all(np.array_equal(a, b) for a, b in zip(masks, again, strict=True))
+    other = [set(runs[m].tolist()) for m in split_by_run(runs, default, seed=1)]
+    assert other[0] != parts[0] and other[1] != parts[1]
+    # The ids need not be 0..n-1, nor the rows grouped by run.
+    shuffled = np.random.default_rng(5).permutation(runs * 7 + 3)
+    parts = [set(shuffled[m].tolist()) for m in split_by_run(shuffled, default, seed=2)]
+    assert [len(p) for p in parts] == [70, 15, 15]
+
+
+def test_train_splits_with_the_default_fractions(small_data: neural.TrainingData) -> None:
+    """`train` with the default settings puts 70/15/15 of the runs into its parts, by seed."""
+    runs = np.unique(small_data.run).size
+    model = neural.train(small_data, TrainSettings(epochs=1, seed=4), progress=False)
+    train_m, val_m, test_m = split_by_run(small_data.run, (0.7, 0.15, 0.15), 4)
+    assert model.metrics["samples"] == {
+        "train": int(train_m.sum()),
+        "validation": int(val_m.sum()),
+        "test": int(test_m.sum()),
+    }
+    assert len(np.unique(small_data.run[train_m])) == round(0.7 * runs)
+
+
+def test_the_default_scaling_is_the_documented_one() -> None:
+    """docs/neural.md documents mean and standard deviation as the default normalisation, with
+    "minmax" (trainlm's mapminmax onto [-1, 1]) as the option; the code agrees."""
+    from pathlib import Path
+
+    assert TrainSettings().scaling == "standard"
+    text = " ".join((Path(__file__).parents[1] / "docs" / "neural.md").read_text().split())
+    documented = "normalises every input and the output with the training split's mean and standard deviation"
+    assert documented in text
+    assert '`scaling="minmax"`' in text and "mapminmax" in text
