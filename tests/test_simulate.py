@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -11,8 +12,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hopper
+from hopper import _core, neural
 from hopper.control import PD, Sensors
 from hopper.errors import HopperError, ParameterError, SolverError, TooManyStepsError
+from hopper.identify import record_log
+from hopper.identify.replay import Replayer
 from hopper.simulate import METHODS
 
 G = 9.81
@@ -400,16 +404,34 @@ def test_the_simulator_takes_a_sensors_object_as_simulate_does() -> None:
     assert by_object["measured_apex_m"] < plain["measured_apex_m"] - 1e-4
 
 
-@pytest.mark.parametrize("call", ["simulate", "simulate_many"])
-def test_long_calls_release_the_gil(call: str) -> None:
-    """Python keeps running in other threads during a long run (the work is detached)."""
-
+def _long_call(call: str) -> Callable[[], object]:
+    """A call that runs ~0.3-1 s in the Rust core on one thread; its inputs are made here, outside
+    the timed part."""
     params = hopper.Params.default()
     if call == "simulate":
-        work = lambda: hopper.simulate(params, hops=20_000, control=0.13)  # noqa: E731
-    else:
+        return lambda: hopper.simulate(params, hops=20_000, control=0.13)
+    if call == "simulate_many":
         robots = [params.replace(body_mass_kg=1.2 + 0.001 * i) for i in range(200)]
-        work = lambda: hopper.simulate_many(robots, hops=100, control=0.13, threads=1)  # noqa: E731
+        return lambda: hopper.simulate_many(robots, hops=100, control=0.13, threads=1)
+    if call == "hop_many":  # the vector Gym environment's step
+        simulators = [hopper.Simulator(params, seed=i) for i in range(12_000)]
+        return lambda: _core.hop_many(simulators, [0.13] * len(simulators), 1)
+    if call == "replay":  # `Replayer.responses`, through `_core.replay`
+        log = record_log(params, "hops", seed=1, duration_s=2.0, controls=[0.13])
+        replayer = Replayer(log, params, threads=1)
+        return lambda: replayer.responses([params] * 700)
+    if call == "predict":
+        network = neural.Network.load("default")
+        rows = np.tile([0.1, 0.1, 0.5, 0.1], (2_000_000, 1))
+        return lambda: network.predict(rows)
+    if call == "held":  # a C loop that never lets the GIL go: what a call that holds it looks like
+        return lambda: sum(range(50_000_000))
+    raise AssertionError(call)
+
+
+def _ticks_during(work: Callable[[], object]) -> tuple[int, float]:
+    """How often this thread gets to run (a 1 ms sleep each time) while `work` runs in another
+    thread, and the seconds it took."""
     worker = threading.Thread(target=work)
     ticks = 0
     start = time.perf_counter()
@@ -419,7 +441,23 @@ def test_long_calls_release_the_gil(call: str) -> None:
         time.sleep(0.001)
     seconds = time.perf_counter() - start
     worker.join()
+    return ticks, seconds
+
+
+@pytest.mark.parametrize("call", ["simulate", "simulate_many", "hop_many", "replay", "predict"])
+def test_long_calls_release_the_gil(call: str) -> None:
+    """Python keeps running in other threads during a long run (the work is detached)."""
+    ticks, seconds = _ticks_during(_long_call(call))
     assert seconds > 0.3, "the run is long enough to tell"
     # Held GIL: the loop would run once or twice. Free: about one tick per millisecond (at least
     # one per 10 ms on a loaded machine).
     assert ticks > seconds * 100, (ticks, seconds)
+
+
+def test_the_gil_probe_tells_a_call_that_holds_it() -> None:
+    """The probe above separates the cases: during a C call that holds the GIL as long, the other
+    thread hardly runs at all. (A pure-Python loop would not do as the check: the interpreter hands
+    the GIL over every 5 ms, which gives more ticks than the threshold.)"""
+    ticks, seconds = _ticks_during(_long_call("held"))
+    assert seconds > 0.3, "the run is long enough to tell"
+    assert ticks < 10, (ticks, seconds)

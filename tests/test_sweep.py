@@ -450,6 +450,28 @@ def test_the_digest_follows_the_base_files_values_not_its_path(tmp_path) -> None
         )
 
 
+def test_a_resume_after_an_upgrade_is_a_different_sweep(tmp_path, monkeypatch) -> None:
+    """The digest holds the hopper version: a folder written by another version is not resumed, so
+    one sweep never mixes the rows of two versions (the parts already there are left alone)."""
+    out = tmp_path / "out"
+    sweep.run_sweep(SPEC, out, quiet=True)
+    (out / "part-000001.parquet").unlink()
+    kept = sorted(p.name for p in out.glob("part-*"))
+    spec = sweep.SweepSpec.from_dict(SPEC)
+    before = spec.digest()
+    # `digest` reads the version from the compiled core, as `sweep._core.__version__`.
+    monkeypatch.setattr(sweep._core, "__version__", sweep._core.__version__ + ".post1")
+    assert spec.digest() != before
+    with pytest.raises(ParameterError, match="holds a different sweep") as refused:
+        sweep.run_sweep(SPEC, out, resume=True, quiet=True)
+    assert refused.value.name == "out"
+    assert sorted(p.name for p in out.glob("part-*")) == kept
+    # Back on the version that wrote it, the same folder resumes.
+    monkeypatch.undo()
+    assert spec.digest() == before
+    assert sweep.run_sweep(SPEC, out, resume=True, quiet=True).chunks_run == 1
+
+
 def test_a_sweep_that_cannot_start_leaves_no_folder_to_resume(tmp_path, monkeypatch) -> None:
     import distributed  # noqa: F401  (the scheduler path needs it; a declared test dependency)
 
