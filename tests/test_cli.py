@@ -38,6 +38,14 @@ def test_demo_prints_a_table_and_saves_a_plot(tmp_path) -> None:
         assert image.std() > 0.05, "the plot is not blank"
 
 
+def test_the_demo_says_when_the_robot_stops_hopping(tmp_path) -> None:
+    """The `paper` preset (Table 1 with only the fixes that make it usable) stalls from rest."""
+    out = run("demo", "--params", "paper", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "status: stalled after 1 hop: the robot stopped hopping" in out.stdout, out.stdout
+    assert "settled after" not in out.stdout
+
+
 def test_simulate_json_is_machine_readable() -> None:
     out = run("simulate", "--hops", "3", "--control", "0.12", "--json")
     assert out.returncode == 0, out.stderr

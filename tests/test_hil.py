@@ -369,6 +369,7 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
     # sample would fall behind by up to a sample period per hop: 12 ms over these 12 hops).
     for key in ("apex_time_s", "touchdown_time_s", "liftoff_time_s"):
         np.testing.assert_allclose(run.hops[key][1:], ref.hops[key][1:], atol=1e-4, err_msg=key)
+    assert math.isnan(run.hops["touchdown_time_s"][0]), "a device reports no touchdown for a hop from rest"
 
 
 def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its_touchdown() -> None:
@@ -382,6 +383,7 @@ def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its
         record = robot.advance(t_s)
     apex_body_m = record["apex_body_height_m"]
     assert robot.hopping and t_s > record["apex_time_s"]
+    assert math.isnan(record["touchdown_time_s"]), "the hop from rest began on the ground"
     # 50 ms after the apex the body has fallen freely (leg and body locked together), not waited.
     fall_s = 0.05
     robot.advance(record["apex_time_s"] + fall_s)
@@ -423,7 +425,10 @@ def test_without_a_hold_a_command_in_the_descent_applies_and_a_late_one_waits_fo
     try:
         driver.connect()
         driver.command(0, 0.13, 0.2)
-        driver.wait_hop(0)
+        first = driver.wait_hop(0)
+        # A hop from rest starts on the ground: no touchdown (as the firmware reports it); the
+        # set-point comes back as sent.
+        assert math.isnan(first["touchdown_time_s"]) and first["setpoint_m"] == 0.2
         driver.command(1, 0.125, 0.2)  # at once: during the descent of hop 1
         assert driver.wait_hop(1)["control"] == pytest.approx(0.125)
         # A host that answers after the touchdown and before the apex (0.2 and 0.5 s after the

@@ -36,7 +36,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
     print(result.table())
     n = settling_hops(result.hops["apex_foot_height_m"], result.hops["setpoint_m"]) if result.n_hops else None
-    print(f"status: {result.status}; settled after {n if n is not None else 'no'} hops (+-5 % or +-1 cm)")
+    if n is not None:
+        print(f"status: {result.status}; settled after {n} hops (+-5 % or +-1 cm)")
+    elif result.status == "stalled":
+        hops = f"{result.n_hops} hop{'' if result.n_hops == 1 else 's'}"
+        print(f"status: stalled after {hops}: the robot stopped hopping (it never settled)")
+    else:
+        print(f"status: {result.status}; not settled within {result.n_hops} hops (+-5 % or +-1 cm)")
     plot.trajectory(result, out / "demo.png", title=f"hopper demo: PID to {args.setpoint} m from rest")
     plot.apex_heights(result, out / "apex.png", setpoint_m=result.hops["setpoint_m"])
     print(f"plots saved to {out / 'demo.png'} and {out / 'apex.png'}")

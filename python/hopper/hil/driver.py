@@ -297,7 +297,7 @@ class DeviceDriver:
         elif t_us < self._last_t_us:
             self._time_base_us += m.TIME_WRAP_US  # the device's 32-bit microseconds wrapped
         self._last_t_us = t_us
-        return (t_us + self._time_base_us) * 1e-6
+        return (t_us + self._time_base_us) / 1e6
 
     def _event_time_s(self, us: int) -> float:
         """A device time of an event (hop, fault) on the log's clock: the unwrapping nearest to the
@@ -310,7 +310,7 @@ class DeviceDriver:
                 base -= m.TIME_WRAP_US  # reported just before a wrap that telemetry already passed
             elif us < self._last_t_us - 2**31:
                 base += m.TIME_WRAP_US  # after a wrap that telemetry has not shown yet
-        return (us + base) * 1e-6
+        return (us + base) / 1e6
 
     def _telemetry_restarted(self, t_us: int, flags: int) -> bool:
         """Whether this sample comes from a device that rebooted: armed by the host, it shows

@@ -71,7 +71,8 @@ def to_micro(value: float) -> int:
 
 def from_micro(value: int) -> float:
     """Micro-units from the wire as SI; MISSING becomes NaN."""
-    return math.nan if value == MISSING_I32 else value * 1e-6
+    # A division, not a product with 1e-6: 200000 reads as 0.2, not 0.19999999999999998.
+    return math.nan if value == MISSING_I32 else value / 1e6
 
 
 def time_us(t_s: float) -> int:

@@ -70,6 +70,7 @@ class SimulatedRobot:
         self._vented = False
         self._filtered: float | None = None
         self.hopping = False
+        self._from_rest = False
 
     def set_control_variable(self, name: str) -> None:
         """Switches the control variable (robot at rest afterwards)."""
@@ -89,6 +90,7 @@ class SimulatedRobot:
         self._offset_s = self.time_s - self._sim.time_s
         applied = self._sim.begin_hop(control)
         self.hopping = True
+        self._from_rest = True
         return applied
 
     def set_control(self, control: float) -> float | None:
@@ -136,6 +138,10 @@ class SimulatedRobot:
             return {"stalled": True}
         for key in ("start_time_s", "touchdown_time_s", "liftoff_time_s", "apex_time_s"):
             record[key] = record[key] + self._offset_s
+        if self._from_rest:
+            # A hop that starts on the ground has no touchdown (a device reports it missing).
+            record["touchdown_time_s"] = math.nan
+            self._from_rest = False
         # A robot does not wait at its apex: the next hop begins there with the same control
         # (a device's last command) and the slice goes on; no hop is shorter than a slice.
         self._sim.begin_hop(record["control"])

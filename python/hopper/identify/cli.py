@@ -155,7 +155,7 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE", help="change a start parameter"
     )
-    p.add_argument("--out", help="TOML file for the fitted parameter set")
+    p.add_argument("--out", help="TOML file for the fitted parameter set (required with a LOG to fit)")
     p.add_argument("--plot", metavar="PNG", help="save measured versus simulated responses")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument(
