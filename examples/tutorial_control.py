@@ -36,7 +36,7 @@ try:
     schedule = [(0, 0.12), (8, 0.18), (14, 0.15)]
     law = make_controller("neuro-pd", params, schedule, "duty", {"kp": 1.0, "kd": 0.5, "initial": 0.5})
     plant = SerialPlant(port, DeviceConfig(control_variable="duty"))
-    with RunLog(out / "run.parquet", source="virtual-device") as log:
+    with RunLog(out / "run.parquet", source="serial") as log:
         run = run_control(plant, law, 20, log=log)
     print(f"status {run.status}, {run.samples} telemetry samples, link {run.stats}")
     for i, (h, sp) in enumerate(zip(run.hops["measured_apex_m"], run.hops["setpoint_m"], strict=True)):
