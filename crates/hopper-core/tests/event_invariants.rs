@@ -336,6 +336,56 @@ fn steps_in_ground_contact_respect_the_contact_period_bound() {
     assert_contact_steps_bounded("hopping on a stiff ground", &stiff, loose, 5);
 }
 
+#[test]
+fn airborne_steps_against_the_top_stop_respect_the_contact_period_bound() {
+    // In flight the bound is lifted only while leg and body stick together (the stroke frozen);
+    // a leg sliding on the top stop after lift-off (its ring) must keep it, or a release and a
+    // re-closing of the stop could fall between two guard samples. Stiff stops (half-period
+    // 2.4 ms) and Rodas5P, whose accuracy alone would allow longer steps there.
+    let params = Params {
+        stop_stiffness_n_m: 1e6,
+        ..Params::default()
+    };
+    let options = RunOptions {
+        rtol: 1e-3,
+        method: hopper_core::solver::MethodChoice::Rodas5P,
+        initial_foot_height_m: 0.05,
+        record: true,
+        ..RunOptions::default()
+    };
+    let bound = contact_step_bound(&params, &options);
+    let run = simulate(&params, options, 5, &[0.14]).unwrap();
+    let trajectory = run.trajectory.unwrap();
+    let (mut checked, mut at_bound) = (0, 0);
+    for i in 1..trajectory.len() {
+        let y = trajectory.state[i - 1];
+        // Stuck, the two velocities agree to rounding (an ulp or so), not bit for bit.
+        let sliding = (y[BODY_V] - y[FOOT_V]).abs() > 1e-9;
+        let on_top_stop = trajectory.stroke_m[i - 1] > params.stroke_m;
+        if trajectory.ground_contact[i - 1] || !sliding || !on_top_stop {
+            continue;
+        }
+        let (t0, t1) = (trajectory.time_s[i - 1], trajectory.time_s[i]);
+        assert!(
+            t1 - t0 <= bound + 4.0 * f64::EPSILON * t1.max(1.0),
+            "a step of {} s in flight against the top stop at t = {t0} s, above the bound {bound} s",
+            t1 - t0
+        );
+        checked += 1;
+        if t1 - t0 > 0.9 * bound {
+            at_bound += 1;
+        }
+    }
+    assert!(
+        checked >= 20,
+        "only {checked} airborne steps against the top stop"
+    );
+    assert!(
+        at_bound >= 3,
+        "only {at_bound} of them reached the bound: it is not what limits them"
+    );
+}
+
 /// Stick holds, observed through the modes: after every step taken in stick (the modes at its
 /// start), the stroke is the one at its start to 1e-12 m and the relative velocity is exactly
 /// zero. Also checks the premise of the trajectory test below: two consecutive restart points
