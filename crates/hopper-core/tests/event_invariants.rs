@@ -260,10 +260,17 @@ fn contact_step_bound(params: &Params, options: &RunOptions) -> f64 {
     options.max_step_s.min(SAMPLES * 0.5 * ground.min(stops))
 }
 
-/// Every step taken with the ground contact closed (the trajectory's consecutive points from a
-/// point in contact: a step, or the part of it up to an event) is within the bound; returns how
-/// many came within 10 % of it (the bound, not the accuracy, limited those).
-fn assert_contact_steps_bounded(name: &str, params: &Params, options: RunOptions, hops: usize) -> usize {
+/// Every step from a trajectory point that `selected` picks (`where_` says which, in messages;
+/// a step, or the part of it up to an event) is within the contact-period bound; returns how many
+/// were checked and how many came within 10 % of it (the bound, not the accuracy, limited those).
+fn assert_steps_bounded(
+    name: &str,
+    params: &Params,
+    options: RunOptions,
+    hops: usize,
+    where_: &str,
+    selected: impl Fn(&hopper_core::sim::Trajectory, usize) -> bool,
+) -> (usize, usize) {
     let bound = contact_step_bound(params, &options);
     let run = simulate(
         params,
@@ -276,23 +283,31 @@ fn assert_contact_steps_bounded(name: &str, params: &Params, options: RunOptions
     )
     .unwrap();
     let trajectory = run.trajectory.unwrap();
-    let mut at_bound = 0;
+    let (mut checked, mut at_bound) = (0, 0);
     for i in 1..trajectory.len() {
-        if !trajectory.ground_contact[i - 1] {
+        if !selected(&trajectory, i - 1) {
             continue;
         }
         let (t0, t1) = (trajectory.time_s[i - 1], trajectory.time_s[i]);
         // The times are sums of steps: allow their rounding.
         assert!(
             t1 - t0 <= bound + 4.0 * f64::EPSILON * t1.max(1.0),
-            "{name}: a step of {} s in ground contact at t = {t0} s, above the bound {bound} s",
+            "{name}: a step of {} s {where_} at t = {t0} s, above the bound {bound} s",
             t1 - t0
         );
+        checked += 1;
         if t1 - t0 > 0.9 * bound {
             at_bound += 1;
         }
     }
-    at_bound
+    (checked, at_bound)
+}
+
+/// Every step taken with the ground contact closed is within the bound; returns how many came
+/// within 10 % of it.
+fn assert_contact_steps_bounded(name: &str, params: &Params, options: RunOptions, hops: usize) -> usize {
+    let in_contact = |t: &hopper_core::sim::Trajectory, i: usize| t.ground_contact[i];
+    assert_steps_bounded(name, params, options, hops, "in ground contact", in_contact).1
 }
 
 #[test]
@@ -350,32 +365,17 @@ fn airborne_steps_against_the_top_stop_respect_the_contact_period_bound() {
         rtol: 1e-3,
         method: hopper_core::solver::MethodChoice::Rodas5P,
         initial_foot_height_m: 0.05,
-        record: true,
         ..RunOptions::default()
     };
-    let bound = contact_step_bound(&params, &options);
-    let run = simulate(&params, options, 5, &[0.14]).unwrap();
-    let trajectory = run.trajectory.unwrap();
-    let (mut checked, mut at_bound) = (0, 0);
-    for i in 1..trajectory.len() {
-        let y = trajectory.state[i - 1];
+    let stroke_m = params.stroke_m;
+    let sliding_on_the_top_stop = |t: &hopper_core::sim::Trajectory, i: usize| {
+        let y = t.state[i];
         // Stuck, the two velocities agree to rounding (an ulp or so), not bit for bit.
-        let sliding = (y[BODY_V] - y[FOOT_V]).abs() > 1e-9;
-        let on_top_stop = trajectory.stroke_m[i - 1] > params.stroke_m;
-        if trajectory.ground_contact[i - 1] || !sliding || !on_top_stop {
-            continue;
-        }
-        let (t0, t1) = (trajectory.time_s[i - 1], trajectory.time_s[i]);
-        assert!(
-            t1 - t0 <= bound + 4.0 * f64::EPSILON * t1.max(1.0),
-            "a step of {} s in flight against the top stop at t = {t0} s, above the bound {bound} s",
-            t1 - t0
-        );
-        checked += 1;
-        if t1 - t0 > 0.9 * bound {
-            at_bound += 1;
-        }
-    }
+        !t.ground_contact[i] && (y[BODY_V] - y[FOOT_V]).abs() > 1e-9 && t.stroke_m[i] > stroke_m
+    };
+    let where_ = "in flight against the top stop";
+    let (checked, at_bound) =
+        assert_steps_bounded("hopping", &params, options, 5, where_, sliding_on_the_top_stop);
     assert!(
         checked >= 20,
         "only {checked} airborne steps against the top stop"
