@@ -5,8 +5,9 @@ with PD and the shipped Neuro-PD on the same 50 random set-points.
     python examples/rl_sb3.py                        # SAC, 15,000 hops: about 3 minutes on 2 cores
     python examples/rl_sb3.py --algo ppo --steps 60000
 
-The result is a table of the mean absolute apex error (mm) over hops 5-30. Measured here:
-SAC 15,000 hops (183 s) 10.4 mm, PPO 60,000 hops (48 s) 43.7 mm, PD 0.7 mm, Neuro-PD 1.5 mm.
+The result is a table of the mean absolute apex error (mm) over hops 5-30. Measured here (2 cores,
+shared): SAC 15,000 hops (199 s) 12.7 mm, PPO 60,000 hops (74 s) 42.1 mm, PD 0.7 mm, Neuro-PD
+0.7 mm (the shipped net).
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ a bad argument, option or `render_mode` is a `hopper.ParameterError` naming it.
 With `render_mode="rgb_array"` (the default is None, no rendering), `render()` returns a small
 image (240 x 320 x 3, uint8, drawn with matplotlib's Agg backend) of the episode's last 50 apex
 heights against the set-point.
-`examples/rl_sb3.py` trains SAC on it (15,000 hops, about 3 minutes: 10.4 mm mean apex error,
-against 0.7 mm for a tuned PD).
+`examples/rl_sb3.py` trains SAC on it (15,000 hops, about 3 minutes: 12.7 mm mean apex error,
+against 0.7 mm for a tuned PD and for the shipped Neuro-PD).
 """
 
 from __future__ import annotations
