@@ -294,7 +294,9 @@ def test_a_device_that_disappears_ends_the_run_cleanly_with_the_log_kept(
     assert run.status.startswith("device lost") and run.n_hops == 4
     samples, hops, _ = read_log(log_path)
     np.testing.assert_array_equal(hops["index"], [0, 1, 2, 3])
-    assert samples["t_s"].size == run.samples and samples["t_s"][-1] >= hops["apex_time_s"][-1]
+    # Every sample up to the last apex: the device was killed while it waited at that apex for the
+    # next command (its clock paused, the apex tick's own sample not sent yet).
+    assert samples["t_s"].size == run.samples and samples["t_s"][-1] >= hops["apex_time_s"][-1] - 0.002
     assert not plant.driver.link.is_open
 
 
@@ -320,7 +322,12 @@ def test_the_host_reconnects_to_a_restarted_device(tmp_path: Path) -> None:
         samples, hops, _ = read_log(tmp_path / "run.csv")
         assert_continuous_clock(samples["t_s"])
         assert np.all(np.diff(hops["apex_time_s"]) > 0)
-        assert samples["t_s"][0] < hops["apex_time_s"][0] and hops["apex_time_s"][-1] <= samples["t_s"][-1]
+        # The last apex's own tick may not have sent its sample: the device waited there for a
+        # next command that never came.
+        assert (
+            samples["t_s"][0] < hops["apex_time_s"][0]
+            and hops["apex_time_s"][-1] <= samples["t_s"][-1] + 0.002
+        )
     finally:
         for d in devices:
             d.kill()
@@ -372,6 +379,46 @@ def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> 
     assert math.isnan(run.hops["touchdown_time_s"][0]), "a device reports no touchdown for a hop from rest"
 
 
+class Fixed:
+    """A controller that plays a fixed list of controls."""
+
+    def __init__(self, controls: list[float]) -> None:
+        self.controls = controls
+
+    def control(self, index: int, last_hop: object) -> float:
+        return self.controls[index]
+
+
+DUTIES = [0.5, 0.5, 1.0, 0.5, 1.0, 0.5]  # low hops: 26-107 ms from apex to touchdown
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 2.0, 500.0])
+def test_at_any_telemetry_rate_the_sim_plant_gives_each_hop_its_control(rate_hz: float) -> None:
+    """The plant stops the robot at each apex for the next control, however long its sample
+    period: even at 10 Hz or 2 Hz each hop flies the control it was given, as in `simulate`."""
+    plant = SimPlant(PARAMS, control_variable="duty", rate_hz=rate_hz)
+    run = run_control(plant, Fixed(DUTIES), len(DUTIES))
+    ref = hopper.simulate(PARAMS, hops=len(DUTIES), control=DUTIES, control_variable="duty")
+    assert run.status == "ok"
+    np.testing.assert_allclose(run.hops["control"], DUTIES)
+    np.testing.assert_allclose(run.hops["apex_time_s"], ref.hops["apex_time_s"], atol=1e-4)
+
+
+def test_at_a_slow_telemetry_rate_the_virtual_device_gives_each_hop_its_control() -> None:
+    """With its 100 ms tick the device would reach the touchdown of a low hop before the next
+    tick: it waits at the apex for the command (hold_ms), and every hop flies as commanded."""
+    dev = ThreadDevice()
+    plant = SerialPlant(
+        dev.path, DeviceConfig(telemetry_rate_hz=10, watchdog_ms=LENIENT.watchdog_ms, control_variable="duty")
+    )
+    try:
+        run = run_control(plant, Fixed(DUTIES), len(DUTIES))
+    finally:
+        dev.close()
+    assert run.status == "ok", run.status
+    np.testing.assert_allclose(run.hops["control"], DUTIES)
+
+
 def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its_touchdown() -> None:
     robot = SimulatedRobot(PARAMS)
     assert robot.begin(0.13) == 0.13
@@ -421,7 +468,8 @@ def test_without_a_hold_a_command_in_the_descent_applies_and_a_late_one_waits_fo
     """The reference firmware's hop cycle (docs/protocol.md, "Hop cycle"): the device flies on
     from each apex with the last control and takes the answer to its report until the touchdown."""
     dev = ThreadDevice(hold_ms=0.0, watchdog_ms=LENIENT.watchdog_ms, speed=1.0)
-    driver = DeviceDriver(dev.path, LENIENT)
+    samples: list[Any] = []
+    driver = DeviceDriver(dev.path, LENIENT, on_telemetry=samples.append)
     try:
         driver.connect()
         driver.command(0, 0.13, 0.2)
@@ -431,9 +479,13 @@ def test_without_a_hold_a_command_in_the_descent_applies_and_a_late_one_waits_fo
         assert math.isnan(first["touchdown_time_s"]) and first["setpoint_m"] == 0.2
         driver.command(1, 0.125, 0.2)  # at once: during the descent of hop 1
         assert driver.wait_hop(1)["control"] == pytest.approx(0.125)
-        # A host that answers after the touchdown and before the apex (0.2 and 0.5 s after the
-        # last apex, on a real-time clock):
-        time.sleep(0.3)
+        # A host that answers after the touchdown (telemetry shows hop 2 on the ground) and
+        # before the apex (about 0.3 s later on this real-time clock):
+        samples.clear()
+        deadline = time.monotonic() + 5.0
+        while not any(x.hop_index == 2 and x.flags & m.FLAG_GROUND for x in samples):
+            assert time.monotonic() < deadline, "no touchdown of hop 2 in the telemetry"
+            driver.poll(0.002)
         driver.command(2, 0.14, 0.2)
         late = driver.wait_hop(2)
         assert late["control"] == pytest.approx(0.125), "hop 2 flew with the last control"

@@ -423,8 +423,19 @@ def test_a_bad_render_mode_lists_the_modes(mode) -> None:
         (lambda: hopper.Simulator(PARAMS, seed=1.5), "seed"),
         (lambda: hopper.Simulator(PARAMS).hop(True), "control"),
         (lambda: hopper.Simulator(PARAMS).begin_hop("0.13"), "control"),
+        (lambda: hopper.Simulator(PARAMS).begin_hop(np.True_), "control"),
+        (lambda: hopper.Simulator(PARAMS, seed=np.False_), "seed"),
+        (lambda: PARAMS.replace(body_mass_kg=np.True_), "body_mass_kg"),
     ],
-    ids=["bool seed", "fractional seed", "bool control", "str control"],
+    ids=[
+        "bool seed",
+        "fractional seed",
+        "bool control",
+        "str control",
+        "numpy bool control",
+        "numpy bool seed",
+        "numpy bool parameter",
+    ],
 )
 def test_the_simulator_refuses_bools_and_non_numbers_naming_the_argument(call, name: str) -> None:
     with pytest.raises(hopper.ParameterError, match=name) as err:

@@ -153,8 +153,9 @@ def simulate(
     Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"`, `"tsit5"` or
     `"dopri5"` (docs/solver.md).
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`: more
-    than `max_events_per_instant` events at one instant (Zeno behaviour) is a `ChatteringError`,
-    more than `max_steps_per_hop` steps in a hop a `TooManyStepsError`.
+    than `max_events_per_instant` events at one instant (Zeno behaviour) is a `ChatteringError`
+    (a touchdown from flight is two, the contact and the stick of leg and body it breaks, so a
+    hop needs at least 2), more than `max_steps_per_hop` steps in a hop a `TooManyStepsError`.
     """
     if not isinstance(params, _core.Params):
         raise TypeError(f"params must be a hopper.Params, got {type(params).__name__}")

@@ -40,9 +40,18 @@ fn get_gain(spec: &Bound<'_, PyDict>, key: &str) -> PyResult<f64> {
     }
 }
 
+/// Whether `value` is a bool: Python's, or NumPy's (`numpy.bool_`, which converts to a float).
+pub(crate) fn is_bool(value: &Bound<'_, PyAny>) -> PyResult<bool> {
+    if value.is_instance_of::<pyo3::types::PyBool>() {
+        return Ok(true);
+    }
+    let kind = value.get_type();
+    Ok(kind.module()?.to_str()? == "numpy" && matches!(kind.name()?.to_str()?, "bool" | "bool_"))
+}
+
 /// `value` as a real number (not a bool), else a `ParameterError` naming `key`.
 pub(crate) fn number(key: &str, value: &Bound<'_, PyAny>) -> PyResult<f64> {
-    let is_bool = value.is_instance_of::<pyo3::types::PyBool>();
+    let is_bool = is_bool(value)?;
     match value.extract::<f64>() {
         Ok(x) if !is_bool => Ok(x),
         _ => Err(to_pyerr(

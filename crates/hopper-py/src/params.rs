@@ -72,8 +72,8 @@ impl PyParams {
             for (key, value) in changes.iter() {
                 let name: String = key.extract()?;
                 // A real number (numpy's scalars too, through `__float__`), or a choice's name;
-                // a bool is neither, though Python counts it as an int.
-                let number = (!value.is_instance_of::<pyo3::types::PyBool>())
+                // a bool (Python's or NumPy's) is neither, though Python counts it as an int.
+                let number = (!crate::control::is_bool(&value)?)
                     .then(|| value.extract::<f64>().ok())
                     .flatten();
                 let parsed = if value.is_instance_of::<PyString>() {

@@ -11,7 +11,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use crate::batch::check_threads;
-use crate::control::{hop_dict, number};
+use crate::control::{hop_dict, is_bool, number};
 use crate::errors::to_pyerr;
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
@@ -87,9 +87,7 @@ impl PySimulator {
         // 0); an integer, not a bool.
         let seed: i128 = match seed {
             None => 0,
-            Some(s) if !s.is_instance_of::<pyo3::types::PyBool>() && s.extract::<i128>().is_ok() => {
-                s.extract::<i128>()?
-            }
+            Some(s) if !is_bool(s)? && s.extract::<i128>().is_ok() => s.extract::<i128>()?,
             Some(s) => {
                 return Err(invalid(
                     "seed",

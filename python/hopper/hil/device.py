@@ -103,7 +103,7 @@ class VirtualDevice:
         self.hop_index = 0
         self._pending: dict[str, int] | None = None
         self._current: dict[str, int] | None = None
-        self._awaiting_command = False
+        self._paused_s = 0.0  # wall-clock time the device clock was paused (hold_ms)
         self._decoder = _core.FrameDecoder()
         self._out = bytearray()
         self._seq = 0
@@ -251,31 +251,62 @@ class VirtualDevice:
         self._current = command
         self.hop_index = command["hop_index"]
 
+    def _apply(self, command: dict[str, int]) -> bool:
+        """Makes `command` the hop in progress's if the robot has not touched down yet."""
+        if self.robot.set_control(m.from_micro(command["control"])) is None:
+            return False
+        self._take(command)
+        return True
+
     def _next_hop(self) -> None:
-        """At an apex, as the reference firmware begins a hop: the robot flies on with the last
-        control, which the pending command (if any) replaces; a command for the hop just flown
-        came too late for it and is the next one's. Without one the hop index advances."""
+        """At an apex, as the reference firmware begins a hop: the robot, stopped there, has
+        begun the next hop with the last control, which the pending command (if any) replaces;
+        a command for the hop just flown came too late for it and is the next one's. Without
+        one the hop index advances, and the device waits for the command (`hold_ms`)."""
         pending = self._pending
-        if pending is None:
-            assert self._current is not None
-            self._current = dict(self._current, hop_index=(self.hop_index + 1) & 0xFFFF)
-            self.hop_index = self._current["hop_index"]
-            self._awaiting_command = self.hold_s > 0
-            return
-        if pending["hop_index"] == self.hop_index:
-            pending = dict(pending, hop_index=(pending["hop_index"] + 1) & 0xFFFF)
-        self._take(pending)
-        self.robot.set_control(m.from_micro(pending["control"]))  # the descent has just begun
+        if pending is not None:
+            if pending["hop_index"] == self.hop_index:
+                pending = dict(pending, hop_index=(pending["hop_index"] + 1) & 0xFFFF)
+            self._pending = pending
+            if self._apply(pending):  # the descent has not begun: always
+                return
+        assert self._current is not None
+        self._current = dict(self._current, hop_index=(self.hop_index + 1) & 0xFFFF)
+        self.hop_index = self._current["hop_index"]
+        if self.hold_s > 0:
+            self._hold_for_command()
+
+    def _hold_for_command(self) -> None:
+        """After an apex report, with the robot stopped at the apex: waits up to `hold_ms` of
+        wall clock for the next hop's command, the device clock paused (run() shifts it by the
+        wait), so that a host's answering time does not change the motion. A silent host ends
+        the wait when the watchdog runs out (the loop then trips it), a disarm or a fault at
+        once; a command for another hop does not end it."""
+        start = time.monotonic()
+        deadline = start + self.hold_s
+        while self.armed and self.fault is None and not self._stop.is_set():
+            pending = self._pending
+            if pending is not None and pending["hop_index"] == self.hop_index and self._apply(pending):
+                break
+            watchdog_end = self._last_frame_wall + self.config["watchdog_ms"] * 1e-3
+            wait = min(deadline, watchdog_end) - time.monotonic()
+            if wait <= 0:
+                break
+            readable, writable, _ = select.select([self.fd], [self.fd] if self._out else [], [], wait)
+            if readable:
+                self._read()
+            if writable:
+                self._flush()
+        self._paused_s += time.monotonic() - start
 
     def tick(self, t_s: float) -> None:
         """One device tick at device time `t_s`: the hop cycle, then a telemetry sample."""
-        record = self.robot.advance(t_s)
-        if record is not None:
+        while (record := self.robot.advance(t_s)) is not None:  # again after an apex: fly on
             if record.get("stalled"):
                 self._raise_fault(m.FAULT_STALLED)
-            else:
-                self._report_hop(record)
-                self._next_hop()
+                break
+            self._report_hop(record)
+            self._next_hop()
         if self.armed and self._pending is not None:
             command = self._pending
             if not self.robot.hopping:  # standing: the first command starts a hop from the ground
@@ -284,8 +315,7 @@ class VirtualDevice:
             elif command["hop_index"] == self.hop_index:
                 # The answer to an apex report, for the hop in progress: it applies if it comes
                 # before the touchdown (later, it waits for the next apex).
-                if self.robot.set_control(m.from_micro(command["control"])) is not None:
-                    self._take(command)
+                self._apply(command)
         if self.config["telemetry_rate_hz"]:
             stroke, body = self.robot.measure(self.period_s)
             valve = self.robot.valve
@@ -364,30 +394,9 @@ class VirtualDevice:
             if self.armed and silent_ms > self.config["watchdog_ms"]:
                 self._raise_fault(m.FAULT_WATCHDOG, min(65535, int(silent_ms)))
             self.tick(t_dev)
-            if self._awaiting_command:
-                wall0 += self._hold_for_command()
+            wall0, self._paused_s = wall0 + self._paused_s, 0.0
             k += 1
         return self.stats
-
-    def _hold_for_command(self) -> float:
-        """After an apex report: waits up to `hold_ms` of wall clock for the next hop's command,
-        the device clock paused, so that a host's answering time does not change the motion.
-        A silent host ends the wait when the watchdog runs out (the loop then trips it).
-        Returns the wall-clock time waited."""
-        self._awaiting_command = False
-        start = time.monotonic()
-        deadline = start + self.hold_s
-        while self._pending is None and not self._stop.is_set():
-            watchdog_end = self._last_frame_wall + self.config["watchdog_ms"] * 1e-3
-            wait = min(deadline, watchdog_end) - time.monotonic()
-            if wait <= 0:
-                break
-            readable, writable, _ = select.select([self.fd], [self.fd] if self._out else [], [], wait)
-            if readable:
-                self._read()
-            if writable:
-                self._flush()
-        return time.monotonic() - start
 
 
 def open_pty(link: str | None = None) -> tuple[int, int, str]:

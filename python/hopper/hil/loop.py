@@ -75,28 +75,30 @@ class SimPlant:
         self._sink = sink
 
     def run_hop(self, index: int, control: float, setpoint_m: float) -> dict[str, Any]:
-        if self._k == 0 and self._sink is not None:
+        if self._k == 0:
             # The robot at rest before the first command, as a device logs it from boot: a
             # replay (hopper identify) then sees when the first command came.
-            stroke, body = self.robot.measure(self.period_s)
-            self._sink(0.0, stroke, body, self.robot.valve, index, 0)
+            if self._sink is not None:
+                stroke, body = self.robot.measure(self.period_s)
+                self._sink(0.0, stroke, body, self.robot.valve, index, 0)
+            self._k = 1
         if not self.robot.hopping:
             self.robot.begin(control)
-        elif self.robot.set_control(control) is None:
-            # The robot flew on from the last apex a sample ago: its touchdown is far off.
+        elif self.robot.set_control(control) is None:  # the robot waits at the apex it reported
             raise RuntimeError(f"hop {index}: the robot touched down before its control came")
         while True:
-            self._k += 1
             t_s = self._k * self.period_s
             record = self.robot.advance(t_s)
-            stroke, body = self.robot.measure(self.period_s)
-            if self._sink is not None:
-                self._sink(t_s, stroke, body, self.robot.valve, index, self._k & 0xFFFF)
             if record is not None:
                 if record.get("stalled"):
                     raise Stalled(f"the robot stalled in hop {index}")
+                # Stopped at the apex: the sample at t_s is taken once the next control is set.
                 out = {k: float(record.get(k, math.nan)) for k in HOP_COLUMNS[1:]}
                 return dict(out, index=index, setpoint_m=setpoint_m)
+            stroke, body = self.robot.measure(self.period_s)
+            if self._sink is not None:
+                self._sink(t_s, stroke, body, self.robot.valve, index, self._k & 0xFFFF)
+            self._k += 1
 
     def stop(self) -> None:
         pass

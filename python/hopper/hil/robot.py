@@ -118,9 +118,11 @@ class SimulatedRobot:
         return t_s - self._offset_s
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
-        """Moves the device clock to `t_s`; returns the hop record if an apex passed, with its
-        times on the device clock, the robot flying on into the next hop with the same control.
-        A robot that stops hopping ends the hop with `stalled`."""
+        """Moves the device clock to `t_s` and the robot towards it; returns the hop record
+        (times on the device clock) when an apex passed, with the robot stopped there and its
+        next hop begun with the same control: `set_control` may change it, and the next
+        `advance` flies on (call it again with the same `t_s` to catch up, until it returns
+        None). A robot that stops hopping ends the hop with `stalled`."""
         self.time_s = t_s
         if self._vented:
             if self._sim.in_hop:
@@ -142,13 +144,9 @@ class SimulatedRobot:
             # A hop that starts on the ground has no touchdown (a device reports it missing).
             record["touchdown_time_s"] = math.nan
             self._from_rest = False
-        # A robot does not wait at its apex: the next hop begins there with the same control
-        # (a device's last command) and the slice goes on; no hop is shorter than a slice.
+        # A robot does not wait at its apex: the next hop begins there, with the same control
+        # (a device's last command) until the caller sets the next one.
         self._sim.begin_hop(record["control"])
-        kind, _ = self._sim.advance_to(self._target(t_s))
-        if kind != "time":
-            self.hopping = False
-            raise RuntimeError(f"a hop ended {kind} within one slice at t = {t_s} s")
         return record
 
     @property
