@@ -927,3 +927,27 @@ def test_the_sim_plant_takes_the_seeds_simulate_takes() -> None:
         robot.advance(0.01)
     assert a.measure(0.002) == b.measure(0.002)
     assert SimPlant(PARAMS, seed=-1).robot.seed == 2**64 - 1
+
+
+@pytest.mark.parametrize(("pending", "expected"), [(3, 6), (5, 6), (6, 6), (9, 9)], ids=str)
+def test_at_an_apex_a_stale_command_takes_the_next_index(
+    pty_master: int, pending: int, expected: int
+) -> None:
+    """As the firmware's begin_hop: a pending command for the hop just flown (5) or an earlier one
+    (3) goes to the next hop as hop 6; hop indices never repeat or go back. One for a later hop
+    keeps its index."""
+    robot = make_robot(PARAMS, "stroke", 0)
+    device = VirtualDevice(pty_master, robot, hold_ms=0.0)
+    robot.begin(0.13)
+    t_s, record = 0.0, None
+    while record is None:
+        t_s += 0.002
+        record = robot.advance(t_s)  # stopped at the first apex, the next hop begun
+    device.armed, device.hop_index = True, 5
+    device._current = {"hop_index": 5, "control": 130000, "setpoint_um": 200000}
+    device._pending = {"hop_index": pending, "control": 125000, "setpoint_um": 200000}
+    device._next_hop()
+    assert device.hop_index == expected and device._pending is None
+    while (record := robot.advance(t_s)) is None:
+        t_s += 0.002
+    assert record["control"] == pytest.approx(0.125)

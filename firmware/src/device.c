@@ -18,6 +18,10 @@ static void ack(device_t *d, uint8_t kind, uint16_t seq, uint8_t status) {
     send_msg(d, KIND_ACK, buf, msg_pack_ack(&a, buf));
 }
 
+/* A device time as sent: a clock reading of exactly MISSING_U32 goes out 1 us earlier, so that
+ * MISSING stays unambiguous (docs/protocol.md). */
+static uint32_t stamp(uint32_t t_us) { return t_us == MISSING_U32 ? MISSING_U32 - 1u : t_us; }
+
 static int32_t clamp32(int32_t v, int32_t lo, int32_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
 /* Clamps a configuration to the ranges of docs/protocol.md; returns 1 if a value changed. */
@@ -43,7 +47,7 @@ static void make_safe(device_t *d) {
 static void raise_fault(device_t *d, uint8_t code, uint32_t now_us, uint16_t detail) {
     make_safe(d);
     d->fault = code;
-    msg_fault_t f = {code, VALVE_EXHAUST, now_us, detail};
+    msg_fault_t f = {code, VALVE_EXHAUST, stamp(now_us), detail};
     uint8_t buf[PROTO_MAX_PAYLOAD];
     send_msg(d, KIND_FAULT, buf, msg_pack_fault(&f, buf));
 }
@@ -53,7 +57,8 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     d->p = *p;
     d->send = send;
     d->ctx = ctx;
-    if (d->p.max_telemetry_hz < 10 || d->p.max_telemetry_hz > 1000) d->p.max_telemetry_hz = 1000;
+    if (d->p.max_telemetry_hz == 0 || d->p.max_telemetry_hz > 1000) d->p.max_telemetry_hz = 1000;
+    if (d->p.max_telemetry_hz < 10) d->p.max_telemetry_hz = 10; /* a slow line: the protocol's least */
     if (!d->p.max_pressurise_us) d->p.max_pressurise_us = 300000u;
     if (d->p.stroke_slack_um <= 0) d->p.stroke_slack_um = 5000;
     if (d->p.pressurise_stroke_um <= 0) d->p.pressurise_stroke_um = d->p.stroke_min_um;
@@ -81,10 +86,12 @@ static void take_pending(device_t *d) {
 
 static void begin_hop(device_t *d, uint32_t now_us) {
     if (d->have_pending) {
-        /* At an apex, a command for the hop just flown came too late for it: its control is the
-         * host's latest, for the next hop, which keeps counting up (a repeated index would report
-         * two hops as one). A hop from rest takes the command as it is. */
-        if (d->phase == PHASE_ASCENT && d->pending.hop_index == d->current.hop_index) d->pending.hop_index++;
+        /* At an apex, a command for the hop just flown (or an earlier one: a host that fell behind,
+         * a command sent again after a reconnect) came too late for it: its control is the host's
+         * latest, for the next hop, whose index keeps counting up (a repeated or backward index
+         * would report two hops as one). A hop from rest takes the command as it is. */
+        if (d->phase == PHASE_ASCENT && (int16_t)(uint16_t)(d->pending.hop_index - d->current.hop_index) <= 0)
+            d->pending.hop_index = (uint16_t)(d->current.hop_index + 1);
         take_pending(d);
     } else {
         d->current.hop_index++; /* no command yet: the last control, until this hop's arrives */
@@ -183,8 +190,11 @@ static void report_hop(device_t *d, uint32_t now_us, const sensors_t *s) {
     (void)now_us;
 }
 
+/* The supply opens at the trigger; a duty of 0 never opens it (the valve stays on exhaust, as the
+ * simulator's PWM at duty 0 does, and no "supply open without a lift-off" fault can follow: a
+ * robot that does not hop then stalls, fault code 2). */
 static void open_supply(device_t *d, uint32_t now_us) {
-    d->valve = VALVE_SUPPLY;
+    d->valve = d->duty_ppm > 0 ? VALVE_SUPPLY : VALVE_EXHAUST;
     d->pressurise_us = now_us;
     d->phase = PHASE_PRESSURISE;
 }
@@ -204,7 +214,7 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
          * before the touchdown (later, or for another hop, it waits for the next apex). */
         if (d->have_pending && d->pending.hop_index == d->current.hop_index) take_pending(d);
         if (s->stroke_um < contact) {
-            d->touchdown_us = now_us;
+            d->touchdown_us = stamp(now_us);
             d->min_stroke_um = s->stroke_um;
             d->phase = PHASE_STANCE;
         }
@@ -225,13 +235,13 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
             open_supply(d, now_us);
         break;
     case PHASE_PRESSURISE:
-        if (now_us - d->pressurise_us > d->p.max_pressurise_us) {
+        if (d->valve == VALVE_SUPPLY && now_us - d->pressurise_us > d->p.max_pressurise_us) {
             raise_fault(d, FAULT_SENSOR, now_us, 1); /* no lift-off: the supply must not stay open */
             return;
         }
         if (s->stroke_um >= contact) {
             d->valve = VALVE_EXHAUST;
-            d->liftoff_us = now_us;
+            d->liftoff_us = stamp(now_us);
             d->max_body_um = MISSING_I32;
             d->phase = PHASE_ASCENT;
         }
@@ -240,7 +250,7 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
         if (s->body_height_um != MISSING_I32) {
             if (d->max_body_um == MISSING_I32 || s->body_height_um > d->max_body_um) {
                 d->max_body_um = s->body_height_um;
-                d->max_body_us = now_us;
+                d->max_body_us = stamp(now_us);
             } else if (s->body_height_um < d->max_body_um - d->p.apex_margin_um) {
                 report_hop(d, now_us, s);
                 begin_hop(d, now_us);
@@ -266,7 +276,7 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
         d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
         if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
         msg_telemetry_t t;
-        t.t_us = now_us;
+        t.t_us = stamp(now_us);
         t.stroke_um = s->stroke_um;
         t.body_height_um = s->body_height_um;
         t.valve = d->valve;
@@ -282,18 +292,31 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
 int32_t device_supply_duty_ppm(const device_t *d) { return d->valve == VALVE_SUPPLY ? d->duty_ppm : 0; }
 
 void ir_filter_init(ir_filter_t *f) {
+    memset(f, 0, sizeof *f);
     f->filtered_um = MISSING_I32;
-    f->bad_in_a_row = 0;
+}
+
+static int32_t median3(const int32_t v[3]) {
+    int32_t lo = v[0] < v[1] ? v[0] : v[1], hi = v[0] < v[1] ? v[1] : v[0];
+    return v[2] < lo ? lo : (v[2] > hi ? hi : v[2]);
 }
 
 int32_t ir_filter_update(ir_filter_t *f, const ir_curve_t *c, int16_t adc) {
-    if (adc <= c->adc0) {
+    int32_t h = adc > c->adc0 ? c->k / (adc - c->adc0) + c->bias_um : MISSING_I32;
+    if (h == MISSING_I32 || (c->max_um > 0 && h > c->max_um)) {
         if (f->bad_in_a_row < IR_STALE_READINGS) f->bad_in_a_row++;
-        if (f->bad_in_a_row >= IR_STALE_READINGS) f->filtered_um = MISSING_I32;
+        if (f->bad_in_a_row >= IR_STALE_READINGS) {
+            f->filtered_um = MISSING_I32;
+            f->raw_count = 0;
+        }
         return f->filtered_um;
     }
     f->bad_in_a_row = 0;
-    int32_t h = c->k / (adc - c->adc0) + c->bias_um;
-    f->filtered_um = f->filtered_um == MISSING_I32 ? h : f->filtered_um + (h - f->filtered_um) / 6;
+    f->raw_um[0] = f->raw_um[1];
+    f->raw_um[1] = f->raw_um[2];
+    f->raw_um[2] = h;
+    if (f->raw_count < 3) f->raw_count++;
+    int32_t m = f->raw_count < 3 ? h : median3(f->raw_um);
+    f->filtered_um = f->filtered_um == MISSING_I32 ? m : f->filtered_um + (m - f->filtered_um) / 6;
     return f->filtered_um;
 }

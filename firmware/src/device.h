@@ -61,18 +61,23 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s);
 /* The PWM duty (ppm) of the supply while the commanded valve is "supply". */
 int32_t device_supply_duty_ppm(const device_t *d);
 
-/* The IR sensor's reading path: the curve height_um = k / (adc - adc0) + bias_um and a first-order
- * low-pass (alpha 1/6: about 30 Hz at 1 kHz). A reading at or below adc0 is out of range; after
- * IR_STALE_READINGS of them in a row the height is MISSING_I32 (a lost sensor is not reported as
- * a frozen height), and the filter restarts from the next good reading. */
+/* The IR sensor's reading path: the curve height_um = k / (adc - adc0) + bias_um, the median of
+ * the last three good readings (one glitch, which the curve turns into metres near adc0, passes
+ * nothing of itself: it would make a false apex), then a first-order low-pass (alpha 1/6: about
+ * 30 Hz at 1 kHz). A reading at or below adc0, or above max_um (the sensor's range; 0: none), is
+ * out of range; after IR_STALE_READINGS of them in a row the height is MISSING_I32 (a lost sensor
+ * is not reported as a frozen height), and the filter restarts from the next good reading. */
 #define IR_STALE_READINGS 20u
 typedef struct {
     int32_t k, bias_um;
     int16_t adc0;
+    int32_t max_um;
 } ir_curve_t;
 typedef struct {
     int32_t filtered_um;
     uint16_t bad_in_a_row;
+    int32_t raw_um[3]; /* the last good readings, newest last */
+    uint8_t raw_count;
 } ir_filter_t;
 void ir_filter_init(ir_filter_t *f);
 /* One conversion's ADC value; returns the filtered height or MISSING_I32. */

@@ -30,6 +30,9 @@
 #ifndef IR_BIAS_UM
 #define IR_BIAS_UM 0L
 #endif
+#ifndef IR_MAX_UM
+#define IR_MAX_UM 1500000L /* above any hop; a reading beyond is out of the sensor's range */
+#endif
 #define PWM_TOP 39999u /* 16 MHz / 8 / 40000 = 50 Hz */
 
 static volatile uint32_t ms_count;
@@ -99,7 +102,9 @@ static void uart_send(void *ctx, const uint8_t *bytes, size_t len) {
  * (exhaust) without PWM (OCR1A = 0 would still pulse the supply for one timer clock a period). */
 static uint8_t pwm_running;
 static void valve_output(uint8_t valve, int32_t duty_ppm) {
-    uint16_t ocr = (uint16_t)(((uint32_t)(duty_ppm < 0 ? 0 : duty_ppm) / 100u * (PWM_TOP + 1u)) / 10000u);
+    uint32_t duty = (uint32_t)(duty_ppm < 0 ? 0 : (duty_ppm > 1000000 ? 1000000 : duty_ppm));
+    uint16_t ocr = (uint16_t)((duty / 100u * (PWM_TOP + 1u)) / 10000u);
+    if (duty > 0 && ocr == 0) ocr = 1; /* the shortest pulse the timer makes, not none */
     if (valve == VALVE_SUPPLY && ocr > 0) {
         OCR1A = ocr; /* double-buffered: a new duty takes effect at the next period */
         OCR1B = ocr;
@@ -123,8 +128,8 @@ static void valve_output(uint8_t valve, int32_t duty_ppm) {
     }
 }
 
-static const ir_curve_t ir_curve = {IR_K, IR_BIAS_UM, IR_ADC0};
-static ir_filter_t ir_filter = {MISSING_I32, 0};
+static const ir_curve_t ir_curve = {IR_K, IR_BIAS_UM, IR_ADC0, IR_MAX_UM};
+static ir_filter_t ir_filter;
 static int32_t read_ir_um(void) {
     if (ADCSRA & _BV(ADSC)) return ir_filter.filtered_um; /* conversion still running */
     int16_t adc = (int16_t)ADC;
@@ -176,10 +181,10 @@ int main(void) {
     static device_t dev;
     sei();
     device_init(&dev, &params, uart_send, 0, now_us());
+    ir_filter_init(&ir_filter);
 
     uint32_t last_ms = 0;
     for (;;) {
-        wdt_reset();
         while (rx_tail != rx_head) {
             uint8_t b = rx_buf[rx_tail];
             rx_tail = (uint8_t)((rx_tail + 1) & 127);
@@ -195,6 +200,7 @@ int main(void) {
             sensors_t s = {count * ENCODER_UM_PER_COUNT, read_ir_um()};
             device_tick(&dev, now_us(), &s);
             valve_output(dev.valve, device_supply_duty_ppm(&dev));
+            wdt_reset(); /* only after a tick: a 1 kHz tick that stopped resets the board (valve off) */
         }
     }
 }

@@ -458,7 +458,7 @@ static void check_garbage_does_not_feed_the_watchdog(void) {
 
 /* The IR path: the curve, the low-pass, out-of-range readings held briefly, then MISSING. */
 static void check_ir_filter(void) {
-    ir_curve_t c = {60000000, 0, 20};
+    ir_curve_t c = {60000000, 0, 20, 1500000};
     ir_filter_t f;
     ir_filter_init(&f);
     CHECK(ir_filter_update(&f, &c, 5) == MISSING_I32); /* no good reading yet */
@@ -471,6 +471,69 @@ static void check_ir_filter(void) {
     CHECK(ir_filter_update(&f, &c, 620) == 100000); /* restarts from the next good reading */
     for (unsigned i = 1; i < IR_STALE_READINGS; i++) ir_filter_update(&f, &c, 0);
     CHECK(ir_filter_update(&f, &c, 320) == 100000 + (200000 - 100000) / 6); /* 19 bad ones: no reset */
+    /* A glitch: just above adc0 the curve gives metres. Beyond the sensor's range it is a bad
+     * reading; inside it, the median of three drops a single one (it would make a false apex). */
+    ir_filter_init(&f);
+    for (int i = 0; i < 10; i++) ir_filter_update(&f, &c, 120); /* 0.6 m */
+    CHECK(f.filtered_um == 600000);
+    CHECK(ir_filter_update(&f, &c, 21) == 600000);  /* 60 m: out of range */
+    CHECK(ir_filter_update(&f, &c, 60) == 600000);  /* 1.5 m once: the median is 0.6 m */
+    CHECK(ir_filter_update(&f, &c, 120) == 600000 && ir_filter_update(&f, &c, 120) == 600000);
+    /* Two in a row are a change of height, not a glitch: the second passes. */
+    CHECK(ir_filter_update(&f, &c, 60) == 600000 && ir_filter_update(&f, &c, 60) == 600000 + 900000 / 6);
+}
+
+/* Review fixes: a duty of 0, a command for a hop long flown, a clock at MISSING, a slow line. */
+static void check_edge_cases(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_heartbeat_t hb = {0};
+    uint16_t detail = 0;
+    /* Duty mode, duty 0: the supply never opens (telemetry says exhaust), so no "supply open
+     * without a lift-off" fault follows; the robot does not hop and the hop stalls (code 2). */
+    armed_with_command(&dev, &c, 130000, 1000);
+    host_send(&dev, KIND_DISARM, 3, buf, 0, 1000);
+    msg_configure_t duty = {100, 200, 1, 0, 1000000};
+    host_send(&dev, KIND_CONFIGURE, 4, buf, msg_pack_configure(&duty, buf), 1000);
+    host_send(&dev, KIND_ARM, 5, buf, 0, 1000);
+    msg_command_t zero = {0, 0, 200000};
+    host_send(&dev, KIND_COMMAND, 6, buf, msg_pack_command(&zero, buf), 1000);
+    sensors_t s = {110000, 348000}; /* below the pressurisation stroke */
+    uint32_t t = 1000;
+    for (int i = 0; i < 6000 && dev.armed; i++) {
+        t += 1000;
+        if (i % 20 == 0) host_send(&dev, KIND_HEARTBEAT, 7, buf, msg_pack_heartbeat(&hb, buf), t);
+        device_tick(&dev, t, &s);
+        CHECK(dev.valve == VALVE_EXHAUST && device_supply_duty_ppm(&dev) == 0);
+    }
+    CHECK(last_fault(&c, &detail) == FAULT_STALLED);
+    CHECK(c.last_telemetry.valve == VALVE_EXHAUST);
+    /* At an apex a pending command for a hop flown long ago takes the next index, never an old
+     * one (reports would repeat an index). */
+    armed_with_command(&dev, &c, 145000, 1000);
+    dev.phase = PHASE_ASCENT;
+    dev.current.hop_index = 5;
+    dev.have_current = 1;
+    dev.pending.hop_index = 3;
+    dev.pending.control = 125000;
+    dev.have_pending = 1;
+    dev.max_body_um = 600000;
+    s.stroke_um = 150000;
+    s.body_height_um = 590000; /* 10 mm below the maximum: the apex */
+    device_tick(&dev, 2000, &s);
+    CHECK(dev.phase == PHASE_DESCENT && dev.current.hop_index == 6 && dev.current.control == 125000);
+    /* The clock reads MISSING_U32 exactly: the telemetry is stamped 1 us earlier. */
+    armed_with_command(&dev, &c, 130000, MISSING_U32 - 5000u);
+    s.stroke_um = 150000;
+    dev.next_telemetry_us = MISSING_U32;
+    device_tick(&dev, MISSING_U32, &s);
+    CHECK(c.telemetry == 1 && c.last_telemetry.t_us == MISSING_U32 - 1u);
+    /* A line too slow for 10 Hz still runs at the protocol's least rate, not at 1000 Hz. */
+    device_params_t slow = dev.p;
+    slow.max_telemetry_hz = 8;
+    device_init(&dev, &slow, capture, &c, 0);
+    CHECK(dev.p.max_telemetry_hz == 10 && dev.config.telemetry_rate_hz == 10);
 }
 
 int main(int argc, char **argv) {
@@ -479,6 +542,7 @@ int main(int argc, char **argv) {
     check_device();
     check_safety();
     check_ir_filter();
+    check_edge_cases();
     check_garbage_does_not_feed_the_watchdog();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);

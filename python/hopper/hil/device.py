@@ -261,12 +261,14 @@ class VirtualDevice:
     def _next_hop(self) -> None:
         """At an apex, as the reference firmware begins a hop: the robot, stopped there, has
         begun the next hop with the last control, which the pending command (if any) replaces;
-        a command for the hop just flown came too late for it and is the next one's. Without
-        one the hop index advances, and the device waits for the command (`hold_ms`)."""
+        a command for the hop just flown, or an earlier one, came too late for it and is the
+        next one's, with the next index (indices never repeat or go back). Without one the hop
+        index advances, and the device waits for the command (`hold_ms`)."""
         pending = self._pending
         if pending is not None:
-            if pending["hop_index"] == self.hop_index:
-                pending = dict(pending, hop_index=(pending["hop_index"] + 1) & 0xFFFF)
+            ahead = (pending["hop_index"] - self.hop_index) & 0xFFFF  # wrap-safe, as the firmware
+            if not 0 < ahead < 0x8000:
+                pending = dict(pending, hop_index=(self.hop_index + 1) & 0xFFFF)
             self._pending = pending
             if self._apply(pending):  # the descent has not begun: always
                 return
