@@ -571,3 +571,160 @@ def test_write_log_still_appends_a_new_extra_column(tmp_path) -> None:
     path = write_log(_log(), tmp_path / "run.csv", extra={"hop": np.array([0, 0, 1], dtype=np.int64)})
     assert path.read_text().splitlines()[0] == "t_s,stroke_m,body_height_m,valve,hop"
     np.testing.assert_array_equal(read_log(path).t_s, [0.0, 0.002, 0.004])
+
+
+# Regressions from review.
+
+
+def test_a_drop_from_between_one_and_two_centimetres_fits() -> None:
+    # No reading clears 2 cm: the release height falls back to the first readings (it crashed in
+    # lowpass of an empty array).
+    from hopper.identify.replay import lowpass
+
+    assert lowpass(np.zeros(0), 0.5).shape == (0,)
+    # record_log refuses drops under 2 cm; a device's log may still start there.
+    from hopper import _core
+    from hopper.control import Sensors
+
+    raw = _core.record_experiment(
+        START, "drop", duration_s=1.0, height_m=0.015, controls=[0.13], sensors=Sensors().as_tuple(), seed=1
+    )
+    log = RunLog(raw["t_s"], raw["stroke_m"], raw["body_height_m"], raw["valve"], source="d15.csv")
+    result = identify(log, ["ground_damping_n_s_m"], START, max_nfev=5, horizons=(1.0,))
+    assert np.all(np.isfinite(result.values))
+    assert Replayer(log, START).segments.initial_foot_height_m == pytest.approx(0.015, abs=3e-3)
+
+
+def test_record_log_takes_a_numpy_integer_seed() -> None:
+    log = record_log(START, "drop", seed=np.int64(3), duration_s=0.5)
+    assert json.loads(log.metadata["experiment"])["seed"] == 3
+
+
+def test_write_log_csv_keeps_extra_float_columns_and_nan(tmp_path) -> None:
+    path = write_log(_log(), tmp_path / "run.csv", extra={"x": [0.5, float("nan"), 2.0], "n": [1, 2, 3]})
+    rows = path.read_text().splitlines()
+    assert rows[1].endswith(",0.5,1") and rows[2].endswith(",nan,2"), rows
+
+
+def test_a_fit_stopped_by_max_nfev_is_warned(short_log: RunLog) -> None:
+    result = identify(short_log, ["dynamic_friction_n"], START.replace(dynamic_friction_n=4.0), max_nfev=1)
+    assert any("max_nfev" in w for w in result.warnings), result.warnings
+
+
+def test_the_cli_prints_the_solver_message(tmp_path, capsys) -> None:
+    from hopper.cli import main
+
+    log = tmp_path / "drop.csv"
+    record_log(START, "drop", seed=1, duration_s=0.5, path=log)
+    assert (
+        main(["identify", str(log), "--free", "dynamic_friction_n", "--out", str(tmp_path / "f.toml")]) == 0
+    )
+    assert "solver: " in capsys.readouterr().out
+
+
+def test_a_log_the_start_cannot_replay_is_named(short_log: RunLog, monkeypatch) -> None:
+    import hopper.identify.fit as fit_module
+    from hopper.identify.replay import Response
+
+    class Failing(Replayer):
+        def responses(self, params_list, motion_each=None, initial_heights_m=None):  # type: ignore[no-untyped-def]
+            out = super().responses(params_list, motion_each, initial_heights_m)
+            if self.log.source == "broken.csv":
+                nan = np.full(len(self.log), np.nan)
+                return [Response(nan, nan, nan, "diverged") for _ in out]
+            return out
+
+    broken = record_log(START, "drop", seed=2, duration_s=0.5)
+    broken.source = "broken.csv"
+    monkeypatch.setattr(fit_module, "Replayer", Failing)
+    with pytest.raises(hopper.ParameterError, match="broken.csv") as info:
+        identify([short_log, broken], ["dynamic_friction_n"], START, max_nfev=2)
+    assert info.value.name == "logs"
+
+
+def test_to_dict_emits_null_for_non_finite_numbers(short_log: RunLog) -> None:
+    result = identify(short_log, ["dynamic_friction_n"], START, max_nfev=2, horizons=(1.0,))
+    result.rms = {k: float("nan") for k in result.rms}
+    result.cost = float("inf")
+    text = json.dumps(result.to_dict(), allow_nan=False)
+    assert json.loads(text)["cost"] is None
+
+
+def test_the_fit_plot_survives_a_failed_replay(short_log: RunLog, tmp_path) -> None:
+    from hopper.identify.plot import fit_response
+    from hopper.identify.replay import Response
+
+    result = identify(short_log, ["dynamic_friction_n"], START, max_nfev=2, horizons=(1.0,))
+    nan = np.full(len(short_log), np.nan)
+    result.responses = [Response(nan, nan, nan, "failed")]
+    fit_response(result, tmp_path / "fit.png")
+    assert (tmp_path / "fit.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("option", "make"),
+    [
+        ("--out", lambda d: ["--out", str(d / "missing" / "f.toml")]),
+        ("--out", lambda d: ["--out", str(d)]),
+        ("--plot", lambda d: ["--out", str(d / "f.toml"), "--plot", str(d / "missing" / "fit.png")]),
+        ("--plot", lambda d: ["--out", str(d / "f.toml"), "--plot", str(d)]),
+    ],
+)
+def test_cli_checks_out_and_plot_before_the_fit(tmp_path, capsys, monkeypatch, option: str, make) -> None:
+    import hopper.identify.fit as fit_module
+    from hopper.cli import main
+
+    def no_fit(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise AssertionError("the fit ran before the output paths were checked")
+
+    monkeypatch.setattr(fit_module, "identify", no_fit)
+    log = tmp_path / "drop.csv"
+    record_log(START, "drop", seed=1, duration_s=0.5, path=log)
+    code = main(["identify", str(log), "--free", "dynamic_friction_n", *make(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "the fit ran" not in err, err
+    assert err.startswith("hopper: error: --out:" if option == "--out" else "hopper: error: plot:"), err
+    assert not (tmp_path / "f.toml").exists()
+
+
+def test_the_log_must_start_with_both_readings(tmp_path) -> None:
+    log = record_log(START, "drop", seed=1, duration_s=0.5)
+    late = RunLog(log.t_s, log.stroke_m.copy(), log.body_height_m, log.valve, source="late.csv")
+    late.stroke_m[:10] = np.nan  # 20 ms without the encoder
+    with pytest.raises(hopper.ParameterError, match="late.csv: the log must start with both readings"):
+        Replayer(late, START)
+    Replayer(RunLog(log.t_s, np.r_[np.nan, log.stroke_m[1:]], log.body_height_m, log.valve), START)
+    # The first readings put the foot under the ground (the encoder below its top stop).
+    n = 200
+    under = RunLog(
+        0.002 * np.arange(n),
+        np.r_[np.full(3, -0.05), np.zeros(n - 3)],
+        np.full(n, START.body_cog_offset_m - 0.01),
+        np.zeros(n, dtype=np.int8),
+        source="under.csv",
+    )
+    with pytest.raises(hopper.ParameterError, match="under.csv: the log must start") as info:
+        identify(under, ["dynamic_friction_n"], START, max_nfev=2)
+    assert info.value.name == "log"
+
+
+def test_record_log_refuses_a_drop_too_low_to_tell_from_standing() -> None:
+    with pytest.raises(hopper.ParameterError, match="height_m") as info:
+        record_log(START, "drop", duration_s=0.2, height_m=0.005)
+    assert info.value.name == "height_m"
+    record_log(START, "hops", duration_s=0.2, height_m=0.0)  # the height is a drop's only
+
+
+def test_a_csv_log_with_a_byte_order_mark_reads(tmp_path) -> None:
+    path = tmp_path / "excel.csv"
+    columns = _good()
+    lines = [",".join(columns)] + [",".join(map(str, row)) for row in zip(*columns.values(), strict=True)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8-sig")
+    assert len(read_log(path)) == 50
+
+
+def test_the_table_prints_no_relative_error_at_a_bound(short_log: RunLog) -> None:
+    result = identify(short_log, ["dynamic_friction_n"], START, max_nfev=2, horizons=(1.0,))
+    result.values = np.zeros(1)
+    result.identifiable, result.reasons = [False], ["at a bound of its physical range"]
+    assert "n/a" in result.table() and "e+" not in result.table().splitlines()[1]

@@ -68,6 +68,17 @@ def _check_fit_options(args: argparse.Namespace) -> None:
         )
 
 
+def _check_out(out: str) -> None:
+    """Rejects an --out path that cannot be written (a folder, or in a missing folder) before the fit."""
+    p = Path(out)
+    if p.is_dir():
+        raise ParameterError(
+            f"--out: {p} is a folder, not a file: give a file name such as {p / 'fit.toml'}", "out"
+        )
+    if not p.parent.is_dir():
+        raise ParameterError(f"--out: the folder of {p} ({p.parent}) does not exist", "out")
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     """Dispatches `hopper identify`: --plan, --make-log, or a fit of LOG..."""
     from . import plan_text, read_log, record_log
@@ -107,6 +118,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if not args.out:
         raise ValueError("--out: name the TOML file for the fitted parameter set")
     _check_fit_options(args)
+    _check_out(args.out)
+    if args.plot:
+        from ..plot import output_path
+
+        output_path(args.plot)  # a bad plot path fails before the fit, not after it
     from .fit import identify
 
     logs = [read_log(p) for p in args.logs]
@@ -133,6 +149,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
             f"cost {result.start_cost:.4g} -> {result.cost:.4g} in {result.seconds:.2f} s "
             f"({result.nfev} replays); fitted set written to {args.out}"
         )
+        print(f"solver: {result.message}")
         if args.plot:
             print(f"plot saved to {args.plot}")
     return 0

@@ -95,23 +95,24 @@ class Identification:
         def num(x: float) -> float | None:
             return float(x) if math.isfinite(x) else None
 
+        # Non-finite numbers as null: bare NaN is not JSON.
         return {
             "free": self.free,
-            "start": [float(v) for v in self.start_values],
-            "values": [float(v) for v in self.values],
+            "start": [num(v) for v in self.start_values],
+            "values": [num(v) for v in self.values],
             "std_errors": [num(v) for v in self.std_errors],
             "relative_std_errors": [num(v) for v in self.relative_std_errors],
             "identifiable": self.identifiable,
             "reasons": self.reasons,
             "correlation": [[num(v) for v in row] for row in self.correlation],
-            "correlated_pairs": [list(p) for p in self.correlated_pairs],
-            "singular_values": [float(v) for v in self.singular_values],
-            "cost": self.cost,
-            "start_cost": self.start_cost,
-            "rms": self.rms,
+            "correlated_pairs": [[a, b, num(c)] for a, b, c in self.correlated_pairs],
+            "singular_values": [num(v) for v in self.singular_values],
+            "cost": num(self.cost),
+            "start_cost": num(self.start_cost),
+            "rms": {k: num(v) for k, v in self.rms.items()},
             "nfev": self.nfev,
             "njev": self.njev,
-            "seconds": self.seconds,
+            "seconds": num(self.seconds),
             "message": self.message,
             "warnings": self.warnings,
         }
@@ -122,7 +123,11 @@ class Identification:
         rows = [head]
         for i, name in enumerate(self.free):
             rse = self.relative_std_errors[i]
-            rse_text = f"{100 * rse:6.2f}%" if math.isfinite(rse) else "    inf"
+            at_bound = not self.identifiable[i] and self.reasons[i].startswith("at a bound")
+            if self.values[i] == 0.0 or at_bound:
+                rse_text = "    n/a"  # relative to zero, or a bound's one-sided error: meaningless
+            else:
+                rse_text = f"{100 * rse:6.2f}%" if math.isfinite(rse) else "    inf"
             rows.append(
                 f"{name:<26} {self.start_values[i]:>11.5g} {self.values[i]:>11.5g} "
                 f"{self.std_errors[i]:>10.3g} {rse_text}  {'yes' if self.identifiable[i] else 'NO: '}"
@@ -448,9 +453,27 @@ def identify(
         raise HopperError(
             f"the start parameter set cannot replay the log: {errors[0] if errors else 'invalid'}"
         )
+    # A log that the start cannot replay while the others can would sit at the penalty, ignored
+    # by the fit (its rms NaN): name it.
+    start = 0
+    for k, rp in enumerate(replayers):
+        size = sum(ch.rows.size for ch in obj.channels if ch.log_index == k)
+        part = r0[start : start + size]
+        start += size
+        if part.size and np.all(part == PENALTY):
+            error = rp.responses([params])[0].error or "invalid"
+            source = rp.log.source or f"logs[{k}]"
+            raise ParameterError(
+                f"{source}: the start parameter set cannot replay this log ({error}); "
+                "fit it alone to see why, or leave it out",
+                "logs",
+            )
     x, njev, message = x0, 0, ""
+    # The last stage's stop at max_nfev, if it did (an earlier stage's does not matter: the
+    # next one goes on from where it stopped).
+    stopped: list[str] = []
 
-    def solve(x_start: np.ndarray) -> np.ndarray:
+    def solve(x_start: np.ndarray, stage: str) -> np.ndarray:
         nonlocal njev, message
         sol = least_squares(
             obj.fun,
@@ -468,11 +491,12 @@ def identify(
         )
         njev += int(sol.njev or 0)
         message = str(sol.message)
+        stopped[:] = [f"{stage}: {sol.message}"] if sol.status == 0 else []
         return np.asarray(sol.x)
 
     for fraction in horizons:
         obj.set_horizon(fraction)
-        x = solve(x)
+        x = solve(x, f"horizon {fraction:g}")
     # The channel noise from the residuals; polish once if it differs much from the guess.
     r = obj.fun(x)
     changed, start = False, 0
@@ -484,7 +508,7 @@ def identify(
         ch.sigma = max(rms, 1e-6)
     obj.cache = {}
     if changed:
-        x = solve(x)
+        x = solve(x, "polish")
     r0 = obj.fun(x0)
     r = obj.fun(x)
     J = obj.jac(x, lo, hi)
@@ -538,6 +562,11 @@ def identify(
                 "the encoder's noise: the model does not follow the log (a local minimum, fixed "
                 "parameters that are off, or effects the model lacks); see the plot"
             )
+    if stopped:
+        warnings.append(
+            f"the fit stopped at max_nfev={max_nfev} evaluations before converging "
+            f"({stopped[-1]}); the values may not be the optimum: raise max_nfev or fit fewer parameters"
+        )
     return Identification(
         params=fitted,
         start=given,

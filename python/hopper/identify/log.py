@@ -202,7 +202,8 @@ def _from_columns(columns: dict[str, Any], metadata: dict[str, str], source: str
 
 
 def _read_csv(path: Path) -> dict[str, list[float]]:
-    with path.open(newline="") as fh:
+    # utf-8-sig: a spreadsheet's byte-order mark would otherwise stick to the first column name.
+    with path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
@@ -274,11 +275,14 @@ def write_log(log: RunLog, path: str | Path, extra: dict[str, np.ndarray] | None
         **(extra or {}),
     }
     if path.suffix.lower() == ".csv":
+        # Each column formatted by its dtype: floats (NaN too) in full, integers and booleans as
+        # integers, anything else as text.
+        text = [_csv_column(np.asarray(values)) for values in columns.values()]
         with path.open("w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(list(columns))
-            for row in zip(*columns.values(), strict=True):
-                writer.writerow([repr(float(v)) if isinstance(v, np.floating) else int(v) for v in row])
+            for row in zip(*text, strict=True):
+                writer.writerow(row)
         return path
     if path.suffix.lower() not in (".parquet", ".pq"):
         raise ValueError(f"log {path}: unknown format {path.suffix!r}; use .parquet or .csv")
@@ -289,6 +293,16 @@ def write_log(log: RunLog, path: str | Path, extra: dict[str, np.ndarray] | None
     table = pa.table(columns).replace_schema_metadata({k: str(v) for k, v in meta.items()})
     pq.write_table(table, path)
     return path
+
+
+def _csv_column(values: np.ndarray) -> list[str]:
+    """A column's CSV cells, by its dtype kind."""
+    kind = values.dtype.kind
+    if kind == "f":
+        return [repr(float(v)) for v in values]
+    if kind in "iub":
+        return [str(int(v)) for v in values]
+    return [str(v) for v in values]
 
 
 def _write_hops(hops: dict[str, Any], log: RunLog, path: Path, offset_m: float) -> None:
@@ -373,6 +387,16 @@ def record_log(
         raise ParameterError(f"path must be a file path or None, got {path!r:.80}", "path")
     duration_s = real("duration_s", duration_s)
     height_m = real("height_m", height_m)
+    if experiment == "drop":
+        from .segments import MIN_FLIGHT_M
+
+        if not height_m >= 2 * MIN_FLIGHT_M:
+            # Lower, the start cannot be told from standing and the fit would not move.
+            raise ParameterError(
+                f"height_m: a drop must start with the foot at least {2 * MIN_FLIGHT_M:g} m up "
+                f"(to be told from standing), got {height_m:g}",
+                "height_m",
+            )
     dropout = real("dropout", dropout)
     if not 0.0 <= dropout < 1.0:
         raise ParameterError(f"dropout must lie in [0, 1), got {dropout}", "dropout")
@@ -398,7 +422,8 @@ def record_log(
         rng = np.random.default_rng(core_seed + 0x5EED)
         stroke[rng.random(stroke.size) < dropout] = math.nan
         body[rng.random(body.size) < dropout] = math.nan
-    experiment_meta = {"experiment": experiment, "duration_s": duration_s, "seed": seed}
+    # int(): a numpy integer seed is not JSON serializable.
+    experiment_meta = {"experiment": experiment, "duration_s": duration_s, "seed": int(seed)}
     if experiment == "drop":
         experiment_meta["height_m"] = height_m
     else:

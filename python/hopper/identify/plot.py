@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +43,11 @@ def fit_response(result: Identification, path: str | Path | None = None, title: 
         ax_r.plot(t, (start.stroke_m - log.stroke_m) * 1e3, ":", color="C1", lw=0.8, label="start")
         ax_r.plot(t, (fit.stroke_m - log.stroke_m) * 1e3, color="C0", lw=0.8, label="fitted")
         ax_r.set_ylabel("stroke error [mm]")
-        fitted_rms = float(np.sqrt(np.nanmean((fit.stroke_m - log.stroke_m) ** 2))) * 1e3
-        ax_r.set_ylim(-max(5 * fitted_rms, 0.5), max(5 * fitted_rms, 0.5))
+        error = (fit.stroke_m - log.stroke_m)[np.isfinite(fit.stroke_m - log.stroke_m)]
+        # NaN where the replay failed: no limits from it.
+        fitted_rms = float(np.sqrt(np.mean(error**2))) * 1e3 if error.size else math.nan
+        limit = max(5 * fitted_rms, 0.5) if math.isfinite(fitted_rms) else 0.5
+        ax_r.set_ylim(-limit, limit)
         ax_r.set_title(f"stroke error, fitted rms {fitted_rms:.3f} mm", fontsize=8, loc="right")
         ax_v.step(t, log.valve, where="post", color="C4")
         ax_v.set_yticks([0, 1, 2], ["closed", "supply", "exhaust"])

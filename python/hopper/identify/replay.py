@@ -30,7 +30,7 @@ class Response:
 def lowpass(x: np.ndarray, alpha: float) -> np.ndarray:
     """The IR's first-order low-pass y_k = y_(k-1) + alpha (x_k - y_(k-1)), started at x_0,
     along the last axis."""
-    if alpha >= 1.0:
+    if alpha >= 1.0 or x.shape[-1] == 0:
         return x.copy()
     from scipy.signal import lfilter
 

@@ -14,6 +14,7 @@ from ..errors import ParameterError
 from .log import RunLog
 
 MIN_FLIGHT_M = 0.01  # foot clearance (m) above which the robot counts as in flight
+START_WINDOW_S = 0.01  # both readings must be present this soon after the log's first sample
 MIN_FLIGHT_SAMPLES = 10  # shortest flight (samples) that yields a restart
 STROKE_WINDOW_S = 0.025  # half-width of the encoder fit around an apex
 # Longest gap of missing readings (s) inside a flight that is bridged: well under the shortest
@@ -95,6 +96,9 @@ def _release_height(
     t = log.t_s - log.t_s[0]
     clear = np.nan_to_num(foot, nan=1.0) > 2 * min_flight_m
     end = int(np.argmin(clear)) if not clear.all() else clear.size
+    if end == 0:
+        # Released under 2 min_flight_m: no reading clears the ground; use the first readings.
+        end = min(3, t.size)
     fall = lowpass(0.5 * g * t[:end] ** 2, alpha)
     body = log.body_height_m[:end]
     ok = np.isfinite(body)
@@ -121,7 +125,15 @@ def find_segments(
     alpha = filter_alpha(ir_cutoff_hz, dt)
     lag_s = (1.0 - alpha) / alpha * dt
     foot = body - offset - stroke
+    source = log.source or "the log"
     first = np.flatnonzero(np.isfinite(foot))[:3]
+    if not first.size or t[first[0]] - t[0] > START_WINDOW_S + 1e-9:
+        # The replay starts at rest from the first readings: taken late, the robot has moved.
+        raise ParameterError(
+            f"{source}: the log must start with both readings, the robot at rest (no sample "
+            f"within {1e3 * START_WINDOW_S:g} ms of the first has both the encoder and the IR)",
+            "log",
+        )
     foot0 = float(np.median(foot[first]))
     stroke0 = float(np.median(stroke[first]))
     initial_sigma = 0.0
@@ -131,6 +143,12 @@ def find_segments(
         initial_stroke = float(np.clip(stroke0, 0.0, float(params.stroke_m)))
         release_m, initial_sigma = _release_height(log, foot, alpha, g, min_flight_m)
         initial_foot = release_m - offset - initial_stroke
+        if initial_foot < 0.0:
+            raise ParameterError(
+                f"{source}: the log must start with both readings, the robot at rest; its first "
+                f"readings give a foot height of {initial_foot:.4g} m, below the ground",
+                "log",
+            )
     m_leg, m_body = float(params.leg_mass_kg), float(params.body_mass_kg)
     share = m_leg / (m_leg + m_body)
     # The centre of mass is ballistic in flight whatever the leg does inside; its height from
