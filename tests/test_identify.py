@@ -728,3 +728,15 @@ def test_the_table_prints_no_relative_error_at_a_bound(short_log: RunLog) -> Non
     result.values = np.zeros(1)
     result.identifiable, result.reasons = [False], ["at a bound of its physical range"]
     assert "n/a" in result.table() and "e+" not in result.table().splitlines()[1]
+
+
+def test_a_parameter_held_by_a_relation_between_fields_is_not_identifiable(drop_log: RunLog) -> None:
+    """The truth's dynamic friction (3.9 N) lies above the start's static friction (3.5 N), which
+    the dynamic level may not pass: the fit ends against that relation, not at the optimum, and
+    must not report a small standard error as an identified value."""
+    start = START.replace(static_friction_n=3.5)
+    result = identify(drop_log, ["dynamic_friction_n"], start)
+    assert result.values[0] == pytest.approx(3.5, abs=0.01)
+    assert result.identifiable == [False]
+    assert "relation between fields" in result.reasons[0]
+    assert "n/a" in result.table().splitlines()[1]

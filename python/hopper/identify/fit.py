@@ -123,7 +123,7 @@ class Identification:
         rows = [head]
         for i, name in enumerate(self.free):
             rse = self.relative_std_errors[i]
-            at_bound = not self.identifiable[i] and self.reasons[i].startswith("at a bound")
+            at_bound = not self.identifiable[i] and self.reasons[i].startswith("at a ")
             if self.values[i] == 0.0 or at_bound:
                 rse_text = "    n/a"  # relative to zero, or a bound's one-sided error: meaningless
             else:
@@ -219,6 +219,9 @@ class _Objective:
         self.set_horizon(1.0)
         self.cache: dict[bytes, np.ndarray] = {}
         self.nfev = 0
+        # Parameters whose last Jacobian column needed the backward difference: the forward
+        # side breaks a relation between fields (static friction >= dynamic friction).
+        self.one_sided: set[int] = set()
 
     def set_horizon(self, fraction: float) -> None:
         """Fits only the first `fraction` of each log's duration (1: all of it)."""
@@ -288,14 +291,37 @@ class _Objective:
         perturbed = results if base_known else results[1:]
         self.cache = {key: base}
         J = np.empty((base.size, n))
+        self.one_sided = set()
         for i in range(n):
             if np.all(perturbed[i] == PENALTY) and not np.all(base == PENALTY):
                 # Invalid on this side (a relation between fields): difference backwards.
                 back = self.evaluate([x - steps[i] * np.eye(n)[i]])[0]
                 J[:, i] = (base - back) / steps[i]
+                self.one_sided.add(i)
             else:
                 J[:, i] = (perturbed[i] - base) / steps[i]
         return J
+
+
+def _held_by_a_fixed_field(obj: _Objective, x: np.ndarray, one_sided: set[int]) -> set[int]:
+    """The parameters among `one_sided` (whose forward step breaks a relation between fields)
+    that no other free parameter can release: held by a fixed field, their fitted value is the
+    relation's, not the log's. With the relation's other field free as well (static and dynamic
+    friction fitted together), moving that one restores it: not held."""
+    n = x.size
+    eye = np.eye(n)
+    held = set()
+    for i in one_sided:
+        forward = x + FD_STEP * eye[i]
+        released = any(
+            obj.params_at(forward + sign * 10 * FD_STEP * eye[j]) is not None
+            for j in range(n)
+            if j != i
+            for sign in (1.0, -1.0)
+        )
+        if not released:
+            held.add(i)
+    return held
 
 
 def _encoder_sigma(stroke: np.ndarray) -> float:
@@ -512,6 +538,7 @@ def identify(
     r0 = obj.fun(x0)
     r = obj.fun(x)
     J = obj.jac(x, lo, hi)
+    one_sided = _held_by_a_fixed_field(obj, x, obj.one_sided)
     cov, sv = _covariance(J, r, obj.channels)
     if restart_uncertainty:
         cov = cov + _restart_covariance(obj, x, J, r)
@@ -529,6 +556,13 @@ def identify(
         if at_bound[i]:
             identifiable.append(False)
             reasons.append("at a bound of its physical range")
+        elif i in one_sided:
+            # Held by another field (the fit pushed it against the relation): its error is
+            # one-sided, not a measure of what the log determines.
+            identifiable.append(False)
+            reasons.append(
+                "at a relation between fields of the parameter set (e.g. static >= dynamic friction)"
+            )
         elif not rse[i] <= max_rse:
             identifiable.append(False)
             reasons.append(f"relative standard error {100 * rse[i]:.3g} % > {100 * max_rse:g} %")
