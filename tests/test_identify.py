@@ -740,3 +740,10 @@ def test_a_parameter_held_by_a_relation_between_fields_is_not_identifiable(drop_
     assert result.identifiable == [False]
     assert "relation between fields" in result.reasons[0]
     assert "n/a" in result.table().splitlines()[1]
+
+
+@pytest.mark.parametrize("control", [-1.0, 9.0, 0.1501])
+def test_record_log_refuses_a_trigger_stroke_outside_the_cylinder(control: float) -> None:
+    with pytest.raises(hopper.ParameterError, match="controls") as info:
+        record_log(START, "hops", duration_s=0.2, controls=[0.13, control])
+    assert info.value.name == "controls"

@@ -401,6 +401,14 @@ def record_log(
     if not 0.0 <= dropout < 1.0:
         raise ParameterError(f"dropout must lie in [0, 1), got {dropout}", "dropout")
     control_list = _controls(controls)
+    outside = [v for v in control_list if not 0.0 <= v <= params.stroke_m]
+    if outside:
+        # A trigger below 0 never fires (a log that only exhausts), one above the stroke at once.
+        raise ParameterError(
+            f"controls: each is the stroke (m) at which the supply opens, in [0, {params.stroke_m:g}] "
+            f"(the parameter set's stroke_m), got {outside[0]:g}",
+            "controls",
+        )
     if sensors is None:
         sensors = Sensors()
     elif not isinstance(sensors, Sensors):
