@@ -417,16 +417,17 @@ class InverseMapPD:
         sign: float,
         limits: tuple[float, float],
     ) -> None:
-        from .analysis import OneHopMap
+        from .analysis import OneHopMap, _increasing
 
         if not isinstance(hop_map, OneHopMap):
             raise ParameterError(
                 f"hop_map must be a hopper.analysis.OneHopMap, got {hop_map!r:.80}", "hop_map"
             )
-        for axis in ("heights_m", "controls"):
-            # The inverse interpolates along both axes of the map.
-            if np.any(np.diff(getattr(hop_map, axis)) <= 0):
-                raise ParameterError(f"hop_map: its {axis} must increase (they are interpolated)", "hop_map")
+        # The inverse interpolates along both axes of the map: the heights, checked as
+        # fewest_hops checks them, and the controls.
+        _increasing(hop_map.heights_m, "hop_map")
+        if np.any(np.diff(hop_map.controls) <= 0):
+            raise ParameterError("hop_map: its controls must increase (they are interpolated)", "hop_map")
         self.map = hop_map
         self.points = _points(setpoint)
         self.kp, self.kd = real("kp", kp, finite=True), real("kd", kd, finite=True)

@@ -87,13 +87,15 @@ impl PySimulator {
         // 0); an integer, not a bool.
         let seed: i128 = match seed {
             None => 0,
-            Some(s) if !is_bool(s)? && s.extract::<i128>().is_ok() => s.extract::<i128>()?,
-            Some(s) => {
-                return Err(invalid(
-                    "seed",
-                    format!("must be an integer or None, got {}", s.repr()?),
-                ))
-            }
+            Some(s) => match s.extract::<i128>() {
+                Ok(v) if !is_bool(s)? => v,
+                _ => {
+                    return Err(invalid(
+                        "seed",
+                        format!("must be an integer or None, got {}", s.repr()?),
+                    ))
+                }
+            },
         };
         if !(-(1i128 << 63)..1i128 << 64).contains(&seed) {
             return Err(invalid(

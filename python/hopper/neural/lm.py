@@ -43,16 +43,14 @@ class LMSettings:
             integer(name, getattr(self, name), minimum=1)
         for name in ("mu", "mu_dec", "mu_inc", "mu_max", "min_grad", "goal"):
             real(name, getattr(self, name), finite=True)
+        # Integers >= 1 and finite reals are checked above; the ranges below.
         checks = [
-            ("epochs", self.epochs >= 1, ">= 1"),
-            ("mu", math.isfinite(self.mu) and self.mu > 0, "> 0 and finite (mu_inc could never raise 0)"),
+            ("mu", self.mu > 0, "> 0 and finite (mu_inc could never raise 0)"),
             ("mu_dec", 0 < self.mu_dec < 1, "in (0, 1)"),
-            ("mu_inc", math.isfinite(self.mu_inc) and self.mu_inc > 1, "> 1 and finite"),
-            ("mu_max", math.isfinite(self.mu_max) and self.mu_max > self.mu, "finite and above mu"),
-            ("max_fail", self.max_fail >= 1, ">= 1"),
+            ("mu_inc", self.mu_inc > 1, "> 1 and finite"),
+            ("mu_max", self.mu_max > self.mu, "finite and above mu"),
             ("min_grad", self.min_grad >= 0, ">= 0"),
             ("goal", self.goal >= 0, ">= 0"),
-            ("chunk", self.chunk >= 1, ">= 1"),
         ]
         for name, ok, want in checks:
             if not ok:

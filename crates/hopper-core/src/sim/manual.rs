@@ -172,6 +172,14 @@ mod tests {
         }
     }
 
+    /// Integrates to the apex of the hop in progress.
+    fn to_apex(sim: &mut Simulation) -> crate::sim::HopRecord {
+        match sim.advance(f64::INFINITY, None).unwrap() {
+            Stop::Hop(record) => record,
+            other => panic!("no apex: {other:?}"),
+        }
+    }
+
     #[test]
     fn a_control_set_during_the_descent_is_the_hops_and_one_after_the_touchdown_waits() {
         use crate::sim::ControlVariable;
@@ -193,9 +201,7 @@ mod tests {
                     None,
                     "the hop from rest began on the ground"
                 );
-                let Stop::Hop(hop0) = sim.advance(f64::INFINITY, None).unwrap() else {
-                    panic!("no apex")
-                };
+                let hop0 = to_apex(&mut sim);
                 sim.begin_hop(first).unwrap();
                 // 50 ms into the descent: the new control replaces the first one.
                 assert!(matches!(
@@ -208,9 +214,7 @@ mod tests {
                 if let Some(control) = late_control {
                     assert_eq!(sim.set_control(control).unwrap(), Some(control));
                 }
-                let Stop::Hop(hop1) = sim.advance(f64::INFINITY, None).unwrap() else {
-                    panic!("no apex")
-                };
+                let hop1 = to_apex(&mut sim);
                 // After the touchdown the control may be in use: it is kept for the next hop.
                 sim.begin_hop(first).unwrap();
                 assert!(matches!(
@@ -219,10 +223,10 @@ mod tests {
                 ));
                 assert!(sim.modes().ground || sim.hop.touched_down);
                 assert_eq!(sim.set_control(second).unwrap(), None);
-                (hop1, sim)
+                hop1
             };
-            let (set_late, _) = run(Some(second));
-            let (fixed, _) = run(None);
+            let set_late = run(Some(second));
+            let fixed = run(None);
             assert_eq!(set_late.control, second);
             assert_eq!(fixed.control, first);
             assert!(
@@ -232,11 +236,9 @@ mod tests {
             // The same as a hop begun with it at the apex.
             let mut direct = Simulation::new(&Params::default(), options.clone()).unwrap();
             direct.begin_hop(first).unwrap();
-            direct.advance(f64::INFINITY, None).unwrap();
+            to_apex(&mut direct);
             direct.begin_hop(second).unwrap();
-            let Stop::Hop(reference) = direct.advance(f64::INFINITY, None).unwrap() else {
-                panic!("no apex")
-            };
+            let reference = to_apex(&mut direct);
             assert!(
                 (set_late.apex_foot_height_m - reference.apex_foot_height_m).abs() < 1e-6,
                 "{variable:?}: {} against {}",
