@@ -160,7 +160,11 @@ def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device,
     assert meta["hopper_log_version"] == "1" and meta["source"] == "serial"
     assert samples["t_s"].size == serial_run.samples > 20 * 0.25 * 500
     assert np.all(np.diff(samples["t_s"]) > 0)
-    np.testing.assert_allclose(np.diff(samples["t_s"]), 0.002, atol=1e-6)
+    # Samples every 2 ms, and one at each valve command of the hop cycle, at its time (two a hop).
+    t = samples["t_s"]
+    ticks = np.abs(t / 0.002 - np.round(t / 0.002)) < 1e-3
+    changed = np.r_[False, np.diff(samples["valve"]) != 0]
+    assert np.all(changed[~ticks]) and 2 * 19 <= np.count_nonzero(~ticks) <= 2 * 21
     assert set(np.unique(samples["valve"])) <= {0, 1, 2} and 1 in samples["valve"]
     np.testing.assert_array_equal(hops["index"], np.arange(20))
     np.testing.assert_allclose(hops["measured_apex_m"], serial_run.hops["measured_apex_m"])
@@ -365,17 +369,30 @@ def test_the_control_command_on_both_plants(device: Device, tmp_path: Path) -> N
     assert main(["hil"]) == 2
 
 
-def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law() -> None:
+def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law(tmp_path: Path) -> None:
     from hopper.control import PD, Sensors
 
-    run = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 12)
+    with RunLog(tmp_path / "run.parquet", source="sim") as log:
+        run = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 12, log=log)
     ref = hopper.simulate(PARAMS, hops=12, control=PD(setpoint=0.2), sensors=Sensors(), seed=0)
     np.testing.assert_allclose(run.hops["control"], ref.hops["control"], atol=1e-5)
     np.testing.assert_allclose(run.hops["measured_apex_m"], ref.hops["measured_apex_m"], atol=2e-5)
     # The plant flies on from each apex as the simulator does (a robot held there until the next
-    # sample would fall behind by up to a sample period per hop: 12 ms over these 12 hops).
+    # sample would fall behind by up to a sample period per hop: 12 ms over these 12 hops). Its
+    # clock is one sample ahead: the robot rests for the first one, as on a device.
     for key in ("apex_time_s", "touchdown_time_s", "liftoff_time_s"):
-        np.testing.assert_allclose(run.hops[key][1:], ref.hops[key][1:], atol=1e-4, err_msg=key)
+        np.testing.assert_allclose(run.hops[key][1:] - 0.002, ref.hops[key][1:], atol=1e-4, err_msg=key)
+    # The log: the 2 ms ticks, and a sample at each valve command of the hop cycle, at its time.
+    samples = read_log(tmp_path / "run.parquet")[0]
+    t_log, valve_log = samples["t_s"], samples["valve"]
+    assert np.all(np.diff(t_log) > 0)
+    ticks = np.abs(t_log / 0.002 - np.round(t_log / 0.002)) < 1e-6
+    changed = np.r_[False, np.diff(valve_log) != 0]
+    commands = np.sort(np.r_[ref.hops["pressurise_time_s"][1:], ref.hops["exhaust_time_s"]]) + 0.002
+    np.testing.assert_allclose(t_log[~ticks], commands[commands < t_log[-1]], atol=1e-4)
+    assert np.all(changed[~ticks]), "a sample between ticks is a command's"
+    # On the ticks the valve changes once: the first command, taken at the first tick.
+    assert np.flatnonzero(changed & ticks).tolist() == [1] and t_log[1] == 0.002
     assert math.isnan(run.hops["touchdown_time_s"][0]), "a device reports no touchdown for a hop from rest"
 
 
@@ -401,7 +418,7 @@ def test_at_any_telemetry_rate_the_sim_plant_gives_each_hop_its_control(rate_hz:
     ref = hopper.simulate(PARAMS, hops=len(DUTIES), control=DUTIES, control_variable="duty")
     assert run.status == "ok"
     np.testing.assert_allclose(run.hops["control"], DUTIES)
-    np.testing.assert_allclose(run.hops["apex_time_s"], ref.hops["apex_time_s"], atol=1e-4)
+    np.testing.assert_allclose(run.hops["apex_time_s"] - plant.period_s, ref.hops["apex_time_s"], atol=1e-4)
 
 
 def test_at_a_slow_telemetry_rate_the_virtual_device_gives_each_hop_its_control() -> None:
@@ -419,15 +436,25 @@ def test_at_a_slow_telemetry_rate_the_virtual_device_gives_each_hop_its_control(
     np.testing.assert_allclose(run.hops["control"], DUTIES)
 
 
+def to_apex(robot: SimulatedRobot, t_s: float) -> tuple[float, dict[str, Any]]:
+    """Steps the device clock from `t_s` by 2 ms until an apex: (the clock, the hop record). The
+    stops at valve commands on the way are checked: each is the commanded valve at its time."""
+    while True:
+        record = robot.advance(t_s)
+        if record is None:
+            t_s += 0.002
+        elif "command" in record:
+            assert record["command"] == robot.valve and record["time_s"] <= t_s
+        else:
+            return t_s, record
+
+
 def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its_touchdown() -> None:
     robot = SimulatedRobot(PARAMS)
     assert robot.begin(0.13) == 0.13
     with pytest.raises(RuntimeError, match="hopping"):
         robot.begin(0.13)
-    t_s, record = 0.0, None
-    while record is None:
-        t_s += 0.002
-        record = robot.advance(t_s)
+    t_s, record = to_apex(robot, 0.002)
     apex_body_m = record["apex_body_height_m"]
     assert robot.hopping and t_s > record["apex_time_s"]
     assert math.isnan(record["touchdown_time_s"]), "the hop from rest began on the ground"
@@ -442,8 +469,7 @@ def test_the_simulated_robot_flies_on_from_an_apex_and_takes_a_control_until_its
         t_s += 0.002
         assert robot.advance(t_s) is None
     assert robot.set_control(0.125) is None  # too late: the touchdown has passed
-    while (record := robot.advance(t_s)) is None:
-        t_s += 0.002
+    t_s, record = to_apex(robot, t_s)
     assert record["control"] == hi
     robot.vent()
     with pytest.raises(RuntimeError, match="no hop in progress"):
@@ -939,15 +965,11 @@ def test_at_an_apex_a_stale_command_takes_the_next_index(
     robot = make_robot(PARAMS, "stroke", 0)
     device = VirtualDevice(pty_master, robot, hold_ms=0.0)
     robot.begin(0.13)
-    t_s, record = 0.0, None
-    while record is None:
-        t_s += 0.002
-        record = robot.advance(t_s)  # stopped at the first apex, the next hop begun
+    t_s, record = to_apex(robot, 0.002)  # stopped at the first apex, the next hop begun
     device.armed, device.hop_index = True, 5
     device._current = {"hop_index": 5, "control": 130000, "setpoint_um": 200000}
     device._pending = {"hop_index": pending, "control": 125000, "setpoint_um": 200000}
     device._next_hop()
     assert device.hop_index == expected and device._pending is None
-    while (record := robot.advance(t_s)) is None:
-        t_s += 0.002
+    t_s, record = to_apex(robot, t_s)
     assert record["control"] == pytest.approx(0.125)

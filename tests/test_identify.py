@@ -747,3 +747,22 @@ def test_record_log_refuses_a_trigger_stroke_outside_the_cylinder(control: float
     with pytest.raises(hopper.ParameterError, match="controls") as info:
         record_log(START, "hops", duration_s=0.2, controls=[0.13, control])
     assert info.value.name == "controls"
+
+
+def test_a_closed_loop_log_of_the_sim_plant_gives_back_its_robot(tmp_path) -> None:
+    """The sim plant samples at each valve command of the hop cycle, as a device samples at the
+    tick it commands, so its log shows every command at its time: a fit of a PD run recovers the
+    plant's ground damping and valve delay, and the residual stays near the encoder's noise
+    (sampled at the ticks alone, the same fit was 2 % off, 26 times the noise)."""
+    from hopper.hil import RunLog as HilLog
+    from hopper.hil import SimPlant, make_controller, run_control
+
+    plant = START.replace(ground_damping_n_s_m=100.0, valve_delay_s=0.010)
+    path = tmp_path / "run.parquet"
+    with HilLog(path, source="sim") as log:
+        run = run_control(SimPlant(plant), make_controller("pd", plant, 0.2), 12, log=log)
+    assert run.status == "ok"
+    result = identify([read_log(path)], ["ground_damping_n_s_m", "valve_delay_s"], START)
+    np.testing.assert_allclose(result.values, [100.0, 0.010], rtol=5e-3)
+    assert not result.warnings, result.warnings
+    assert result.rms["log0.stroke_m"] < 4 * 1e-4 / np.sqrt(12)

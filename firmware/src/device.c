@@ -71,6 +71,7 @@ void device_init(device_t *d, const device_params_t *p, device_send_fn send, voi
     d->next_telemetry_us = now_us;
     frame_decoder_init(&d->decoder);
     make_safe(d);
+    d->sent_valve = d->valve;
 }
 
 /* The PWM duty of the current command: its control in duty mode, the fixed one in stroke mode. */
@@ -272,9 +273,15 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
     /* Off, the schedule follows the clock, so that turning it on again sends at once (a schedule
      * left behind for more than 2^31 us would look like the future to the signed comparison). */
     if (!d->config.telemetry_rate_hz) d->next_telemetry_us = now_us;
-    if (d->config.telemetry_rate_hz && (int32_t)(now_us - d->next_telemetry_us) >= 0) {
+    int due = d->config.telemetry_rate_hz && (int32_t)(now_us - d->next_telemetry_us) >= 0;
+    if (due) {
         d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
         if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
+    }
+    /* Also at the tick the valve is commanded, off the schedule (which it leaves as it is): the
+     * host's log then shows each command at its time, to the tick, not at the next sample. */
+    if (due || (d->config.telemetry_rate_hz && d->valve != d->sent_valve)) {
+        d->sent_valve = d->valve;
         msg_telemetry_t t;
         t.t_us = stamp(now_us);
         t.stroke_um = s->stroke_um;

@@ -35,6 +35,7 @@ typedef struct {
     device_params_t p;
     msg_configure_t config;
     uint8_t armed, fault, valve;
+    uint8_t sent_valve; /* the valve in the last telemetry sample: a change is sent at its tick */
     uint16_t tx_seq;
     uint32_t last_frame_us, next_telemetry_us, hop_start_us;
     phase_t phase;

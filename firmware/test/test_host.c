@@ -484,6 +484,50 @@ static void check_ir_filter(void) {
 }
 
 /* Review fixes: a duty of 0, a command for a hop long flown, a clock at MISSING, a slow line. */
+/* A sample at the tick of each valve command, off the telemetry schedule: the host's log shows
+ * the supply at its trigger and the exhaust at the lift-off, to the 1 ms tick, not at the next
+ * sample 10 ms later; the schedule itself is not moved. */
+static void check_command_samples(void) {
+    device_t dev;
+    capture_t c;
+    armed_with_command(&dev, &c, 130000, 1000);
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_configure_t cfg = dev.config;
+    cfg.telemetry_rate_hz = 100;
+    host_send(&dev, KIND_DISARM, 40, buf, 0, 1000);
+    host_send(&dev, KIND_CONFIGURE, 41, buf, msg_pack_configure(&cfg, buf), 1000);
+    host_send(&dev, KIND_ARM, 42, buf, 0, 1000);
+    msg_command_t cmd = {0, 130000, 200000};
+    host_send(&dev, KIND_COMMAND, 43, buf, msg_pack_command(&cmd, buf), 1000);
+    CHECK(dev.config.telemetry_rate_hz == 100 && dev.have_pending);
+    sensors_t s = {150000, 500000};
+    msg_heartbeat_t hb = {0};
+    uint32_t t = 1000;
+    int changes = 0, on_schedule = 0;
+    uint8_t before = dev.valve;
+    for (int i = 0; i < 400; i++) {
+        t += 1000;
+        s.stroke_um = i < 20 ? 150000 - 2000 * i : 110000 + 2000 * (i - 20); /* down, then up */
+        if (s.stroke_um > 150000) s.stroke_um = 150000;
+        if (i % 50 == 0) host_send(&dev, KIND_HEARTBEAT, 44, buf, msg_pack_heartbeat(&hb, buf), t);
+        int sent = c.telemetry;
+        int due = (int32_t)(t - dev.next_telemetry_us) >= 0;
+        uint32_t next = dev.next_telemetry_us;
+        device_tick(&dev, t, &s);
+        on_schedule += due;
+        /* the schedule moves on by one period on its own ticks only */
+        CHECK(dev.next_telemetry_us == (due ? next + 10000u : next));
+        if (dev.valve != before) {
+            changes++;
+            CHECK(c.telemetry == sent + 1 && c.last_telemetry.t_us == t && c.last_telemetry.valve == dev.valve);
+            before = dev.valve;
+        } else {
+            CHECK(c.telemetry == sent + due);
+        }
+    }
+    CHECK(changes == 2 && on_schedule >= 39 && on_schedule <= 41);
+}
+
 static void check_edge_cases(void) {
     capture_t c;
     device_t dev;
@@ -543,6 +587,7 @@ int main(int argc, char **argv) {
     check_safety();
     check_ir_filter();
     check_edge_cases();
+    check_command_samples();
     check_garbage_does_not_feed_the_watchdog();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);

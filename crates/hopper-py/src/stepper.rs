@@ -35,6 +35,7 @@ fn stop_tuple<'py>(py: Python<'py>, stop: Stop) -> PyResult<(&'static str, Optio
         Stop::Time => ("time", None),
         Stop::Stalled => ("stalled", None),
         Stop::Interrupted => ("interrupted", None),
+        Stop::Command => ("command", None),
     })
 }
 
@@ -43,7 +44,7 @@ impl PySimulator {
     #[new]
     #[pyo3(signature = (
         params, *, timing = "stroke", control_variable = None, rtol = 1e-6, initial_foot_height_m = 0.0,
-        hop_timeout_s = 5.0, sensors = None, seed = None
+        hop_timeout_s = 5.0, sensors = None, seed = None, stop_on_command = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -56,6 +57,7 @@ impl PySimulator {
         hop_timeout_s: f64,
         sensors: Option<&Bound<'_, PyAny>>,
         seed: Option<&Bound<'_, PyAny>>,
+        stop_on_command: bool,
     ) -> PyResult<Self> {
         let invalid = |name: &str, reason: String| {
             to_pyerr(
@@ -118,7 +120,8 @@ impl PySimulator {
             sensors: sensor_model(sensors, seed),
             ..RunOptions::default()
         };
-        let sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
+        let mut sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
+        sim.set_stop_on_command(stop_on_command);
         Ok(PySimulator { sim, in_hop: false })
     }
 
@@ -148,7 +151,8 @@ impl PySimulator {
 
     /// Integrates until `t_s` or the end of the hop in progress, whichever comes first; returns
     /// `("time", None)`, `("hop", record)` (begin the next hop before advancing again) or
-    /// `("stalled", None)`.
+    /// `("stalled", None)`; with `stop_on_command=True` also `("command", None)` right after each
+    /// valve command of the hop cycle, at its time (advance again to go on).
     fn advance_to<'py>(
         &mut self,
         py: Python<'py>,
@@ -181,7 +185,7 @@ impl PySimulator {
                 self.sim.time_s()
             )));
         }
-        if !matches!(stop, Stop::Time) {
+        if !matches!(stop, Stop::Time | Stop::Command) {
             self.in_hop = false;
         }
         stop_tuple(py, stop)
@@ -190,7 +194,12 @@ impl PySimulator {
     /// Integrates to the end of the hop in progress; returns its record, or None if the robot
     /// stalled.
     fn finish_hop<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        Ok(self.advance_to(py, f64::INFINITY)?.1)
+        loop {
+            let (kind, record) = self.advance_to(py, f64::INFINITY)?;
+            if kind != "command" {
+                return Ok(record);
+            }
+        }
     }
 
     /// `begin_hop(control)` then `finish_hop()`.
@@ -301,7 +310,12 @@ pub fn hop_many<'py>(
     let stops: Vec<hopper_core::Result<Stop>> = detached_with_ctrl_c(py, &cancel, || {
         let one_hop = |(sim, &control): (&mut Simulation, &f64)| {
             sim.begin_hop(control)?;
-            sim.advance(f64::INFINITY, Some(&cancel))
+            loop {
+                match sim.advance(f64::INFINITY, Some(&cancel))? {
+                    Stop::Command => continue,
+                    stop => return Ok(stop),
+                }
+            }
         };
         if states.len() == 1 {
             // One robot: waking a pool thread would cost more than the hop.

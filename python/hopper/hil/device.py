@@ -104,6 +104,7 @@ class VirtualDevice:
         self._pending: dict[str, int] | None = None
         self._current: dict[str, int] | None = None
         self._paused_s = 0.0  # wall-clock time the device clock was paused (hold_ms)
+        self._last_sample_us: int | None = None  # device time (us, unwrapped) of the last sample
         self._decoder = _core.FrameDecoder()
         self._out = bytearray()
         self._seq = 0
@@ -302,8 +303,13 @@ class VirtualDevice:
         self._paused_s += time.monotonic() - start
 
     def tick(self, t_s: float) -> None:
-        """One device tick at device time `t_s`: the hop cycle, then a telemetry sample."""
+        """One device tick at device time `t_s`: the hop cycle, then a telemetry sample (and one
+        at each valve command of the hop cycle since the last tick, at its own time, as the
+        reference firmware sends one at the tick it commands)."""
         while (record := self.robot.advance(t_s)) is not None:  # again after an apex: fly on
+            if "command" in record:
+                self._telemetry(record["time_s"], before_us=round(t_s * 1e6))
+                continue
             if record.get("stalled"):
                 self._raise_fault(m.FAULT_STALLED)
                 break
@@ -318,22 +324,34 @@ class VirtualDevice:
                 # The answer to an apex report, for the hop in progress: it applies if it comes
                 # before the touchdown (later, it waits for the next apex).
                 self._apply(command)
-        if self.config["telemetry_rate_hz"]:
-            stroke, body = self.robot.measure(self.period_s)
-            valve = self.robot.valve
-            self.send(
-                m.TELEMETRY,
-                droppable=True,
-                t_us=m.time_us(t_s),
-                stroke_um=m.to_micro(stroke),
-                body_height_um=m.to_micro(body),
-                valve=valve,
-                flags=self._flags(),
-                hop_index=self.hop_index,
-            )
-            self.stats.telemetry += 1
-            if self.log is not None:
-                self.log.sample(t_s, stroke, body, valve, self.hop_index, (self._seq - 1) & 0xFFFF)
+        self._telemetry(t_s)
+
+    def _telemetry(self, t_s: float, before_us: int | None = None) -> None:
+        """A telemetry sample at device time `t_s`, if telemetry is on; one between two ticks
+        (`before_us`: the next tick's time) is skipped when it falls on either tick's microsecond."""
+        if not self.config["telemetry_rate_hz"]:
+            return
+        t_us = round(t_s * 1e6)  # unwrapped; the message wraps it
+        last = self._last_sample_us
+        if before_us is not None and (t_us >= before_us or (last is not None and t_us <= last)):
+            return
+        dt_s = self.period_s if last is None else max(1e-6, (t_us - last) * 1e-6)
+        self._last_sample_us = t_us
+        stroke, body = self.robot.measure(dt_s)
+        valve = self.robot.valve
+        self.send(
+            m.TELEMETRY,
+            droppable=True,
+            t_us=m.time_us(t_s),
+            stroke_um=m.to_micro(stroke),
+            body_height_um=m.to_micro(body),
+            valve=valve,
+            flags=self._flags(),
+            hop_index=self.hop_index,
+        )
+        self.stats.telemetry += 1
+        if self.log is not None:
+            self.log.sample(t_s, stroke, body, valve, self.hop_index, (self._seq - 1) & 0xFFFF)
 
     def _report_hop(self, record: dict[str, Any]) -> None:
         command = self._current or {"hop_index": self.hop_index, "setpoint_um": m.MISSING_I32}

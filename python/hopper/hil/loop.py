@@ -68,20 +68,30 @@ class SimPlant:
             )
         self.robot = SimulatedRobot(params, control_variable=control_variable, sensors=sensors, seed=seed)
         self.period_s = 1.0 / rate
-        self._k = 0
+        self._k = 0  # the next sample tick
+        self._samples = 0  # samples taken, ticks and commands
+        self._last_sample_s = 0.0
         self._sink: SampleSink | None = None
 
     def start(self, sink: SampleSink) -> None:
         self._sink = sink
 
+    def _sample(self, t_s: float, index: int) -> None:
+        stroke, body = self.robot.measure(t_s - self._last_sample_s)
+        self._last_sample_s = t_s
+        if self._sink is not None:
+            self._sink(t_s, stroke, body, self.robot.valve, index, self._samples & 0xFFFF)
+        self._samples += 1
+
     def run_hop(self, index: int, control: float, setpoint_m: float) -> dict[str, Any]:
         if self._k == 0:
-            # The robot at rest before the first command, as a device logs it from boot: a
-            # replay (hopper identify) then sees when the first command came.
-            if self._sink is not None:
-                stroke, body = self.robot.measure(self.period_s)
-                self._sink(0.0, stroke, body, self.robot.valve, index, 0)
+            # The robot at rest before the first command, as a device logs it from boot; the
+            # command is taken at the next tick, as a device takes it, so that a replay (hopper
+            # identify) sees when it came.
+            self._last_sample_s = -self.period_s
+            self._sample(0.0, index)
             self._k = 1
+            self.robot.advance(self.period_s)
         if not self.robot.hopping:
             self.robot.begin(control)
         elif self.robot.set_control(control) is None:  # the robot waits at the apex it reported
@@ -89,15 +99,19 @@ class SimPlant:
         while True:
             t_s = self._k * self.period_s
             record = self.robot.advance(t_s)
+            if record is not None and "command" in record:
+                # A sample at the command, as a device sends one at the tick it commands: the log
+                # shows the command at its time (one on a sample tick shows in that sample).
+                if self._last_sample_s < record["time_s"] < t_s - 1e-9:
+                    self._sample(record["time_s"], index)
+                continue
             if record is not None:
                 if record.get("stalled"):
                     raise Stalled(f"the robot stalled in hop {index}")
                 # Stopped at the apex: the sample at t_s is taken once the next control is set.
                 out = {k: float(record.get(k, math.nan)) for k in HOP_COLUMNS[1:]}
                 return dict(out, index=index, setpoint_m=setpoint_m)
-            stroke, body = self.robot.measure(self.period_s)
-            if self._sink is not None:
-                self._sink(t_s, stroke, body, self.robot.valve, index, self._k & 0xFFFF)
+            self._sample(t_s, index)
             self._k += 1
 
     def stop(self) -> None:

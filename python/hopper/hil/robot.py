@@ -26,9 +26,11 @@ class SimulatedRobot:
     from rest; `advance(t_s)` moves the device clock and returns the hop record when an apex
     passed (times on the device clock): the robot flies on into the next hop with the same
     control, which `set_control(control)` replaces until that hop's touchdown, as a device
-    applies the command that answers an apex report. `measure(dt_s)` gives one telemetry
-    sample: the encoder stroke (quantised) and the IR body height (noise, first-order low-pass).
-    `vent()` drops the robot with the valve vented (disarm, fault): it comes to rest by itself."""
+    applies the command that answers an apex report. It also stops at each valve command of
+    the hop cycle, so that the caller samples there and its log shows the command at its time.
+    `measure(dt_s)` gives one telemetry sample: the encoder stroke (quantised) and the IR body
+    height (noise, first-order low-pass). `vent()` drops the robot with the valve vented
+    (disarm, fault): it comes to rest by itself."""
 
     def __init__(
         self,
@@ -65,6 +67,7 @@ class SimulatedRobot:
             control_variable=self.control_variable,
             sensors=self.sensors.as_tuple(),
             seed=self.seed,
+            stop_on_command=True,
         )
         self._offset_s = self.time_s
         self._vented = False
@@ -118,11 +121,13 @@ class SimulatedRobot:
         return t_s - self._offset_s
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
-        """Moves the device clock to `t_s` and the robot towards it; returns the hop record
-        (times on the device clock) when an apex passed, with the robot stopped there and its
-        next hop begun with the same control: `set_control` may change it, and the next
-        `advance` flies on (call it again with the same `t_s` to catch up, until it returns
-        None). A robot that stops hopping ends the hop with `stalled`."""
+        """Moves the device clock to `t_s` and the robot towards it; returns None once there.
+        It stops earlier, and returns, at an apex: the hop record (times on the device clock),
+        with the robot's next hop begun with the same control (`set_control` may change it, and
+        the next `advance` flies on); and right after a valve command of the hop cycle:
+        `{"command": valve, "time_s": t}` (the commanded valve and the device time; sample
+        there). Call it again with the same `t_s` to catch up, until it returns None. A robot
+        that stops hopping ends the hop with `stalled`."""
         self.time_s = t_s
         if self._vented:
             if self._sim.in_hop:
@@ -135,6 +140,8 @@ class SimulatedRobot:
         kind, record = self._sim.advance_to(self._target(t_s))
         if kind == "time":
             return None
+        if kind == "command":
+            return {"command": int(self._sim.commanded_valve), "time_s": self._sim.time_s + self._offset_s}
         if record is None:
             self.hopping = False
             return {"stalled": True}

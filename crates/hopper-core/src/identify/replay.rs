@@ -80,6 +80,9 @@ pub(crate) fn advance_through(sim: &mut Simulation, t_s: f64) -> Result<()> {
     loop {
         match sim.advance(t_s, None)? {
             Stop::Time | Stop::Interrupted => return Ok(()),
+            // Never raised here: the hop cycle commands nothing with the valve in the caller's
+            // hands, and a replay does not ask for command stops.
+            Stop::Command => {}
             Stop::Hop(_) | Stop::Stalled => {
                 sim.begin_hop(f64::NAN)?;
             }

@@ -51,6 +51,15 @@ impl Simulation {
         Ok(())
     }
 
+    /// Makes [`Simulation::advance`] return [`super::Stop::Command`] right after each valve
+    /// command of the hop cycle (the supply at its trigger, the exhaust after lift-off), at the
+    /// command's time: a device's loop samples there, so its log shows each command when it was
+    /// made rather than at the next sample. The run's numbers are the same either way.
+    pub fn set_stop_on_command(&mut self, on: bool) {
+        self.stop_on_command = on;
+        self.command_issued = false;
+    }
+
     /// Replaces the control of the hop in progress, as a device applies a command that arrives
     /// during the descent: clamped to the actuator limits as in [`Simulation::begin_hop`], and
     /// returned. `None` once the hop has touched down (or began on the ground): the hop cycle may
@@ -307,5 +316,45 @@ mod tests {
             sim.set_probe_times(vec![0.3, 0.25]).is_err(),
             "unsorted times are refused"
         );
+    }
+
+    #[test]
+    fn command_stops_fall_on_the_hop_cycle_commands_and_change_no_number() {
+        for timing in [Timing::Stroke, Timing::Touchdown] {
+            let options = RunOptions {
+                timing,
+                ..RunOptions::default()
+            };
+            let control = if timing == Timing::Stroke { 0.14 } else { 1.0 };
+            let mut plain = Simulation::new(&Params::default(), options.clone()).unwrap();
+            let mut stopping = Simulation::new(&Params::default(), options).unwrap();
+            stopping.set_stop_on_command(true);
+            for _ in 0..4 {
+                plain.begin_hop(control).unwrap();
+                stopping.begin_hop(control).unwrap();
+                let expected = to_apex(&mut plain);
+                let mut stops = Vec::new();
+                let record = loop {
+                    match stopping.advance(f64::INFINITY, None).unwrap() {
+                        Stop::Command => stops.push((stopping.time_s(), stopping.commanded_valve())),
+                        Stop::Hop(record) => break record,
+                        other => panic!("{other:?}"),
+                    }
+                };
+                // Bit for bit: a stop leaves the state and the step size as they were (compared
+                // as text: the open-loop set-point is NaN).
+                assert_eq!(format!("{record:?}"), format!("{expected:?}"), "{timing:?}");
+                let mut wanted = vec![(record.exhaust_time_s, Valve::Exhaust)];
+                if record.index > 0 {
+                    // Standing, the first supply is begin_hop's own (the caller's).
+                    wanted.insert(0, (record.pressurise_time_s, Valve::Supply));
+                }
+                assert_eq!(stops, wanted, "{timing:?} hop {}", record.index);
+            }
+        }
+        // Without the option no stop is made, and a command issued by begin_hop is never one.
+        let mut sim = Simulation::new(&Params::default(), RunOptions::default()).unwrap();
+        sim.begin_hop(0.14).unwrap();
+        assert!(matches!(sim.advance(f64::INFINITY, None).unwrap(), Stop::Hop(_)));
     }
 }

@@ -92,6 +92,10 @@ pub enum Stop {
     Stalled,
     /// The cancel flag was raised.
     Interrupted,
+    /// The hop cycle has just commanded the valve (supply or exhaust; the valve acts
+    /// `valve_delay_s` later). Only with [`Simulation::set_stop_on_command`]: a device's log
+    /// samples there, so that each command shows at its own time.
+    Command,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -137,6 +141,10 @@ pub struct Simulation {
     sensors: Option<Sensors>,
     /// Output times requested with [`Simulation::set_probe_times`] and the outputs taken so far.
     probe: Option<manual::Probe>,
+    /// Whether [`Simulation::advance`] returns [`Stop::Command`] after each hop-cycle command.
+    stop_on_command: bool,
+    /// A hop-cycle command was issued and not yet reported (only with `stop_on_command`).
+    command_issued: bool,
 }
 
 impl Simulation {
@@ -201,6 +209,8 @@ impl Simulation {
             trajectory,
             sensors,
             probe: None,
+            stop_on_command: false,
+            command_issued: false,
             options,
             model,
         };
@@ -279,8 +289,13 @@ impl Simulation {
             let control = controller.control(records.len(), last);
             self.begin_hop(control)?;
             self.hop.record.setpoint_m = controller.setpoint(records.len(), self.t);
-            match self.advance(self.options.max_time_s, cancel)? {
+            let mut stop = self.advance(self.options.max_time_s, cancel)?;
+            while stop == Stop::Command {
+                stop = self.advance(self.options.max_time_s, cancel)?;
+            }
+            match stop {
                 Stop::Hop(record) => records.push(record),
+                Stop::Command => unreachable!("the loop above advances past commands"),
                 Stop::Time => {
                     status = RunStatus::TimeLimit;
                     break;
@@ -362,7 +377,15 @@ impl Simulation {
     #[inline(always)]
     fn advance_portable(&mut self, t_limit_s: f64, cancel: Option<&AtomicBool>) -> Result<Stop> {
         let mut since_check = 0u32;
+        // A command issued before this call (by `begin_hop`) is the caller's own.
+        self.command_issued = false;
         loop {
+            if self.command_issued {
+                // Reported at the command's instant, before the next step: the integration
+                // goes on from the same state and step size, so stopping changes no number.
+                self.command_issued = false;
+                return Ok(Stop::Command);
+            }
             since_check += 1;
             if since_check >= 64 {
                 since_check = 0;
@@ -739,6 +762,7 @@ impl Simulation {
 
     fn command_supply(&mut self, duty: f64) {
         self.hop.supply_commanded = true;
+        self.command_issued = self.stop_on_command;
         self.hop.record.pressurise_time_s = self.t;
         if self.valve.command(self.t, Command::Supply { duty }) {
             self.modes.valve = self.valve.state();
@@ -747,6 +771,7 @@ impl Simulation {
 
     fn command_exhaust(&mut self) {
         self.hop.exhaust_commanded = true;
+        self.command_issued = self.stop_on_command;
         self.hop.record.exhaust_time_s = self.t;
         if self.valve.command(self.t, Command::Exhaust) {
             self.modes.valve = self.valve.state();
