@@ -421,6 +421,27 @@ def test_at_any_telemetry_rate_the_sim_plant_gives_each_hop_its_control(rate_hz:
     np.testing.assert_allclose(run.hops["apex_time_s"] - plant.period_s, ref.hops["apex_time_s"], atol=1e-4)
 
 
+def test_in_duty_mode_the_sim_plant_log_shows_each_pwm_edge_at_its_time(tmp_path: Path) -> None:
+    """At duty 0.5 the commanded valve toggles every 10 ms from the supply's command (50 Hz PWM,
+    on-time first) until the exhaust command: the log has a sample at each of those changes, at
+    the simulator's times (one sample later than simulate's clock: the plant rests one tick)."""
+    with RunLog(tmp_path / "run.parquet", source="sim") as log:
+        run_control(SimPlant(PARAMS, control_variable="duty"), Fixed([0.5] * 4), 4, log=log)
+    samples = read_log(tmp_path / "run.parquet")[0]
+    t, valve = samples["t_s"], samples["valve"]
+    changed = np.r_[False, np.diff(valve) != 0]
+    ref = hopper.simulate(PARAMS, hops=4, control=[0.5] * 4, control_variable="duty")
+    expected: list[float] = []
+    for t0, t1 in zip(ref.hops["pressurise_time_s"], ref.hops["exhaust_time_s"], strict=True):
+        edges = t0 + 0.01 * np.arange(0, int((t1 - t0) / 0.01) + 1)
+        expected += list(edges[edges < t1])
+        if len(edges[edges < t1]) % 2 == 1:  # the exhaust comes in an on-phase: a change
+            expected.append(t1)
+    expected_log = np.array(expected) + 0.002
+    np.testing.assert_allclose(t[changed], expected_log[expected_log < t[-1]], atol=1e-4)
+    assert len(expected) > 4 * 6
+
+
 def test_at_a_slow_telemetry_rate_the_virtual_device_gives_each_hop_its_control() -> None:
     """With its 100 ms tick the device would reach the touchdown of a low hop before the next
     tick: it waits at the apex for the command (hold_ms), and every hop flies as commanded."""

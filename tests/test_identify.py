@@ -749,20 +749,30 @@ def test_record_log_refuses_a_trigger_stroke_outside_the_cylinder(control: float
     assert info.value.name == "controls"
 
 
-def test_a_closed_loop_log_of_the_sim_plant_gives_back_its_robot(tmp_path) -> None:
-    """The sim plant samples at each valve command of the hop cycle, as a device samples at the
-    tick it commands, so its log shows every command at its time: a fit of a PD run recovers the
-    plant's ground damping and valve delay, and the residual stays near the encoder's noise
-    (sampled at the ticks alone, the same fit was 2 % off, 26 times the noise)."""
+# In duty mode the first hop from rest reaches 1 cm: the noise of its measured apex state, which
+# the next hop restarts from, leaves 5 times the encoder's noise in the residual.
+@pytest.mark.parametrize(
+    ("variable", "law", "setpoint_m", "rtol", "misfit"),
+    [("stroke", "pd", 0.2, 5e-3, 4.0), ("duty", "pid", 0.15, 2e-2, 6.0)],
+)
+def test_a_closed_loop_log_of_the_sim_plant_gives_back_its_robot(
+    tmp_path, variable: str, law: str, setpoint_m: float, rtol: float, misfit: float
+) -> None:
+    """The sim plant samples at each change of the commanded valve (the hop cycle's commands and
+    the PWM's edges), as a device samples at the tick of each change, so its log shows them at
+    their times: a fit of a closed-loop run recovers the plant's ground damping and valve delay,
+    and the residual stays near the encoder's noise (sampled at the ticks alone, the stroke-mode
+    fit was 2 % off and 26 times the noise, the duty-mode one 4 % and 31 times)."""
     from hopper.hil import RunLog as HilLog
     from hopper.hil import SimPlant, make_controller, run_control
 
     plant = START.replace(ground_damping_n_s_m=100.0, valve_delay_s=0.010)
     path = tmp_path / "run.parquet"
     with HilLog(path, source="sim") as log:
-        run = run_control(SimPlant(plant), make_controller("pd", plant, 0.2), 12, log=log)
+        controller = make_controller(law, plant, setpoint_m, variable)
+        run = run_control(SimPlant(plant, control_variable=variable), controller, 12, log=log)
     assert run.status == "ok"
     result = identify([read_log(path)], ["ground_damping_n_s_m", "valve_delay_s"], START)
-    np.testing.assert_allclose(result.values, [100.0, 0.010], rtol=5e-3)
+    np.testing.assert_allclose(result.values, [100.0, 0.010], rtol=rtol)
     assert not result.warnings, result.warnings
-    assert result.rms["log0.stroke_m"] < 4 * 1e-4 / np.sqrt(12)
+    assert result.rms["log0.stroke_m"] < misfit * 1e-4 / np.sqrt(12)

@@ -263,6 +263,13 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
     if (now_us - d->hop_start_us > d->p.hop_timeout_us) raise_fault(d, FAULT_STALLED, now_us, 0);
 }
 
+uint8_t device_output_valve(const device_t *d, uint32_t now_us) {
+    if (d->valve != VALVE_SUPPLY || d->duty_ppm >= 1000000) return d->valve;
+    uint32_t phase_us = (now_us - d->pressurise_us) % PWM_PERIOD_US;
+    uint32_t on_us = (uint32_t)((uint64_t)(uint32_t)d->duty_ppm * PWM_PERIOD_US / 1000000u);
+    return phase_us < on_us ? VALVE_SUPPLY : VALVE_EXHAUST;
+}
+
 void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
     uint32_t silent_us = now_us - d->last_frame_us;
     if (d->armed && silent_us > (uint32_t)d->config.watchdog_ms * 1000u) {
@@ -278,15 +285,17 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
         d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
         if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
     }
-    /* Also at the tick the valve is commanded, off the schedule (which it leaves as it is): the
-     * host's log then shows each command at its time, to the tick, not at the next sample. */
-    if (due || (d->config.telemetry_rate_hz && d->valve != d->sent_valve)) {
-        d->sent_valve = d->valve;
+    /* Also at the tick the output changes (a command, a PWM edge), off the schedule (which it
+     * leaves as it is): the host's log then shows each change at its time, to the tick, not at
+     * the next sample. */
+    uint8_t output = device_output_valve(d, now_us);
+    if (due || (d->config.telemetry_rate_hz && output != d->sent_valve)) {
+        d->sent_valve = output;
         msg_telemetry_t t;
         t.t_us = stamp(now_us);
         t.stroke_um = s->stroke_um;
         t.body_height_um = s->body_height_um;
-        t.valve = d->valve;
+        t.valve = output;
         t.flags = (uint8_t)((d->armed ? FLAG_ARMED : 0) | (d->fault ? FLAG_FAULT : 0) |
                             (s->stroke_um < d->p.extended_stroke_um - d->p.contact_margin_um ? FLAG_GROUND : 0) |
                             (d->phase != PHASE_IDLE ? FLAG_IN_HOP : 0));

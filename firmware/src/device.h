@@ -61,6 +61,11 @@ void device_receive(device_t *d, uint8_t byte, uint32_t now_us);
 void device_tick(device_t *d, uint32_t now_us, const sensors_t *s);
 /* The PWM duty (ppm) of the supply while the commanded valve is "supply". */
 int32_t device_supply_duty_ppm(const device_t *d);
+/* The PWM period (us) of the supply: Timer1 at 50 Hz (main_avr.c's PWM_TOP). */
+#define PWM_PERIOD_US 20000u
+/* The valve as the outputs drive it at now_us (what telemetry reports): the commanded valve, but
+ * exhaust in the PWM's off phase, each period starting on-time first at the supply's opening. */
+uint8_t device_output_valve(const device_t *d, uint32_t now_us);
 
 /* The IR sensor's reading path: the curve height_um = k / (adc - adc0) + bias_um, the median of
  * the last three good readings (one glitch, which the curve turns into metres near adc0, passes

@@ -34,6 +34,7 @@
 #define IR_MAX_UM 1500000L /* above any hop; a reading beyond is out of the sensor's range */
 #endif
 #define PWM_TOP 39999u /* 16 MHz / 8 / 40000 = 50 Hz */
+_Static_assert((PWM_TOP + 1UL) * 8UL / (F_CPU / 1000000UL) == PWM_PERIOD_US, "device.c's PWM phase (telemetry) is the timer's");
 
 static volatile uint32_t ms_count;
 static volatile int32_t encoder_count;

@@ -528,6 +528,53 @@ static void check_command_samples(void) {
     CHECK(changes == 2 && on_schedule >= 39 && on_schedule <= 41);
 }
 
+/* Duty mode at 0.5: telemetry reports the output, exhaust in the PWM's off phase, and sends a
+ * sample at the tick of each PWM edge (every 10 ms from the supply's opening), on-time first. */
+static void check_pwm_samples(void) {
+    device_t dev;
+    capture_t c;
+    armed_with_command(&dev, &c, 130000, 1000);
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_configure_t cfg = dev.config;
+    cfg.telemetry_rate_hz = 10; /* the schedule's samples 100 ms apart: the edges' stand out */
+    cfg.control_variable = 1;
+    cfg.control_min = 0;
+    cfg.control_max = 1000000;
+    host_send(&dev, KIND_DISARM, 50, buf, 0, 1000);
+    host_send(&dev, KIND_CONFIGURE, 51, buf, msg_pack_configure(&cfg, buf), 1000);
+    host_send(&dev, KIND_ARM, 52, buf, 0, 1000);
+    msg_command_t cmd = {0, 500000, 200000};
+    host_send(&dev, KIND_COMMAND, 53, buf, msg_pack_command(&cmd, buf), 1000);
+    sensors_t s = {110000, 460000}; /* standing below the pressurisation stroke: opens at once */
+    msg_heartbeat_t hb = {0};
+    uint32_t t = 2000, opened = 0;
+    device_tick(&dev, t, &s);
+    CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 500000);
+    opened = t;
+    CHECK(c.last_telemetry.t_us == t && c.last_telemetry.valve == VALVE_SUPPLY);
+    int edges = 0;
+    for (int i = 1; i <= 70; i++) {
+        t += 1000;
+        if (i % 40 == 0) host_send(&dev, KIND_HEARTBEAT, 54, buf, msg_pack_heartbeat(&hb, buf), t);
+        int sent = c.telemetry;
+        int due = (int32_t)(t - dev.next_telemetry_us) >= 0;
+        device_tick(&dev, t, &s);
+        uint32_t phase = (t - opened) % 20000u;
+        uint8_t expected = phase < 10000u ? VALVE_SUPPLY : VALVE_EXHAUST;
+        CHECK(device_output_valve(&dev, t) == expected && dev.valve == VALVE_SUPPLY);
+        if (phase % 10000u == 0) {
+            edges++;
+            CHECK(c.telemetry == sent + 1 && c.last_telemetry.t_us == t && c.last_telemetry.valve == expected);
+        } else {
+            CHECK(c.telemetry == sent + due);
+        }
+    }
+    CHECK(edges == 7);
+    /* At duty 1 the output is the commanded valve. */
+    dev.duty_ppm = 1000000;
+    CHECK(device_output_valve(&dev, opened + 15000u) == VALVE_SUPPLY);
+}
+
 static void check_edge_cases(void) {
     capture_t c;
     device_t dev;
@@ -588,6 +635,7 @@ int main(int argc, char **argv) {
     check_ir_filter();
     check_edge_cases();
     check_command_samples();
+    check_pwm_samples();
     check_garbage_does_not_feed_the_watchdog();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);

@@ -327,14 +327,19 @@ class VirtualDevice:
         self._telemetry(t_s)
 
     def _telemetry(self, t_s: float, before_us: int | None = None) -> None:
-        """A telemetry sample at device time `t_s`, if telemetry is on; one between two ticks
-        (`before_us`: the next tick's time) is skipped when it falls on either tick's microsecond."""
+        """A telemetry sample at device time `t_s`, if telemetry is on. One between two ticks
+        (`before_us`: the next tick's time) goes at least 1 us after the last sample; in the
+        tick's own microsecond it is left to the tick's sample, which shows it."""
         if not self.config["telemetry_rate_hz"]:
             return
         t_us = round(t_s * 1e6)  # unwrapped; the message wraps it
         last = self._last_sample_us
-        if before_us is not None and (t_us >= before_us or (last is not None and t_us <= last)):
-            return
+        if before_us is not None:
+            if last is not None:
+                t_us = max(t_us, last + 1)
+            if t_us >= before_us:
+                return
+            t_s = t_us * 1e-6
         dt_s = self.period_s if last is None else max(1e-6, (t_us - last) * 1e-6)
         self._last_sample_us = t_us
         stroke, body = self.robot.measure(dt_s)

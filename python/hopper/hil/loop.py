@@ -21,7 +21,7 @@ from . import messages as m
 from .controllers import setpoint_of
 from .driver import CommandRefused, DeviceConfig, DeviceDriver, DeviceFault, LinkError, Telemetry
 from .log import HOP_COLUMNS, RunLog
-from .robot import SimulatedRobot
+from .robot import TICK_LOOKAHEAD_S, SimulatedRobot
 
 SampleSink = Callable[[float, float, float, int, int, int], None]
 T = TypeVar("T")
@@ -101,8 +101,8 @@ class SimPlant:
             record = self.robot.advance(t_s)
             if record is not None and "command" in record:
                 # A sample at the command, as a device sends one at the tick it commands: the log
-                # shows the command at its time (one on a sample tick shows in that sample).
-                if self._last_sample_s < record["time_s"] < t_s - 1e-9:
+                # shows the command at its time (one on the tick shows in the tick's sample).
+                if record["time_s"] < t_s - TICK_LOOKAHEAD_S:
                     self._sample(record["time_s"], index)
                 continue
             if record is not None:

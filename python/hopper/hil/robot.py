@@ -20,6 +20,10 @@ from ..errors import ParameterError
 #: touchdown the robot cannot hold a height (Fig 3), and the shipped Neuro-PD nets use this timing.
 TIMINGS = {"stroke": "stroke", "duty": "stroke"}
 
+#: How far past a tick the robot moves for the tick's sample (s): a command within it is the
+#: tick's, and shows in its sample.
+TICK_LOOKAHEAD_S = 1e-9
+
 
 class SimulatedRobot:
     """A robot for the virtual device and the `sim` plant. `begin(control)` starts the first hop
@@ -117,8 +121,9 @@ class SimulatedRobot:
 
     def _target(self, t_s: float) -> float:
         # Any slice end will do: the core steps onto it even a few ulp before a valve event
-        # (tests/robustness.rs).
-        return t_s - self._offset_s
+        # (tests/robustness.rs). A nanosecond beyond the tick: a command on the tick (a PWM edge
+        # of a hop begun at a tick, which the offset rounds to either side) is in its sample.
+        return t_s - self._offset_s + TICK_LOOKAHEAD_S
 
     def advance(self, t_s: float) -> dict[str, Any] | None:
         """Moves the device clock to `t_s` and the robot towards it; returns None once there.

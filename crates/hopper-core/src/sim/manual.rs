@@ -52,12 +52,19 @@ impl Simulation {
     }
 
     /// Makes [`Simulation::advance`] return [`super::Stop::Command`] right after each valve
-    /// command of the hop cycle (the supply at its trigger, the exhaust after lift-off), at the
-    /// command's time: a device's loop samples there, so its log shows each command when it was
-    /// made rather than at the next sample. The run's numbers are the same either way.
+    /// command of the hop cycle (the supply at its trigger, the exhaust after lift-off) and at
+    /// each PWM edge of the commanded valve, at its time: a device's loop samples there, so its
+    /// log shows each change of its output when it happened rather than at the next sample.
+    /// The run's numbers are the same either way, bit for bit, at duty 1; with PWM below it the
+    /// steps end on the output's edges, which moves them within the tolerance.
     pub fn set_stop_on_command(&mut self, on: bool) {
         self.stop_on_command = on;
         self.command_issued = false;
+        self.next_pin_edge_s = if on {
+            self.valve.next_pin_edge_s(self.t)
+        } else {
+            f64::INFINITY
+        };
     }
 
     /// Replaces the control of the hop in progress, as a device applies a command that arrives
@@ -356,5 +363,56 @@ mod tests {
         let mut sim = Simulation::new(&Params::default(), RunOptions::default()).unwrap();
         sim.begin_hop(0.14).unwrap();
         assert!(matches!(sim.advance(f64::INFINITY, None).unwrap(), Stop::Hop(_)));
+    }
+
+    #[test]
+    fn command_stops_fall_on_each_pwm_edge_of_the_commanded_valve() {
+        use crate::sim::ControlVariable;
+        let options = RunOptions {
+            timing: Timing::Stroke,
+            control_variable: Some(ControlVariable::Duty),
+            ..RunOptions::default()
+        };
+        let mut plain = Simulation::new(&Params::default(), options.clone()).unwrap();
+        let mut stopping = Simulation::new(&Params::default(), options).unwrap();
+        stopping.set_stop_on_command(true);
+        for _ in 0..3 {
+            plain.begin_hop(0.55).unwrap();
+            stopping.begin_hop(0.55).unwrap();
+            let expected = to_apex(&mut plain);
+            let mut pin = stopping.commanded_valve();
+            let mut stops = 0;
+            let mut unchanged = Vec::new();
+            let record = loop {
+                match stopping.advance(f64::INFINITY, None).unwrap() {
+                    Stop::Command => {
+                        if stopping.commanded_valve() == pin {
+                            unchanged.push(stopping.time_s());
+                        }
+                        pin = stopping.commanded_valve();
+                        stops += 1;
+                    }
+                    Stop::Hop(record) => break record,
+                    other => panic!("{other:?}"),
+                }
+            };
+            // Each stop is a change of the output, but the exhaust command in an off phase.
+            assert!(
+                unchanged.iter().all(|&t| t == record.exhaust_time_s),
+                "{unchanged:?}"
+            );
+            // 20 ms periods at duty 0.55 from the supply to the exhaust command, then the exhaust.
+            let pressurised = record.exhaust_time_s - record.pressurise_time_s;
+            let edges = (pressurised / 0.02 * 2.0).floor();
+            assert!(
+                (stops as f64 - edges).abs() <= 2.0,
+                "{stops} stops, {edges} edges"
+            );
+            assert!((record.apex_foot_height_m - expected.apex_foot_height_m).abs() < 1e-5);
+            // Within the tolerance (the apex time is a zero of the velocity, whose error scale
+            // is loose: 10 m/s times rtol): 8e-6 to 1e-5 s measured.
+            let dt = (record.apex_time_s - expected.apex_time_s).abs();
+            assert!(dt < 3e-5, "apex {dt}");
+        }
     }
 }

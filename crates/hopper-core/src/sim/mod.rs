@@ -145,6 +145,8 @@ pub struct Simulation {
     stop_on_command: bool,
     /// A hop-cycle command was issued and not yet reported (only with `stop_on_command`).
     command_issued: bool,
+    /// The next PWM edge of the commanded valve (infinite unless `stop_on_command`).
+    next_pin_edge_s: f64,
 }
 
 impl Simulation {
@@ -211,6 +213,7 @@ impl Simulation {
             probe: None,
             stop_on_command: false,
             command_issued: false,
+            next_pin_edge_s: f64::INFINITY,
             options,
             model,
         };
@@ -394,7 +397,11 @@ impl Simulation {
                 }
             }
             let deadline = self.hop.record.start_time_s + self.options.hop_timeout_s;
-            let t_event = self.valve.next_event_s().min(self.hop.exhaust_due_s);
+            let t_event = self
+                .valve
+                .next_event_s()
+                .min(self.hop.exhaust_due_s)
+                .min(self.next_pin_edge_s);
             let t_stop = t_event.min(deadline).min(t_limit_s);
             if self.t >= t_stop {
                 if self.t >= t_event {
@@ -719,6 +726,10 @@ impl Simulation {
 
     /// Valve changes and delayed commands due now.
     fn time_events(&mut self) -> Result<Option<HopRecord>> {
+        if self.next_pin_edge_s <= self.t {
+            self.command_issued = true;
+            self.next_pin_edge_s = self.valve.next_pin_edge_s(self.t);
+        }
         if self.hop.exhaust_due_s <= self.t {
             self.hop.exhaust_due_s = f64::INFINITY;
             self.command_exhaust();
@@ -767,11 +778,15 @@ impl Simulation {
         if self.valve.command(self.t, Command::Supply { duty }) {
             self.modes.valve = self.valve.state();
         }
+        if self.stop_on_command {
+            self.next_pin_edge_s = self.valve.next_pin_edge_s(self.t);
+        }
     }
 
     fn command_exhaust(&mut self) {
         self.hop.exhaust_commanded = true;
         self.command_issued = self.stop_on_command;
+        self.next_pin_edge_s = f64::INFINITY;
         self.hop.record.exhaust_time_s = self.t;
         if self.valve.command(self.t, Command::Exhaust) {
             self.modes.valve = self.valve.state();

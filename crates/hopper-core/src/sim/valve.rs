@@ -61,13 +61,46 @@ impl ValveDriver {
             Some((_, Command::Supply { duty })) if duty >= 1.0 => Valve::Supply,
             Some((_, Command::Supply { duty })) if duty <= 0.0 => self.off_state,
             Some((at, Command::Supply { duty })) => {
-                let phase = ((t_s - at) / self.period_s).rem_euclid(1.0);
-                if phase < duty {
+                // The same arithmetic as `next_pin_edge_s`: at an edge it names, the pin has
+                // changed.
+                let n = self.pin_cycle(at, t_s);
+                if t_s < at + (n + duty) * self.period_s {
                     Valve::Supply
                 } else {
                     self.off_state
                 }
             }
+        }
+    }
+
+    /// The PWM period of the pin that `t_s` lies in, counted from the command at `at_s`: the
+    /// `n` with `at + n T <= t_s < at + (n + 1) T`, as those sums round.
+    fn pin_cycle(&self, at_s: f64, t_s: f64) -> f64 {
+        let period = self.period_s;
+        let mut n = ((t_s - at_s) / period).floor().max(0.0);
+        if at_s + n * period > t_s && n > 0.0 {
+            n -= 1.0;
+        }
+        if at_s + (n + 1.0) * period <= t_s {
+            n += 1.0;
+        }
+        n
+    }
+
+    /// The first change of the commanded state after `t_s` (the PWM edges of the controller's
+    /// output pin; infinite when it does not toggle): where a device's log samples the pin.
+    pub fn next_pin_edge_s(&self, t_s: f64) -> f64 {
+        match self.last_command {
+            Some((at, Command::Supply { duty })) if duty > 0.0 && duty < 1.0 => {
+                let n = self.pin_cycle(at, t_s);
+                let off = at + (n + duty) * self.period_s;
+                if off > t_s {
+                    off
+                } else {
+                    at + (n + 1.0) * self.period_s
+                }
+            }
+            _ => f64::INFINITY,
         }
     }
 
@@ -201,6 +234,32 @@ mod tests {
         }
         v.command(1.1, Command::Exhaust);
         assert_eq!(v.commanded_at(1.1), Valve::Exhaust);
+    }
+
+    #[test]
+    fn the_pin_changes_at_the_edges_it_names() {
+        let mut v = ValveDriver::new(Valve::Exhaust, 0.01, 50.0, Valve::Exhaust);
+        assert_eq!(v.next_pin_edge_s(0.0), f64::INFINITY);
+        v.command(0.3, Command::Supply { duty: 0.3 });
+        let mut t = 0.3;
+        let mut expected = Valve::Supply;
+        for k in 0..500 {
+            let edge = v.next_pin_edge_s(t);
+            assert!(edge > t, "edge {k} at {edge} after {t}");
+            assert_eq!(v.commanded_at(t), expected, "before edge {k}");
+            expected = if expected == Valve::Supply {
+                Valve::Exhaust
+            } else {
+                Valve::Supply
+            };
+            assert_eq!(v.commanded_at(edge), expected, "at edge {k} ({edge})");
+            let cycle = (k / 2) as f64;
+            let want = 0.3 + (cycle + if k % 2 == 0 { 0.3 } else { 1.0 }) * 0.02;
+            assert!((edge - want).abs() < 1e-12, "{edge} {want}");
+            t = edge;
+        }
+        v.command(t, Command::Supply { duty: 1.0 });
+        assert_eq!(v.next_pin_edge_s(t), f64::INFINITY);
     }
 
     #[test]
