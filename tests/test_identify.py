@@ -269,6 +269,33 @@ def test_bad_logs_name_the_problem(tmp_path, suffix: str, change, message: str) 
     assert str(path) in str(info.value)
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("t_s,stroke_m,body_height_m,valve,t_s\n0,0,0.5,2,0\n", "column.s. t_s twice"),
+        ("t_s,stroke_m,body_height_m,valve\n0,0,0.5,2\n0.002,0\n", "line 3 has 2 field.s., its header 4"),
+        ("t_s,stroke_m,body_height_m,valve\n0,0,0.5,2,9\n", "line 2 has 5 field"),
+        ("t_s,stroke_m,body_height_m,valve\n0,0,0.5,2\n0.002,abc,0.5,2\n", "stroke_m at line 3 is 'abc'"),
+        ("t_s,stroke_m,body_height_m,valve\n2026-01-01T00:00:00,0,0.5,2\n", "t_s at line 2 .* seconds"),
+    ],
+    ids=["duplicate-column", "short-row", "long-row", "text-reading", "datetime"],
+)
+def test_a_malformed_csv_log_names_the_line(tmp_path, text: str, message: str) -> None:
+    """A CSV log that a spreadsheet or a script mangled: the error names the line or the column,
+    not a length mismatch of columns, and a reading that is not a number is not taken as missing."""
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(hopper.ParameterError, match=message) as info:
+        read_log(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_csv_log_ignores_text_in_its_other_columns(tmp_path) -> None:
+    path = tmp_path / "notes.csv"
+    path.write_text("t_s,stroke_m,body_height_m,valve,note\n0,0.0,0.5,2,rest\n0.002,0.0,0.5,2,\n")
+    assert len(read_log(path)) == 2
+
+
 def test_a_log_with_a_few_missing_readings_reads(tmp_path) -> None:
     columns = _good()
     columns["stroke_m"][7] = float("nan")

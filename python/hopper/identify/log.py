@@ -202,6 +202,10 @@ def _from_columns(columns: dict[str, Any], metadata: dict[str, str], source: str
 
 
 def _read_csv(path: Path) -> dict[str, list[float]]:
+    """The columns of a CSV log as floats: an empty cell or NaN is a missing reading; a cell of a
+    required column that is not a number, a row whose field count differs from the header's, or a
+    column named twice is a `ParameterError` naming the line (other columns are read as NaN where
+    they are not numbers: they are ignored)."""
     # utf-8-sig: a spreadsheet's byte-order mark would otherwise stick to the first column name.
     with path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
@@ -209,15 +213,32 @@ def _read_csv(path: Path) -> dict[str, list[float]]:
         if header is None:
             return {}
         names = [h.strip() for h in header]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            message = f"the log {path} names column(s) {', '.join(twice)} twice in its header"
+            raise ParameterError(message, twice[0])
         cols: dict[str, list[float]] = {n: [] for n in names}
         for row in reader:
             if not row:
                 continue
-            for name, cell in zip(names, row, strict=False):
+            if len(row) != len(names):
+                message = f"the log {path}: line {reader.line_num} has {len(row)} field(s), its header {len(names)}"
+                raise ParameterError(message, "path")
+            for name, cell in zip(names, row, strict=True):
                 cell = cell.strip()
                 try:
                     cols[name].append(float(cell) if cell and cell.lower() != "nan" else math.nan)
                 except ValueError:
+                    if name in REQUIRED_COLUMNS:
+                        hint = (
+                            "the sample time in seconds"
+                            if name == "t_s"
+                            else "a number (leave a missing reading empty or NaN)"
+                        )
+                        raise ParameterError(
+                            f"the log {path}: {name} at line {reader.line_num} is {cell!r:.40}, not {hint}",
+                            name,
+                        ) from None
                     cols[name].append(math.nan)
     return cols
 
