@@ -222,7 +222,8 @@ def _read_csv(path: Path) -> dict[str, list[float]]:
             if not row:
                 continue
             if len(row) != len(names):
-                message = f"the log {path}: line {reader.line_num} has {len(row)} field(s), its header {len(names)}"
+                fields = f"{len(row)} field(s), its header {len(names)}"
+                message = f"the log {path}: line {reader.line_num} has {fields}"
                 raise ParameterError(message, "path")
             for name, cell in zip(names, row, strict=True):
                 cell = cell.strip()
