@@ -205,3 +205,69 @@ proptest! {
         prop_assert!((sliced.apex_foot_height_m - whole.apex_foot_height_m).abs() < 1e-5);
     }
 }
+
+/// Runs `hops` hops of `control` from `height`, stopping at each valve command when `stops`;
+/// the records, or the error's text.
+fn run_stopping(
+    params: &Params,
+    timing: Timing,
+    control: f64,
+    height: f64,
+    stops: bool,
+) -> Result<(Vec<HopRecord>, usize), String> {
+    let options = RunOptions {
+        timing,
+        initial_foot_height_m: height,
+        hop_timeout_s: 2.0,
+        ..RunOptions::default()
+    };
+    let mut sim = Simulation::new(params, options).map_err(|e| e.to_string())?;
+    sim.set_stop_on_command(stops);
+    let (mut records, mut commands) = (Vec::new(), 0);
+    for _ in 0..3 {
+        sim.begin_hop(control).map_err(|e| e.to_string())?;
+        loop {
+            match sim.advance(f64::INFINITY, None).map_err(|e| e.to_string())? {
+                Stop::Command => commands += 1,
+                Stop::Hop(record) => {
+                    records.push(record);
+                    break;
+                }
+                _ => return Ok((records, commands)),
+            }
+        }
+    }
+    Ok((records, commands))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// Stopping at the valve commands (a device's log samples there) changes no number on any
+    /// robot at duty 1 (no PWM edges), in either timing: the same records bit for bit, or the
+    /// same error.
+    #[test]
+    fn command_stops_change_nothing_on_random_robots(
+        params in perturbed_params(),
+        timing in prop_oneof![Just(Timing::Stroke), Just(Timing::Touchdown)],
+        control in 0.0f64..1.5,
+        height in 0.0f64..0.6,
+    ) {
+        // Duty 1: stroke timing's from the parameters, touchdown timing's from the control.
+        let mut params = params;
+        params.duty_cycle = 1.0;
+        let control = if timing == Timing::Touchdown { 1.0 } else { control };
+        let plain = run_stopping(&params, timing, control, height, false);
+        let stopping = run_stopping(&params, timing, control, height, true);
+        match (plain, stopping) {
+            (Ok((a, none)), Ok((b, commands))) => {
+                prop_assert_eq!(none, 0);
+                prop_assert_eq!(format!("{a:?}"), format!("{b:?}"));
+                // A supply and an exhaust a hop at most (the hop from rest's supply is the caller's).
+                prop_assert!(commands <= 2 * b.len() + 1, "{} commands in {} hops", commands, b.len());
+            }
+            (Err(a), Err(b)) => prop_assert_eq!(a, b),
+            (a, b) => prop_assert!(false, "{:?} against {:?}", a.map(|r| r.1), b.map(|r| r.1)),
+        }
+    }
+}
