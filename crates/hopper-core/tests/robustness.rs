@@ -256,6 +256,7 @@ proptest! {
         // Duty 1: stroke timing's from the parameters, touchdown timing's from the control.
         let mut params = params;
         params.duty_cycle = 1.0;
+        params.duty_cycle_max = 1.0;
         let control = if timing == Timing::Touchdown { 1.0 } else { control };
         let plain = run_stopping(&params, timing, control, height, false);
         let stopping = run_stopping(&params, timing, control, height, true);
@@ -263,8 +264,9 @@ proptest! {
             (Ok((a, none)), Ok((b, commands))) => {
                 prop_assert_eq!(none, 0);
                 prop_assert_eq!(format!("{a:?}"), format!("{b:?}"));
-                // A supply and an exhaust a hop at most (the hop from rest's supply is the caller's).
-                prop_assert!(commands <= 2 * b.len() + 1, "{} commands in {} hops", commands, b.len());
+                // A supply and an exhaust a hop at most (three hops begun; the one that does not
+                // end, if any, commanded too).
+                prop_assert!(commands <= 6, "{} commands in {} hops", commands, b.len());
             }
             (Err(a), Err(b)) => prop_assert_eq!(a, b),
             (a, b) => prop_assert!(false, "{:?} against {:?}", a.map(|r| r.1), b.map(|r| r.1)),
