@@ -626,7 +626,9 @@ def test_a_device_reboot_with_the_port_open_is_armed_again_and_the_clock_goes_on
     assert run.stats["seq_gaps"] == 0 and run.stats["faults"] == []
     samples, hops, _ = read_log(tmp_path / "run.csv")
     assert_continuous_clock(samples["t_s"])
-    assert np.all(np.diff(hops["apex_time_s"]) > 0) and hops["apex_time_s"][-1] <= samples["t_s"][-1]
+    # The hop times are on the telemetry's clock: the last apex at most one tick after the last
+    # sample (the host stops at the last hop report, which goes out before its tick's sample).
+    assert np.all(np.diff(hops["apex_time_s"]) > 0) and hops["apex_time_s"][-1] <= samples["t_s"][-1] + 0.002
     assert thread_device.device.stats.hops >= 3  # the rebooted device ran the last hops
 
 

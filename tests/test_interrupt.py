@@ -115,3 +115,30 @@ def test_ctrl_c_on_a_batch_keeps_the_hops_of_the_runs_in_progress() -> None:
     assert data["types"] == ["BatchRun"] and data["statuses"] == ["interrupted"]
     assert min(data["hops"]) > 0, data["hops"]
     assert stopped_after < 1.5, f"took {stopped_after:.2f} s to stop"
+
+
+STOPPING_SIMULATOR = r"""
+import json, sys
+import hopper
+
+# Duty 0.05 stalls the robot under its PWM: a command stop every 1 to 19 ms of simulated time until
+# the step limit ends the hop, about 0.3 s of work.
+sim = hopper.Simulator(hopper.Params.default(), control_variable="duty", stop_on_command=True,
+                       hop_timeout_s=86400.0)
+sim.begin_hop(0.05)
+print("ready", flush=True)
+try:
+    sim.finish_hop()
+except KeyboardInterrupt as err:
+    print(json.dumps({"message": str(err), "in_hop": sim.in_hop, "t_s": sim.time_s}), flush=True)
+    sys.exit(0)
+sys.exit(3)
+"""
+
+
+def test_ctrl_c_stops_a_hop_that_stops_at_every_pwm_edge() -> None:
+    """finish_hop goes past the command stops in one call: Ctrl-C stops it within the hop, not
+    only once the hop is over (each stop used to return before any check of the signal)."""
+    data, stopped_after = _interrupt(STOPPING_SIMULATOR, wait_s=0.05)
+    assert "still in progress" in data["message"] and data["in_hop"], data
+    assert stopped_after < 1.0, f"took {stopped_after:.2f} s to stop"

@@ -198,6 +198,27 @@ static void open_supply(device_t *d, uint32_t now_us) {
     d->valve = d->duty_ppm > 0 ? VALVE_SUPPLY : VALVE_EXHAUST;
     d->pressurise_us = now_us;
     d->phase = PHASE_PRESSURISE;
+    d->pwm_active = d->valve == VALVE_SUPPLY && d->duty_ppm < 1000000;
+    if (d->pwm_active) {
+        d->pwm_on_us = (uint32_t)d->duty_ppm / (1000000u / PWM_PERIOD_US);
+        if (d->pwm_on_us == 0) d->pwm_on_us = 1;
+        d->pwm_on = 1;
+        d->pwm_edge_us = now_us;
+        d->pwm_next_edge_us = now_us + d->pwm_on_us;
+    }
+}
+
+/* Moves the PWM past its edges up to now; returns whether one passed. */
+static int pwm_update(device_t *d, uint32_t now_us) {
+    if (d->valve != VALVE_SUPPLY) d->pwm_active = 0;
+    int passed = 0;
+    while (d->pwm_active && (int32_t)(now_us - d->pwm_next_edge_us) >= 0) {
+        d->pwm_edge_us = d->pwm_next_edge_us;
+        d->pwm_on = !d->pwm_on;
+        d->pwm_next_edge_us += d->pwm_on ? d->pwm_on_us : PWM_PERIOD_US - d->pwm_on_us;
+        passed = 1;
+    }
+    return passed;
 }
 
 static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
@@ -263,11 +284,23 @@ static void hop_cycle(device_t *d, uint32_t now_us, const sensors_t *s) {
     if (now_us - d->hop_start_us > d->p.hop_timeout_us) raise_fault(d, FAULT_STALLED, now_us, 0);
 }
 
-uint8_t device_output_valve(const device_t *d, uint32_t now_us) {
-    if (d->valve != VALVE_SUPPLY || d->duty_ppm >= 1000000) return d->valve;
-    uint32_t phase_us = (now_us - d->pressurise_us) % PWM_PERIOD_US;
-    uint32_t on_us = (uint32_t)((uint64_t)(uint32_t)d->duty_ppm * PWM_PERIOD_US / 1000000u);
-    return phase_us < on_us ? VALVE_SUPPLY : VALVE_EXHAUST;
+uint8_t device_output_valve(const device_t *d) {
+    return d->valve == VALVE_SUPPLY && d->pwm_active && !d->pwm_on ? VALVE_EXHAUST : d->valve;
+}
+
+static void send_telemetry(device_t *d, uint32_t t_us, int32_t stroke_um, int32_t body_um, uint8_t output,
+                           int ground) {
+    msg_telemetry_t t;
+    t.t_us = stamp(t_us);
+    t.stroke_um = stroke_um;
+    t.body_height_um = body_um;
+    t.valve = output;
+    t.flags = (uint8_t)((d->armed ? FLAG_ARMED : 0) | (d->fault ? FLAG_FAULT : 0) |
+                        (ground ? FLAG_GROUND : 0) |
+                        (d->phase != PHASE_IDLE ? FLAG_IN_HOP : 0));
+    t.hop_index = d->current.hop_index;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    send_msg(d, KIND_TELEMETRY, buf, msg_pack_telemetry(&t, buf));
 }
 
 void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
@@ -276,33 +309,32 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
         uint32_t ms = silent_us / 1000u;
         raise_fault(d, FAULT_WATCHDOG, now_us, (uint16_t)(ms > 65535u ? 65535u : ms));
     }
+    uint8_t valve_before = d->valve;
     if (d->armed) hop_cycle(d, now_us, s);
+    int edge = pwm_update(d, now_us) && d->valve == valve_before;
     /* Off, the schedule follows the clock, so that turning it on again sends at once (a schedule
      * left behind for more than 2^31 us would look like the future to the signed comparison). */
     if (!d->config.telemetry_rate_hz) d->next_telemetry_us = now_us;
-    int due = d->config.telemetry_rate_hz && (int32_t)(now_us - d->next_telemetry_us) >= 0;
+    if (!d->config.telemetry_rate_hz) return;
+    int due = (int32_t)(now_us - d->next_telemetry_us) >= 0;
     if (due) {
         d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
         if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
     }
-    /* Also at the tick the output changes (a command, a PWM edge), off the schedule (which it
-     * leaves as it is): the host's log then shows each change at its time, to the tick, not at
-     * the next sample. */
-    uint8_t output = device_output_valve(d, now_us);
-    if (due || (d->config.telemetry_rate_hz && output != d->sent_valve)) {
+    /* Also when the output changes, off the schedule (which it leaves as it is), so that the
+     * host's log shows each change at its time: a command at its tick, with the tick's readings;
+     * a PWM edge, which falls between ticks, at the edge's own time, with its readings MISSING
+     * (the sensors are read at the ticks). */
+    uint8_t output = device_output_valve(d);
+    if (output == d->sent_valve && !due) return;
+    int ground = s->stroke_um < d->p.extended_stroke_um - d->p.contact_margin_um;
+    if (output != d->sent_valve && edge && d->pwm_edge_us != now_us) {
+        send_telemetry(d, d->pwm_edge_us, MISSING_I32, MISSING_I32, output, ground);
         d->sent_valve = output;
-        msg_telemetry_t t;
-        t.t_us = stamp(now_us);
-        t.stroke_um = s->stroke_um;
-        t.body_height_um = s->body_height_um;
-        t.valve = output;
-        t.flags = (uint8_t)((d->armed ? FLAG_ARMED : 0) | (d->fault ? FLAG_FAULT : 0) |
-                            (s->stroke_um < d->p.extended_stroke_um - d->p.contact_margin_um ? FLAG_GROUND : 0) |
-                            (d->phase != PHASE_IDLE ? FLAG_IN_HOP : 0));
-        t.hop_index = d->current.hop_index;
-        uint8_t buf[PROTO_MAX_PAYLOAD];
-        send_msg(d, KIND_TELEMETRY, buf, msg_pack_telemetry(&t, buf));
+        if (!due) return;
     }
+    d->sent_valve = output;
+    send_telemetry(d, now_us, s->stroke_um, s->body_height_um, output, ground);
 }
 
 int32_t device_supply_duty_ppm(const device_t *d) { return d->valve == VALVE_SUPPLY ? d->duty_ppm : 0; }

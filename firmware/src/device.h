@@ -35,7 +35,11 @@ typedef struct {
     device_params_t p;
     msg_configure_t config;
     uint8_t armed, fault, valve;
-    uint8_t sent_valve; /* the valve in the last telemetry sample: a change is sent at its tick */
+    uint8_t sent_valve; /* the output in the last telemetry sample: a change is sent at its tick */
+    /* The supply's PWM below duty 1, followed edge by edge from the supply's opening (Timer1's
+     * phase, with no division in the tick): on or off, the last edge and the next. */
+    uint8_t pwm_active, pwm_on;
+    uint32_t pwm_on_us, pwm_edge_us, pwm_next_edge_us;
     uint16_t tx_seq;
     uint32_t last_frame_us, next_telemetry_us, hop_start_us;
     phase_t phase;
@@ -63,9 +67,10 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s);
 int32_t device_supply_duty_ppm(const device_t *d);
 /* The PWM period (us) of the supply: Timer1 at 50 Hz (main_avr.c's PWM_TOP). */
 #define PWM_PERIOD_US 20000u
-/* The valve as the outputs drive it at now_us (what telemetry reports): the commanded valve, but
- * exhaust in the PWM's off phase, each period starting on-time first at the supply's opening. */
-uint8_t device_output_valve(const device_t *d, uint32_t now_us);
+/* The valve as the outputs drive it after the last tick (what telemetry reports): the commanded
+ * valve, but exhaust in the PWM's off phase, each period starting on-time first at the supply's
+ * opening (an on-time of at least 1 us: Timer1's shortest pulse). */
+uint8_t device_output_valve(const device_t *d);
 
 /* The IR sensor's reading path: the curve height_um = k / (adc - adc0) + bias_um, the median of
  * the last three good readings (one glitch, which the curve turns into metres near adc0, passes

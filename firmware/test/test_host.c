@@ -151,6 +151,7 @@ typedef struct {
     frame_t frames[256];
     int n, telemetry;
     msg_telemetry_t last_telemetry;
+    msg_telemetry_t samples[512]; /* the first 512 telemetry samples */
 } capture_t;
 
 /* Keeps every frame but telemetry, which is counted (the last one kept). */
@@ -160,8 +161,9 @@ static void capture(void *ctx, const uint8_t *bytes, size_t len) {
         frame_t f;
         if (frame_decoder_push(&c->dec, bytes[i], &f) != FRAME_OK) continue;
         if (f.kind == KIND_TELEMETRY) {
-            c->telemetry++;
             msg_unpack_telemetry(f.payload, f.len, &c->last_telemetry);
+            if (c->telemetry < 512) c->samples[c->telemetry] = c->last_telemetry;
+            c->telemetry++;
         } else if (c->n < 256) {
             c->frames[c->n++] = f;
         }
@@ -483,7 +485,6 @@ static void check_ir_filter(void) {
     CHECK(ir_filter_update(&f, &c, 60) == 600000 && ir_filter_update(&f, &c, 60) == 600000 + 900000 / 6);
 }
 
-/* Review fixes: a duty of 0, a command for a hop long flown, a clock at MISSING, a slow line. */
 /* A sample at the tick of each valve command, off the telemetry schedule: the host's log shows
  * the supply at its trigger and the exhaust at the lift-off, to the 1 ms tick, not at the next
  * sample 10 ms later; the schedule itself is not moved. */
@@ -528,8 +529,10 @@ static void check_command_samples(void) {
     CHECK(changes == 2 && on_schedule >= 39 && on_schedule <= 41);
 }
 
-/* Duty mode at 0.5: telemetry reports the output, exhaust in the PWM's off phase, and sends a
- * sample at the tick of each PWM edge (every 10 ms from the supply's opening), on-time first. */
+/* Duty mode at 0.5125: telemetry reports the output, exhaust in the PWM's off phase, and sends a
+ * sample at each PWM edge: an on-edge falls on a tick (every 20 ms from the supply's opening) and
+ * shows in its sample; an off-edge 10.25 ms after it falls between ticks and is sent at its own
+ * time with its readings MISSING. Timer1's phase is followed by its edges, not by division. */
 static void check_pwm_samples(void) {
     device_t dev;
     capture_t c;
@@ -543,38 +546,57 @@ static void check_pwm_samples(void) {
     host_send(&dev, KIND_DISARM, 50, buf, 0, 1000);
     host_send(&dev, KIND_CONFIGURE, 51, buf, msg_pack_configure(&cfg, buf), 1000);
     host_send(&dev, KIND_ARM, 52, buf, 0, 1000);
-    msg_command_t cmd = {0, 500000, 200000};
+    msg_command_t cmd = {0, 512500, 200000};
     host_send(&dev, KIND_COMMAND, 53, buf, msg_pack_command(&cmd, buf), 1000);
     sensors_t s = {110000, 460000}; /* standing below the pressurisation stroke: opens at once */
     msg_heartbeat_t hb = {0};
-    uint32_t t = 2000, opened = 0;
+    uint32_t t = 2000;
+    c.telemetry = 0;
     device_tick(&dev, t, &s);
-    CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 500000);
-    opened = t;
-    CHECK(c.last_telemetry.t_us == t && c.last_telemetry.valve == VALVE_SUPPLY);
-    int edges = 0;
+    const uint32_t opened = t;
+    CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 512500);
+    CHECK(c.telemetry == 1 && c.samples[0].t_us == t && c.samples[0].valve == VALVE_SUPPLY);
     for (int i = 1; i <= 70; i++) {
         t += 1000;
         if (i % 40 == 0) host_send(&dev, KIND_HEARTBEAT, 54, buf, msg_pack_heartbeat(&hb, buf), t);
-        int sent = c.telemetry;
-        int due = (int32_t)(t - dev.next_telemetry_us) >= 0;
         device_tick(&dev, t, &s);
         uint32_t phase = (t - opened) % 20000u;
-        uint8_t expected = phase < 10000u ? VALVE_SUPPLY : VALVE_EXHAUST;
-        CHECK(device_output_valve(&dev, t) == expected && dev.valve == VALVE_SUPPLY);
-        if (phase % 10000u == 0) {
-            edges++;
-            CHECK(c.telemetry == sent + 1 && c.last_telemetry.t_us == t && c.last_telemetry.valve == expected);
+        CHECK(device_output_valve(&dev) == (phase < 10250u ? VALVE_SUPPLY : VALVE_EXHAUST));
+    }
+    /* The samples: every edge once, at its time, in time order; the schedule's in between. */
+    int on_edges = 0, off_edges = 0;
+    for (int k = 1; k < c.telemetry; k++) {
+        const msg_telemetry_t *m = &c.samples[k];
+        CHECK(m->t_us > c.samples[k - 1].t_us);
+        uint32_t phase = (m->t_us - opened) % 20000u;
+        if (m->valve != c.samples[k - 1].valve) {
+            if (m->valve == VALVE_SUPPLY) {
+                on_edges++;
+                CHECK(phase == 0 && m->stroke_um == 110000);
+            } else {
+                off_edges++;
+                CHECK(phase == 10250u && m->stroke_um == MISSING_I32 && m->body_height_um == MISSING_I32);
+            }
         } else {
-            CHECK(c.telemetry == sent + due);
+            CHECK(m->stroke_um == 110000 && (m->t_us - 2000u) % 100000u < 1000u); /* the 10 Hz schedule */
         }
     }
-    CHECK(edges == 7);
-    /* At duty 1 the output is the commanded valve. */
-    dev.duty_ppm = 1000000;
-    CHECK(device_output_valve(&dev, opened + 15000u) == VALVE_SUPPLY);
+    CHECK(on_edges == 3 && off_edges == 3);
+    /* Below the timer's resolution the output still shows the supply's opening: its 1 us pulse. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    host_send(&dev, KIND_DISARM, 55, buf, 0, 1000);
+    host_send(&dev, KIND_CONFIGURE, 56, buf, msg_pack_configure(&cfg, buf), 1000);
+    host_send(&dev, KIND_ARM, 57, buf, 0, 1000);
+    msg_command_t tiny = {0, 20, 200000};
+    host_send(&dev, KIND_COMMAND, 58, buf, msg_pack_command(&tiny, buf), 1000);
+    c.telemetry = 0;
+    device_tick(&dev, 2000, &s);
+    CHECK(c.telemetry == 1 && c.samples[0].valve == VALVE_SUPPLY && dev.pwm_on_us == 1);
+    device_tick(&dev, 3000, &s);
+    CHECK(c.telemetry == 2 && c.samples[1].valve == VALVE_EXHAUST && c.samples[1].t_us == 2001u);
 }
 
+/* Review fixes: a duty of 0, a command for a hop long flown, a clock at MISSING, a slow line. */
 static void check_edge_cases(void) {
     capture_t c;
     device_t dev;

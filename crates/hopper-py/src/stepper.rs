@@ -29,6 +29,52 @@ pub struct PySimulator {
     in_hop: bool,
 }
 
+impl PySimulator {
+    /// `advance_to`'s work: to `t_s` or the end of the hop (past command stops when
+    /// `skip_commands`, all in one detached call so that Ctrl-C is seen however often the
+    /// robot stops), with the hop's bookkeeping.
+    fn advance_stop(&mut self, py: Python<'_>, t_s: f64, skip_commands: bool) -> PyResult<Stop> {
+        if !self.in_hop {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "begin_hop(control) first",
+            ));
+        }
+        if !t_s.is_finite() && t_s != f64::INFINITY {
+            return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                "t_s must be a time, got {t_s}"
+            )));
+        }
+        let inline = t_s - self.sim.time_s() <= INLINE_SPAN_S;
+        let sim = &mut self.sim;
+        let cancel = AtomicBool::new(false);
+        let mut run = |cancel: Option<&AtomicBool>| loop {
+            match sim.advance(t_s, cancel) {
+                Ok(Stop::Command) if skip_commands => continue,
+                other => return other,
+            }
+        };
+        // A real-time loop asks for a few milliseconds at a time, microseconds of work: it runs
+        // here. A longer stretch (a whole hop) runs on a worker, so that Ctrl-C can stop it.
+        let stop = if inline {
+            py.detach(|| run(None))
+        } else {
+            detached_with_ctrl_c(py, &cancel, || run(Some(&cancel)))
+        }
+        .map_err(|e| to_pyerr(py, e))?;
+        if matches!(stop, Stop::Interrupted) {
+            // The hop stays in progress: advancing again continues it.
+            return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(format!(
+                "interrupted at t = {} s; the hop is still in progress",
+                self.sim.time_s()
+            )));
+        }
+        if !matches!(stop, Stop::Time | Stop::Command) {
+            self.in_hop = false;
+        }
+        Ok(stop)
+    }
+}
+
 fn stop_tuple<'py>(py: Python<'py>, stop: Stop) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
     Ok(match stop {
         Stop::Hop(record) => ("hop", Some(hop_dict(py, &record)?)),
@@ -158,48 +204,15 @@ impl PySimulator {
         py: Python<'py>,
         t_s: f64,
     ) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
-        if !self.in_hop {
-            return Err(pyo3::exceptions::PyRuntimeError::new_err(
-                "begin_hop(control) first",
-            ));
-        }
-        if !t_s.is_finite() && t_s != f64::INFINITY {
-            return Err(pyo3::exceptions::PyValueError::new_err(format!(
-                "t_s must be a time, got {t_s}"
-            )));
-        }
-        let sim = &mut self.sim;
-        let cancel = AtomicBool::new(false);
-        // A real-time loop asks for a few milliseconds at a time, microseconds of work: it runs
-        // here. A longer stretch (a whole hop) runs on a worker, so that Ctrl-C can stop it.
-        let stop = if t_s - sim.time_s() <= INLINE_SPAN_S {
-            py.detach(|| sim.advance(t_s, None))
-        } else {
-            detached_with_ctrl_c(py, &cancel, || sim.advance(t_s, Some(&cancel)))
-        }
-        .map_err(|e| to_pyerr(py, e))?;
-        if matches!(stop, Stop::Interrupted) {
-            // The hop stays in progress: advancing again continues it.
-            return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(format!(
-                "interrupted at t = {} s; the hop is still in progress",
-                self.sim.time_s()
-            )));
-        }
-        if !matches!(stop, Stop::Time | Stop::Command) {
-            self.in_hop = false;
-        }
+        let stop = self.advance_stop(py, t_s, false)?;
         stop_tuple(py, stop)
     }
 
     /// Integrates to the end of the hop in progress; returns its record, or None if the robot
     /// stalled.
     fn finish_hop<'py>(&mut self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
-        loop {
-            let (kind, record) = self.advance_to(py, f64::INFINITY)?;
-            if kind != "command" {
-                return Ok(record);
-            }
-        }
+        let stop = self.advance_stop(py, f64::INFINITY, true)?;
+        Ok(stop_tuple(py, stop)?.1)
     }
 
     /// `begin_hop(control)` then `finish_hop()`.

@@ -337,6 +337,8 @@ class VirtualDevice:
         if before_us is not None:
             if last is not None:
                 t_us = max(t_us, last + 1)
+            if t_us % m.TIME_WRAP_US == m.MISSING_U32:
+                t_us += 1  # sent as MISSING - 1, it would repeat the sample before
             if t_us >= before_us:
                 return
             t_s = t_us * 1e-6

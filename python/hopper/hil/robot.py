@@ -30,8 +30,9 @@ class SimulatedRobot:
     from rest; `advance(t_s)` moves the device clock and returns the hop record when an apex
     passed (times on the device clock): the robot flies on into the next hop with the same
     control, which `set_control(control)` replaces until that hop's touchdown, as a device
-    applies the command that answers an apex report. It also stops at each valve command of
-    the hop cycle, so that the caller samples there and its log shows the command at its time.
+    applies the command that answers an apex report. It also stops at each change of the
+    commanded valve (the hop cycle's commands and the PWM's edges below duty 1), so that the
+    caller samples there and its log shows the change at its time.
     `measure(dt_s)` gives one telemetry sample: the encoder stroke (quantised) and the IR body
     height (noise, first-order low-pass). `vent()` drops the robot with the valve vented
     (disarm, fault): it comes to rest by itself."""
@@ -129,10 +130,10 @@ class SimulatedRobot:
         """Moves the device clock to `t_s` and the robot towards it; returns None once there.
         It stops earlier, and returns, at an apex: the hop record (times on the device clock),
         with the robot's next hop begun with the same control (`set_control` may change it, and
-        the next `advance` flies on); and right after a valve command of the hop cycle:
-        `{"command": valve, "time_s": t}` (the commanded valve and the device time; sample
-        there). Call it again with the same `t_s` to catch up, until it returns None. A robot
-        that stops hopping ends the hop with `stalled`."""
+        the next `advance` flies on); and right after a change of the commanded valve (a command
+        of the hop cycle, a PWM edge): `{"command": valve, "time_s": t}` (the commanded valve
+        and the device time; sample there). Call it again with the same `t_s` to catch up,
+        until it returns None. A robot that stops hopping ends the hop with `stalled`."""
         self.time_s = t_s
         if self._vented:
             if self._sim.in_hop:

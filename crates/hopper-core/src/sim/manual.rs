@@ -30,7 +30,11 @@ impl Simulation {
     /// commands do. With [`super::Timing::Closed`] the hop cycle commands nothing, so the valve
     /// is entirely the caller's (replay of logged valve commands, a device's control loop).
     pub fn command_valve(&mut self, command: Command) -> Result<()> {
-        if self.valve.command(self.t, command) {
+        let changed = self.valve.command(self.t, command);
+        if self.stop_on_command {
+            self.next_pin_edge_s = self.valve.next_pin_edge_s(self.t);
+        }
+        if changed {
             self.modes.valve = self.valve.state();
             self.count_event()?;
             self.discrete_update()?;
@@ -43,6 +47,7 @@ impl Simulation {
     /// (the valve's state at the start of a logged run).
     pub fn set_valve_now(&mut self, valve: Valve) -> Result<()> {
         self.valve.set_now(valve);
+        self.next_pin_edge_s = f64::INFINITY;
         if self.modes.valve != valve {
             self.modes.valve = valve;
             self.discrete_update()?;

@@ -386,7 +386,12 @@ impl Simulation {
             if self.command_issued {
                 // Reported at the command's instant, before the next step: the integration
                 // goes on from the same state and step size, so stopping changes no number.
+                // A caller that stops often (a PWM's edges) may never reach the step count
+                // between cancel checks: check here too.
                 self.command_issued = false;
+                if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                    return Ok(Stop::Interrupted);
+                }
                 return Ok(Stop::Command);
             }
             since_check += 1;
