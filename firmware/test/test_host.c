@@ -339,6 +339,19 @@ static void armed_with_command(device_t *dev, capture_t *c, int32_t control, uin
     host_send(dev, KIND_COMMAND, 2, buf, msg_pack_command(&cmd, buf), t);
 }
 
+/* An armed device configured as `cfg` (telemetry rate, control variable, limits) with a
+ * pending command of `control`, at t = 1000 us. */
+static void configured_with_command(device_t *dev, capture_t *c, const msg_configure_t *cfg, int32_t control) {
+    armed_with_command(dev, c, 130000, 1000);
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    host_send(dev, KIND_DISARM, 40, buf, 0, 1000);
+    host_send(dev, KIND_CONFIGURE, 41, buf, msg_pack_configure(cfg, buf), 1000);
+    host_send(dev, KIND_ARM, 42, buf, 0, 1000);
+    msg_command_t cmd = {0, control, 200000};
+    host_send(dev, KIND_COMMAND, 43, buf, msg_pack_command(&cmd, buf), 1000);
+    c->telemetry = 0;
+}
+
 static uint8_t last_fault(const capture_t *c, uint16_t *detail) {
     const frame_t *f = last_of(c, KIND_FAULT);
     msg_fault_t fault;
@@ -495,11 +508,7 @@ static void check_command_samples(void) {
     uint8_t buf[PROTO_MAX_PAYLOAD];
     msg_configure_t cfg = dev.config;
     cfg.telemetry_rate_hz = 100;
-    host_send(&dev, KIND_DISARM, 40, buf, 0, 1000);
-    host_send(&dev, KIND_CONFIGURE, 41, buf, msg_pack_configure(&cfg, buf), 1000);
-    host_send(&dev, KIND_ARM, 42, buf, 0, 1000);
-    msg_command_t cmd = {0, 130000, 200000};
-    host_send(&dev, KIND_COMMAND, 43, buf, msg_pack_command(&cmd, buf), 1000);
+    configured_with_command(&dev, &c, &cfg, 130000);
     CHECK(dev.config.telemetry_rate_hz == 100 && dev.have_pending);
     sensors_t s = {150000, 500000};
     msg_heartbeat_t hb = {0};
@@ -543,15 +552,10 @@ static void check_pwm_samples(void) {
     cfg.control_variable = 1;
     cfg.control_min = 0;
     cfg.control_max = 1000000;
-    host_send(&dev, KIND_DISARM, 50, buf, 0, 1000);
-    host_send(&dev, KIND_CONFIGURE, 51, buf, msg_pack_configure(&cfg, buf), 1000);
-    host_send(&dev, KIND_ARM, 52, buf, 0, 1000);
-    msg_command_t cmd = {0, 512500, 200000};
-    host_send(&dev, KIND_COMMAND, 53, buf, msg_pack_command(&cmd, buf), 1000);
+    configured_with_command(&dev, &c, &cfg, 512500);
     sensors_t s = {110000, 460000}; /* standing below the pressurisation stroke: opens at once */
     msg_heartbeat_t hb = {0};
     uint32_t t = 2000;
-    c.telemetry = 0;
     device_tick(&dev, t, &s);
     const uint32_t opened = t;
     CHECK(dev.valve == VALVE_SUPPLY && device_supply_duty_ppm(&dev) == 512500);
@@ -583,13 +587,7 @@ static void check_pwm_samples(void) {
     }
     CHECK(on_edges == 3 && off_edges == 3);
     /* Below the timer's resolution the output still shows the supply's opening: its 1 us pulse. */
-    armed_with_command(&dev, &c, 130000, 1000);
-    host_send(&dev, KIND_DISARM, 55, buf, 0, 1000);
-    host_send(&dev, KIND_CONFIGURE, 56, buf, msg_pack_configure(&cfg, buf), 1000);
-    host_send(&dev, KIND_ARM, 57, buf, 0, 1000);
-    msg_command_t tiny = {0, 20, 200000};
-    host_send(&dev, KIND_COMMAND, 58, buf, msg_pack_command(&tiny, buf), 1000);
-    c.telemetry = 0;
+    configured_with_command(&dev, &c, &cfg, 20);
     device_tick(&dev, 2000, &s);
     CHECK(c.telemetry == 1 && c.samples[0].valve == VALVE_SUPPLY && dev.pwm_on_us == 1);
     device_tick(&dev, 3000, &s);
