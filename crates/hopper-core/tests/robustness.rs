@@ -206,8 +206,8 @@ proptest! {
     }
 }
 
-/// Runs `hops` hops of `control` from `height`, stopping at each valve command when `stops`;
-/// the records, or the error's text.
+/// Runs three hops of `control` from `height`, stopping at each valve command when `stops`;
+/// the records and the number of command stops, or the error's text.
 fn run_stopping(
     params: &Params,
     timing: Timing,

@@ -304,8 +304,8 @@ class VirtualDevice:
 
     def tick(self, t_s: float) -> None:
         """One device tick at device time `t_s`: the hop cycle, then a telemetry sample (and one
-        at each valve command of the hop cycle since the last tick, at its own time, as the
-        reference firmware sends one at the tick it commands)."""
+        at each change of the commanded valve since the last tick, a command or a PWM edge, at
+        its own time, as the reference firmware sends one)."""
         while (record := self.robot.advance(t_s)) is not None:  # again after an apex: fly on
             if "command" in record:
                 self._telemetry(record["time_s"], before_us=round(t_s * 1e6))

@@ -100,9 +100,10 @@ class SimPlant:
             t_s = self._k * self.period_s
             record = self.robot.advance(t_s)
             if record is not None and "command" in record:
-                # A sample at the command, as a device sends one at the tick it commands: the log
-                # shows the command at its time (one on the tick shows in the tick's sample).
-                if record["time_s"] < t_s - TICK_LOOKAHEAD_S:
+                # A sample at each change of the commanded valve (a command, a PWM edge), as a
+                # device sends one: the log shows it at its time (one on the tick shows in the
+                # tick's sample).
+                if self._last_sample_s < record["time_s"] < t_s - TICK_LOOKAHEAD_S:
                     self._sample(record["time_s"], index)
                 continue
             if record is not None:

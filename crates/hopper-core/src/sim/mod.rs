@@ -92,9 +92,10 @@ pub enum Stop {
     Stalled,
     /// The cancel flag was raised.
     Interrupted,
-    /// The hop cycle has just commanded the valve (supply or exhaust; the valve acts
-    /// `valve_delay_s` later). Only with [`Simulation::set_stop_on_command`]: a device's log
-    /// samples there, so that each command shows at its own time.
+    /// The commanded valve has just changed: a command of the hop cycle (supply or exhaust;
+    /// the valve acts `valve_delay_s` later) or an edge of its PWM. Only with
+    /// [`Simulation::set_stop_on_command`]: a device's log samples there, so that each change
+    /// shows at its own time.
     Command,
 }
 
@@ -141,9 +142,10 @@ pub struct Simulation {
     sensors: Option<Sensors>,
     /// Output times requested with [`Simulation::set_probe_times`] and the outputs taken so far.
     probe: Option<manual::Probe>,
-    /// Whether [`Simulation::advance`] returns [`Stop::Command`] after each hop-cycle command.
+    /// Whether [`Simulation::advance`] returns [`Stop::Command`] at each change of the
+    /// commanded valve.
     stop_on_command: bool,
-    /// A hop-cycle command was issued and not yet reported (only with `stop_on_command`).
+    /// The commanded valve changed and it was not yet reported (only with `stop_on_command`).
     command_issued: bool,
     /// The next PWM edge of the commanded valve (infinite unless `stop_on_command`).
     next_pin_edge_s: f64,
