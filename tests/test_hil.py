@@ -171,6 +171,19 @@ def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device,
     assert summary["rx_rejected"] == 0 and summary["tx_dropped"] == 0 and summary["faults"] == []
 
 
+def test_frames_queued_before_the_host_connected_are_not_counted_as_lost(device: Device) -> None:
+    """A device streams from boot: connecting to one that has run for a while (the README's
+    order: `hopper hil --pty` first), the host reads what was queued for it, then the frames it
+    sends now. The gap between them, and the partial frame the port opened in, happened before the
+    connection: no loss on this link (it used to report thousands of frames lost)."""
+    time.sleep(3.0)  # 15 s of device time at SPEED 5: the pty and the device's queue fill up
+    run = run_control(SerialPlant(device.path, LENIENT), pd(), 3)
+    assert run.status == "ok" and run.n_hops == 3
+    stats = run.stats
+    assert stats["seq_gaps"] == 0 and stats["frames_lost"] == 0 and stats["rx_rejected"] == 0, stats
+    assert stats["rx_frames"] > 3 * 0.25 * 500
+
+
 def test_garbled_truncated_and_random_bytes_are_rejected_and_the_link_survives(device: Device) -> None:
     driver = DeviceDriver(device.path, LENIENT)
     driver.connect()

@@ -187,11 +187,17 @@ class DeviceDriver:
         """Opens the port, exchanges hellos, configures and arms. Raises LinkError on a device
         that does not answer within `timeout_s`."""
         self.link.open()
-        self._handshake()
+        self._handshake(first=True)
 
-    def _handshake(self) -> None:
+    def _handshake(self, first: bool = False) -> None:
         self._acks.clear()
         self.device_hello = None
+        # On the first connection, what arrives before the device's hello was queued before the
+        # port opened (a device streams from boot): the partial frame the port opened in, and
+        # the gap between that backlog and what the device sends now, are not losses of the run
+        # (after a reconnect they are: the run's log has that gap).
+        stats = self.link.stats
+        before = (stats.seq_gaps, stats.frames_lost, stats.rx_rejected)
         deadline = time.monotonic() + self.timeout_s
         while self.device_hello is None:
             self.link.send(
@@ -205,6 +211,8 @@ class DeviceDriver:
             self._read(0.05)
             if time.monotonic() > deadline and self.device_hello is None:
                 raise LinkError(f"no hello from a device on {self.link.url} within {self.timeout_s} s")
+        if first:
+            stats.seq_gaps, stats.frames_lost, stats.rx_rejected = before
         status = self._request(m.CONFIGURE, **self.config.fields())
         if status == m.STATUS_BUSY:
             self._request(m.DISARM)

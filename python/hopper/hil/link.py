@@ -23,7 +23,9 @@ def port_url(spec: str) -> str:
 @dataclass
 class LinkStats:
     """Counters of a link: frames sent and received, packets rejected by the framing (bad CRC,
-    COBS, length), payloads rejected by the message codec, and sequence gaps of received frames."""
+    COBS, length), payloads rejected by the message codec, and sequence gaps of received frames
+    (a `DeviceDriver` leaves out what came before the device's first hello: the backlog of a
+    device that streamed before the host connected)."""
 
     tx_frames: int = 0
     rx_frames: int = 0
