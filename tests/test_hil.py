@@ -171,17 +171,28 @@ def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device,
     assert summary["rx_rejected"] == 0 and summary["tx_dropped"] == 0 and summary["faults"] == []
 
 
-def test_frames_queued_before_the_host_connected_are_not_counted_as_lost(device: Device) -> None:
+def test_frames_queued_before_the_host_connected_are_not_counted_as_lost(
+    device: Device, tmp_path: Path
+) -> None:
     """A device streams from boot: connecting to one that has run for a while (the README's
     order: `hopper hil --pty` first), the host reads what was queued for it, then the frames it
     sends now. The gap between them, and the partial frame the port opened in, happened before the
-    connection: no loss on this link (it used to report thousands of frames lost)."""
+    connection: no loss on this link (it used to report thousands of frames lost), and none of
+    them goes to the log."""
     time.sleep(3.0)  # 15 s of device time at SPEED 5: the pty and the device's queue fill up
-    run = run_control(SerialPlant(device.path, LENIENT), pd(), 3)
-    assert run.status == "ok" and run.n_hops == 3
-    stats = run.stats
-    assert stats["seq_gaps"] == 0 and stats["frames_lost"] == 0 and stats["rx_rejected"] == 0, stats
-    assert stats["rx_frames"] > 3 * 0.25 * 500
+    for k in range(2):  # the second run: the device as the first run left it (disarmed, vented)
+        with RunLog(tmp_path / f"run{k}.parquet", source="serial") as log:
+            run = run_control(SerialPlant(device.path, LENIENT), pd(), 3, log=log)
+        assert run.status == "ok" and run.n_hops == 3
+        stats = run.stats
+        assert stats["seq_gaps"] == 0 and stats["frames_lost"] == 0 and stats["rx_rejected"] == 0, stats
+        assert stats["rx_frames"] > 3 * 0.25 * 500
+        # The log starts with this connection (no stretch of the past, no jump in time), the
+        # robot standing: a vented robot came to rest on its bottom stop, not on trapped air.
+        samples = read_log(tmp_path / f"run{k}.parquet")[0]
+        assert np.diff(samples["t_s"]).max() < 0.01
+        assert abs(samples["stroke_m"][0]) < 1e-3, samples["stroke_m"][:3]
+        time.sleep(1.0)
 
 
 def test_garbled_truncated_and_random_bytes_are_rejected_and_the_link_survives(device: Device) -> None:
@@ -432,6 +443,16 @@ def test_at_any_telemetry_rate_the_sim_plant_gives_each_hop_its_control(rate_hz:
     assert run.status == "ok"
     np.testing.assert_allclose(run.hops["control"], DUTIES)
     np.testing.assert_allclose(run.hops["apex_time_s"] - plant.period_s, ref.hops["apex_time_s"], atol=1e-4)
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_read_log_reads_a_log_without_hops(tmp_path: Path, suffix: str) -> None:
+    """A drop test's log has no hops file (`hopper identify --make-log --experiment drop`)."""
+    from hopper.identify import record_log, write_log
+
+    path = write_log(record_log(PARAMS, "drop", duration_s=0.5, height_m=0.1), tmp_path / f"drop{suffix}")
+    samples, hops, _ = read_log(path)
+    assert hops == {} and samples["t_s"].size == 251
 
 
 def test_in_duty_mode_the_sim_plant_log_shows_each_pwm_edge_at_its_time(tmp_path: Path) -> None:

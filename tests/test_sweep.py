@@ -120,13 +120,14 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
     part = tmp_path / "part"
     report = sweep.run_sweep(SPEC, part, quiet=True)
     (part / "part-000001.parquet").unlink()
-    (part / "part-000002.parquet.tmp-123").write_bytes(b"half a file")
+    (part / "part-000002.parquet.tmp-123").write_bytes(b"half a file")  # an older version's name
+    (part / ".part-000002.parquet.tmp-124").write_bytes(b"half a file")
     with pytest.raises(ParameterError, match="resume"):
         sweep.run_sweep(SPEC, part, quiet=True)
     report = sweep.run_sweep(SPEC, part, resume=True, quiet=True)
     assert report.chunks_run == 1 and report.chunks_skipped == 2
     assert_same(rows(full), rows(part))
-    assert not list(part.glob("*.tmp-*"))
+    assert not [p.name for p in part.iterdir() if "tmp-" in p.name]
     with pytest.raises(ParameterError, match="different sweep"):
         sweep.run_sweep({**SPEC, "seed": 10}, part, resume=True, quiet=True)
 
@@ -525,6 +526,10 @@ def test_a_chunk_write_that_fails_midway_leaves_no_part_and_resumes(tmp_path, mo
         sweep.run_sweep(SPEC, out, quiet=True)
     monkeypatch.setattr(pq, "write_table", real_write)
     assert len(calls) == 2
+    # The half file is gone at once, and was hidden while it lived (dataset readers skip dot
+    # files): a reader of the folder never counts it.
+    assert not [p.name for p in out.iterdir() if "tmp-" in p.name]
+    assert all(Path(c).name.startswith(".part-") for c in calls), calls
     parts = sorted(p.name for p in out.glob("part-*.parquet"))
     assert parts == ["part-000000.parquet"], parts
     for part in out.glob("part-*.parquet"):
@@ -666,3 +671,14 @@ def test_iter_runs_takes_a_spec_or_its_dict() -> None:
     from_dict = list(sweep.iter_runs(SPEC))
     assert len(from_dict) == spec.n_runs
     assert from_dict == list(sweep.iter_runs(spec))
+
+
+def test_a_base_file_that_cannot_be_read_is_a_parameter_error_naming_base(tmp_path) -> None:
+    with pytest.raises(ParameterError, match="cannot read") as info:
+        sweep.SweepSpec.from_dict({"base": str(tmp_path / "nosuch.toml"), "hops": 5, "controls": [0.13]})
+    assert info.value.name == "base"
+
+
+def test_reading_a_folder_that_does_not_exist_says_so(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="no folder"):
+        sweep.read(tmp_path / "nosuch")

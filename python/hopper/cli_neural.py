@@ -107,7 +107,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"out": args.out, **metrics}))
     else:
-        print(f"{model.network!r}")
+        net = model.network
+        sizes = "-".join(str(n) for n in net.layer_sizes)
+        print(f"net {sizes}, inputs {', '.join(net.inputs)}, control {net.control_variable}")
         print(
             f"{metrics['method']}: {metrics['epochs']} epochs in {metrics['seconds']:.1f} s, "
             f"stopped by {metrics['stop_reason']}; control RMSE train {metrics['rmse_train']:.4g}, "

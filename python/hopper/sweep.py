@@ -413,6 +413,8 @@ def _base_params(base: str) -> _core.Params:
         return load_params(base)
     except ParameterError as err:
         raise _bad("base", str(err)) from err
+    except OSError as err:  # a file that is missing or cannot be read
+        raise _bad("base", str(err)) from err
 
 
 def _integer(data: Mapping[str, Any], name: str, default: int, minimum: int, maximum: int = 2**63 - 1) -> int:
@@ -549,8 +551,9 @@ def _folder(name: str, value: Any) -> Path:
 
 def _temporary(final: Path) -> Path:
     """Where `final` is written before its rename: whole or not at all (`_prepare` removes the
-    leftovers of a crash)."""
-    return final.with_name(f"{final.name}.tmp-{os.getpid()}")
+    leftovers of a crash). Hidden: dataset readers (pyarrow, polars) skip names that start with
+    a dot, so a part being written is never read as data."""
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}")
 
 
 def _write_chunk(spec: SweepSpec, out: Path, chunk: int, threads: int) -> int:
@@ -559,8 +562,11 @@ def _write_chunk(spec: SweepSpec, out: Path, chunk: int, threads: int) -> int:
     table = _chunk_table(spec, chunk, threads)
     final = _part(out, chunk)
     tmp = _temporary(final)
-    pq.write_table(table, tmp)
-    os.replace(tmp, final)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)  # a write stopped by Ctrl-C leaves nothing behind
     return int(np.count_nonzero(table.column("hop").to_numpy() >= 0))
 
 
@@ -594,8 +600,8 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
             os.replace(tmp, marker)
     except OSError as err:
         raise _bad("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
-    for stale in out.glob("*.tmp-*"):
-        stale.unlink()
+    for stale in [*out.glob(".*.tmp-*"), *out.glob("*.tmp-*")]:  # this version's, and older ones
+        stale.unlink(missing_ok=True)
     return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]
 
 
@@ -764,7 +770,10 @@ def read(out: str | os.PathLike[str]) -> Any:
     """The sweep's rows as one `pyarrow.Table`, ordered by run and hop."""
     import pyarrow.parquet as pq
 
-    parts = sorted(_folder("out", out).glob("part-*.parquet"))
+    folder = _folder("out", out)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no folder {out}: give the --out folder of a sweep or a dataset")
+    parts = sorted(folder.glob("part-*.parquet"))
     if not parts:
         raise FileNotFoundError(f"no sweep parts in {out}")
     table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])

@@ -22,7 +22,8 @@ fn invalid(name: &str, reason: String) -> HopperError {
     }
 }
 
-fn valve_from_code(code: i64) -> Result<Valve, HopperError> {
+/// A valve code (0 closed, 1 supply, 2 exhaust) as a state; an error naming `valve` otherwise.
+pub(crate) fn valve_from_code(code: i64) -> Result<Valve, HopperError> {
     match code {
         0 => Ok(Valve::Closed),
         1 => Ok(Valve::Supply),

@@ -273,6 +273,25 @@ impl PySimulator {
     fn in_hop(&self) -> bool {
         self.in_hop
     }
+
+    /// Sets the physical valve now, without delay, dropping pending commands and PWM: 0 closed,
+    /// 1 supply, 2 exhaust. With `timing="closed"` the hop cycle commands nothing, so the valve
+    /// stays as set (a robot vented on a fault: 2).
+    fn set_valve_now(&mut self, py: Python<'_>, valve: &Bound<'_, PyAny>) -> PyResult<()> {
+        let code = match valve.extract::<i64>() {
+            Ok(v) if !is_bool(valve)? => v,
+            _ => {
+                let reason = format!("must be 0 closed, 1 supply or 2 exhaust, got {}", valve.repr()?);
+                let error = HopperError::InvalidParameter {
+                    name: "valve".to_string(),
+                    reason,
+                };
+                return Err(to_pyerr(py, error));
+            }
+        };
+        let state = crate::replay::valve_from_code(code).map_err(|e| to_pyerr(py, e))?;
+        self.sim.set_valve_now(state).map_err(|e| to_pyerr(py, e))
+    }
 }
 
 impl PySimulator {

@@ -173,6 +173,7 @@ class DeviceDriver:
         self._reset_pending = False
         self._device_hop: int | None = None  # telemetry's hop index (u16) since the last (re)arm
         self._device_epoch = 0  # counts the times the device's clock and hop index may have restarted
+        self._backlog = False  # connecting: telemetry before the device's hello is stale
         self._command_seq: int | None = None
         self._rx_seq: int | None = None  # the sequence number of the last message dispatched
         self._command_status: int | None = None
@@ -195,7 +196,10 @@ class DeviceDriver:
         # On the first connection, what arrives before the device's hello was queued before the
         # port opened (a device streams from boot): the partial frame the port opened in, and
         # the gap between that backlog and what the device sends now, are not losses of the run
-        # (after a reconnect they are: the run's log has that gap).
+        # (after a reconnect they are: the run's log has that gap). Its telemetry is not passed
+        # on either: a log would start with a stretch of the past (a robot as the last run left
+        # it) and a jump in time.
+        self._backlog = first
         stats = self.link.stats
         before = (stats.seq_gaps, stats.frames_lost, stats.rx_rejected)
         deadline = time.monotonic() + self.timeout_s
@@ -343,6 +347,10 @@ class DeviceDriver:
     def _dispatch(self, msg: m.Message) -> None:
         f = msg.fields
         prev_seq, self._rx_seq = self._rx_seq, msg.seq
+        if self._backlog and msg.kind != m.HELLO:
+            # Queued before this connection: an old run's telemetry, hop reports, acks (whose
+            # sequence numbers a new link repeats) and the fault of a host that went away.
+            return
         if msg.kind == m.TELEMETRY:
             if self._telemetry_restarted(f["t_us"], f["flags"]):
                 self._rebooted(msg.seq, prev_seq, rearm=self._armed)
@@ -402,6 +410,7 @@ class DeviceDriver:
             self._acks[f["acked_seq"]] = f
         elif msg.kind == m.HELLO and f["role"] == m.ROLE_DEVICE:
             self.device_hello = f
+            self._backlog = False
 
     def _hop_record(self, f: dict[str, int]) -> dict[str, Any]:
         t = self._event_time_s

@@ -120,19 +120,24 @@ class RunLog:
 
 
 def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, str]]:
-    """A log's telemetry columns, hop columns and metadata (empty for CSV)."""
+    """A log's telemetry columns, hop columns and metadata (empty for CSV). A log without its
+    hops file (a drop test's, `hopper identify --make-log --experiment drop`) has no hop
+    columns."""
     p = Path(path)
     if p.suffix == ".parquet":
         samples = pq.read_table(p)
-        hops = pq.read_table(hops_path(p))
+        hops_file = hops_path(p)
+        hops = pq.read_table(hops_file) if hops_file.exists() else None
         meta = {k.decode(): v.decode() for k, v in (samples.schema.metadata or {}).items()}
         return (
             {c: samples[c].to_numpy() for c in samples.column_names},
-            {c: hops[c].to_numpy() for c in hops.column_names},
+            {} if hops is None else {c: hops[c].to_numpy() for c in hops.column_names},
             meta,
         )
 
     def load(q: Path) -> dict[str, np.ndarray]:
+        if q != p and not q.exists():
+            return {}
         with q.open() as f:
             rows = list(csv.reader(f))
         header, body = rows[0], rows[1:]

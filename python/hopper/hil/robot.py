@@ -115,6 +115,10 @@ class SimulatedRobot:
         self._sim = _core.Simulator(
             self.params, timing="closed", initial_foot_height_m=height, hop_timeout_s=1.0
         )
+        # Vented: the chamber open to the atmosphere (no hop-cycle commands with timing
+        # "closed"), so the robot comes to rest standing on its bottom stop, as a real one does;
+        # sealed, it would rest on the trapped air, and the next arm's reset would jump.
+        self._sim.set_valve_now(2)
         self._sim.begin_hop(0.0)
         self._offset_s = self.time_s
         self._vented = True

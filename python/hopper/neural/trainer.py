@@ -6,6 +6,7 @@ import json
 import math
 import numbers
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -308,7 +309,9 @@ def train(
     sizes = [data.x.shape[1], *[int(h) for h in settings.hidden], 1]
     weights = _init(sizes, settings.seed)
     epochs = settings.epoch_limit
-    bar = tqdm(total=epochs, unit="epoch", disable=not progress, leave=False, dynamic_ncols=True)
+    # A bar only on a terminal, as the sweep's: piped to a file it would fill it with updates.
+    shown = progress and sys.stderr.isatty()
+    bar = tqdm(total=epochs, unit="epoch", disable=not shown, leave=False, dynamic_ncols=True)
 
     def report(entry: dict[str, float]) -> None:
         shown = {"mse": f"{entry['mse']:.3g}"}
