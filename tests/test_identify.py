@@ -803,3 +803,20 @@ def test_a_closed_loop_log_of_the_sim_plant_gives_back_its_robot(
     np.testing.assert_allclose(result.values, [100.0, 0.010], rtol=rtol)
     assert not result.warnings, result.warnings
     assert result.rms["log0.stroke_m"] < misfit * 1e-4 / np.sqrt(12)
+
+
+def test_the_reported_cost_is_the_objective_the_fit_minimised(hops_log) -> None:
+    """With the robust loss, the plain sum of squares at the fit may exceed the start's (it did
+    from the truth: 3776 -> 3777); the reported cost is the loss the fit minimised."""
+    from scipy.optimize import least_squares
+
+    from hopper.identify.fit import _objective
+
+    rng = np.random.default_rng(0)
+    r = rng.normal(0.0, 4.0, 500)
+    for loss in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
+        # Residuals that do not depend on x: scipy's reported cost is its loss of r.
+        expected = least_squares(lambda x: r + 0.0 * x[0], [0.0], loss=loss, f_scale=3.0, max_nfev=1).cost
+        assert _objective(r, loss, 3.0) == pytest.approx(expected, rel=1e-12), loss
+    result = identify([hops_log], ["ground_damping_n_s_m"], TRUTH)  # from the truth itself
+    assert result.cost <= result.start_cost

@@ -34,6 +34,20 @@ HORIZONS = (0.15, 0.3, 0.5, 1.0)
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 
 
+def _objective(r: np.ndarray, loss: str, f_scale: float) -> float:
+    """The cost least_squares minimises: 0.5 f^2 sum rho((r / f)^2), rho the loss (scipy's
+    formulas; 0.5 sum r^2 for "linear")."""
+    z = (np.asarray(r, dtype=np.float64) / f_scale) ** 2
+    rho = {
+        "linear": lambda: z,
+        "soft_l1": lambda: 2.0 * (np.sqrt(1.0 + z) - 1.0),
+        "huber": lambda: np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0),
+        "cauchy": lambda: np.log1p(z),
+        "arctan": lambda: np.arctan(z),
+    }[loss]()
+    return float(0.5 * f_scale**2 * np.sum(rho))
+
+
 @dataclass
 class Channel:
     """One measured signal of one log in the fit, with its noise scale."""
@@ -61,8 +75,8 @@ class Identification:
     reasons: list[str]
     correlated_pairs: list[tuple[str, str, float]]
     singular_values: np.ndarray
-    cost: float
-    start_cost: float
+    cost: float  # the objective the fit minimised (the robust loss's, noise units), at the fit
+    start_cost: float  # ... and at the start values
     rms: dict[str, float]
     nfev: int
     njev: int
@@ -613,8 +627,8 @@ def identify(
         reasons=reasons,
         correlated_pairs=pairs,
         singular_values=sv,
-        cost=float(0.5 * np.sum(r**2)),
-        start_cost=float(0.5 * np.sum(r0**2)),
+        cost=_objective(r, loss, f_scale),
+        start_cost=_objective(r0, loss, f_scale),
         rms=rms_out,
         nfev=obj.nfev,
         njev=njev,
