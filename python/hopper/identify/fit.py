@@ -38,13 +38,16 @@ def _objective(r: np.ndarray, loss: str, f_scale: float) -> float:
     """The cost least_squares minimises: 0.5 f^2 sum rho((r / f)^2), rho the loss (scipy's
     formulas; 0.5 sum r^2 for "linear")."""
     z = (np.asarray(r, dtype=np.float64) / f_scale) ** 2
-    rho = {
-        "linear": lambda: z,
-        "soft_l1": lambda: 2.0 * (np.sqrt(1.0 + z) - 1.0),
-        "huber": lambda: np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0),
-        "cauchy": lambda: np.log1p(z),
-        "arctan": lambda: np.arctan(z),
-    }[loss]()
+    if loss == "soft_l1":
+        rho = 2.0 * (np.sqrt(1.0 + z) - 1.0)
+    elif loss == "huber":
+        rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
+    elif loss == "cauchy":
+        rho = np.log1p(z)
+    elif loss == "arctan":
+        rho = np.arctan(z)
+    else:
+        rho = z
     return float(0.5 * f_scale**2 * np.sum(rho))
 
 
