@@ -32,7 +32,9 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ParameterError(f"{name} must be an integer, got {value!r}", name)
     if not minimum <= int(value) <= maximum:
-        raise ParameterError(f"{name} must lie in [{minimum}, {maximum}], got {value}", name)
+        # The default maximum is a storage limit, not a range a user picks: left out.
+        limits = f"be >= {minimum}" if maximum >= 2**63 - 1 else f"lie in [{minimum}, {maximum}]"
+        raise ParameterError(f"{name} must {limits}, got {value}", name)
     return int(value)
 
 

@@ -311,8 +311,8 @@ def fewest_hops(
     for k in range(1, max_hops + 1):
         if lo < h_lo or hi > h_hi:
             raise ParameterError(
-                f"after {k - 1} hop(s) the apex can reach [{lo:.4g}, {hi:.4g}] m, beyond the one-hop "
-                f"map's start heights [{h_lo:g}, {h_hi:g}] m: extend heights_m",
+                f"hop_map: after {k - 1} hop(s) the apex can reach [{lo:.4g}, {hi:.4g}] m, beyond "
+                f"the one-hop map's start heights [{h_lo:g}, {h_hi:g}] m: extend heights_m",
                 "hop_map",
             )
         grid = np.linspace(lo, hi, 9) if hi > lo else np.array([lo])

@@ -98,7 +98,8 @@ def _points(setpoint: SetpointLike) -> list[tuple[float, float]]:
             )
         if not (np.isfinite(height) and 0.0 < height <= MAX_HEIGHT_M):
             raise ParameterError(
-                f"setpoint: height {i} must lie in (0, {MAX_HEIGHT_M:g}] m, got {height:g}", "setpoint"
+                f"setpoint: the height of step {i} must lie in (0, {MAX_HEIGHT_M:g}] m, got {height:g}",
+                "setpoint",
             )
         points.append((at, height))
     return points

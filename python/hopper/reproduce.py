@@ -328,20 +328,27 @@ def monte_carlo(
         "PID, duty, 0.20 m": (PID(setpoint=0.2, kp=3.0, ki=2.0, initial=0.8), "duty"),
         "PID, duty, 0.15 m": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.8), "duty"),
     }
-    mc = analysis.closed_loop_monte_carlo(params, controllers, runs=runs, hops=30, seed=seed)
+    hops = 30
+    mc = analysis.closed_loop_monte_carlo(params, controllers, runs=runs, hops=hops, seed=seed)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(11, 4))
-    bins = np.arange(0.5, 31.5, 1.0)
+    # The runs that never settle are a bar of their own, past the last hop: for the stroke laws
+    # they are the half of the robots the figure is about.
+    unsettled_x = hops + 2
+    bins = np.append(np.arange(0.5, hops + 1.5, 1.0), [unsettled_x - 0.5, unsettled_x + 0.5])
     _grouped_hist(
         ax,
         {
-            f"{name} ({np.isfinite(h).mean():.0%} settled)": h[np.isfinite(h)]
+            f"{name} ({np.isfinite(h).mean():.0%} settled)": np.where(np.isfinite(h), h, unsettled_x)
             for name, h in mc.hops_to_settle.items()
         },
         bins,
     )
+    ticks = [1, 5, 10, 15, 20, 25, hops, unsettled_x]
+    ax.set_xticks(ticks, [str(t) for t in ticks[:-1]] + ["not\nsettled"])
+    ax.axvline(hops + 1, color="0.6", lw=0.8)
     ax.set(
-        xlabel="hops to settle (+-5 % or +-1 cm)",
+        xlabel=f"hops to settle (+-5 % or +-1 cm, staying there to hop {hops})",
         ylabel="runs",
         title=f"Closed-loop Monte-Carlo, {runs} robots +-10 %",
     )

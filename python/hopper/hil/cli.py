@@ -159,7 +159,8 @@ def cmd_control(args: argparse.Namespace) -> int:
     else:
         for i, (h, u) in enumerate(zip(summary["measured_apex_m"], summary["control"], strict=True)):
             print(f"hop {i:3d}  control {u:.5f}  measured apex {h:.4f} m")
-        print(f"status: {run.status}; {run.samples} telemetry samples; link {summary['link']}")
+        link = f"; link {summary['link']}" if summary["link"] else ""
+        print(f"status: {run.status}; {run.samples} telemetry samples{link}")
     if args.plot:
         print(f"plot saved to {args.plot}", file=sys.stderr if args.json else sys.stdout)
     if interrupted:

@@ -55,7 +55,7 @@ impl Schedule {
             if !(height.is_finite() && height > 0.0 && height <= 10.0) {
                 return Err(HopperError::invalid(
                     "setpoint",
-                    format!("height {i} must lie in (0, 10] m, got {height}"),
+                    format!("the height of step {i} must lie in (0, 10] m, got {height}"),
                 ));
             }
         }
