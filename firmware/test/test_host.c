@@ -603,13 +603,8 @@ static void check_edge_cases(void) {
     uint16_t detail = 0;
     /* Duty mode, duty 0: the supply never opens (telemetry says exhaust), so no "supply open
      * without a lift-off" fault follows; the robot does not hop and the hop stalls (code 2). */
-    armed_with_command(&dev, &c, 130000, 1000);
-    host_send(&dev, KIND_DISARM, 3, buf, 0, 1000);
     msg_configure_t duty = {100, 200, 1, 0, 1000000};
-    host_send(&dev, KIND_CONFIGURE, 4, buf, msg_pack_configure(&duty, buf), 1000);
-    host_send(&dev, KIND_ARM, 5, buf, 0, 1000);
-    msg_command_t zero = {0, 0, 200000};
-    host_send(&dev, KIND_COMMAND, 6, buf, msg_pack_command(&zero, buf), 1000);
+    configured_with_command(&dev, &c, &duty, 0);
     sensors_t s = {110000, 348000}; /* below the pressurisation stroke */
     uint32_t t = 1000;
     for (int i = 0; i < 6000 && dev.armed; i++) {
