@@ -411,9 +411,7 @@ def _base_params(base: str) -> _core.Params:
     """The base preset or file, read anew (a file edited between two sweeps is seen)."""
     try:
         return load_params(base)
-    except ParameterError as err:
-        raise _bad("base", str(err)) from err
-    except OSError as err:  # a file that is missing or cannot be read
+    except (ParameterError, OSError) as err:  # a bad preset or file, or one that cannot be read
         raise _bad("base", str(err)) from err
 
 
@@ -600,8 +598,8 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
             os.replace(tmp, marker)
     except OSError as err:
         raise _bad("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
-    for stale in [*out.glob(".*.tmp-*"), *out.glob("*.tmp-*")]:  # this version's, and older ones
-        stale.unlink(missing_ok=True)
+    for stale in out.glob("*.tmp-*"):  # hidden names too (pathlib's * matches a leading dot)
+        stale.unlink()
     return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]
 
 
