@@ -142,3 +142,11 @@ def test_replace_takes_numpy_scalars_but_not_bools() -> None:
     for bad in (True, [1.0], None, 1 + 2j):
         with pytest.raises(ParameterError, match="body_mass_kg"):
             params.replace(body_mass_kg=bad)
+
+
+def test_a_malformed_parameter_file_names_the_file(tmp_path) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text("stroke_m = \n")
+    with pytest.raises(hopper.ParameterError, match=r"robot\.toml") as info:
+        hopper.Params.from_toml(path)
+    assert info.value.name == "toml"

@@ -682,3 +682,10 @@ def test_a_base_file_that_cannot_be_read_is_a_parameter_error_naming_base(tmp_pa
 def test_reading_a_folder_that_does_not_exist_says_so(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="no folder"):
         sweep.read(tmp_path / "nosuch")
+
+
+def test_a_spec_file_with_a_syntax_error_names_the_file(tmp_path) -> None:
+    path = tmp_path / "spec.toml"
+    path.write_text("hops = 5\ncontrols = [0.13\n")
+    with pytest.raises(ParameterError, match=r"spec\.toml: Unclosed array"):
+        sweep.SweepSpec.from_toml(path)

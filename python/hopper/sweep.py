@@ -168,7 +168,10 @@ class SweepSpec:
         if not isinstance(path, (str, os.PathLike)):
             raise ParameterError(f"path must be a spec file's path, got {path!r:.80}", "path")
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            try:
+                data = tomllib.load(f)
+            except tomllib.TOMLDecodeError as err:
+                raise ParameterError(f"sweep spec {path}: {err}", "path") from err
         base = data.get("base", "default")
         if isinstance(base, str) and not os.path.isabs(base):
             beside = Path(path).resolve().parent / base

@@ -1,7 +1,7 @@
 //! `Params`: the parameter set as a Python object (immutable; `replace` makes a new one).
 
 use hopper_core::params::{self, ParamValue, FIELDS};
-use hopper_core::Params;
+use hopper_core::{HopperError, Params};
 use pyo3::exceptions::PyAttributeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyString};
@@ -53,7 +53,17 @@ impl PyParams {
         let text = std::fs::read_to_string(&path).map_err(|e| {
             pyo3::exceptions::PyOSError::new_err(format!("cannot read {}: {e}", path.display()))
         })?;
-        Self::from_toml_str(py, &text)
+        // The error names the file as well as the field: a run may read several.
+        Params::from_toml_str(&text)
+            .map(|inner| PyParams { inner })
+            .map_err(|e| match e {
+                HopperError::InvalidParameter { name, reason } => HopperError::InvalidParameter {
+                    name,
+                    reason: format!("{} ({})", reason, path.display()),
+                },
+                other => other,
+            })
+            .map_err(|e| to_pyerr(py, e))
     }
 
     /// The TOML text of a shipped preset, comments included.
