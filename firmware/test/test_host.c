@@ -504,10 +504,8 @@ static void check_ir_filter(void) {
 static void check_command_samples(void) {
     device_t dev;
     capture_t c;
-    armed_with_command(&dev, &c, 130000, 1000);
     uint8_t buf[PROTO_MAX_PAYLOAD];
-    msg_configure_t cfg = dev.config;
-    cfg.telemetry_rate_hz = 100;
+    msg_configure_t cfg = {100, 200, 0, 120000, 145000}; /* 100 Hz, stroke mode, its limits */
     configured_with_command(&dev, &c, &cfg, 130000);
     CHECK(dev.config.telemetry_rate_hz == 100 && dev.have_pending);
     sensors_t s = {150000, 500000};
@@ -545,13 +543,9 @@ static void check_command_samples(void) {
 static void check_pwm_samples(void) {
     device_t dev;
     capture_t c;
-    armed_with_command(&dev, &c, 130000, 1000);
     uint8_t buf[PROTO_MAX_PAYLOAD];
-    msg_configure_t cfg = dev.config;
-    cfg.telemetry_rate_hz = 10; /* the schedule's samples 100 ms apart: the edges' stand out */
-    cfg.control_variable = 1;
-    cfg.control_min = 0;
-    cfg.control_max = 1000000;
+    /* Duty mode at 10 Hz: the schedule's samples 100 ms apart, so the edges' stand out. */
+    msg_configure_t cfg = {10, 200, 1, 0, 1000000};
     configured_with_command(&dev, &c, &cfg, 512500);
     sensors_t s = {110000, 460000}; /* standing below the pressurisation stroke: opens at once */
     msg_heartbeat_t hb = {0};

@@ -70,7 +70,7 @@ class SimPlant:
         self.period_s = 1.0 / rate
         self._k = 0  # the next sample tick
         self._samples = 0  # samples taken, ticks and commands
-        self._last_sample_s = 0.0
+        self._last_sample_s = -self.period_s  # as if a sample came a period before the first
         self._sink: SampleSink | None = None
 
     def start(self, sink: SampleSink) -> None:
@@ -88,7 +88,6 @@ class SimPlant:
             # The robot at rest before the first command, as a device logs it from boot; the
             # command is taken at the next tick, as a device takes it, so that a replay (hopper
             # identify) sees when it came.
-            self._last_sample_s = -self.period_s
             self._sample(0.0, index)
             self._k = 1
             self.robot.advance(self.period_s)
