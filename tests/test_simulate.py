@@ -117,6 +117,19 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
             lambda p: hopper.simulate_many([p], hops=1, control=0.13, exhaust_delay_after_liftoff_s=True),
             "exhaust_delay_after_liftoff_s",
         ),
+        # Controls are checked as simulate checks them: a short list is not stretched, a bool
+        # is not 1.0.
+        (lambda p: hopper.simulate_many([p], hops=5, control=[0.1, 0.12]), "control"),
+        (lambda p: hopper.simulate_many([p], hops=2, control=True), "control"),
+        (lambda p: hopper.simulate_many([p], hops=2, control=[[0.1, np.nan]]), "control"),
+        (lambda p: hopper.simulate_many([p], hops=2, control=[[0.1], [0.1, 0.2]]), "control"),
+        (lambda p: hopper.simulate_many([p], hops=2, control=np.zeros((1, 1, 1))), "control"),
+        # An empty batch checks its arguments too.
+        (lambda p: hopper.simulate_many([], hops=3, control="x"), "control"),
+        (lambda p: hopper.simulate_many([], hops=3, control=0.1, threads=-5), "threads"),
+        (lambda p: hopper.simulate_many([], hops=3, control=0.1, timing="bogus"), "timing"),
+        (lambda p: hopper.simulate_many([], hops=3, control=0.1, method="euler"), "method"),
+        (lambda p: hopper.simulate_many([], hops=2**70, control=0.1), "hops"),
         (lambda p: hopper.Simulator(p, sensors="x"), "sensors"),
         (lambda p: hopper.Simulator(p, sensors=Sensors(ir_rate_hz=1e9)), "ir_rate_hz"),
         (lambda p: hopper.Simulator(p, seed=2**64), "seed"),
@@ -127,6 +140,26 @@ def test_bad_batch_and_stepper_arguments_name_them(call, name: str) -> None:
     with pytest.raises(ParameterError, match=name) as info:
         call(hopper.Params.default())
     assert info.value.name == name
+
+
+def test_simulate_many_takes_the_controls_simulate_takes() -> None:
+    p = hopper.Params.default()
+    rows = [[0.12] * 4, [0.13, 0.13, 0.14, 0.14]]
+    runs = hopper.simulate_many([p, p], hops=4, control=rows, threads=1)
+    for run, row in zip(runs, rows, strict=True):
+        alone = hopper.simulate(p, hops=4, control=row)
+        np.testing.assert_array_equal(run.hops["apex_foot_height_m"], alone.hops["apex_foot_height_m"])
+    with pytest.raises(ParameterError, match=r"2 values per run for 5 hops") as info:
+        hopper.simulate_many([p], hops=5, control=[0.1, 0.12])
+    assert info.value.name == "control"
+    with pytest.raises(ParameterError, match=r"control\[1\]\[0\] must be finite"):
+        hopper.simulate_many([p, p], hops=1, control=[[0.12], [np.inf]])
+
+
+def test_a_count_above_64_bits_names_the_limit() -> None:
+    with pytest.raises(ParameterError, match=r"hops must be at most 18446744073709551615") as info:
+        hopper.simulate(hopper.Params.default(), hops=2**70, control=0.1)
+    assert info.value.name == "hops"
 
 
 def test_controls_are_any_real_numbers_and_only_those() -> None:

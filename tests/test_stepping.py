@@ -455,3 +455,115 @@ def test_the_simulator_takes_the_seeds_and_numbers_simulate_takes() -> None:
     wrapped = hopper.Simulator(PARAMS, sensors=Sensors(), seed=-1).hop(np.float64(0.13))
     same = hopper.Simulator(PARAMS, sensors=Sensors(), seed=2**64 - 1).hop(Fraction(13, 100))
     assert wrapped["measured_apex_m"] == same["measured_apex_m"]
+
+
+def test_a_simulator_that_failed_raises_its_failure_again() -> None:
+    sim = hopper.Simulator(PARAMS, max_steps_per_hop=20)
+    with pytest.raises(hopper.SolverError) as first:
+        sim.hop(0.13)
+    assert sim.failed and not hopper.Simulator(PARAMS).failed
+    kind = type(first.value)
+    for call in (
+        sim.finish_hop,
+        lambda: sim.hop(0.13),
+        lambda: sim.begin_hop(0.13),
+        lambda: sim.set_control(0.13),
+        lambda: sim.advance_to(1.0),
+        lambda: sim.set_valve_now(2),
+        lambda: hopper._core.hop_many([sim], [0.13]),
+    ):
+        with pytest.raises(kind, match="failed earlier") as again:
+            call()
+        assert again.value.t == first.value.t
+        assert again.value.state == first.value.state
+
+
+def test_advance_to_takes_times_only() -> None:
+    sim = hopper.Simulator(PARAMS)
+    sim.begin_hop(0.13)
+    assert sim.advance_to(0.1) == ("time", None)
+    # A time already passed leaves the robot where it is.
+    assert sim.advance_to(0.05) == ("time", None) and sim.time_s == 0.1
+    for bad in (float("nan"), float("-inf"), True, "0.2", None):
+        with pytest.raises(hopper.ParameterError, match="t_s") as info:
+            sim.advance_to(bad)
+        assert info.value.name == "t_s"
+    assert sim.time_s == 0.1 and sim.in_hop
+
+
+def test_hop_many_names_bad_controls_threads_and_repeated_robots() -> None:
+    a, b = hopper.Simulator(PARAMS), hopper.Simulator(PARAMS)
+    for args, name in (
+        (([a, b], [True, 0.13]), "controls"),
+        (([a, b], [0.13, "x"]), "controls"),
+        (([a, b], [0.13, 0.13], -1), "threads"),
+        (([a, a], [0.13, 0.13]), "simulators"),
+    ):
+        with pytest.raises(hopper.ParameterError, match=name) as info:
+            hopper._core.hop_many(*args)
+        assert info.value.name == name
+    assert a.time_s == b.time_s == 0.0
+
+
+def test_the_vector_environment_reports_what_the_sync_vector_environment_does() -> None:
+    from hopper.gym import VectorHopEnv
+
+    kwargs = {"max_hops": 2, "setpoint_range_m": (0.1, 0.2)}
+    ours = VectorHopEnv(num_envs=2, **kwargs)
+    sync = gymnasium.vector.SyncVectorEnv(
+        [lambda: gymnasium.make("hopper/Hop-v0", **kwargs) for _ in range(2)],
+        autoreset_mode=gymnasium.vector.AutoresetMode.NEXT_STEP,
+    )
+    # One robot stalls on its first hop (duty 0), the other hops: both kinds of info.
+    actions = np.array([[0.0], [0.9]], dtype=np.float32)
+
+    def same(a: dict, b: dict) -> None:
+        assert sorted(a) == sorted(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+    same(ours.reset(seed=3)[1], sync.reset(seed=3)[1])
+    for _ in range(4):  # across the autoresets of both robots
+        got, want = ours.step(actions), sync.step(actions)
+        np.testing.assert_array_equal(got[0], want[0])
+        same(got[4], want[4])
+    assert "stalled" in got[4] or "setpoint_m" in got[4]
+    ours.close()
+    sync.close()
+
+
+def test_the_vector_environment_checks_threads_when_made() -> None:
+    from hopper.gym import VectorHopEnv
+
+    with pytest.raises(hopper.ParameterError, match="threads") as info:
+        VectorHopEnv(num_envs=2, threads=5000)
+    assert info.value.name == "threads"
+
+
+def test_the_simulator_takes_the_run_options_simulate_takes() -> None:
+    options = {
+        "method": "rodas5p",
+        "atol": [1e-8, 1e-5, 1e-8, 1e-5, 0.01],
+        "initial_foot_height_m": 0.05,
+        "initial_stroke_m": 0.1,
+        "exhaust_delay_after_liftoff_s": 0.01,
+        "max_events_per_instant": 8,
+    }
+    expected = hopper.simulate(PARAMS, hops=3, control=0.13, **options).hops
+    sim = hopper.Simulator(PARAMS, **options)
+    apexes = [sim.hop(0.13)["apex_foot_height_m"] for _ in range(3)]
+    np.testing.assert_array_equal(apexes, expected["apex_foot_height_m"])
+    default = hopper.simulate(PARAMS, hops=3, control=0.13).hops["apex_foot_height_m"]
+    assert not np.allclose(apexes, default, rtol=0, atol=1e-6), "the options change the run"
+    for bad, name in (
+        ({"max_steps_per_hop": 0}, "max_steps_per_hop"),
+        ({"max_events_per_instant": 2**40}, "max_events_per_instant"),
+        ({"atol": [1e-8, 1e-5]}, "atol"),
+        ({"atol": "x"}, "atol"),
+        ({"method": "bdf"}, "method"),
+        ({"initial_stroke_m": 1.0}, "initial_stroke_m"),
+        ({"exhaust_delay_after_liftoff_s": -1.0}, "exhaust_delay_after_liftoff_s"),
+    ):
+        with pytest.raises(hopper.ParameterError, match=name) as info:
+            hopper.Simulator(PARAMS, **bad)
+        assert info.value.name == name

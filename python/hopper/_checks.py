@@ -32,8 +32,13 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ParameterError(f"{name} must be an integer, got {value!r}", name)
     if not minimum <= int(value) <= maximum:
-        # The default maximum is a storage limit, not a range a user picks: left out.
-        limits = f"be >= {minimum}" if maximum >= 2**63 - 1 else f"lie in [{minimum}, {maximum}]"
+        # The default maximum is a storage limit, not a range a user picks: named only when
+        # the value is above it.
+        storage = maximum >= 2**63 - 1
+        if not storage:
+            limits = f"lie in [{minimum}, {maximum}]"
+        else:
+            limits = f"be >= {minimum}" if int(value) < minimum else f"be at most {maximum} (64 bits)"
         raise ParameterError(f"{name} must {limits}, got {value}", name)
     return int(value)
 

@@ -1,5 +1,6 @@
 """Type stubs of the private extension module `hopper._core` (see the `hopper` package)."""
 
+from collections.abc import Sequence
 from os import PathLike
 from typing import Any, final
 
@@ -113,8 +114,14 @@ class Simulator:
         timing: str = "stroke",
         control_variable: str | None = None,
         rtol: float = 1e-6,
+        atol: float | Sequence[float] | None = None,
+        method: str = "auto",
         initial_foot_height_m: float = 0.0,
+        initial_stroke_m: float | None = None,
+        exhaust_delay_after_liftoff_s: float = 0.0,
         hop_timeout_s: float = 5.0,
+        max_steps_per_hop: int = 200_000,
+        max_events_per_instant: int = 64,
         sensors: Any = None,
         seed: int | None = None,
         stop_on_command: bool = False,
@@ -138,6 +145,8 @@ class Simulator:
     def commanded_valve(self) -> int: ...
     @property
     def ground_contact(self) -> bool: ...
+    @property
+    def failed(self) -> bool: ...
     @property
     def in_hop(self) -> bool: ...
     def set_valve_now(self, valve: int) -> None: ...

@@ -9,9 +9,10 @@ from typing import Any, cast
 import numpy as np
 
 from . import _core
-from ._checks import MAX_THREADS, integer, real, real_array
+from ._checks import MAX_THREADS, choice, integer, real, real_array
 from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
+from .simulate import METHODS, TIMINGS
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,28 @@ def _per_run(name: str, value: Any) -> list[float]:
     return values
 
 
+def _fixed_controls(control: Any, hops: int, timing: str) -> list[list[float]]:
+    """Fixed controls as rows, one per run (or one row for every run), each checked as
+    `hopper.simulate` checks its `control`: real numbers, finite, 1 or at least `hops` of them."""
+    values = real_array("control", control)
+    if values.ndim > 2:
+        raise ParameterError("control must be a number, a 1-D or a 2-D sequence", "control")
+    rows = np.atleast_2d(values)
+    if rows.shape[1] == 0:
+        raise ParameterError("every run needs at least one control", "control")
+    if timing != "closed" and not np.all(np.isfinite(rows)):
+        run, hop = (int(i) for i in np.argwhere(~np.isfinite(rows))[0])
+        where = f"[{hop}]" if values.ndim < 2 else f"[{run}][{hop}]"
+        raise ParameterError(f"control{where} must be finite, got {rows[run, hop]}", "control")
+    if rows.shape[1] != 1 and rows.shape[1] < hops:
+        raise ParameterError(
+            f"control has {rows.shape[1]} values per run for {hops} hops (give 1 or at least {hops})",
+            "control",
+        )
+    controls: list[list[float]] = rows.tolist()
+    return controls
+
+
 def simulate_many(
     params: Sequence[_core.Params],
     *,
@@ -52,7 +75,8 @@ def simulate_many(
 
     `control` is a built-in controller (`hopper.control.PD(...)`; each run gets its own copy)
     or fixed controls: a number, a 1-D sequence of per-hop values for every run, or a 2-D
-    sequence with one row per run. `initial_foot_height_m` and `exhaust_delay_after_liftoff_s`
+    sequence with one row per run (each checked as `simulate` checks its `control`: finite real
+    numbers, one or at least `hops` per run). `initial_foot_height_m` and `exhaust_delay_after_liftoff_s`
     are one value or one per run; `method` is the integrator, as in `hopper.simulate`. A run
     that fails does not stop the batch: its `status` is "failed" and `error` says why. Ctrl-C
     raises `InterruptedRun` whose `result` is the list of runs, finished or not.
@@ -66,30 +90,25 @@ def simulate_many(
     if bad:
         raise ParameterError(f"params must be hopper.Params, got a {type(bad[0]).__name__}", "params")
     hops = integer("hops", hops)
-    if not params_list:
-        return []
+    choice("timing", timing, TIMINGS)
+    choice("method", method, METHODS)
+    if control_variable is not None:
+        choice("control_variable", control_variable, ("stroke", "duty"))
     controller = None
     controls: list[list[float]] = [[0.0]]
     if isinstance(control, BuiltinController):
         controller = control.spec()
     elif control is not None:
-        try:
-            values = np.asarray(control, dtype=np.float64)
-        except (TypeError, ValueError) as err:
-            raise ParameterError(f"control must be numbers, got {control!r}", "control") from err
-        if values.ndim == 0:
-            controls = [[float(values)]]
-        elif values.ndim == 1:
-            controls = [values.tolist()]
-        elif values.ndim == 2:
-            controls = values.tolist()
-        else:
-            raise ParameterError("control must be a number, a 1-D or a 2-D sequence", "control")
+        controls = _fixed_controls(control, hops, timing)
     elif timing != "closed":
         raise ParameterError("control is required unless timing='closed'", "control")
     heights = _per_run("initial_foot_height_m", initial_foot_height_m)
     delays = _per_run("exhaust_delay_after_liftoff_s", exhaust_delay_after_liftoff_s)
     threads = integer("threads", threads, maximum=MAX_THREADS)
+    rtol = real("rtol", rtol)
+    hop_timeout_s = real("hop_timeout_s", hop_timeout_s)
+    if not params_list:
+        return []
     try:
         raw = _core.simulate_batch(
             params_list,
@@ -98,11 +117,11 @@ def simulate_many(
             controller=controller,
             timing=timing,
             control_variable=control_variable,
-            rtol=real("rtol", rtol),
+            rtol=rtol,
             method=method,
             initial_foot_height_m=heights,
             exhaust_delay_after_liftoff_s=delays,
-            hop_timeout_s=real("hop_timeout_s", hop_timeout_s),
+            hop_timeout_s=hop_timeout_s,
             threads=threads,
         )
     except InterruptedRun as err:

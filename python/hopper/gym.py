@@ -31,7 +31,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _core
-from ._checks import all_finite, choice, integer, real, real_array
+from ._checks import MAX_THREADS, all_finite, choice, integer, real, real_array
 from ._checks import params as checked_params
 from ._checks import sensors as checked_sensors
 from .control import Sensors, control_limits
@@ -69,6 +69,14 @@ def _controls(value: Any, n: int, name: str) -> np.ndarray:
     if a.size != n:
         raise ParameterError(f"{name} must hold {n} value(s), got {a.size}", name)
     return all_finite(name, a)
+
+
+def _hop_info(record: dict[str, Any] | None) -> dict[str, Any]:
+    """A step's info: the hop's record without its NaN fields (events that did not happen in
+    this hop), or {"stalled": True}."""
+    if record is None:
+        return {"stalled": True}
+    return {k: v for k, v in record.items() if v == v}
 
 
 def _render_mode(value: Any) -> str | None:
@@ -173,10 +181,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         )
         record = self._sim.hop(control)
         obs, reward, terminated, truncated = self._after_hop(control, record)
-        if record is None:
-            return obs, reward, terminated, truncated, {"stalled": True}
-        # The record without its NaN fields (events that did not happen in this hop).
-        return obs, reward, terminated, truncated, {k: v for k, v in record.items() if v == v}
+        return obs, reward, terminated, truncated, _hop_info(record)
 
     def _after_hop(
         self, control: float, record: dict[str, Any] | None
@@ -255,7 +260,7 @@ class VectorHopEnv(VectorEnv):
         self, num_envs: int = 8, threads: int = 0, *, render_mode: str | None = None, **kwargs: Any
     ) -> None:
         num_envs = integer("num_envs", num_envs, minimum=1)
-        self.threads = integer("threads", threads, minimum=0)
+        self.threads = integer("threads", threads, maximum=MAX_THREADS)
         self.render_mode = _render_mode(render_mode)
         self.envs = [HopEnv(render_mode=render_mode, **kwargs) for _ in range(num_envs)]
         self.num_envs = num_envs
@@ -280,12 +285,14 @@ class VectorHopEnv(VectorEnv):
         else:
             base = None if seed is None else integer("seed", seed)
             seeds = [None if base is None else base + i for i in range(self.num_envs)]
-        obs = np.stack(
-            [env.reset(seed=s, options=options)[0] for env, s in zip(self.envs, seeds, strict=True)]
-        )
+        obs = np.zeros((self.num_envs, 4), dtype=np.float32)
+        infos: dict[str, Any] = {}
+        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            obs[i], info = env.reset(seed=s, options=options)
+            infos = self._add_info(infos, info, i)
         self._done[:] = False
         self._reset_options = None if options is None else dict(options)
-        return obs, {"setpoint_m": np.array([env._setpoint for env in self.envs])}
+        return obs, infos
 
     def step(
         self, actions: np.ndarray
@@ -297,9 +304,11 @@ class VectorHopEnv(VectorEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
+        infos: dict[str, Any] = {}
         live = [i for i in range(self.num_envs) if not self._done[i]]
         for j in np.flatnonzero(self._done):
-            obs[j] = self.envs[j].reset(options=self._reset_options)[0]
+            obs[j], info = self.envs[j].reset(options=self._reset_options)
+            infos = self._add_info(infos, info, int(j))
         controls = [
             float(np.clip(actions[i], self.envs[i]._actions.low[0], self.envs[i]._actions.high[0]))
             for i in live
@@ -307,8 +316,9 @@ class VectorHopEnv(VectorEnv):
         records = _core.hop_many([self.envs[i]._sim for i in live], controls, self.threads)
         for k, control, record in zip(live, controls, records, strict=True):
             obs[k], rewards[k], terminated[k], truncated[k] = self.envs[k]._after_hop(control, record)
+            infos = self._add_info(infos, _hop_info(record), k)
         self._done = terminated | truncated
-        return obs, rewards, terminated, truncated, {}
+        return obs, rewards, terminated, truncated, infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """One frame per robot (see `HopEnv.render`); None (with a warning) without a render mode."""

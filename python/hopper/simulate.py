@@ -150,7 +150,8 @@ def simulate(
     sensor noise (each sample's draw depends only on the seed and the sample's index); the
     simulator itself is deterministic.
     `method` picks the integrator: `"auto"` (Tsitouras 5(4) on the non-stiff stretches and
-    Rodas5P on the stiff ones, Rodas5P throughout below rtol 1e-6), `"rodas5p"`, `"tsit5"` or
+    Rodas5P on the stiff ones, at rtol 1e-6 to 1e-5; Rodas5P throughout at other tolerances),
+    `"rodas5p"`, `"tsit5"` or
     `"dopri5"` (docs/solver.md).
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`: more
     than `max_events_per_instant` events at one instant (Zeno behaviour) is a `ChatteringError`

@@ -190,6 +190,32 @@ fn auto_runs_mostly_explicit_on_the_default_robot_and_rodas5p_when_tight() {
 }
 
 #[test]
+fn auto_stays_accurate_at_loose_tolerances() {
+    // At rtol 1e-4 the explicit pairs' apex errors were 4 to 5 times Rodas5P's (1.6e-4 m
+    // against 3.4e-5 m on this run), at 2e-4 up to 100 times: looser than 1e-5, auto runs
+    // Rodas5P throughout.
+    let params = Params::preset("default").unwrap();
+    let reference = run_with(&params, MethodChoice::Rodas5P, 1e-11);
+    for rtol in [1e-4, 2e-4, 1e-3] {
+        let auto = run_with(&params, MethodChoice::Auto, rtol);
+        assert!(
+            auto.stats.jacobian_evaluations >= auto.stats.steps,
+            "rtol {rtol}: {:?}",
+            auto.stats
+        );
+        for (a, r) in auto.hops.iter().zip(&reference.hops) {
+            let error = (a.apex_foot_height_m - r.apex_foot_height_m).abs();
+            assert!(error < rtol, "rtol {rtol}: apex off by {error:e} m");
+        }
+    }
+    let loosest_explicit = run_with(&params, MethodChoice::Auto, 1e-5).stats;
+    assert!(
+        loosest_explicit.jacobian_evaluations * 2 < loosest_explicit.steps,
+        "{loosest_explicit:?}"
+    );
+}
+
+#[test]
 fn a_millisecond_ground_bounce_inside_a_step_is_not_missed() {
     // Found by comparing methods on random robots: with a stiffer, more damped ground the foot
     // leaves the ground for 1.2 ms during the compression and lands again. A step that sampled

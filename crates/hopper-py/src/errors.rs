@@ -7,13 +7,18 @@ use pyo3::prelude::*;
 /// Converts a core error into the matching `hopper.errors` exception, with `t` and `state`
 /// attributes on solver failures and `name` on parameter errors.
 pub fn to_pyerr(py: Python<'_>, err: HopperError) -> PyErr {
-    match build(py, &err) {
+    to_pyerr_noted(py, err, "")
+}
+
+/// `to_pyerr` with `note` in front of the error's message (for an error raised again).
+pub fn to_pyerr_noted(py: Python<'_>, err: HopperError, note: &str) -> PyErr {
+    match build(py, &err, note) {
         Ok(e) => e,
         Err(lookup) => PyRuntimeError::new_err(format!("{err} (and hopper.errors failed: {lookup})")),
     }
 }
 
-fn build(py: Python<'_>, err: &HopperError) -> PyResult<PyErr> {
+fn build(py: Python<'_>, err: &HopperError, note: &str) -> PyResult<PyErr> {
     let module = py.import("hopper.errors")?;
     let class_name = match err {
         HopperError::InvalidParameter { .. } => "ParameterError",
@@ -26,7 +31,7 @@ fn build(py: Python<'_>, err: &HopperError) -> PyResult<PyErr> {
         HopperError::BadModel { .. } => "ModelFileError",
     };
     let class = module.getattr(class_name)?;
-    let instance = class.call1((err.to_string(),))?;
+    let instance = class.call1((format!("{note}{err}"),))?;
     if let HopperError::InvalidParameter { name, .. } = err {
         instance.setattr("name", name)?;
     }

@@ -12,21 +12,25 @@ use pyo3::types::PyDict;
 
 use crate::batch::check_threads;
 use crate::control::{hop_dict, is_bool, number};
-use crate::errors::to_pyerr;
+use crate::errors::{to_pyerr, to_pyerr_noted};
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
-use crate::run::{check_finite, sensor_model};
+use crate::run::{check_finite, parse_method, sensor_model};
 
 /// The longest stretch of simulated time (s) `advance_to` integrates on the calling thread.
 const INLINE_SPAN_S: f64 = 0.05;
 
 /// A simulated robot that the caller steps: `begin_hop(control)` at an apex, then
 /// `advance_to(t_s)` (real-time loops) or `finish_hop()` (hop-level loops). `hop(control)` does
-/// both. Solver failures raise `SolverError`; a robot that stops hopping reports "stalled".
+/// both. A solver failure raises a `SolverError` and ends the robot: every later stepping call
+/// raises it again (`failed` says so; make a new one). A robot that stops hopping reports
+/// "stalled".
 #[pyclass(name = "Simulator", module = "hopper._core")]
 pub struct PySimulator {
     sim: Simulation,
     in_hop: bool,
+    /// The solver failure that ended this robot: every later call raises it again.
+    failure: Option<HopperError>,
 }
 
 impl PySimulator {
@@ -34,15 +38,11 @@ impl PySimulator {
     /// `skip_commands`, all in one detached call so that Ctrl-C is seen however often the
     /// robot stops), with the hop's bookkeeping.
     fn advance_stop(&mut self, py: Python<'_>, t_s: f64, skip_commands: bool) -> PyResult<Stop> {
+        self.check_usable(py)?;
         if !self.in_hop {
             return Err(pyo3::exceptions::PyRuntimeError::new_err(
                 "begin_hop(control) first",
             ));
-        }
-        if !t_s.is_finite() && t_s != f64::INFINITY {
-            return Err(pyo3::exceptions::PyValueError::new_err(format!(
-                "t_s must be a time, got {t_s}"
-            )));
         }
         let inline = t_s - self.sim.time_s() <= INLINE_SPAN_S;
         let sim = &mut self.sim;
@@ -59,8 +59,14 @@ impl PySimulator {
             py.detach(|| run(None))
         } else {
             detached_with_ctrl_c(py, &cancel, || run(Some(&cancel)))
-        }
-        .map_err(|e| to_pyerr(py, e))?;
+        };
+        let stop = match stop {
+            Ok(stop) => stop,
+            Err(error) => {
+                self.failure = Some(error.clone());
+                return Err(to_pyerr(py, error));
+            }
+        };
         if matches!(stop, Stop::Interrupted) {
             // The hop stays in progress: advancing again continues it.
             return Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(format!(
@@ -72,6 +78,59 @@ impl PySimulator {
             self.in_hop = false;
         }
         Ok(stop)
+    }
+}
+
+/// A count argument in [1, `max`], else a `ParameterError` naming it.
+fn count(py: Python<'_>, name: &str, value: i64, max: u64) -> PyResult<u64> {
+    match u64::try_from(value) {
+        Ok(n) if (1..=max).contains(&n) => Ok(n),
+        _ => {
+            let range = if max == u64::MAX {
+                "at least 1".to_string()
+            } else {
+                format!("in [1, {max}]")
+            };
+            let reason = format!("must be an integer {range}, got {value}");
+            Err(to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: name.into(),
+                    reason,
+                },
+            ))
+        }
+    }
+}
+
+/// Absolute tolerances: one number for every state component or five, one each (as
+/// `hopper.simulate` takes them), else a `ParameterError` naming `name`.
+fn tolerances(name: &str, value: &Bound<'_, PyAny>) -> PyResult<[f64; STATE_LEN]> {
+    if let Ok(one) = number(name, value) {
+        return Ok([one; STATE_LEN]);
+    }
+    let items: Option<Vec<Bound<'_, PyAny>>> = value.extract().ok();
+    match items {
+        Some(items) if items.len() == STATE_LEN => {
+            let mut out = [0.0; STATE_LEN];
+            for (slot, item) in out.iter_mut().zip(&items) {
+                *slot = number(name, item)?;
+            }
+            Ok(out)
+        }
+        _ => {
+            let reason = format!(
+                "must be one number or {STATE_LEN} (one per state component), got {}",
+                value.repr()?
+            );
+            Err(to_pyerr(
+                value.py(),
+                HopperError::InvalidParameter {
+                    name: name.into(),
+                    reason,
+                },
+            ))
+        }
     }
 }
 
@@ -89,8 +148,10 @@ fn stop_tuple<'py>(py: Python<'py>, stop: Stop) -> PyResult<(&'static str, Optio
 impl PySimulator {
     #[new]
     #[pyo3(signature = (
-        params, *, timing = "stroke", control_variable = None, rtol = 1e-6, initial_foot_height_m = 0.0,
-        hop_timeout_s = 5.0, sensors = None, seed = None, stop_on_command = false
+        params, *, timing = "stroke", control_variable = None, rtol = 1e-6, atol = None, method = "auto",
+        initial_foot_height_m = 0.0, initial_stroke_m = None, exhaust_delay_after_liftoff_s = 0.0,
+        hop_timeout_s = 5.0, max_steps_per_hop = 200_000, max_events_per_instant = 64, sensors = None,
+        seed = None, stop_on_command = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -99,8 +160,14 @@ impl PySimulator {
         timing: &str,
         control_variable: Option<&str>,
         rtol: f64,
+        atol: Option<&Bound<'_, PyAny>>,
+        method: &str,
         initial_foot_height_m: f64,
+        initial_stroke_m: Option<f64>,
+        exhaust_delay_after_liftoff_s: f64,
         hop_timeout_s: f64,
+        max_steps_per_hop: i64,
+        max_events_per_instant: i64,
         sensors: Option<&Bound<'_, PyAny>>,
         seed: Option<&Bound<'_, PyAny>>,
         stop_on_command: bool,
@@ -161,20 +228,36 @@ impl PySimulator {
             timing,
             control_variable,
             rtol,
+            atol: atol.map(|a| tolerances("atol", a)).transpose()?,
+            method: parse_method(py, method)?,
             initial_foot_height_m,
+            initial_stroke_m,
+            exhaust_delay_after_liftoff_s,
             hop_timeout_s,
+            max_steps_per_hop: count(py, "max_steps_per_hop", max_steps_per_hop, u64::MAX)?,
+            max_events_per_instant: count(
+                py,
+                "max_events_per_instant",
+                max_events_per_instant,
+                u32::MAX.into(),
+            )? as u32,
             sensors: sensor_model(sensors, seed),
             ..RunOptions::default()
         };
         let mut sim = Simulation::new(&params.inner, options).map_err(|e| to_pyerr(py, e))?;
         sim.set_stop_on_command(stop_on_command);
-        Ok(PySimulator { sim, in_hop: false })
+        Ok(PySimulator {
+            sim,
+            in_hop: false,
+            failure: None,
+        })
     }
 
     /// Starts the next hop with `control` (clamped to the actuator limits; the applied value is
     /// returned). Call at an apex: after construction or after a hop ended.
     fn begin_hop(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<f64> {
         let control = number("control", control)?;
+        self.check_usable(py)?;
         self.check_at_apex()?;
         let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;
         self.in_hop = true;
@@ -187,6 +270,7 @@ impl PySimulator {
     /// the next `begin_hop`.
     fn set_control(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
         let control = number("control", control)?;
+        self.check_usable(py)?;
         if !self.in_hop {
             return Err(pyo3::exceptions::PyRuntimeError::new_err(
                 "no hop in progress: begin_hop(control) first",
@@ -198,12 +282,25 @@ impl PySimulator {
     /// Integrates until `t_s` or the end of the hop in progress, whichever comes first; returns
     /// `("time", None)`, `("hop", record)` (begin the next hop before advancing again) or
     /// `("stalled", None)`; with `stop_on_command=True` also `("command", None)` right after each
-    /// valve command of the hop cycle, at its time (advance again to go on).
+    /// valve command of the hop cycle, at its time (advance again to go on). A `t_s` at or before
+    /// `time_s` returns `("time", None)` and leaves the robot where it is; `inf` runs to the
+    /// hop's end.
     fn advance_to<'py>(
         &mut self,
         py: Python<'py>,
-        t_s: f64,
+        t_s: &Bound<'py, PyAny>,
     ) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
+        let t_s = number("t_s", t_s)?;
+        if t_s.is_nan() || t_s == f64::NEG_INFINITY {
+            let reason = format!("must be a time (s) or inf, got {t_s}");
+            return Err(to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: "t_s".into(),
+                    reason,
+                },
+            ));
+        }
         let stop = self.advance_stop(py, t_s, false)?;
         stop_tuple(py, stop)
     }
@@ -268,6 +365,12 @@ impl PySimulator {
         self.sim.modes().ground
     }
 
+    /// Whether a solver failure ended this robot (every stepping call raises it again).
+    #[getter]
+    fn failed(&self) -> bool {
+        self.failure.is_some()
+    }
+
     /// Whether a hop is in progress (`begin_hop` called, its apex not reached yet).
     #[getter]
     fn in_hop(&self) -> bool {
@@ -290,11 +393,25 @@ impl PySimulator {
             }
         };
         let state = crate::replay::valve_from_code(code).map_err(|e| to_pyerr(py, e))?;
+        self.check_usable(py)?;
         self.sim.set_valve_now(state).map_err(|e| to_pyerr(py, e))
     }
 }
 
 impl PySimulator {
+    /// After a solver failure the robot's state is the one it failed in: nothing can go on from
+    /// it, so every stepping call raises the failure again (the same class, time and state).
+    fn check_usable(&self, py: Python<'_>) -> PyResult<()> {
+        match &self.failure {
+            Some(error) => Err(to_pyerr_noted(
+                py,
+                error.clone(),
+                "this Simulator failed earlier and cannot go on (make a new one): ",
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// A hop starts at an apex: beginning one while another is in progress would rewrite the
     /// record of a hop that another control has been driving.
     fn check_at_apex(&self) -> PyResult<()> {
@@ -315,24 +432,41 @@ impl PySimulator {
 #[pyo3(signature = (simulators, controls, threads = 0))]
 pub fn hop_many<'py>(
     py: Python<'py>,
-    simulators: Vec<PyRefMut<'py, PySimulator>>,
-    controls: Vec<f64>,
-    threads: usize,
+    simulators: Vec<Bound<'py, PySimulator>>,
+    controls: Vec<Bound<'py, PyAny>>,
+    threads: i64,
 ) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
     use rayon::prelude::*;
+    let invalid = |name: &str, reason: String| {
+        let name = name.to_string();
+        to_pyerr(py, HopperError::InvalidParameter { name, reason })
+    };
     if controls.len() != simulators.len() {
-        return Err(pyo3::exceptions::PyValueError::new_err(format!(
-            "{} controls for {} simulators",
-            controls.len(),
-            simulators.len()
-        )));
+        let reason = format!("{} controls for {} simulators", controls.len(), simulators.len());
+        return Err(invalid("controls", reason));
     }
     // Everything is checked before any robot moves, so a bad input leaves all of them as they were.
+    let controls = controls
+        .iter()
+        .map(|c| number("controls", c))
+        .collect::<PyResult<Vec<f64>>>()?;
     check_finite(py, "controls", &controls)?;
+    let threads =
+        usize::try_from(threads).map_err(|_| invalid("threads", format!("must be >= 0, got {threads}")))?;
+    check_threads(py, threads)?;
+    let mut seen = std::collections::HashSet::new();
+    if let Some(twice) = simulators.iter().position(|s| !seen.insert(s.as_ptr())) {
+        let reason = format!("simulator {twice} is in the list twice: each robot hops once per call");
+        return Err(invalid("simulators", reason));
+    }
+    let simulators = simulators
+        .iter()
+        .map(|s| s.try_borrow_mut().map_err(PyErr::from))
+        .collect::<PyResult<Vec<PyRefMut<'py, PySimulator>>>>()?;
     for simulator in &simulators {
+        simulator.check_usable(py)?;
         simulator.check_at_apex()?;
     }
-    check_threads(py, threads)?;
     let mut simulators = simulators;
     // Each robot's state is moved out for the parallel section and written back after it; a
     // Ctrl-C or a failure leaves every robot as it was before the call.

@@ -8,9 +8,10 @@ use crate::model::State;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum MethodChoice {
     /// Tsitouras 5(4) while the stretch is not stiff, Rodas5P once it is, at
-    /// `rtol >= 1e-6`; Rodas5P throughout at tighter tolerances, where the explicit method's
-    /// order-4 interpolant, from which the integration restarts at every event, limits the
-    /// accuracy (the default).
+    /// `1e-6 <= rtol <= 1e-5`; Rodas5P throughout at tighter tolerances, where the explicit
+    /// method's order-4 interpolant, from which the integration restarts at every event, limits
+    /// the accuracy, and at looser ones, where the explicit pairs' apex errors grow to 20-50
+    /// times Rodas5P's (the default).
     #[default]
     Auto,
     /// Rodas5P throughout: stiff-safe at every step, about twice the cost of an explicit step.
@@ -52,6 +53,9 @@ pub const AUTO_EXPLICIT: ExplicitMethod = TSIT5;
 /// Tightest `rtol` at which `Auto` uses the explicit method.
 pub const AUTO_EXPLICIT_MIN_RTOL: f64 = 1e-6;
 
+/// Loosest `rtol` at which `Auto` uses the explicit method.
+pub const AUTO_EXPLICIT_MAX_RTOL: f64 = 1e-5;
+
 /// Steps of the explicit method in a row whose stiffness estimate `h |lambda|` exceeds
 /// [`STIFFNESS_LIMIT`] before `Auto` hands the stretch to Rodas5P.
 const STIFF_STEPS_TO_SWITCH: u32 = 2;
@@ -67,8 +71,8 @@ pub struct Attempt {
 /// The stepper of a run: the chosen method(s), one step-size controller, counters.
 #[derive(Debug, Clone)]
 pub struct Integrator {
-    /// The method in use (`Auto` at a tolerance tighter than [`AUTO_EXPLICIT_MIN_RTOL`] runs
-    /// as `Rodas5P`).
+    /// The method in use (`Auto` at a tolerance tighter than [`AUTO_EXPLICIT_MIN_RTOL`] or
+    /// looser than [`AUTO_EXPLICIT_MAX_RTOL`] runs as `Rodas5P`).
     pub choice: MethodChoice,
     /// Rodas5P, which also holds the PI step-size controller: both methods' error estimates are
     /// of order 5 in h, so one controller serves both.
@@ -82,8 +86,8 @@ pub struct Integrator {
 impl Integrator {
     pub fn new(tolerance: Tolerance, choice: MethodChoice) -> Self {
         // Rounding in the option (1e-6 written as 0.000001) must not change the method.
-        let choice = if choice == MethodChoice::Auto && tolerance.rtol < AUTO_EXPLICIT_MIN_RTOL * (1.0 - 1e-9)
-        {
+        let explicit_range = AUTO_EXPLICIT_MIN_RTOL * (1.0 - 1e-9)..=AUTO_EXPLICIT_MAX_RTOL * (1.0 + 1e-9);
+        let choice = if choice == MethodChoice::Auto && !explicit_range.contains(&tolerance.rtol) {
             MethodChoice::Rodas5P
         } else {
             choice
