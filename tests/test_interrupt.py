@@ -142,3 +142,44 @@ def test_ctrl_c_stops_a_hop_that_stops_at_every_pwm_edge() -> None:
     data, stopped_after = _interrupt(STOPPING_SIMULATOR, wait_s=0.05)
     assert "still in progress" in data["message"] and data["in_hop"], data
     assert stopped_after < 1.0, f"took {stopped_after:.2f} s to stop"
+
+
+SWALLOWING_LOOP = r"""
+import json, sys
+import hopper
+print("ready", flush=True)
+failures = 0
+try:
+    for _ in range(1000):
+        try:  # a sweep loop that skips robots whose run fails
+            hopper.simulate(hopper.Params.default(), hops=5_000_000, control=0.12)
+        except Exception:
+            failures += 1
+except hopper.InterruptedRun as err:
+    print(json.dumps({"failures": failures, "hops": err.result.n_hops}), flush=True)
+    sys.exit(0)
+sys.exit(3)
+"""
+
+
+def test_ctrl_c_is_not_swallowed_by_a_loop_that_catches_exceptions() -> None:
+    # InterruptedRun is a KeyboardInterrupt, not an Exception: the loop above used to count the
+    # Ctrl-C as a failure and start the next run.
+    data, stopped_after = _interrupt(SWALLOWING_LOOP, wait_s=0.5)
+    assert data["failures"] == 0 and data["hops"] > 0
+    assert stopped_after < 1.5
+
+
+def test_calls_in_the_wrong_order_are_usage_errors() -> None:
+    import pytest
+
+    import hopper
+
+    sim = hopper.Simulator(hopper.Params.default())
+    for call in (sim.finish_hop, lambda: sim.advance_to(0.1), lambda: sim.set_control(0.12)):
+        with pytest.raises(hopper.UsageError, match="no hop in progress"):
+            call()
+    sim.begin_hop(0.12)
+    with pytest.raises(hopper.UsageError, match="in progress") as info:
+        sim.begin_hop(0.12)
+    assert isinstance(info.value, hopper.HopperError) and isinstance(info.value, RuntimeError)

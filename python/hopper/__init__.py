@@ -12,6 +12,7 @@ from .errors import (
     ParameterError,
     SolverError,
     StepSizeTooSmallError,
+    UsageError,
 )
 from .simulate import HOP_COLUMNS, TIMINGS, SimulationResult, simulate
 
@@ -28,6 +29,7 @@ __all__ = [
     "Simulator",
     "SolverError",
     "StepSizeTooSmallError",
+    "UsageError",
     "__version__",
     "control",
     "errors",

@@ -1,4 +1,5 @@
-"""The exception hierarchy: every error hopper raises is a `HopperError`."""
+"""The exception hierarchy: every error hopper raises is a `HopperError`; a Ctrl-C is an
+`InterruptedRun`, a `KeyboardInterrupt` (not an `Exception`, so `except Exception` lets it through)."""
 
 from __future__ import annotations
 
@@ -53,8 +54,15 @@ class VolumeCollapsedError(SolverError):
     """The chamber volume reached zero."""
 
 
-class InterruptedRun(HopperError, KeyboardInterrupt):  # noqa: N818 - it is a KeyboardInterrupt
-    """The run was interrupted (Ctrl-C); `result` holds what was finished."""
+class UsageError(HopperError, RuntimeError):
+    """A method was called in a state that does not allow it: a hop begun while one is in
+    progress, advanced before one began, an environment stepped before its reset."""
+
+
+class InterruptedRun(KeyboardInterrupt):  # noqa: N818 - it is a KeyboardInterrupt
+    """The run was interrupted (Ctrl-C); `result` holds what was finished. A
+    `KeyboardInterrupt`, not a `HopperError`: a loop's `except Exception` or
+    `except HopperError` does not swallow the user's Ctrl-C."""
 
     result: object = None
 
@@ -69,5 +77,6 @@ __all__ = [
     "SolverError",
     "StepSizeTooSmallError",
     "TooManyStepsError",
+    "UsageError",
     "VolumeCollapsedError",
 ]

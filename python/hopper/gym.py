@@ -35,7 +35,7 @@ from ._checks import MAX_THREADS, all_finite, choice, integer, real, real_array
 from ._checks import params as checked_params
 from ._checks import sensors as checked_sensors
 from .control import Sensors, control_limits
-from .errors import ParameterError
+from .errors import ParameterError, UsageError
 
 ENV_IDS = ("hopper/Hop-v0", "hopper/VectorHop-v0")
 RENDER_MODES = ("rgb_array",)
@@ -175,7 +175,7 @@ class HopEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._sim is None:
-            raise RuntimeError("call reset() first")
+            raise UsageError("call reset() first")
         control = float(
             np.clip(_controls(action, 1, "action")[0], self._actions.low[0], self._actions.high[0])
         )
@@ -298,7 +298,7 @@ class VectorHopEnv(VectorEnv):
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if any(env._sim is None for env in self.envs):
-            raise RuntimeError("call reset() first")
+            raise UsageError("call reset() first")
         actions = _controls(actions, self.num_envs, "actions")
         obs = np.zeros((self.num_envs, 4), dtype=np.float32)
         rewards = np.zeros(self.num_envs)

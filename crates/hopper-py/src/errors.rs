@@ -53,3 +53,13 @@ pub fn interrupted(py: Python<'_>, message: &str, result: Bound<'_, PyAny>) -> P
     instance.setattr("result", result)?;
     Ok(PyErr::from_value(instance))
 }
+
+/// A `hopper.errors.UsageError` (a `RuntimeError` too): a method called in a state that does
+/// not allow it.
+pub fn usage_error(py: Python<'_>, message: String) -> PyErr {
+    let class = py.import("hopper.errors").and_then(|m| m.getattr("UsageError"));
+    match class.and_then(|c| c.call1((message.as_str(),))) {
+        Ok(instance) => PyErr::from_value(instance),
+        Err(lookup) => PyRuntimeError::new_err(format!("{message} (and hopper.errors failed: {lookup})")),
+    }
+}

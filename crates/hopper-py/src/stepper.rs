@@ -12,7 +12,7 @@ use pyo3::types::PyDict;
 
 use crate::batch::check_threads;
 use crate::control::{hop_dict, is_bool, number};
-use crate::errors::{to_pyerr, to_pyerr_noted};
+use crate::errors::{to_pyerr, to_pyerr_noted, usage_error};
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::{check_finite, parse_method, sensor_model};
@@ -40,8 +40,9 @@ impl PySimulator {
     fn advance_stop(&mut self, py: Python<'_>, t_s: f64, skip_commands: bool) -> PyResult<Stop> {
         self.check_usable(py)?;
         if !self.in_hop {
-            return Err(pyo3::exceptions::PyRuntimeError::new_err(
-                "begin_hop(control) first",
+            return Err(usage_error(
+                py,
+                "no hop in progress: begin_hop(control) first".into(),
             ));
         }
         let inline = t_s - self.sim.time_s() <= INLINE_SPAN_S;
@@ -258,7 +259,7 @@ impl PySimulator {
     fn begin_hop(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<f64> {
         let control = number("control", control)?;
         self.check_usable(py)?;
-        self.check_at_apex()?;
+        self.check_at_apex(py)?;
         let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;
         self.in_hop = true;
         Ok(applied)
@@ -272,8 +273,9 @@ impl PySimulator {
         let control = number("control", control)?;
         self.check_usable(py)?;
         if !self.in_hop {
-            return Err(pyo3::exceptions::PyRuntimeError::new_err(
-                "no hop in progress: begin_hop(control) first",
+            return Err(usage_error(
+                py,
+                "no hop in progress: begin_hop(control) first".into(),
             ));
         }
         self.sim.set_control(control).map_err(|e| to_pyerr(py, e))
@@ -414,12 +416,13 @@ impl PySimulator {
 
     /// A hop starts at an apex: beginning one while another is in progress would rewrite the
     /// record of a hop that another control has been driving.
-    fn check_at_apex(&self) -> PyResult<()> {
+    fn check_at_apex(&self, py: Python<'_>) -> PyResult<()> {
         if self.in_hop {
-            return Err(pyo3::exceptions::PyRuntimeError::new_err(format!(
+            let message = format!(
                 "a hop is in progress at t = {} s: advance_to() or finish_hop() to its apex before begin_hop()",
                 self.sim.time_s()
-            )));
+            );
+            return Err(usage_error(py, message));
         }
         Ok(())
     }
@@ -465,7 +468,7 @@ pub fn hop_many<'py>(
         .collect::<PyResult<Vec<PyRefMut<'py, PySimulator>>>>()?;
     for simulator in &simulators {
         simulator.check_usable(py)?;
-        simulator.check_at_apex()?;
+        simulator.check_at_apex(py)?;
     }
     let mut simulators = simulators;
     // Each robot's state is moved out for the parallel section and written back after it; a

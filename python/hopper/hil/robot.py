@@ -13,7 +13,7 @@ from .._checks import params as checked_params
 from .._checks import seed as checked_seed
 from .._checks import sensors as checked_sensors
 from ..control import Sensors, control_limits
-from ..errors import ParameterError
+from ..errors import ParameterError, UsageError
 
 #: Pressurisation starts at a stroke for both control variables (with the duty cycle, at the
 #: preset's `pressurise_stroke_m`), as in `simulate(control_variable=...)`: pressurised at
@@ -83,7 +83,8 @@ class SimulatedRobot:
     def set_control_variable(self, name: str) -> None:
         """Switches the control variable (robot at rest afterwards)."""
         if name not in TIMINGS:
-            raise ValueError(f"control_variable must be 'stroke' or 'duty', got {name!r}")
+            message = f"control_variable must be 'stroke' or 'duty', got {name!r}"
+            raise ParameterError(message, "control_variable")
         self.control_variable = name
         self.reset()
 
@@ -92,7 +93,7 @@ class SimulatedRobot:
         standing); returns the control applied (clamped). A hopping robot begins its hops
         itself: `set_control` changes the one in progress."""
         if self.hopping:
-            raise RuntimeError("the robot is hopping: set_control() changes the hop in progress")
+            raise UsageError("the robot is hopping: set_control() changes the hop in progress")
         if self._vented:
             self.reset()
         self._offset_s = self.time_s - self._sim.time_s
@@ -106,7 +107,7 @@ class SimulatedRobot:
         that arrives during the descent); returns the control applied (clamped), or None when it
         came too late for this hop (the caller keeps it for the next one)."""
         if not self.hopping:
-            raise RuntimeError("no hop in progress: begin(control) first")
+            raise UsageError("no hop in progress: begin(control) first")
         return self._sim.set_control(control)
 
     def vent(self) -> None:
