@@ -150,3 +150,24 @@ def test_a_malformed_parameter_file_names_the_file(tmp_path) -> None:
     with pytest.raises(hopper.ParameterError, match=r"robot\.toml") as info:
         hopper.Params.from_toml(path)
     assert info.value.name == "toml"
+
+
+def test_a_malformed_parameter_file_names_the_line(tmp_path) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text('base = "default"\nbody_mass_kg = 1.0\nbody_mass_kg = 1.2\n')
+    where = r"duplicate key at line 3, column 1: `body_mass_kg = 1.2`"
+    with pytest.raises(hopper.ParameterError, match=where):
+        hopper.Params.from_toml(path)
+    path.write_bytes(b'base = "default"\n\xff\n')
+    with pytest.raises(hopper.ParameterError, match=r"not UTF-8 text: byte 17 \(.*robot\.toml\)") as info:
+        hopper.Params.from_toml(path)
+    assert info.value.name == "toml"
+
+
+def test_a_missing_parameter_file_is_a_file_not_found_error(tmp_path) -> None:
+    path = tmp_path / "missing.toml"
+    with pytest.raises(FileNotFoundError) as info:
+        hopper.Params.from_toml(path)
+    assert info.value.errno == 2 and info.value.filename == str(path)
+    with pytest.raises(IsADirectoryError):
+        hopper.Params.from_toml(tmp_path)

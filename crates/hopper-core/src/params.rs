@@ -224,9 +224,25 @@ impl Params {
     /// fields that differ; without `base`, missing fields come from `default`. Unknown
     /// fields are an error.
     pub fn from_toml_str(text: &str) -> Result<Self> {
-        let table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| HopperError::invalid("toml", e.message().to_string()))?;
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let at = e.span().map(|span| {
+                let before = &text[..span.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let column = before.rsplit('\n').next().unwrap_or("").chars().count() + 1;
+                let content: String = text
+                    .lines()
+                    .nth(line - 1)
+                    .unwrap_or("")
+                    .chars()
+                    .take(60)
+                    .collect();
+                format!(" at line {line}, column {column}: `{}`", content.trim_end())
+            });
+            HopperError::invalid(
+                "toml",
+                format!("{}{}", e.message().trim_end(), at.unwrap_or_default()),
+            )
+        })?;
         let base = match table.get("base") {
             None => None,
             Some(toml::Value::String(name)) => Some(name.as_str()),

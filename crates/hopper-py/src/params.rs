@@ -50,8 +50,30 @@ impl PyParams {
     /// Reads a TOML parameter file (`base = "preset"` plus changed fields).
     #[staticmethod]
     fn from_toml(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            pyo3::exceptions::PyOSError::new_err(format!("cannot read {}: {e}", path.display()))
+        // OSError(errno, message, filename) is the subclass for its errno (FileNotFoundError,
+        // PermissionError, ...), with `errno` and `filename` set.
+        let bytes = std::fs::read(&path).map_err(|e| {
+            let errno = e.raw_os_error().unwrap_or(0);
+            let text = e.to_string();
+            let message = text
+                .strip_suffix(&format!(" (os error {errno})"))
+                .unwrap_or(&text);
+            let filename = path.display().to_string();
+            pyo3::exceptions::PyOSError::new_err((errno, message.to_string(), filename))
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            let reason = format!(
+                "not UTF-8 text: byte {} ({})",
+                e.utf8_error().valid_up_to(),
+                path.display()
+            );
+            to_pyerr(
+                py,
+                HopperError::InvalidParameter {
+                    name: "toml".into(),
+                    reason,
+                },
+            )
         })?;
         // The error names the file as well as the field: a run may read several.
         Params::from_toml_str(&text)
