@@ -54,6 +54,35 @@ def test_simulate_json_is_machine_readable() -> None:
     assert data["status"] == "completed"
     assert len(data["hops"]["apex_foot_height_m"]) == 3
     assert data["hops"]["setpoint_m"] == [None, None, None]
+    assert data["hops"]["hop"] == [0, 1, 2], "the hop index is an integer"
+
+
+def test_simulate_picks_the_control_of_its_timing() -> None:
+    # Touchdown timing's control is a duty cycle: the stroke timing's 0.14 m read as 14 % duty
+    # used to stall the robot at once.
+    out = run("simulate", "--timing", "touchdown", "--hops", "2", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["status"] == "completed" and data["hops"]["control"] == [1.0, 1.0]
+    refused = run("simulate", "--timing", "closed", "--control", "0.3")
+    assert refused.returncode == 2 and "takes no --control" in refused.stderr
+
+
+def test_a_params_path_that_is_not_there_is_named_as_a_file(tmp_path) -> None:
+    for spec in (str(tmp_path / "robot.toml"), "./default", "robot.txt"):
+        out = run("params", spec)
+        assert out.returncode == 2
+        assert "No such file or directory" in out.stderr and "unknown preset" not in out.stderr, out.stderr
+    out = run("simulate", "--params", str(tmp_path))
+    assert out.returncode == 2 and "Is a directory" in out.stderr, out.stderr
+
+
+def test_a_closed_pipe_ends_the_output_quietly() -> None:
+    # 3000 rows are more than a pipe holds: the writer meets the closed pipe.
+    command = f"{sys.executable} -m hopper.cli simulate --hops 3000 | head -n 1"
+    out = subprocess.run(command, shell=True, capture_output=True, text=True, timeout=300)
+    assert out.stdout.startswith(" hop"), out.stdout
+    assert out.stderr == "", out.stderr
 
 
 def test_user_errors_are_one_line_and_exit_2() -> None:

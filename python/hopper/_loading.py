@@ -12,8 +12,11 @@ from .errors import ParameterError
 def load_params(spec: str, sets: Sequence[str] = ()) -> _core.Params:
     """A preset name or a TOML file, then the `NAME=VALUE` changes (numbers, or a choice's name);
     a malformed change is a `ParameterError` naming `--set`."""
-    params = _core.Params.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() else None
-    params = params or _core.Params.preset(spec)
+    # A name with a folder or a suffix in it, or a file that exists, is a file (a missing one is a
+    # FileNotFoundError naming it, not an unknown preset); a bare word is a preset.
+    path = Path(spec)
+    is_file = path.is_file() or "/" in spec or path.suffix != ""
+    params = _core.Params.from_toml(spec) if is_file else _core.Params.preset(spec)
     changes: dict[str, float | str] = {}
     for item in sets:
         name, sep, value = item.partition("=")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -51,7 +52,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     params = load_params(args.params, args.set)
-    control = None if args.timing == "closed" else args.control
+    if args.timing == "closed" and args.control is not None:
+        raise UserError("--timing closed keeps the valve shut: it takes no --control")
+    control = {"stroke": 0.14, "touchdown": 1.0, "closed": None}[args.timing]
+    control = control if args.control is None else args.control
     result = simulate(
         params,
         hops=args.hops,
@@ -62,7 +66,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         record=args.plot is not None,
     )
     if args.json:
-        rows = {k: [_json_number(x) for x in np.asarray(v, dtype=float)] for k, v in result.hops.items()}
+        rows = {k: _json_column(v) for k, v in result.hops.items()}
         print(json.dumps({"status": result.status, "stats": result.stats, "hops": rows}, allow_nan=False))
     else:
         print(result.table())
@@ -104,6 +108,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     }
     print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
     return 0
+
+
+def _json_column(values: np.ndarray) -> list[int] | list[float | None]:
+    """A per-hop column for JSON: integers as integers (the hop index), floats as `_json_number`."""
+    if values.dtype.kind in "iub":
+        return [int(x) for x in values]
+    return [_json_number(x) for x in np.asarray(values, dtype=float)]
 
 
 def _json_number(value: float) -> float | None:
@@ -183,8 +194,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common(simp)
     simp.add_argument("--hops", type=_args.count, default=10)
-    simp.add_argument("--control", type=_args.finite, default=0.14)
-    simp.add_argument("--timing", choices=["stroke", "touchdown", "closed"], default="stroke")
+    simp.add_argument(
+        "--control",
+        type=_args.finite,
+        help="stroke timing: the stroke (m) at which pressurisation starts (default 0.14); touchdown "
+        "timing: the PWM duty cycle from touchdown to lift-off (default 1.0); none with closed timing",
+    )
+    simp.add_argument(
+        "--timing",
+        choices=["stroke", "touchdown", "closed"],
+        default="stroke",
+        help="when the valve opens: at a stroke (default), at touchdown, or never (a drop test)",
+    )
     simp.add_argument("--rtol", type=_args.positive, default=1e-6)
     simp.add_argument("--height", type=_args.non_negative, default=0.0, help="initial foot height (m)")
     simp.add_argument("--plot", metavar="PNG", help="save a trajectory plot")
@@ -251,6 +272,11 @@ def main(argv: list[str] | None = None) -> int:
 
             output_path(args.plot)  # a bad plot path fails before the work, not after it
         return int(args.func(args))
+    except BrokenPipeError:
+        # The reader went away (`hopper params | head -1`): stop quietly, and keep Python from
+        # complaining again when it flushes stdout at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except KeyboardInterrupt as err:  # InterruptedRun too: Ctrl-C is not a user mistake
         detail = f": {err}" if str(err) else ""
         print(f"hopper: interrupted{detail}", file=sys.stderr)
