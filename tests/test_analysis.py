@@ -522,3 +522,39 @@ def test_map_axis_names_an_unknown_axis(which) -> None:
     with pytest.raises(ParameterError, match="which must be one of 'x', 'y'") as err:
         m.axis(which)
     assert err.value.name == "which"
+
+
+@pytest.mark.parametrize("control", [5.0, -1.0, 0.119])
+def test_sensitivity_refuses_a_control_beyond_the_actuator_limits(control: float) -> None:
+    # A control beyond the limits is clamped to the limit: the sensitivity came out as the
+    # limit's without a word.
+    with pytest.raises(ParameterError, match=r"actuator limits \[0.12, 0.145\]") as info:
+        analysis.sensitivity(PARAMS, control, fields=["supply_pressure_pa"], hops=10)
+    assert info.value.name == "control"
+    with pytest.raises(ParameterError, match="real number") as info:
+        analysis.sensitivity(PARAMS, [0.13, 0.14], fields=["supply_pressure_pa"], hops=10)  # type: ignore[arg-type]
+    assert info.value.name == "control"
+
+
+@pytest.mark.parametrize("height", [-0.1, 1e6])
+def test_one_hop_map_names_its_own_heights(height: float) -> None:
+    with pytest.raises(ParameterError, match="heights_m must lie in") as info:
+        analysis.one_hop_map(PARAMS, [height], [0.13])
+    assert info.value.name == "heights_m"
+
+
+def test_a_map_with_rows_that_stall_everywhere_gives_a_bound_without_warnings() -> None:
+    # Duty 0 and 0.1 stall from the ground and from 0.1 m: whole rows of NaN (filterwarnings =
+    # error turns NumPy's all-NaN warning into a failure).
+    hop_map = analysis.one_hop_map(PARAMS, np.linspace(0, 0.3, 4), [0.0, 0.1], "duty")
+    assert np.isnan(hop_map.next_m[:2]).all() and np.isfinite(hop_map.next_m[3]).all()
+    assert np.isnan(hop_map.reachable(0.05)).all()
+    lo, hi = hop_map.reachable(0.3)
+    assert 0 < lo < hi
+    assert analysis.fewest_hops(hop_map, 0.0, 0.2) is None
+
+
+def test_a_map_checks_its_grid_shapes() -> None:
+    with pytest.raises(ParameterError, match=r"apex_m must have the shape \(x, y\) \(1, 2\)") as info:
+        analysis.Map2D("a", [1.0], "b", [1.0, 2.0], np.zeros((3, 3)))
+    assert info.value.name == "apex_m"

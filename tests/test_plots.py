@@ -445,3 +445,25 @@ def test_plot_apex_with_no_or_one_hop(tmp_path, monkeypatch) -> None:
     np.testing.assert_allclose(_setpoint_patch(ax1).get_data().edges, [-0.5, 0.5])
     np.testing.assert_array_equal(ax1.get_lines()[0].get_xdata(), [0.0])
     assert "[m]" in ax1.get_ylabel()
+
+
+def test_plot_arguments_are_parameter_errors_naming_them(tmp_path: Path) -> None:
+    result = hopper.simulate(PARAMS, hops=3, control=0.13)
+    for setpoint in ([0.1, 0.2, 0.3, 0.4], "a", [[0.2]]):
+        with pytest.raises(hopper.ParameterError, match="setpoint_m") as info:
+            plot.apex_heights(result, tmp_path / "a.png", setpoint_m=setpoint)
+        assert info.value.name == "setpoint_m"
+    with pytest.raises(hopper.ParameterError, match="record=True") as info:
+        plot.trajectory(result, tmp_path / "t.png")
+    assert info.value.name == "result"
+    assert not list(tmp_path.iterdir()), "nothing is written for a bad call"
+
+
+def test_a_map_that_stalls_everywhere_says_so(tmp_path: Path) -> None:
+    nowhere = np.full((2, 2), np.nan)
+    stalled = analysis.Map2D("supply_pressure_pa", [2e5, 3e5], "stroke", [0.12, 0.13], nowhere)
+    fig = plot.map2d(stalled, tmp_path / "m.png")
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert texts == ["the robot stalls everywhere on this grid"]
+    assert len(fig.axes) == 1, "no colour bar for a map without a value"
+    plt.close(fig)

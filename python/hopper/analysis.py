@@ -24,6 +24,7 @@ from .control import (
     P,
     _check_band,
     _points,
+    control_limits,
     settling_hops,
 )
 from .errors import HopperError, ParameterError
@@ -246,8 +247,14 @@ class OneHopMap:
         Interpolation needs increasing start heights: a map whose `heights_m` do not increase
         is a `ParameterError` naming `heights_m`, as `fewest_hops` refuses it."""
         _increasing(self.heights_m, "heights_m")
-        lo = np.interp(height_m, self.heights_m, np.nanmin(self.next_m, axis=1))
-        hi = np.interp(height_m, self.heights_m, np.nanmax(self.next_m, axis=1))
+        # A start height from which every control stalls has no reach (NaN), and neither has a
+        # height between it and the next: the map cannot say what happens there.
+        hopping = np.isfinite(self.next_m).any(axis=1)
+        rows = np.where(hopping[:, None], self.next_m, 0.0)
+        lowest = np.where(hopping, np.min(np.where(np.isfinite(rows), rows, np.inf), axis=1), np.nan)
+        highest = np.where(hopping, np.max(np.where(np.isfinite(rows), rows, -np.inf), axis=1), np.nan)
+        lo = np.interp(height_m, self.heights_m, lowest)
+        hi = np.interp(height_m, self.heights_m, highest)
         return float(lo), float(hi)
 
 
@@ -263,6 +270,9 @@ def one_hop_map(
     1-D, non-empty and finite, else a `ParameterError` naming them."""
     checked_params(params)
     h = _grid("heights_m", heights_m)
+    if np.any(h < 0) or np.any(h > 100):
+        bad = float(h[(h < 0) | (h > 100)][0])
+        raise ParameterError(f"heights_m must lie in [0, 100] m, got {bad:g}", "heights_m")
     u = _grid("controls", controls)
     hh, uu = np.meshgrid(h, u, indexing="ij")
     runs = simulate_many(
@@ -419,7 +429,7 @@ def ziegler_nichols(
     drift = abs(float(y[step_hop - 1] - y[step_hop - 2])) if step_hop >= 2 else 0.0
     if abs(change) < max(MIN_STEP_RESPONSE_M, 5.0 * drift):
         raise ParameterError(
-            f"the step from {a0:g} to {a1:g} moves the apex by {change:.3g} m, too little to fit "
+            f"the step from {a0:.10g} to {a1:.10g} moves the apex by {change:.3g} m, too little to fit "
             f"(at least {MIN_STEP_RESPONSE_M:g} m and 5 times the drift before the step, {drift:.3g} m): "
             "choose a larger step, or a later step_hop",
             "u1",
@@ -481,6 +491,16 @@ class Map2D:
     y_name: str
     y: np.ndarray
     apex_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        # Checked here, not where a plot would fail on it later: 1-D axes, a (x, y) grid.
+        for name in ("x", "y"):
+            object.__setattr__(self, name, _grid(name, getattr(self, name)))
+        apex = real_array("apex_m", self.apex_m)
+        shape = (self.x.size, self.y.size)
+        if apex.shape != shape:
+            raise ParameterError(f"apex_m must have the shape (x, y) {shape}, got {apex.shape}", "apex_m")
+        object.__setattr__(self, "apex_m", apex)
 
     #: Display label (with unit) and factor from the stored SI values, per axis quantity name;
     #: for plots only, the stored values stay SI.
@@ -606,12 +626,21 @@ def sensitivity(
     one-sided; a parameter that can move neither way is left out, or, when named in `fields`,
     is a `ParameterError`.
 
-    `relative_step` lies in (0, 0.5], `fields` is None or a non-empty list of numeric parameter
+    `control` lies within the actuator limits of `control_variable` (the stroke's by default),
+    `relative_step` in (0, 0.5], `fields` is None or a non-empty list of numeric parameter
     names, `hops` an integer >= 1. Every run must hop steadily to the last hop: if the robot of
     `params` does not at `control`, that is a `ParameterError` naming `control` (a `HopperError`
     if its run failed), and if a stepped robot does not, a `ParameterError` naming
     `relative_step` that says which parameter (a smaller step may keep it hopping)."""
     checked_params(params)
+    control = real("control", control, finite=True)
+    lo, hi = control_limits(params, control_variable or "stroke")
+    if not lo <= control <= hi:
+        # Beyond the limits every control is clamped to the limit: the answer would be the
+        # limit's, under another name.
+        raise ParameterError(
+            f"control must lie within the actuator limits [{lo:g}, {hi:g}], got {control:g}", "control"
+        )
     relative_step = real("relative_step", relative_step, finite=True)
     if not 0 < relative_step <= 0.5:
         raise ParameterError(f"relative_step must lie in (0, 0.5], got {relative_step!r}", "relative_step")

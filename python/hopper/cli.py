@@ -127,9 +127,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
     params = load_params(args.params, args.set)
     if args.kind == "sizing":
+        # Gauge supply pressures from 0.57 to 1.44 times the robot's (180-300 kPa absolute for
+        # the default robot), so that --set supply_pressure_pa=... moves the grid with it.
+        gauge_pa = params.supply_pressure_pa - params.atmospheric_pressure_pa
         result = analysis.actuator_sizing(
             params,
-            np.linspace(1.8e5, 3.0e5, 7),
+            params.atmospheric_pressure_pa + gauge_pa * np.linspace(0.57, 1.44, 7),
             np.linspace(params.control_stroke_min_m, params.control_stroke_max_m, 6),
         )
         x, y, h = result.best()  # an error, before any plot, if the robot never hops
@@ -231,7 +234,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="actuator sizing, timing or sensitivity of the apex height, with a plot",
         epilog="example: hopper analyze sensitivity --plot sensitivity.png",
     )
-    ana.add_argument("kind", choices=["sizing", "timing", "sensitivity"])
+    ana.add_argument(
+        "kind",
+        choices=["sizing", "timing", "sensitivity"],
+        help="sizing: supply pressure (0.57-1.44 times the robot's gauge pressure) against the "
+        "pressurisation stroke; timing: pressurisation stroke against exhaust delay; sensitivity: "
+        "elasticities of the apex at --control",
+    )
     common(ana)
     ana.add_argument("--control", type=_args.finite, default=0.13, help="stroke for the sensitivity (m)")
     ana.add_argument("--plot", default="analysis.png", help="PNG to write (default: analysis.png)")

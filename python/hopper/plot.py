@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._checks import real_array
 from .errors import ParameterError
 from .simulate import SimulationResult
 
@@ -35,7 +37,8 @@ def output_path(path: str | Path, name: str = "plot") -> Path:
     """`path` as a Path a figure can be written to exactly as given, checked before any work:
     not an existing folder, in an existing folder, with a suffix naming a format matplotlib
     writes (`.png`, `.pdf`, `.svg`...). Else a `ParameterError` naming the path and `name`;
-    matplotlib itself would silently append `.png` to a path without a suffix."""
+    matplotlib itself would silently append `.png` to a path without a suffix. A file or
+    folder this process may not write is a `ParameterError` too."""
     if not isinstance(path, (str, Path)):
         raise ParameterError(f"{name}: the path must be a str or a Path, got {path!r}", name)
     p = Path(path)
@@ -59,6 +62,9 @@ def output_path(path: str | Path, name: str = "plot") -> Path:
         )
     if not p.parent.is_dir():
         raise ParameterError(f"{name}: the folder of {p} ({p.parent}) does not exist", name)
+    writable = os.access(p, os.W_OK) if p.exists() else os.access(p.parent, os.W_OK | os.X_OK)
+    if not writable:
+        raise ParameterError(f"{name}: {p} cannot be written (no permission)", name)
     return p
 
 
@@ -136,7 +142,7 @@ def trajectory(result: SimulationResult, path: str | Path | None = None, title: 
     _result(result, SimulationResult, "a hopper.simulate result")
     out = output_path(path) if path is not None else None
     if result.trajectory is None:
-        raise ValueError("the result has no trajectory: simulate with record=True")
+        raise ParameterError("result has no trajectory: simulate with record=True", "result")
     plt = _pyplot()
     tr = result.trajectory
     t = tr["time_s"]
@@ -193,7 +199,7 @@ def apex_heights(
     else:
         ax.plot(hops, result.hops["apex_foot_height_m"], "o-", label="apex foot height")
         if setpoint_m is not None:
-            _setpoint_stairs(ax, hops, np.broadcast_to(np.asarray(setpoint_m, dtype=np.float64), hops.shape))
+            _setpoint_stairs(ax, hops, _setpoints(setpoint_m, hops.size))
         _hop_axis(ax)
         ax.set_xlim(hops[0] - 0.6, hops[-1] + 0.6)
         ax.grid(alpha=0.3)
@@ -204,6 +210,18 @@ def apex_heights(
     if out is not None:
         _save(fig, out)
     return fig
+
+
+def _setpoints(value: Any, n_hops: int) -> np.ndarray:
+    """The set-point of each hop: one height or one per hop (NaN: none), else a `ParameterError`
+    naming `setpoint_m`."""
+    heights = real_array("setpoint_m", value)
+    if heights.ndim > 1 or heights.size not in (1, n_hops):
+        raise ParameterError(
+            f"setpoint_m must be one height or one per hop ({n_hops}), got shape {heights.shape}",
+            "setpoint_m",
+        )
+    return np.broadcast_to(heights.reshape(-1), (n_hops,))
 
 
 def map2d(result: Any, path: str | Path | None = None, title: str = "") -> Any:
@@ -223,7 +241,10 @@ def map2d(result: Any, path: str | Path | None = None, title: str = "") -> Any:
         contours = ax.contour(y, x, z, colors="w", linewidths=0.8)
         ax.clabel(contours, fmt="%.2f", fontsize=8)
     stalled = " (blank: stalled)" if not np.isfinite(z).all() else ""
-    fig.colorbar(mesh, ax=ax, label=f"steady apex foot height [m]{stalled}")
+    if np.isfinite(z).any():
+        fig.colorbar(mesh, ax=ax, label=f"steady apex foot height [m]{stalled}")
+    else:
+        ax.text(0.5, 0.5, "the robot stalls everywhere on this grid", transform=ax.transAxes, ha="center")
     ax.set(xlabel=y_label, ylabel=x_label, title=title or "steady apex height")
     fig.tight_layout()
     if out is not None:
