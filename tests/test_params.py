@@ -171,3 +171,24 @@ def test_a_missing_parameter_file_is_a_file_not_found_error(tmp_path) -> None:
     assert info.value.errno == 2 and info.value.filename == str(path)
     with pytest.raises(IsADirectoryError):
         hopper.Params.from_toml(tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"stroke_m": 0.1}, "control_stroke_max_m = 0.145 m exceeds stroke_m = 0.1 m"),
+        ({"atmospheric_pressure_pa": 3e5}, "supply_pressure_pa = 239220 Pa must exceed"),
+        ({"static_friction_n": 1.0}, "dynamic_friction_n = 3 N exceeds static_friction_n = 1 N"),
+    ],
+)
+def test_a_broken_relation_names_the_field_that_was_changed(change: dict, message: str) -> None:
+    with pytest.raises(ParameterError, match=message) as info:
+        hopper.Params.default().replace(**change)
+    assert info.value.name == next(iter(change))
+
+
+def test_tiny_values_in_messages_read_as_numbers() -> None:
+    with pytest.raises(ParameterError, match=r"got 1e-20$"):
+        hopper.simulate(hopper.Params.default(), hops=1, control=0.13, rtol=1e-20)
+    with pytest.raises(ParameterError, match=r"5 is outside its physical range \[1, 2\]$"):
+        hopper.Params.default().replace(polytropic_chamber=5.0)

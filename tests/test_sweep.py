@@ -674,7 +674,7 @@ def test_iter_runs_takes_a_spec_or_its_dict() -> None:
 
 
 def test_a_base_file_that_cannot_be_read_is_a_parameter_error_naming_base(tmp_path) -> None:
-    with pytest.raises(ParameterError, match="cannot read") as info:
+    with pytest.raises(ParameterError, match="No such file or directory") as info:
         sweep.SweepSpec.from_dict({"base": str(tmp_path / "nosuch.toml"), "hops": 5, "controls": [0.13]})
     assert info.value.name == "base"
 

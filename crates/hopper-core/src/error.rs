@@ -97,3 +97,36 @@ impl HopperError {
 
 /// Result alias of the core.
 pub type Result<T> = std::result::Result<T, HopperError>;
+
+/// A number as error messages show it: plainly in the usual range, in exponent form when very
+/// small or large (`1e-20`, not `0.00000000000000000001`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shown(pub f64);
+
+impl std::fmt::Display for Shown {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if v == 0.0 || !v.is_finite() || (1e-4..1e16).contains(&v.abs()) {
+            write!(f, "{v}")
+        } else {
+            write!(f, "{v:e}")
+        }
+    }
+}
+
+#[cfg(test)]
+mod shown_tests {
+    use super::Shown;
+
+    #[test]
+    fn tiny_and_huge_numbers_show_in_exponent_form() {
+        assert_eq!(Shown(1e-20).to_string(), "1e-20");
+        assert_eq!(Shown(1e-9).to_string(), "1e-9");
+        assert_eq!(Shown(2.5e20).to_string(), "2.5e20");
+        assert_eq!(Shown(0.125).to_string(), "0.125");
+        assert_eq!(Shown(101325.0).to_string(), "101325");
+        assert_eq!(Shown(-3.0).to_string(), "-3");
+        assert_eq!(Shown(f64::NAN).to_string(), "NaN");
+        assert_eq!(Shown(0.0).to_string(), "0");
+    }
+}

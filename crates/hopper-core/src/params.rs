@@ -1,6 +1,6 @@
 //! The physical parameter set: one table drives the struct, validation, names and TOML form.
 
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 
 /// How the hose's resistance to the flow is computed (paper eq 10).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,7 +49,7 @@ impl FieldSpec {
         if !value.is_finite() {
             return Err(HopperError::invalid(
                 self.name,
-                format!("must be finite, got {value}"),
+                format!("must be finite, got {}", Shown(value)),
             ));
         }
         let below = if self.min_inclusive {
@@ -63,13 +63,21 @@ impl FieldSpec {
             value >= self.max
         };
         if below || above {
+            // A dimensionless field ("-") shows no unit.
+            let unit = if self.unit == "-" {
+                String::new()
+            } else {
+                format!(" {}", self.unit)
+            };
             let lo = if self.min_inclusive { '[' } else { '(' };
             let hi = if self.max_inclusive { ']' } else { ')' };
             return Err(HopperError::invalid(
                 self.name,
                 format!(
-                    "{value} {} is outside its physical range {lo}{}, {}{hi}",
-                    self.unit, self.min, self.max
+                    "{}{unit} is outside its physical range {lo}{}, {}{hi}",
+                    Shown(value),
+                    Shown(self.min),
+                    Shown(self.max)
                 ),
             ));
         }
@@ -79,6 +87,42 @@ impl FieldSpec {
     /// Reads this field from a parameter set.
     pub fn get(&self, params: &Params) -> f64 {
         (self.get)(params)
+    }
+}
+
+/// The pairs of fields `Params::validate` relates: (the field its error names, the other one).
+const RELATIONS: [(&str, &str); 10] = [
+    ("polytropic_chamber", "heat_capacity_ratio"),
+    ("polytropic_inflow", "heat_capacity_ratio"),
+    ("polytropic_exhaust", "heat_capacity_ratio"),
+    ("dynamic_friction_n", "static_friction_n"),
+    ("supply_pressure_pa", "atmospheric_pressure_pa"),
+    ("flow_linearisation_ratio", "heat_capacity_ratio"),
+    ("control_stroke_min_m", "control_stroke_max_m"),
+    ("control_stroke_max_m", "stroke_m"),
+    ("pressurise_stroke_m", "stroke_m"),
+    ("duty_cycle_min", "duty_cycle_max"),
+];
+
+/// A broken relation is named after the field the caller changed: `replace(stroke_m=0.1)`
+/// that leaves `control_stroke_max_m = 0.145` above it names `stroke_m`, not the field left alone.
+fn blame_a_change(error: HopperError, changes: &[(&str, std::result::Result<f64, &str>)]) -> HopperError {
+    let changed = |field: &str| changes.iter().any(|(name, _)| *name == field);
+    match error {
+        HopperError::InvalidParameter { name, reason } if !changed(&name) => {
+            let partner = RELATIONS
+                .iter()
+                .find(|(named, other)| *named == name && changed(other))
+                .map(|(_, other)| *other);
+            match partner {
+                Some(other) => HopperError::InvalidParameter {
+                    name: other.to_string(),
+                    reason: format!("{name} = {reason}"),
+                },
+                None => HopperError::InvalidParameter { name, reason },
+            }
+        }
+        other => other,
     }
 }
 
@@ -337,7 +381,7 @@ impl Params {
             };
             changed.set_unchecked(name, value)?;
         }
-        changed.validate()?;
+        changed.validate().map_err(|e| blame_a_change(e, changes))?;
         Ok(changed)
     }
 
@@ -366,7 +410,8 @@ impl Params {
             .collect()
     }
 
-    /// Checks every field's range and the relations between fields; the error names the field.
+    /// Checks every field's range and the relations between fields (`RELATIONS`); the error
+    /// names the field.
     pub fn validate(&self) -> Result<()> {
         for spec in FIELDS {
             spec.check(spec.get(self))?;
@@ -381,7 +426,9 @@ impl Params {
                 return Err(HopperError::invalid(
                     name,
                     format!(
-                        "{value} exceeds the heat capacity ratio k = {k}; a polytropic factor lies in [1, k]"
+                        "{} exceeds the heat capacity ratio k = {}; a polytropic factor lies in [1, k]",
+                        Shown(value),
+                        Shown(k)
                     ),
                 ));
             }
@@ -391,7 +438,8 @@ impl Params {
                 "dynamic_friction_n",
                 format!(
                     "{} N exceeds static_friction_n = {} N; static friction is at least the sliding level",
-                    self.dynamic_friction_n, self.static_friction_n
+                    Shown(self.dynamic_friction_n),
+                    Shown(self.static_friction_n)
                 ),
             ));
         }
@@ -400,7 +448,8 @@ impl Params {
                 "supply_pressure_pa",
                 format!(
                     "{} Pa must exceed atmospheric_pressure_pa = {} Pa (both absolute)",
-                    self.supply_pressure_pa, self.atmospheric_pressure_pa
+                    Shown(self.supply_pressure_pa),
+                    Shown(self.atmospheric_pressure_pa)
                 ),
             ));
         }
@@ -419,7 +468,8 @@ impl Params {
                 "control_stroke_min_m",
                 format!(
                     "{} m exceeds control_stroke_max_m = {} m",
-                    self.control_stroke_min_m, self.control_stroke_max_m
+                    Shown(self.control_stroke_min_m),
+                    Shown(self.control_stroke_max_m)
                 ),
             ));
         }
@@ -428,7 +478,8 @@ impl Params {
                 "control_stroke_max_m",
                 format!(
                     "{} m exceeds stroke_m = {} m",
-                    self.control_stroke_max_m, self.stroke_m
+                    Shown(self.control_stroke_max_m),
+                    Shown(self.stroke_m)
                 ),
             ));
         }
@@ -437,7 +488,8 @@ impl Params {
                 "pressurise_stroke_m",
                 format!(
                     "{} m exceeds stroke_m = {} m",
-                    self.pressurise_stroke_m, self.stroke_m
+                    Shown(self.pressurise_stroke_m),
+                    Shown(self.stroke_m)
                 ),
             ));
         }
@@ -446,7 +498,8 @@ impl Params {
                 "duty_cycle_min",
                 format!(
                     "{} exceeds duty_cycle_max = {}",
-                    self.duty_cycle_min, self.duty_cycle_max
+                    Shown(self.duty_cycle_min),
+                    Shown(self.duty_cycle_max)
                 ),
             ));
         }
@@ -494,6 +547,32 @@ fn unknown(name: &str) -> HopperError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_broken_relation_names_the_field_that_was_changed() {
+        let p = Params::preset("default").unwrap();
+        for (named, other) in RELATIONS {
+            assert!(
+                field(named).is_some() && field(other).is_some(),
+                "{named}, {other}"
+            );
+        }
+        let name_of = |changes: &[(&str, std::result::Result<f64, &str>)]| match p.with_changes(changes) {
+            Err(HopperError::InvalidParameter { name, reason }) => (name, reason),
+            other => panic!("{other:?}"),
+        };
+        let (name, reason) = name_of(&[("stroke_m", Ok(0.1))]);
+        assert_eq!(name, "stroke_m");
+        assert_eq!(reason, "control_stroke_max_m = 0.145 m exceeds stroke_m = 0.1 m");
+        assert_eq!(
+            name_of(&[("atmospheric_pressure_pa", Ok(3e5))]).0,
+            "atmospheric_pressure_pa"
+        );
+        assert_eq!(name_of(&[("static_friction_n", Ok(1.0))]).0, "static_friction_n");
+        // Changing both sides names the field the check names, as before.
+        let both = [("static_friction_n", Ok(1.0)), ("dynamic_friction_n", Ok(2.0))];
+        assert_eq!(name_of(&both).0, "dynamic_friction_n");
+    }
 
     #[test]
     fn presets_are_complete_and_valid() {

@@ -1,6 +1,6 @@
 //! How a run is set up: timing strategy, tolerances, initial state, limits; and the controller interface.
 
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 use crate::model::STATE_LEN;
 use crate::params::Params;
 use crate::solver::MethodChoice;
@@ -154,14 +154,14 @@ impl RunOptions {
             } else {
                 Err(HopperError::invalid(
                     name,
-                    format!("must be positive and finite, got {v}"),
+                    format!("must be positive and finite, got {}", Shown(v)),
                 ))
             }
         };
         if !(self.rtol.is_finite() && self.rtol >= 1e-14 && self.rtol <= 0.1) {
             return Err(HopperError::invalid(
                 "rtol",
-                format!("must lie in [1e-14, 0.1], got {}", self.rtol),
+                format!("must lie in [1e-14, 0.1], got {}", Shown(self.rtol)),
             ));
         }
         if let Some(atol) = self.atol {
@@ -172,14 +172,21 @@ impl RunOptions {
         if !(self.initial_foot_height_m.is_finite() && (0.0..=100.0).contains(&self.initial_foot_height_m)) {
             return Err(HopperError::invalid(
                 "initial_foot_height_m",
-                format!("must lie in [0, 100] m, got {}", self.initial_foot_height_m),
+                format!(
+                    "must lie in [0, 100] m, got {}",
+                    Shown(self.initial_foot_height_m)
+                ),
             ));
         }
         if let Some(s) = self.initial_stroke_m {
             if !(s.is_finite() && s >= 0.0 && s <= params.stroke_m) {
                 return Err(HopperError::invalid(
                     "initial_stroke_m",
-                    format!("must lie in [0, stroke_m = {}] m, got {s}", params.stroke_m),
+                    format!(
+                        "must lie in [0, stroke_m = {}] m, got {}",
+                        params.stroke_m,
+                        Shown(s)
+                    ),
                 ));
             }
         }
@@ -188,7 +195,7 @@ impl RunOptions {
                 "exhaust_delay_after_liftoff_s",
                 format!(
                     "must be >= 0 and finite, got {}",
-                    self.exhaust_delay_after_liftoff_s
+                    Shown(self.exhaust_delay_after_liftoff_s)
                 ),
             ));
         }
@@ -202,7 +209,7 @@ impl RunOptions {
         if self.max_time_s.is_nan() || self.max_time_s <= 0.0 {
             return Err(HopperError::invalid(
                 "max_time_s",
-                format!("must be positive, got {}", self.max_time_s),
+                format!("must be positive, got {}", Shown(self.max_time_s)),
             ));
         }
         positive("max_step_s", self.max_step_s)?;
