@@ -224,7 +224,6 @@ def test_monte_carlo_is_reproducible_by_default() -> None:
         ({"spread": 1.0}, "spread"),
         ({"controllers": {}}, "controllers"),
         ({"controllers": {"bare": PD(setpoint=0.2)}}, "controllers"),
-        ({"controllers": {"PD": (PD(setpoint=0.2, kp=float("nan")), None)}}, "kp"),
         ({"controllers": {"PD": (PD(setpoint=0.2), "dutty")}}, "control_variable"),
     ],
 )

@@ -9,7 +9,7 @@ import pytest
 
 import hopper
 from hopper import analysis
-from hopper.control import PD, PID, RLS, Band, NeuroPD, control_limits, settling_hops, step_responses
+from hopper.control import PD, PID, RLS, Band, NeuroPD, Sensors, control_limits, settling_hops, step_responses
 from hopper.errors import ParameterError
 
 PARAMS = hopper.Params.default()
@@ -71,20 +71,36 @@ def test_unreachable_setpoints_saturate_without_nan() -> None:
 
 
 @pytest.mark.parametrize(
-    ("controller", "name"),
+    ("make", "name"),
     [
-        (PD(setpoint=0.2, kp=float("nan")), "kp"),
-        (PD(setpoint=0.2, kp=-1.0), "kp"),
-        (PID(setpoint=0.2, ki=float("inf")), "ki"),
-        (PD(setpoint=-0.1), "setpoint"),
-        (PD(setpoint=[(0.0, 0.2), (0.0, 0.1)]), "setpoint"),
-        (PD(setpoint=0.2, sign=2.0), "sign"),
-        (PID(setpoint=0.2, windup="sometimes"), "windup"),
+        (lambda: PD(setpoint=0.2, kp=float("nan")), "kp"),
+        (lambda: PD(setpoint=0.2, kp=-1.0), "kp"),
+        (lambda: PID(setpoint=0.2, ki=float("inf")), "ki"),
+        (lambda: PD(setpoint=-0.1), "setpoint"),
+        (lambda: PD(setpoint=[(0.0, 0.2), (0.0, 0.1)]), "setpoint"),
+        (lambda: PD(setpoint=0.2, sign=2.0), "sign"),
+        (lambda: PD(setpoint=0.2, limits=(1.0, 0.0)), "limits"),
+        (lambda: PID(setpoint=0.2, windup="sometimes"), "windup"),
+        (lambda: NeuroPD(setpoint=0.2, mode="sometimes"), "mode"),
+        (lambda: RLS(forgetting=0.0), "forgetting"),
+        (lambda: RLS(initial_covariance=-1.0), "initial_covariance"),
+        (lambda: Sensors(ir_rate_hz=0.0), "ir_rate_hz"),
+        (lambda: Sensors(ir_noise_m=-1.0), "ir_noise_m"),
+        (lambda: Sensors(encoder_resolution_m="fine"), "encoder_resolution_m"),
     ],
 )
-def test_bad_controllers_are_rejected_naming_the_field(controller, name) -> None:
-    with pytest.raises(ParameterError, match=name):
-        hopper.simulate(PARAMS, hops=3, control=controller)
+def test_bad_controllers_are_rejected_when_made_naming_the_field(make, name) -> None:
+    # When made, not when a run starts: the traceback points at the mistake.
+    with pytest.raises(ParameterError, match=name) as info:
+        make()
+    assert info.value.name == name
+
+
+def test_a_controller_is_checked_against_the_robot_when_a_run_starts() -> None:
+    # A duty net cannot drive the stroke: that depends on the run, so it fails there.
+    law = NeuroPD(setpoint=0.15)
+    with pytest.raises(hopper.errors.ModelFileError, match="the run controls the stroke"):
+        hopper.simulate(PARAMS, hops=2, control=law)
 
 
 def test_setpoint_schedule_steps_on_the_fly() -> None:
@@ -250,12 +266,9 @@ def test_numpy_scalar_setpoints_are_numbers(setpoint) -> None:
     ],
 )
 def test_bad_setpoints_are_rejected_naming_setpoint(setpoint) -> None:
-    law = PD(setpoint=setpoint)
     with pytest.raises(ParameterError, match="setpoint") as err:
-        law.spec()
+        PD(setpoint=setpoint)
     assert err.value.name == "setpoint"
-    with pytest.raises(ParameterError, match="setpoint"):
-        law.setpoints(3)
 
 
 def test_setpoints_follow_the_schedule_from_hop_0() -> None:
@@ -281,36 +294,36 @@ def test_limits_are_any_pair() -> None:
 
 
 @pytest.mark.parametrize(
-    ("controller", "name"),
+    ("make", "name"),
     [
-        (PD(setpoint=0.2, limits=(0.12,)), "limits"),
-        (PD(setpoint=0.2, limits=0.12), "limits"),
-        (PD(setpoint=0.2, limits=("a", "b")), "limits"),
-        (PD(setpoint=0.2, basis=1), "basis"),
-        (PD(setpoint=0.2, basis="hops"), "basis"),
-        (PD(setpoint=0.2, initial=float("nan")), "initial"),
-        (PD(setpoint=0.2, initial="0.13"), "initial"),
-        (PID(setpoint=0.2, windup=1), "windup"),
-        (NeuroPD(setpoint=0.2, mode=1), "mode"),
-        (NeuroPD(setpoint=0.2, mode="sometimes"), "mode"),
-        (NeuroPD(setpoint=0.2, model=None), "model"),
-        (NeuroPD(setpoint=0.2, model=1.0), "model"),
-        (NeuroPD(setpoint=0.2, model=b"junk"), "model"),
-        (NeuroPD(setpoint=0.2, model=""), "model"),
-        (NeuroPD(setpoint=0.2, adapt=1), "adapt"),
-        (NeuroPD(setpoint=0.2, adapt={"forgetting": 0.9}), "adapt"),
-        (NeuroPD(setpoint=0.2, band=1), "band"),
-        (NeuroPD(setpoint=0.2, band=(0.05, 0.01)), "band"),
-        (NeuroPD(setpoint=0.2, initial_apex_m="x"), "initial_apex_m"),
-        (NeuroPD(setpoint=0.2, initial_apex_m=float("nan")), "initial_apex_m"),
-        (NeuroPD(setpoint=0.2, initial_apex_m=float("inf")), "initial_apex_m"),
-        (NeuroPD(setpoint=0.2, initial_apex_m=-1.0), "initial_apex_m"),
-        (NeuroPD(setpoint=0.2, initial_apex_m=1e300), "initial_apex_m"),
+        (lambda: PD(setpoint=0.2, limits=(0.12,)), "limits"),
+        (lambda: PD(setpoint=0.2, limits=0.12), "limits"),
+        (lambda: PD(setpoint=0.2, limits=("a", "b")), "limits"),
+        (lambda: PD(setpoint=0.2, basis=1), "basis"),
+        (lambda: PD(setpoint=0.2, basis="hops"), "basis"),
+        (lambda: PD(setpoint=0.2, initial=float("nan")), "initial"),
+        (lambda: PD(setpoint=0.2, initial="0.13"), "initial"),
+        (lambda: PID(setpoint=0.2, windup=1), "windup"),
+        (lambda: NeuroPD(setpoint=0.2, mode=1), "mode"),
+        (lambda: NeuroPD(setpoint=0.2, mode="sometimes"), "mode"),
+        (lambda: NeuroPD(setpoint=0.2, model=None), "model"),
+        (lambda: NeuroPD(setpoint=0.2, model=1.0), "model"),
+        (lambda: NeuroPD(setpoint=0.2, model=b"junk"), "model"),
+        (lambda: NeuroPD(setpoint=0.2, model=""), "model"),
+        (lambda: NeuroPD(setpoint=0.2, adapt=1), "adapt"),
+        (lambda: NeuroPD(setpoint=0.2, adapt={"forgetting": 0.9}), "adapt"),
+        (lambda: NeuroPD(setpoint=0.2, band=1), "band"),
+        (lambda: NeuroPD(setpoint=0.2, band=(0.05, 0.01)), "band"),
+        (lambda: NeuroPD(setpoint=0.2, initial_apex_m="x"), "initial_apex_m"),
+        (lambda: NeuroPD(setpoint=0.2, initial_apex_m=float("nan")), "initial_apex_m"),
+        (lambda: NeuroPD(setpoint=0.2, initial_apex_m=float("inf")), "initial_apex_m"),
+        (lambda: NeuroPD(setpoint=0.2, initial_apex_m=-1.0), "initial_apex_m"),
+        (lambda: NeuroPD(setpoint=0.2, initial_apex_m=1e300), "initial_apex_m"),
     ],
 )
-def test_bad_controller_fields_are_rejected_by_the_argument_name(controller, name) -> None:
+def test_bad_controller_fields_are_rejected_by_the_argument_name(make, name) -> None:
     with pytest.raises(ParameterError, match=name) as err:
-        hopper.simulate(PARAMS, hops=2, control=controller, control_variable="duty")
+        hopper.simulate(PARAMS, hops=2, control=make(), control_variable="duty")
     assert err.value.name == name
 
 
@@ -444,13 +457,13 @@ def test_control_limits_of_both_variables() -> None:
 
 
 def test_the_controllers_options_use_the_shared_message() -> None:
-    for controller, name, options in (
-        (PD(setpoint=0.2, basis="hops"), "basis", "'hop', 'time'"),
-        (PID(setpoint=0.2, windup="sometimes"), "windup", "'clamp', 'none'"),
-        (NeuroPD(setpoint=0.2, mode="sometimes"), "mode", "'on_change', 'feedforward'"),
+    for make, name, options in (
+        (lambda: PD(setpoint=0.2, basis="hops"), "basis", "'hop', 'time'"),
+        (lambda: PID(setpoint=0.2, windup="sometimes"), "windup", "'clamp', 'none'"),
+        (lambda: NeuroPD(setpoint=0.2, mode="sometimes"), "mode", "'on_change', 'feedforward'"),
     ):
         with pytest.raises(ParameterError, match=f"{name} must be one of {options}") as err:
-            controller.spec()
+            make()
         assert err.value.name == name
 
 

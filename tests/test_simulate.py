@@ -87,8 +87,6 @@ def test_trajectory_is_recorded_in_time_order() -> None:
         ({"control": 0.1, "sensors": 0}, "sensors"),
         ({"control": True}, "control"),
         ({"control": 0.1, "timing": np.array([1.0, 2.0])}, "timing"),
-        # An unbounded sampling rate would take the run for ever (each sample is taken).
-        ({"control": 0.1, "sensors": Sensors(ir_rate_hz=1e300)}, "ir_rate_hz"),
         ({}, "control"),
     ],
 )
@@ -132,6 +130,8 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
         (lambda p: hopper.simulate_many([], hops=2**70, control=0.1), "hops"),
         (lambda p: hopper.Simulator(p, sensors="x"), "sensors"),
         (lambda p: hopper.Simulator(p, sensors=Sensors(ir_rate_hz=1e9)), "ir_rate_hz"),
+        # An unbounded sampling rate would take a run for ever (each sample is taken).
+        (lambda p: hopper.simulate(p, hops=2, control=0.1, sensors=Sensors(ir_rate_hz=1e300)), "ir_rate_hz"),
         (lambda p: hopper.Simulator(p, seed=2**64), "seed"),
         (lambda p: hopper.Simulator(p, seed=-(2**63) - 1), "seed"),
     ],

@@ -14,6 +14,9 @@ __all__ = [
     "Params",
     "Simulator",
     "__version__",
+    "check_law",
+    "check_rls",
+    "check_sensors",
     "decode_message",
     "encode_frame",
     "encode_message",
@@ -198,6 +201,11 @@ class FrameDecoder:
     @property
     def last_error(self) -> str | None: ...
 
+def check_law(spec: dict[str, Any]) -> None: ...
+def check_rls(forgetting: float, initial_covariance: float) -> None: ...
+def check_sensors(
+    ir_rate_hz: float, ir_noise_m: float, ir_cutoff_hz: float, encoder_resolution_m: float
+) -> None: ...
 def hop_many(
     simulators: list[Simulator], controls: list[float], threads: int = 0
 ) -> list[dict[str, Any] | None]: ...

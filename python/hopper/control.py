@@ -138,6 +138,11 @@ class BuiltinController:
     limits: tuple[float, float] | None = None
     basis: str = "hop"
 
+    def __post_init__(self) -> None:
+        # Checked when made, so that a bad gain fails where it was written; what depends on
+        # the robot (its limits, the run's control variable) is checked when a run starts.
+        _core.check_law(self.spec())
+
     def spec(self) -> dict[str, Any]:
         """The dict the core builds the controller from. The fields are checked here (a bad one is a
         `ParameterError` naming it), the gains and the sign by the core."""
@@ -214,6 +219,11 @@ class RLS:
     forgetting: float = 0.95
     initial_covariance: float = 1.0
 
+    def __post_init__(self) -> None:
+        _core.check_rls(
+            real("forgetting", self.forgetting), real("initial_covariance", self.initial_covariance)
+        )
+
 
 @dataclass(frozen=True)
 class NeuroPD(BuiltinController):
@@ -289,6 +299,10 @@ class Sensors:
     ir_noise_m: float = 0.002
     ir_cutoff_hz: float = 30.0
     encoder_resolution_m: float = 1e-4
+
+    def __post_init__(self) -> None:
+        names = ("ir_rate_hz", "ir_noise_m", "ir_cutoff_hz", "encoder_resolution_m")
+        _core.check_sensors(*(real(name, getattr(self, name)) for name in names))
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.ir_rate_hz, self.ir_noise_m, self.ir_cutoff_hz, self.encoder_resolution_m)

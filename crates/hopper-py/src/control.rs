@@ -317,3 +317,51 @@ pub fn settling_hop(
         band,
     ))
 }
+
+/// Checks what a built-in law's spec says without a robot (set-points, gains, sign, limits,
+/// initial control, windup, mode, adaptation): a bad value is a `ParameterError` naming it.
+/// The controllers call it when they are made, so that a mistake shows where it was written;
+/// what depends on the robot (its actuator limits, the run's control variable) is checked when
+/// a run starts.
+#[pyfunction]
+pub fn check_law(py: Python<'_>, spec: &Bound<'_, PyDict>) -> PyResult<()> {
+    // Any robot serves: it only fills the defaults the spec leaves out (the limits, which clamp
+    // the initial control rather than reject it, and the sign). A net is checked against its
+    // own control variable.
+    let variable = match spec.get_item("model")? {
+        Some(model) if !model.is_none() => match model.extract::<PyRef<'_, PyNetwork>>() {
+            Ok(net) if net.inner.control_variable == "duty" => ControlVariable::Duty,
+            _ => ControlVariable::Stroke,
+        },
+        _ => ControlVariable::Stroke,
+    };
+    let robot = Params::preset("default").map_err(|e| to_pyerr(py, e))?;
+    built_in(py, spec, &robot, variable).map(|_| ())
+}
+
+/// Checks an RLS adaptation's settings (`forgetting` in (0, 1], `initial_covariance` > 0).
+#[pyfunction]
+pub fn check_rls(py: Python<'_>, forgetting: f64, initial_covariance: f64) -> PyResult<()> {
+    Rls::new(forgetting, initial_covariance)
+        .map(|_| ())
+        .map_err(|e| to_pyerr(py, e))
+}
+
+/// Checks a sensor model's settings (rates, noise, cut-off, resolution).
+#[pyfunction]
+pub fn check_sensors(
+    py: Python<'_>,
+    ir_rate_hz: f64,
+    ir_noise_m: f64,
+    ir_cutoff_hz: f64,
+    encoder_resolution_m: f64,
+) -> PyResult<()> {
+    let model = hopper_core::sim::SensorModel {
+        ir_rate_hz,
+        ir_noise_m,
+        ir_cutoff_hz,
+        encoder_resolution_m,
+        seed: 0,
+    };
+    model.validate().map_err(|e| to_pyerr(py, e))
+}

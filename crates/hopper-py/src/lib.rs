@@ -22,7 +22,7 @@ mod _core {
     #[pymodule_export]
     use super::batch::simulate_batch;
     #[pymodule_export]
-    use super::control::settling_hop;
+    use super::control::{check_law, check_rls, check_sensors, settling_hop};
     #[pymodule_export]
     use super::hil::PyHopLaw;
     #[pymodule_export]

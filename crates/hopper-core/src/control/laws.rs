@@ -1,7 +1,7 @@
 //! The P, PD (eq 20) and PID (eq 17, corrected) laws on the per-hop control, with clamping and anti-windup.
 
 use super::schedule::Schedule;
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 use crate::sim::{Controller, HopRecord};
 
 /// How the PID's integral is kept from winding up while the control saturates.
@@ -53,7 +53,10 @@ pub(super) fn check_gains(gains: &[(&str, f64)]) -> Result<()> {
         if !(gain.is_finite() && gain >= 0.0) {
             return Err(HopperError::invalid(
                 name,
-                format!("a gain must be finite and >= 0 (the sign convention is separate), got {gain}"),
+                format!(
+                    "a gain must be finite and >= 0 (the sign convention is separate), got {}",
+                    Shown(gain)
+                ),
             ));
         }
     }
@@ -79,7 +82,7 @@ pub(super) fn check_actuator(sign: f64, initial_control: f64, limits: (f64, f64)
     if !initial_control.is_finite() {
         return Err(HopperError::invalid(
             "initial_control",
-            format!("must be finite, got {initial_control}"),
+            format!("must be finite, got {}", Shown(initial_control)),
         ));
     }
     Ok(initial_control.clamp(lo, hi))

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use super::laws::{check_actuator, check_gains, clamped_or_last};
 use super::schedule::Schedule;
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 use crate::neural::{output_from, HopHistory, Layer, Mlp};
 use crate::sim::{Controller, HopRecord};
 
@@ -48,13 +48,13 @@ impl Rls {
         if !(forgetting > 0.0 && forgetting <= 1.0) {
             return Err(HopperError::invalid(
                 "forgetting",
-                format!("must lie in (0, 1], got {forgetting}"),
+                format!("must lie in (0, 1], got {}", Shown(forgetting)),
             ));
         }
         if !(initial_covariance.is_finite() && initial_covariance > 0.0) {
             return Err(HopperError::invalid(
                 "initial_covariance",
-                format!("must be finite and > 0, got {initial_covariance}"),
+                format!("must be finite and > 0, got {}", Shown(initial_covariance)),
             ));
         }
         Ok(Rls {

@@ -1,7 +1,7 @@
 //! The robot's measurement path: an IR height sensor with noise and a low-pass filter, and a
 //! quantised linear encoder on the stroke; the controllers see the apex these sensors give.
 
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 
 /// Sensor settings. The IR sensor samples the body height at `ir_rate_hz` with Gaussian noise
 /// of `ir_noise_m` (standard deviation), filtered by a first-order low-pass at
@@ -45,8 +45,9 @@ impl SensorModel {
                 Err(HopperError::invalid(
                     name,
                     format!(
-                        "must be finite and {}, got {v}",
-                        if positive { "> 0" } else { ">= 0" }
+                        "must be finite and {}, got {}",
+                        if positive { "> 0" } else { ">= 0" },
+                        Shown(v)
                     ),
                 ))
             }
@@ -57,7 +58,10 @@ impl SensorModel {
             // the run as long (1e7 Hz: half a second per hop).
             return Err(HopperError::invalid(
                 "ir_rate_hz",
-                format!("must be at most {MAX_IR_RATE_HZ} Hz, got {}", self.ir_rate_hz),
+                format!(
+                    "must be at most {MAX_IR_RATE_HZ} Hz, got {}",
+                    Shown(self.ir_rate_hz)
+                ),
             ));
         }
         check("ir_noise_m", self.ir_noise_m, false)?;
