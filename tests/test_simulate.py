@@ -97,6 +97,11 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
     assert info.value.name == name
 
 
+class _PythonLaw:
+    def control(self, index: int, last_hop: dict | None) -> float:
+        return 0.13
+
+
 @pytest.mark.parametrize(
     ("call", "name"),
     [
@@ -122,6 +127,7 @@ def test_bad_options_are_value_errors_naming_them(kwargs: dict, name: str) -> No
         (lambda p: hopper.simulate_many([p], hops=2, control=[[0.1, np.nan]]), "control"),
         (lambda p: hopper.simulate_many([p], hops=2, control=[[0.1], [0.1, 0.2]]), "control"),
         (lambda p: hopper.simulate_many([p], hops=2, control=np.zeros((1, 1, 1))), "control"),
+        (lambda p: hopper.simulate_many([p], hops=2, control=_PythonLaw()), "control"),
         # An empty batch checks its arguments too.
         (lambda p: hopper.simulate_many([], hops=3, control="x"), "control"),
         (lambda p: hopper.simulate_many([], hops=3, control=0.1, threads=-5), "threads"),

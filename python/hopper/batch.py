@@ -98,6 +98,12 @@ def simulate_many(
     controls: list[list[float]] = [[0.0]]
     if isinstance(control, BuiltinController):
         controller = control.spec()
+    elif hasattr(control, "control"):
+        raise ParameterError(
+            "control: a Python controller runs only in hopper.simulate (it would hold the GIL in "
+            "every thread); a batch takes a built-in one from hopper.control, or fixed controls",
+            "control",
+        )
     elif control is not None:
         controls = _fixed_controls(control, hops, timing)
     elif timing != "closed":

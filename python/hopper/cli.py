@@ -263,9 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
     par = sub.add_parser(
         "params", help="print a parameter set as TOML", epilog="example: hopper params paper"
     )
-    par.add_argument("params", nargs="?", default="default")
-    par.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
-    par.add_argument("--json", action="store_true")
+    par.add_argument(
+        "params", nargs="?", default="default", help="preset name or TOML file (default: default)"
+    )
+    par.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="change a parameter")
+    par.add_argument("--json", action="store_true", help="print the values as one JSON object")
     par.set_defaults(func=cmd_params)
     hil_cli.add_subcommands(sub)
     identify_cli.add_subcommands(sub)

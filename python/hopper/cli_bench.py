@@ -74,7 +74,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(json.dumps(rows))
         return 0
     print(
-        f"default preset, {args.runs} runs x {args.hops} hops, best of {args.repeats}; error against "
+        f"default preset, {args.runs} run{'' if args.runs == 1 else 's'} x {args.hops} hops, best of "
+        f"{args.repeats}; error against "
         f"Rodas5P at rtol 1e-10; stepping loop {rows[0]['stepping_loop']}"
     )
     print("| method | threads | rtol | hops/s | max apex error |")

@@ -273,8 +273,10 @@ def sensitivity(result: Any, path: str | Path | None = None, top: int = 15) -> A
     fig, ax = plt.subplots(figsize=(7, 0.35 * len(names) + 1.2))
     ax.barh(names, e, color=["C3" if v < 0 else "C0" for v in e])
     ax.axvline(0, color="k", lw=0.8)
+    shown = f"\nthe {len(names)} largest of {len(result.names)}" if len(names) < len(result.names) else ""
     ax.set(
-        xlabel="elasticity d ln H / d ln p", title=f"what moves the apex height (H = {result.apex_m:.3f} m)"
+        xlabel="elasticity d ln H / d ln p",
+        title=f"what moves the apex height (H = {result.apex_m:.3f} m){shown}",
     )
     ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()

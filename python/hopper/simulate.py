@@ -52,8 +52,9 @@ class SimulationResult:
     `hops` maps each name in `HOP_COLUMNS` to a numpy array with one entry per completed hop.
     `trajectory` (with `record=True`) maps time_s, foot/body height and velocity, stroke_m,
     pressure_pa, valve (0 closed, 1 supply, 2 exhaust), ground_contact and energy_j to arrays
-    sampled at every accepted step and every event. `status` is "completed", "stalled" (the
-    robot stopped hopping), "time_limit" or "interrupted".
+    sampled at every accepted step and every event. `status` is "completed", "stalled" (no apex
+    within `hop_timeout_s`: the robot stopped hopping, or a hop outlasted the timeout),
+    "time_limit" or "interrupted".
     """
 
     params: _core.Params
@@ -82,8 +83,10 @@ class SimulationResult:
             + f"{'apex t [s]':>10} {'foot [m]':>9} {'body [m]':>9} {'min x [m]':>9} {'P max [kPa]':>11}"
         ]
         for i in range(self.n_hops):
+            # The valve stays shut under closed timing: no control to show.
+            control = f"{'-':>8}" if self.timing == "closed" else f"{h['control'][i]:>8.4f}"
             lines.append(
-                f"{int(h['hop'][i]):>4} {h['control'][i]:>8.4f} "
+                f"{int(h['hop'][i]):>4} {control} "
                 + (f"{h['setpoint_m'][i]:>8.3f} " if closed else "")
                 + f"{h['apex_time_s'][i]:>10.4f} "
                 f"{h['apex_foot_height_m'][i]:>9.4f} {h['apex_body_height_m'][i]:>9.4f} "
@@ -143,8 +146,10 @@ def simulate(
     `control_variable="duty"` under stroke timing the control is the duty cycle and the
     pressurisation starts at `params.pressurise_stroke_m`.
 
-    The run ends early, without error, if the robot stops hopping (`status="stalled"`) or
-    `max_time_s` passes. Ctrl-C raises `InterruptedRun` whose `result` keeps the hops finished.
+    The run ends early, without error, if a hop reaches no apex within `hop_timeout_s`
+    (`status="stalled"`: the robot stopped hopping; a drop from tens of metres, whose first hop
+    lasts longer than the default 5 s, needs a longer timeout) or `max_time_s` passes. Ctrl-C
+    raises `InterruptedRun` whose `result` keeps the hops finished.
     `sensors` (a `hopper.control.Sensors`) puts the real robot's measurement path between the
     robot and the controller: `hops["measured_apex_m"]` is what it reads. `seed` seeds the
     sensor noise (each sample's draw depends only on the seed and the sample's index); the
