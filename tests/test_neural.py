@@ -656,6 +656,48 @@ def test_cli_dataset_and_train(tmp_path, capsys) -> None:
     assert main(["train", str(tmp_path / "missing"), "--out", str(out)]) == 2
 
 
+def test_a_dataset_made_with_a_relative_parameter_file_trains_from_anywhere(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    from hopper.cli import main
+
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "robot.toml").write_text('base = "default"\nbody_mass_kg = 1.4\n')
+    monkeypatch.chdir(tmp_path)
+    args = [
+        "dataset",
+        "--out",
+        "d",
+        "--runs",
+        "20",
+        "--hops",
+        "4",
+        "--params",
+        "robots/robot.toml",
+        "--quiet",
+    ]
+    assert main(args) == 0
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    capsys.readouterr()
+    assert main(["train", "../d", "--out", "m.safetensors", "--epochs", "2", "--quiet", "--json"]) == 0
+    assert "closed_loop" in json.loads(capsys.readouterr().out)
+    # A base that is gone fails before the training, naming the dataset.
+    (tmp_path / "robots" / "robot.toml").unlink()
+    assert main(["train", "../d", "--out", "m2.safetensors", "--epochs", "2", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "of the dataset ../d cannot be loaded" in err
+        and not (tmp_path / "elsewhere" / "m2.safetensors").exists()
+    )
+
+
+def test_training_inputs_are_named_once_each(tmp_path) -> None:
+    with pytest.raises(ParameterError, match=r"inputs: \['apex_m'\] named more than once") as info:
+        neural.training_arrays(tmp_path, ("apex_m", "apex_m"))
+    assert info.value.name == "inputs"
+
+
 def test_dataset_control_range(tmp_path) -> None:
     from hopper import sweep
     from hopper.cli import main

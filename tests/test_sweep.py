@@ -261,7 +261,11 @@ def test_ctrl_c_stops_a_sweep_within_a_second_and_leaves_valid_parts(tmp_path) -
         proc.wait()
     assert time.monotonic() - sent < 1.5
     assert proc.returncode != 0, err
-    table = sweep.read(out)
+    # An unfinished sweep is not read as if it were the whole: only when asked.
+    with pytest.raises(ParameterError, match="unfinished sweep") as info:
+        sweep.read(out)
+    assert info.value.name == "out"
+    table = sweep.read(out, allow_partial=True)
     assert table.num_rows > 0
     assert np.all(np.isfinite(table.column("apex_foot_height_m").to_numpy()))
 
@@ -689,3 +693,11 @@ def test_a_spec_file_with_a_syntax_error_names_the_file(tmp_path) -> None:
     path.write_text("hops = 5\ncontrols = [0.13\n")
     with pytest.raises(ParameterError, match=r"spec\.toml: Unclosed array"):
         sweep.SweepSpec.from_toml(path)
+
+
+def test_a_sweep_of_more_parts_than_a_folder_should_hold_is_refused_before_any_file(tmp_path) -> None:
+    # 3.9e9 parts: checking which were done took for ever, after the folder had been made.
+    with pytest.raises(ParameterError, match="3,906,250,000 parts, more than 1,000,000") as info:
+        sweep.run_sweep({"hops": 2, "samples": 10**12}, tmp_path / "out", quiet=True)
+    assert info.value.name == "samples"
+    assert not (tmp_path / "out").exists()

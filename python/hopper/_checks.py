@@ -38,7 +38,7 @@ def integer(name: str, value: Any, minimum: int = 0, maximum: int = 2**64 - 1) -
         if not storage:
             limits = f"lie in [{minimum}, {maximum}]"
         else:
-            limits = f"be >= {minimum}" if int(value) < minimum else f"be at most {maximum} (64 bits)"
+            limits = f"be >= {minimum}" if int(value) < minimum else f"be at most {maximum}"
         raise ParameterError(f"{name} must {limits}, got {value}", name)
     return int(value)
 

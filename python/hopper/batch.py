@@ -98,7 +98,7 @@ def simulate_many(
     controls: list[list[float]] = [[0.0]]
     if isinstance(control, BuiltinController):
         controller = control.spec()
-    elif hasattr(control, "control"):
+    elif callable(getattr(control, "control", None)):
         raise ParameterError(
             "control: a Python controller runs only in hopper.simulate (it would hold the GIL in "
             "every thread); a batch takes a built-in one from hopper.control, or fixed controls",

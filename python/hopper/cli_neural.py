@@ -89,8 +89,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .neural.trainer import TrainSettings
 
     _check_writable(args.out)
-    inputs = tuple(s.strip() for s in args.inputs.split(",")) if args.inputs else neural.DEFAULT_INPUTS
+    given = args.inputs is not None
+    inputs = tuple(s.strip() for s in args.inputs.split(",")) if given else neural.DEFAULT_INPUTS
     data = neural.training_arrays(args.data, inputs)
+    params = None
+    if set(inputs) <= HOLD_INPUTS:
+        # Loaded before the training, so that a base that cannot be found fails at once.
+        try:
+            params = load_params(data.base)
+        except (OSError, ValueError) as err:
+            message = f"the base parameters {data.base!r} of the dataset {args.data} cannot be loaded: {err}"
+            raise ParameterError(message, "base") from None
     settings = TrainSettings(
         hidden=args.hidden,
         method=args.method,
@@ -100,8 +109,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     model = neural.train(data, settings, progress=not args.quiet)
     metrics: dict[str, Any] = dict(model.metrics)
-    if set(inputs) <= HOLD_INPUTS:
-        params = load_params(data.base)
+    if params is not None:
         metrics["closed_loop"] = closed_loop_error(model.network, params).summary()
     model.save(args.out)
     if args.json:

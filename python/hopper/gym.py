@@ -247,8 +247,11 @@ class VectorHopEnv(VectorEnv):
     the next step (Gymnasium's next-step autoreset), with the `options` of the last `reset` (a
     set-point fixed there stays fixed for every later episode).
 
-    `num_envs` is an integer >= 1, `threads` >= 0 (0: one per core); the other arguments, including
-    `render_mode`, are `HopEnv`'s; `render()` returns one frame per robot."""
+    `num_envs` is an integer >= 1, `threads` in [0, 1024] (0: one per core); the other arguments,
+    including `render_mode`, are `HopEnv`'s; `render()` returns one frame per robot. `info` holds
+    what each robot's `HopEnv` reports (its hop record or `stalled`, the new `setpoint_m` on an
+    autoreset), as arrays over the robots, each with its `_key` mask of the robots that report
+    it: Gymnasium's vector convention, as `SyncVectorEnv` gives it."""
 
     metadata: dict[str, Any] = {
         "autoreset_mode": AutoresetMode.NEXT_STEP,

@@ -55,6 +55,9 @@ SPEC_FILE = "_spec.json"
 #: about 150 bytes a hop).
 MAX_HOPS_PER_RUN = 10_000_000
 MAX_CHUNK_HOPS = 20_000_000
+#: The most Parquet parts a sweep writes (a folder of more is unwieldy, and checking which are
+#: done takes seconds a million).
+MAX_CHUNKS = 1_000_000
 #: The highest release height `simulate` accepts (m).
 MAX_INITIAL_HEIGHT_M = 100.0
 #: How long a sweep waits for a Dask scheduler to answer.
@@ -290,6 +293,12 @@ class SweepSpec:
             random_initial_height=random_height,
             base_params=params,
         )
+        if spec.n_chunks > MAX_CHUNKS:
+            raise _bad(
+                "samples",
+                f"{spec.n_runs:,} runs in chunks of {chunk_runs:,} make {spec.n_chunks:,} parts, more than "
+                f"{MAX_CHUNKS:,}: use fewer samples or grid points, or more chunk_runs",
+            )
         if check_relations:
             spec._check_relations()
         return spec
@@ -767,18 +776,44 @@ def _run_dask(
     return written
 
 
-def read(out: str | os.PathLike[str]) -> Any:
-    """The sweep's rows as one `pyarrow.Table`, ordered by run and hop."""
+def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
+    """The sweep's rows as one `pyarrow.Table`, ordered by run and hop.
+
+    A sweep that is not finished (an interrupted run: parts missing that its `_spec.json`
+    expects) is a `ParameterError` naming `out`, unless `allow_partial`; a folder of parts
+    without its `_spec.json` is read as it is."""
     import pyarrow.parquet as pq
 
     folder = _folder("out", out)
+    allow_partial = flag("allow_partial", allow_partial)
     if not folder.is_dir():
         raise FileNotFoundError(f"no folder {out}: give the --out folder of a sweep or a dataset")
     parts = sorted(folder.glob("part-*.parquet"))
     if not parts:
         raise FileNotFoundError(f"no sweep parts in {out}")
+    if not allow_partial:
+        _check_finished(folder)
     table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])
     return table.sort_by([("run", "ascending"), ("hop", "ascending")])
+
+
+def _check_finished(folder: Path) -> None:
+    """A `ParameterError` naming `out` if the sweep of `folder` lacks parts its spec expects."""
+    try:
+        meta = json.loads((folder / SPEC_FILE).read_text())
+        n_chunks = -(-int(meta["n_runs"]) // int(meta["chunk_runs"]))
+    except FileNotFoundError:
+        return  # parts without their spec: nothing to compare with
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ParameterError(f"out: {folder}: its {SPEC_FILE} is not readable ({err})", "out") from err
+    missing = [c for c in range(n_chunks) if not _part(folder, c).exists()]
+    if missing:
+        raise ParameterError(
+            f"out: {folder} holds an unfinished sweep: {len(missing)} of {n_chunks} parts are missing "
+            f"({_part(folder, missing[0]).name} first); finish it with --resume (run_sweep(..., "
+            "resume=True)), or read what is there with allow_partial=True",
+            "out",
+        )
 
 
 def _concat(tables: list[Any]) -> Any:

@@ -106,8 +106,8 @@ const RELATIONS: [(&str, &str); 10] = [
 
 /// A broken relation is named after the field the caller changed: `replace(stroke_m=0.1)`
 /// that leaves `control_stroke_max_m = 0.145` above it names `stroke_m`, not the field left alone.
-fn blame_a_change(error: HopperError, changes: &[(&str, std::result::Result<f64, &str>)]) -> HopperError {
-    let changed = |field: &str| changes.iter().any(|(name, _)| *name == field);
+fn blame_a_change(error: HopperError, changed_fields: &[&str]) -> HopperError {
+    let changed = |field: &str| changed_fields.contains(&field);
     match error {
         HopperError::InvalidParameter { name, reason } if !changed(&name) => {
             let partner = RELATIONS
@@ -319,7 +319,13 @@ impl Params {
             };
             params.set_unchecked(key, value)?;
         }
-        params.validate()?;
+        // A file of changes to a preset is blamed as `with_changes` is: by the fields it gives.
+        let given: Vec<&str> = table
+            .keys()
+            .map(String::as_str)
+            .filter(|k| *k != "base")
+            .collect();
+        params.validate().map_err(|e| blame_a_change(e, &given))?;
         Ok(params)
     }
 
@@ -327,7 +333,7 @@ impl Params {
     pub fn set(&mut self, name: &str, value: ParamValue) -> Result<()> {
         let mut changed = self.clone();
         changed.set_unchecked(name, value)?;
-        changed.validate()?;
+        changed.validate().map_err(|e| blame_a_change(e, &[name]))?;
         *self = changed;
         Ok(())
     }
@@ -381,7 +387,8 @@ impl Params {
             };
             changed.set_unchecked(name, value)?;
         }
-        changed.validate().map_err(|e| blame_a_change(e, changes))?;
+        let names: Vec<&str> = changes.iter().map(|(name, _)| *name).collect();
+        changed.validate().map_err(|e| blame_a_change(e, &names))?;
         Ok(changed)
     }
 
@@ -459,7 +466,7 @@ impl Params {
                 "flow_linearisation_ratio",
                 format!(
                     "{} must lie above the critical pressure ratio {critical:.4}",
-                    self.flow_linearisation_ratio
+                    Shown(self.flow_linearisation_ratio)
                 ),
             ));
         }
@@ -569,6 +576,8 @@ mod tests {
             "atmospheric_pressure_pa"
         );
         assert_eq!(name_of(&[("static_friction_n", Ok(1.0))]).0, "static_friction_n");
+        let from_file = Params::from_toml_str("base = \"default\"\nstroke_m = 0.1\n").unwrap_err();
+        assert!(matches!(from_file, HopperError::InvalidParameter { ref name, .. } if name == "stroke_m"));
         // Changing both sides names the field the check names, as before.
         let both = [("static_friction_n", Ok(1.0)), ("dynamic_friction_n", Ok(2.0))];
         assert_eq!(name_of(&both).0, "dynamic_friction_n");

@@ -191,9 +191,10 @@ fn auto_runs_mostly_explicit_on_the_default_robot_and_rodas5p_when_tight() {
 
 #[test]
 fn auto_stays_accurate_at_loose_tolerances() {
-    // At rtol 1e-4 the explicit pairs' apex errors were 4 to 5 times Rodas5P's (1.6e-4 m
-    // against 3.4e-5 m on this run), at 2e-4 up to 100 times: looser than 1e-5, auto runs
-    // Rodas5P throughout.
+    // The explicit pairs' apex errors were 4 times Rodas5P's at rtol 1e-4 (1.6e-4 m against
+    // 3.4e-5 m on this run) and 40 to 140 times at 2e-4 (up to 1.3 mm): looser than 1e-5,
+    // auto runs Rodas5P throughout. Rodas5P's error reaches 0.97 rtol at 1e-3, so the bound
+    // is twice the tolerance (the explicit pairs were 3 to 6 times it there).
     let params = Params::preset("default").unwrap();
     let reference = run_with(&params, MethodChoice::Rodas5P, 1e-11);
     for rtol in [1e-4, 2e-4, 1e-3] {
@@ -205,7 +206,7 @@ fn auto_stays_accurate_at_loose_tolerances() {
         );
         for (a, r) in auto.hops.iter().zip(&reference.hops) {
             let error = (a.apex_foot_height_m - r.apex_foot_height_m).abs();
-            assert!(error < rtol, "rtol {rtol}: apex off by {error:e} m");
+            assert!(error < 2.0 * rtol, "rtol {rtol}: apex off by {error:e} m");
         }
     }
     let loosest_explicit = run_with(&params, MethodChoice::Auto, 1e-5).stats;

@@ -112,6 +112,7 @@ fn tolerances(name: &str, value: &Bound<'_, PyAny>) -> PyResult<[f64; STATE_LEN]
     }
     let items: Option<Vec<Bound<'_, PyAny>>> = value.extract().ok();
     match items {
+        Some(items) if items.len() == 1 => Ok([number(name, &items[0])?; STATE_LEN]),
         Some(items) if items.len() == STATE_LEN => {
             let mut out = [0.0; STATE_LEN];
             for (slot, item) in out.iter_mut().zip(&items) {

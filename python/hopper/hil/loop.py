@@ -16,7 +16,7 @@ import numpy as np
 from .. import _core
 from .._checks import integer, real
 from ..control import Sensors
-from ..errors import HopperError, InterruptedRun, ParameterError
+from ..errors import HopperError, InterruptedRun, ParameterError, UsageError
 from . import messages as m
 from .controllers import setpoint_of
 from .driver import CommandRefused, DeviceConfig, DeviceDriver, DeviceFault, LinkError, Telemetry
@@ -332,6 +332,8 @@ def run_control(
             i = index + 1
     except KeyboardInterrupt:
         status = "interrupted"
+    except UsageError:
+        raise  # a call in the wrong order is a bug to see, not an outcome of the run
     except HopperError as err:
         status = _status(err)
     finally:

@@ -63,6 +63,9 @@ def dataset_spec(
     if not isinstance(base, (str, os.PathLike)):
         raise ParameterError(f"base must be a preset name or a parameter file, got {base!r:.80}", "base")
     base = os.fspath(base)
+    if Path(base).is_file():
+        # The dataset is read from other folders later (`hopper train`): a file by its full path.
+        base = str(Path(base).resolve())
     randomise = real("randomise", randomise, finite=True)
     if not 0.0 <= randomise < 1.0:
         raise ParameterError(
@@ -133,6 +136,9 @@ def _names(name: str, values: Any, known: Sequence[str]) -> tuple[str, ...]:
     unknown = [v for v in values if not isinstance(v, str) or v not in known]
     if unknown:
         raise ParameterError(f"{name}: unknown {unknown} (known: {list(known)})", name)
+    twice = sorted({v for v in values if list(values).count(v) > 1})
+    if twice:
+        raise ParameterError(f"{name}: {twice} named more than once", name)
     return tuple(values)
 
 

@@ -69,14 +69,14 @@ pub(super) fn check_actuator(sign: f64, initial_control: f64, limits: (f64, f64)
     if sign != 1.0 && sign != -1.0 {
         return Err(HopperError::invalid(
             "sign",
-            format!("must be +1 or -1, got {sign}"),
+            format!("must be +1 or -1, got {}", Shown(sign)),
         ));
     }
     let (lo, hi) = limits;
     if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
         return Err(HopperError::invalid(
             "limits",
-            format!("need finite lo <= hi, got ({lo}, {hi})"),
+            format!("need finite lo <= hi, got ({}, {})", Shown(lo), Shown(hi)),
         ));
     }
     if !initial_control.is_finite() {

@@ -10,8 +10,8 @@ pub enum MethodChoice {
     /// Tsitouras 5(4) while the stretch is not stiff, Rodas5P once it is, at
     /// `1e-6 <= rtol <= 1e-5`; Rodas5P throughout at tighter tolerances, where the explicit
     /// method's order-4 interpolant, from which the integration restarts at every event, limits
-    /// the accuracy, and at looser ones, where the explicit pairs' apex errors grow to 20-50
-    /// times Rodas5P's (the default).
+    /// the accuracy, and at looser ones, where the explicit pairs' apex errors grow to 4 times
+    /// Rodas5P's at 1e-4 and 40 to 140 times at 2e-4 (the default).
     #[default]
     Auto,
     /// Rodas5P throughout: stiff-safe at every step, about twice the cost of an explicit step.
