@@ -145,7 +145,10 @@ def work_precision(args: argparse.Namespace) -> int:
     tight = simulate_reference(pdict, n_err, args.control, args.ref_rtol, method="LSODA")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     curves: dict[str, list[tuple[float, float, float]]] = {}  # solver -> [(rtol, rate, foot error)]
-    for rtol in rtols:
+    # hopper also runs a decade looser than the loosest rtol: at equal rtol its error is smaller
+    # than scipy's, and its curve must reach scipy's loosest errors to compare at equal error.
+    hopper_rtols = sorted({*rtols, min(0.1, 10 * rtols[0])}, reverse=True)
+    for rtol in hopper_rtols:
         for method in ("auto", "rodas5p"):
 
             def run_hopper(rtol=rtol, method=method):
@@ -163,6 +166,7 @@ def work_precision(args: argparse.Namespace) -> int:
             rate = len(res.hops["apex_time_s"]) / secs
             error = apex_errors(res.hops, tight, n_err)[0]
             curves.setdefault(f"hopper {method}", []).append((rtol, rate, error))
+    for rtol in rtols:
         for method in methods:
 
             def run_scipy(rtol=rtol, method=method):

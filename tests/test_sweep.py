@@ -130,6 +130,11 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
     assert not [p.name for p in part.iterdir() if "tmp-" in p.name]
     with pytest.raises(ParameterError, match="different sweep"):
         sweep.run_sweep({**SPEC, "seed": 10}, part, resume=True, quiet=True)
+    # The same sweep in other chunks is named as such, with the chunk size to resume with.
+    chunk = SPEC.get("chunk_runs", 256)
+    with pytest.raises(ParameterError, match=f"in chunks of {chunk} runs, not 7: resume it with") as info:
+        sweep.run_sweep({**SPEC, "chunk_runs": 7}, part, resume=True, quiet=True)
+    assert info.value.name == "out" and not str(info.value).startswith("sweep spec")
 
 
 @pytest.mark.parametrize(

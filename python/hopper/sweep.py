@@ -77,6 +77,11 @@ def _bad(name: str, message: str) -> ParameterError:
     return ParameterError(f"sweep spec: {name}: {message}", name)
 
 
+def _bad_option(name: str, message: str) -> ParameterError:
+    """An option of the run (`out`, `scheduler`), not a key of the spec."""
+    return ParameterError(f"{name}: {message}", name)
+
+
 @dataclass(frozen=True)
 class Distribution:
     """A random parameter: `uniform(low, high)`, `normal(mean, std)`, `loguniform(low, high)` or
@@ -596,20 +601,29 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
             try:
                 old = json.loads(marker.read_text())
             except ValueError as err:
-                raise _bad("out", f"{out}: its {SPEC_FILE} is not readable JSON ({err})") from err
-            if old.get("digest") != meta["digest"] or old.get("chunk_runs") != spec.chunk_runs:
-                raise _bad("out", f"{out} holds a different sweep (spec or chunk size differs)")
+                raise _bad_option("out", f"{out}: its {SPEC_FILE} is not readable JSON ({err})") from err
+            old_chunk = old.get("chunk_runs")
+            if old.get("digest") != meta["digest"]:
+                what = "its spec, base parameters or hopper version differ"
+                raise _bad_option("out", f"{out} holds a different sweep ({what})")
+            if old_chunk != spec.chunk_runs:
+                raise _bad_option(
+                    "out",
+                    f"{out} holds this sweep in chunks of {old_chunk} runs, not {spec.chunk_runs}: "
+                    f"resume it with chunk_runs = {old_chunk}",
+                )
             if not resume:
-                raise _bad("out", f"{out} already holds this sweep; pass resume=True (--resume) to finish it")
+                message = f"{out} already holds this sweep; pass resume=True (--resume) to finish it"
+                raise _bad_option("out", message)
         else:
             if out.exists() and (not out.is_dir() or any(out.iterdir())):
-                raise _bad("out", f"{out} exists and is not a sweep output folder")
+                raise _bad_option("out", f"{out} exists and is not a sweep output folder")
             out.mkdir(parents=True, exist_ok=True)
             tmp = _temporary(marker)
             tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
             os.replace(tmp, marker)
     except OSError as err:
-        raise _bad("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
+        raise _bad_option("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
     for stale in out.glob("*.tmp-*"):  # hidden names too (pathlib's * matches a leading dot)
         stale.unlink()
     return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]
@@ -711,7 +725,7 @@ def _connect(scheduler: Any) -> tuple[Any, bool]:
     """A Dask client for `scheduler` (an address, a Client or a Dask cluster) and whether this
     call owns it."""
     if isinstance(scheduler, str) and not scheduler.strip():
-        raise _bad("scheduler", "an empty address: give a Dask address such as tcp://host:8786")
+        raise _bad_option("scheduler", "an empty address: give a Dask address such as tcp://host:8786")
     from distributed import Client
     from distributed.deploy.cluster import Cluster
 
@@ -726,7 +740,7 @@ def _connect(scheduler: Any) -> tuple[Any, bool]:
     try:
         return Client(scheduler, timeout=CONNECT_TIMEOUT), True
     except (OSError, TimeoutError) as err:
-        raise _bad("scheduler", f"cannot reach the Dask scheduler at {scheduler}: {err}") from err
+        raise _bad_option("scheduler", f"cannot reach the Dask scheduler at {scheduler}: {err}") from err
 
 
 def _run_dask(
