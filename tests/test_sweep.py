@@ -706,3 +706,17 @@ def test_a_sweep_of_more_parts_than_a_folder_should_hold_is_refused_before_any_f
         sweep.run_sweep({"hops": 2, "samples": 10**12}, tmp_path / "out", quiet=True)
     assert info.value.name == "samples"
     assert not (tmp_path / "out").exists()
+
+
+def test_each_part_says_where_it_came_from(tmp_path) -> None:
+    import pyarrow.parquet as pq
+
+    spec = {"hops": 2, "controls": [0.12, 0.13, 0.14], "chunk_runs": 2}
+    sweep.run_sweep(spec, tmp_path / "out", quiet=True)
+    digest = sweep.SweepSpec.from_dict(spec).digest()
+    second = pq.read_schema(tmp_path / "out" / "part-000001.parquet").metadata
+    assert second[b"hopper.sweep_digest"] == digest.encode()
+    assert second[b"hopper.version"] == hopper.__version__.encode()
+    assert (second[b"hopper.chunk"], second[b"hopper.runs"]) == (b"1", b"2-2")
+    whole = sweep.read(tmp_path / "out").schema.metadata
+    assert whole[b"hopper.sweep_digest"] == digest.encode() and b"hopper.runs" not in whole

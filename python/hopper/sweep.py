@@ -574,7 +574,16 @@ def _temporary(final: Path) -> Path:
 def _write_chunk(spec: SweepSpec, out: Path, chunk: int, threads: int) -> int:
     import pyarrow.parquet as pq
 
+    runs = _chunk_runs(spec, chunk)
+    # Each part says where it came from, should it be copied away from its folder's _spec.json.
+    provenance = {
+        "hopper.version": _core.__version__,
+        "hopper.sweep_digest": spec.digest(),
+        "hopper.chunk": str(chunk),
+        "hopper.runs": f"{runs.start}-{runs.stop - 1}",
+    }
     table = _chunk_table(spec, chunk, threads)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), **provenance})
     final = _part(out, chunk)
     tmp = _temporary(final)
     try:
@@ -795,7 +804,9 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
 
     A sweep that is not finished (an interrupted run: parts missing that its `_spec.json`
     expects) is a `ParameterError` naming `out`, unless `allow_partial`; a folder of parts
-    without its `_spec.json` is read as it is."""
+    without its `_spec.json` is read as it is. The table's schema metadata holds the hopper
+    version and the sweep's digest that each part carries (`hopper.version`,
+    `hopper.sweep_digest`; a part also names its `hopper.chunk` and `hopper.runs`)."""
     import pyarrow.parquet as pq
 
     folder = _folder("out", out)
@@ -808,6 +819,10 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
     if not allow_partial:
         _check_finished(folder)
     table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])
+    # The parts' provenance, less what belongs to one part (its chunk and runs).
+    per_part = (b"hopper.chunk", b"hopper.runs")
+    meta = {k: v for k, v in (table.schema.metadata or {}).items() if k not in per_part}
+    table = table.replace_schema_metadata(meta)
     return table.sort_by([("run", "ascending"), ("hop", "ascending")])
 
 
