@@ -70,6 +70,18 @@ def _grid(name: str, values: Any) -> np.ndarray:
     return real_vector(name, values, min_len=1, finite=True)
 
 
+def _check_map(obj: Any, axes: tuple[str, str], values: str, labels: str) -> None:
+    """Stores a frozen map's two axes as checked grids (1-D, non-empty, finite) and its `values`
+    as a float array of the shape (first axis, second axis); else a `ParameterError` naming them."""
+    for name in axes:
+        object.__setattr__(obj, name, _grid(name, getattr(obj, name)))
+    table = real_array(values, getattr(obj, values))
+    shape = tuple(getattr(obj, name).size for name in axes)
+    if table.shape != shape:
+        raise ParameterError(f"{values} must have the shape ({labels}) {shape}, got {table.shape}", values)
+    object.__setattr__(obj, values, table)
+
+
 def _increasing(heights_m: np.ndarray, name: str) -> None:
     """A one-hop map's start heights are interpolated between: they must increase."""
     if np.any(np.diff(heights_m) <= 0):
@@ -230,15 +242,7 @@ class OneHopMap:
     control_variable: str
 
     def __post_init__(self) -> None:
-        for name in ("heights_m", "controls"):
-            object.__setattr__(self, name, _grid(name, getattr(self, name)))
-        nxt = real_array("next_m", self.next_m)
-        shape = (self.heights_m.size, self.controls.size)
-        if nxt.shape != shape:
-            raise ParameterError(
-                f"next_m must have the shape (heights, controls) {shape}, got {nxt.shape}", "next_m"
-            )
-        object.__setattr__(self, "next_m", nxt)
+        _check_map(self, ("heights_m", "controls"), "next_m", "heights, controls")
         choice("control_variable", self.control_variable, ("stroke", "duty"))
 
     def reachable(self, height_m: float) -> tuple[float, float]:
@@ -493,14 +497,8 @@ class Map2D:
     apex_m: np.ndarray
 
     def __post_init__(self) -> None:
-        # Checked here, not where a plot would fail on it later: 1-D axes, a (x, y) grid.
-        for name in ("x", "y"):
-            object.__setattr__(self, name, _grid(name, getattr(self, name)))
-        apex = real_array("apex_m", self.apex_m)
-        shape = (self.x.size, self.y.size)
-        if apex.shape != shape:
-            raise ParameterError(f"apex_m must have the shape (x, y) {shape}, got {apex.shape}", "apex_m")
-        object.__setattr__(self, "apex_m", apex)
+        # Checked here, not where a plot would fail on it later.
+        _check_map(self, ("x", "y"), "apex_m", "x, y")
 
     #: Display label (with unit) and factor from the stored SI values, per axis quantity name;
     #: for plots only, the stored values stay SI.
