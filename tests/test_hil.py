@@ -35,7 +35,7 @@ from hopper.hil import (
 )
 from hopper.hil import messages as m
 from hopper.hil.device import VirtualDevice, make_robot, open_pty
-from hopper.hil.driver import CommandRefused, DeviceConfig
+from hopper.hil.driver import CommandRefused, DeviceConfig, LinkError
 
 SPEED = 5.0
 PARAMS = hopper.Params.default()
@@ -160,11 +160,15 @@ def test_closed_loop_on_the_virtual_device_matches_the_simulator(device: Device,
     assert meta["hopper_log_version"] == "1" and meta["source"] == "serial"
     assert samples["t_s"].size == serial_run.samples > 20 * 0.25 * 500
     assert np.all(np.diff(samples["t_s"]) > 0)
-    # Samples every 2 ms, and one at each valve command of the hop cycle, at its time (two a hop).
+    # Samples every 2 ms, one at each valve command of the hop cycle, at its time (two a hop),
+    # and one at each apex, where the device waits for the next command (hold_ms).
     t = samples["t_s"]
     ticks = np.abs(t / 0.002 - np.round(t / 0.002)) < 1e-3
+    at_apex = np.isin(np.round(t * 1e6), np.round(hops["apex_time_s"] * 1e6)) & ~ticks
     changed = np.r_[False, np.diff(samples["valve"]) != 0]
-    assert np.all(changed[~ticks]) and 2 * 19 <= np.count_nonzero(~ticks) <= 2 * 21
+    at_command = ~ticks & ~at_apex
+    assert np.all(changed[at_command]) and 2 * 19 <= np.count_nonzero(at_command) <= 2 * 21
+    assert 19 <= np.count_nonzero(at_apex) <= 20
     assert set(np.unique(samples["valve"])) <= {0, 1, 2} and 1 in samples["valve"]
     np.testing.assert_array_equal(hops["index"], np.arange(20))
     np.testing.assert_allclose(hops["measured_apex_m"], serial_run.hops["measured_apex_m"])
@@ -1030,3 +1034,59 @@ def test_at_an_apex_a_stale_command_takes_the_next_index(
     assert device.hop_index == expected and device._pending is None
     t_s, record = to_apex(robot, t_s)
     assert record["control"] == pytest.approx(0.125)
+
+
+def test_a_50_ms_watchdog_holds_through_the_wait_at_each_apex() -> None:
+    # The device waited at the apex before sending the sample the host reads through before it
+    # answers: both waited 50 ms, the host without a heartbeat, and a 50 ms watchdog tripped.
+    dev = ThreadDevice(hold_ms=50.0, speed=4.0)
+    plant = SerialPlant(dev.path, DeviceConfig(watchdog_ms=50))
+    try:
+        run = run_control(plant, pd(), 6)
+    finally:
+        dev.close()
+    assert run.status == "ok", run.status
+    assert run.n_hops == 6
+
+
+def _control(*args: str) -> subprocess.CompletedProcess[str]:
+    command = [sys.executable, "-m", "hopper.cli", "control", "--hops", "2", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=60)
+
+
+def test_a_port_that_cannot_be_used_still_gives_the_summary(tmp_path: Path) -> None:
+    regular = tmp_path / "regular.txt"
+    regular.write_text("not a port\n")
+    out = _control("--plant", str(regular), "--log", str(tmp_path / "r.csv"))
+    assert out.returncode != 0
+    assert "status: device lost: cannot use" in out.stdout and "not a serial port?" in out.stdout, out.stdout
+
+
+@pytest.mark.parametrize("rate", ["0.5", "5", "10.5"])
+def test_a_serial_plant_takes_whole_telemetry_rates_a_device_applies(rate: str, tmp_path: Path) -> None:
+    # 0.5 went out as 0 (telemetry off), 5 came back as 10 Hz.
+    out = _control("--plant", str(tmp_path / "none"), "--rate-hz", rate)
+    assert out.returncode == 2
+    assert "--rate-hz: a device takes a whole number of Hz in [10, 1000]" in out.stderr
+
+
+def test_a_second_host_on_a_port_in_use_is_refused() -> None:
+    dev = ThreadDevice()
+    first = SerialPlant(dev.path, LENIENT)
+    try:
+        first.driver.connect()
+        second = SerialPlant(dev.path, LENIENT)
+        with pytest.raises(LinkError, match="cannot use"):
+            second.driver.connect()
+        assert first.driver.link.stats.reconnects == 0
+    finally:
+        first.driver.stop()
+        dev.close()
+
+
+def test_hellos_to_a_silent_port_are_paced() -> None:
+    driver = DeviceDriver("loop://", LENIENT, connect_timeout_s=0.3)
+    with pytest.raises(LinkError, match="no hello"):
+        driver.connect()
+    # loop:// answers at once (with the host's own frames): 13,000 hellos a second before.
+    assert driver.link.stats.tx_frames <= 0.3 / 0.05 + 2

@@ -113,12 +113,27 @@ def cmd_control(args: argparse.Namespace) -> int:
     if args.plant == "sim":
         plant = SimPlant(params, control_variable=args.control_variable, seed=args.seed, rate_hz=args.rate_hz)
     else:
+        rate = args.rate_hz
+        if rate != int(rate) or not m.MIN_TELEMETRY_HZ <= rate <= m.MAX_TELEMETRY_HZ:
+            # The protocol carries whole Hz, and a device clamps a rate to its range: 0.5 would
+            # have gone out as 0, telemetry off, and 5 come back as 10 Hz.
+            raise ParameterError(
+                f"--rate-hz: a device takes a whole number of Hz in [{m.MIN_TELEMETRY_HZ}, "
+                f"{m.MAX_TELEMETRY_HZ}], got {rate:g}",
+                "rate_hz",
+            )
         config = DeviceConfig(
-            telemetry_rate_hz=int(args.rate_hz),
+            telemetry_rate_hz=int(rate),
             watchdog_ms=args.watchdog_ms,
             control_variable=args.control_variable,
         )
-        plant = SerialPlant(args.plant, config, hop_timeout_s=args.hop_timeout_s, baudrate=args.baud)
+        plant = SerialPlant(
+            args.plant,
+            config,
+            hop_timeout_s=args.hop_timeout_s,
+            baudrate=args.baud,
+            connect_timeout_s=args.connect_timeout_s,
+        )
     log = None
     if args.log:
         source = "sim" if args.plant == "sim" else "serial"
@@ -221,6 +236,13 @@ def add_subcommands(sub: Any) -> None:
     ctl.add_argument("--baud", type=_args.count, default=115200, help="serial line speed (default 115200)")
     ctl.add_argument(
         "--hop-timeout-s", type=_args.positive, default=5.0, help="longest wait for an apex report"
+    )
+    ctl.add_argument(
+        "--connect-timeout-s",
+        type=_args.positive,
+        default=3.0,
+        help="longest wait for the device's hello (default 3: a board that resets when its port "
+        "opens boots for about a second first)",
     )
     ctl.add_argument("--log", metavar="FILE", help="telemetry log (.csv or .parquet) and its .hops sibling")
     ctl.add_argument("--plot", metavar="PNG", help="save the apex heights per hop vs the set-point")

@@ -314,6 +314,10 @@ class VirtualDevice:
                 self._raise_fault(m.FAULT_STALLED)
                 break
             self._report_hop(record)
+            if self.hold_s > 0:
+                # The host reads the log through the apex before it answers: the sample of the
+                # robot stopped there goes out before the device waits for that answer.
+                self._telemetry(record["apex_time_s"], before_us=round(t_s * 1e6))
             self._next_hop()
         if self.armed and self._pending is not None:
             command = self._pending

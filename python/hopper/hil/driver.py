@@ -139,6 +139,7 @@ class DeviceDriver:
         config: DeviceConfig | None = None,
         *,
         timeout_s: float = 1.0,
+        connect_timeout_s: float = 3.0,
         reconnect_timeout_s: float = 2.0,
         heartbeat_s: float | None = None,
         on_telemetry: Callable[[Telemetry], None] | None = None,
@@ -150,6 +151,7 @@ class DeviceDriver:
         self.config.fields()
         self.link = Link(url, baudrate=baudrate)
         self.timeout_s = _positive_s("timeout_s", timeout_s)
+        self.connect_timeout_s = _positive_s("connect_timeout_s", connect_timeout_s)
         self.reconnect_timeout_s = _positive_s("reconnect_timeout_s", reconnect_timeout_s)
         applied_ms = m.applied_watchdog_ms(self.config.watchdog_ms)
         self.heartbeat_s = (
@@ -185,10 +187,17 @@ class DeviceDriver:
 
     # -- connection ---------------------------------------------------------------------------
     def connect(self) -> None:
-        """Opens the port, exchanges hellos, configures and arms. Raises LinkError on a device
-        that does not answer within `timeout_s`."""
-        self.link.open()
-        self._handshake(first=True)
+        """Opens the port, exchanges hellos, configures and arms. Raises LinkError on a port
+        that cannot be opened (missing, busy, not a serial port) and on a device that does not
+        say hello within `connect_timeout_s` (a board that resets when its port opens, as an
+        Arduino Uno does, boots for about a second first) or acknowledge within `timeout_s`."""
+        try:
+            self.link.open()
+            self._handshake(first=True)
+        except (OSError, serial.SerialException) as err:
+            self.link.close()
+            hint = " (not a serial port?)" if "Inappropriate ioctl" in str(err) else ""
+            raise LinkError(f"cannot use {self.link.url or '(empty)'}: {err}{hint}") from err
 
     def _handshake(self, first: bool = False) -> None:
         self._acks.clear()
@@ -202,19 +211,24 @@ class DeviceDriver:
         self._backlog = first
         stats = self.link.stats
         before = (stats.seq_gaps, stats.frames_lost, stats.rx_rejected)
-        deadline = time.monotonic() + self.timeout_s
+        deadline = time.monotonic() + self.connect_timeout_s
+        next_hello = 0.0
         while self.device_hello is None:
-            self.link.send(
-                m.HELLO,
-                protocol_version=1,
-                role=m.ROLE_HOST,
-                software_major=m.SOFTWARE_VERSION[0],
-                software_minor=m.SOFTWARE_VERSION[1],
-                device_id=0,
-            )
-            self._read(0.05)
+            if time.monotonic() >= next_hello:  # a hello every 50 ms, however fast replies come
+                next_hello = time.monotonic() + 0.05
+                self.link.send(
+                    m.HELLO,
+                    protocol_version=1,
+                    role=m.ROLE_HOST,
+                    software_major=m.SOFTWARE_VERSION[0],
+                    software_minor=m.SOFTWARE_VERSION[1],
+                    device_id=0,
+                )
+            self._read(0.01)
             if time.monotonic() > deadline and self.device_hello is None:
-                raise LinkError(f"no hello from a device on {self.link.url} within {self.timeout_s} s")
+                raise LinkError(
+                    f"no hello from a device on {self.link.url} within {self.connect_timeout_s} s"
+                )
         if first:
             stats.seq_gaps, stats.frames_lost, stats.rx_rejected = before
         status = self._request(m.CONFIGURE, **self.config.fields())
@@ -286,15 +300,18 @@ class DeviceDriver:
         heartbeat when one is due; reconnects if the port is gone, and arms a device that
         rebooted again."""
         try:
-            now = time.monotonic()
-            if self.heartbeats_enabled and now - self._last_heartbeat >= self.heartbeat_s:
-                self._last_heartbeat = now
-                self.link.send(m.HEARTBEAT, host_time_ms=int((now - self._t0) * 1000) & 0xFFFFFFFF)
+            self._heartbeat_if_due()
             self._read(timeout_s)
             if self._reset_pending:
                 self._recover_reset()
         except (OSError, serial.SerialException) as err:
             self._reconnect(err)
+
+    def _heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if self.heartbeats_enabled and now - self._last_heartbeat >= self.heartbeat_s:
+            self._last_heartbeat = now
+            self.link.send(m.HEARTBEAT, host_time_ms=int((now - self._t0) * 1000) & 0xFFFFFFFF)
 
     def _read(self, timeout_s: float) -> None:
         for msg in self.link.receive(timeout_s):
@@ -462,6 +479,7 @@ class DeviceDriver:
         deadline = time.monotonic() + limit_s
         try:
             while self._last_t_s < t_s and time.monotonic() < deadline:
+                self._heartbeat_if_due()  # a short watchdog must not run out while the host waits
                 self._read(0.005)
         except (OSError, serial.SerialException):
             pass  # the next poll reconnects

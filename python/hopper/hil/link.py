@@ -61,8 +61,9 @@ class Link:
     def open(self) -> None:
         """Opens (or reopens) the port and drops whatever was waiting in it."""
         self.close()
+        # Exclusive: a second host on the port would take half of each frame from the first.
         self.port = serial.serial_for_url(
-            self.url, baudrate=self.baudrate, timeout=self.read_timeout_s, write_timeout=1.0
+            self.url, baudrate=self.baudrate, timeout=self.read_timeout_s, write_timeout=1.0, exclusive=True
         )
         self.port.reset_input_buffer()
         self._decoder = _core.FrameDecoder()

@@ -188,11 +188,13 @@ class SerialPlant:
         hop_timeout_s: float = 5.0,
         reconnect_timeout_s: float = 2.0,
         baudrate: int = 115200,
+        connect_timeout_s: float = 3.0,
     ) -> None:
         self.driver = DeviceDriver(
             url,
             config,
             timeout_s=timeout_s,
+            connect_timeout_s=connect_timeout_s,
             reconnect_timeout_s=reconnect_timeout_s,
             on_telemetry=self._sample,
             baudrate=baudrate,
