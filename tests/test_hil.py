@@ -1090,3 +1090,39 @@ def test_hellos_to_a_silent_port_are_paced() -> None:
         driver.connect()
     # loop:// answers at once (with the host's own frames): 13,000 hellos a second before.
     assert driver.link.stats.tx_frames <= 0.3 / 0.05 + 2
+
+
+def test_a_device_of_another_protocol_version_is_refused_by_name() -> None:
+    master, slave, path = open_pty()
+    fields = {"protocol_version": 2, "role": m.ROLE_DEVICE, "software_major": 2, "software_minor": 0}
+    payload = hopper._core.encode_message(m.HELLO, {**fields, "device_id": 7})
+    hello = hopper._core.encode_frame(m.HELLO, 0, payload)
+    stop = threading.Event()
+
+    def device() -> None:
+        while not stop.is_set():
+            os.write(master, hello)
+            time.sleep(0.02)
+
+    writer = threading.Thread(target=device, daemon=True)
+    writer.start()
+    try:
+        driver = DeviceDriver(path, LENIENT, connect_timeout_s=1.0)
+        with pytest.raises(LinkError, match="speaks protocol version 2; this host speaks version 1"):
+            driver.connect()
+    finally:
+        stop.set()
+        writer.join()
+        os.close(master)
+        os.close(slave)
+
+
+def test_csv_and_parquet_logs_read_back_with_the_same_column_types(tmp_path: Path) -> None:
+    kinds = []
+    for name in ("run.csv", "run.parquet"):
+        with RunLog(tmp_path / name, source="sim") as log:
+            run_control(SimPlant(PARAMS), pd(), 3, log=log)
+        samples, hops, _ = read_log(tmp_path / name)
+        kinds.append(({k: v.dtype for k, v in samples.items()}, {k: v.dtype for k, v in hops.items()}))
+    assert kinds[0] == kinds[1]
+    assert kinds[0][0]["valve"] == np.int8 and kinds[0][1]["index"] == np.int32

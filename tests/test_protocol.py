@@ -88,7 +88,7 @@ def test_documented_message_vectors_match_rust_and_python() -> None:
 def _fields(kind: int) -> st.SearchStrategy[dict[str, int]]:
     fmt, names = MESSAGES[kind]
     ranges = {"B": (0, 255), "H": (0, 65535), "I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1)}
-    enums = {"role": (0, 1), "control_variable": (0, 1), "valve": (0, 2)}
+    enums = {"role": (0, 1), "control_variable": (0, 1), "valve": (0, 2), "code": (1, 4), "status": (0, 5)}
     return st.fixed_dictionaries(
         {n: st.integers(*enums.get(n, ranges[c])) for n, c in zip(names, fmt[1:], strict=True)}
     )
@@ -110,7 +110,29 @@ def test_bad_message_payloads_are_rejected_with_the_field_named() -> None:
         _core.decode_message(0x20, b"")
     with pytest.raises(ValueError, match="undefined value at byte 12"):
         _core.decode_message(0x07, bytes(12) + b"\x03" + bytes(3))
+    # A fault code (1-4) or an ack status (0-5) that v1 does not define.
+    for code in (0, 5, 7):
+        with pytest.raises(ValueError, match="undefined value at byte 0 of kind 0x09"):
+            _core.decode_message(0x09, bytes([code, 2]) + bytes(6))
+    with pytest.raises(ValueError, match="undefined value at byte 1 of kind 0x0a"):
+        _core.decode_message(0x0A, bytes([6, 9, 4, 0]))
     with pytest.raises(ValueError, match="hop_index: 70000"):
         _core.encode_message(0x06, {"hop_index": 70000, "control": 0, "setpoint_um": 0})
     with pytest.raises(ValueError, match="control: missing"):
         _core.encode_message(0x06, {"hop_index": 1})
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: _core.encode_frame(256, 0, b""), r"kind must lie in \[0, 255\], got 256"),
+        (lambda: _core.encode_frame(6, 65536, b""), r"seq must lie in \[0, 65535\], got 65536"),
+        (lambda: _core.encode_frame(6, -1, b""), r"seq must lie in \[0, 65535\], got -1"),
+        (lambda: _core.encode_frame(6, 0, bytes(65)), "too long"),
+        (lambda: _core.decode_message(300, b""), r"kind must lie in \[0, 255\]"),
+        (lambda: _core.encode_message(-1, {}), r"kind must lie in \[0, 255\]"),
+    ],
+)
+def test_codec_arguments_out_of_range_are_value_errors_naming_them(call, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        call()

@@ -13,18 +13,33 @@ use pyo3::types::{PyBytes, PyDict};
 #[pyfunction]
 pub fn encode_frame<'py>(
     py: Python<'py>,
-    kind: u8,
-    seq: u16,
+    kind: i64,
+    seq: i64,
     payload: &[u8],
 ) -> PyResult<Bound<'py, PyBytes>> {
+    let (kind, seq) = (in_range::<u8>("kind", kind)?, in_range::<u16>("seq", seq)?);
     let mut out = [0u8; MAX_ENCODED];
     let n = protocol::encode_frame(kind, seq, payload, &mut out).map_err(|e| {
         PyValueError::new_err(format!(
-            "cannot encode the frame: {e:?} (payload {} bytes)",
+            "cannot encode the frame: {} (payload {} bytes)",
+            reason(e),
             payload.len()
         ))
     })?;
     Ok(PyBytes::new(py, &out[..n]))
+}
+
+/// An integer argument that must fit `T` (a kind: u8, a sequence number: u16), else a
+/// ValueError naming it and the range.
+fn in_range<T: TryFrom<i64>>(name: &str, value: i64) -> PyResult<T> {
+    T::try_from(value).map_err(|_| {
+        let max = if std::mem::size_of::<T>() == 1 {
+            u8::MAX as i64
+        } else {
+            u16::MAX as i64
+        };
+        PyValueError::new_err(format!("{name} must lie in [0, {max}], got {value}"))
+    })
 }
 
 fn reason(e: FrameError) -> String {
@@ -156,9 +171,10 @@ fn fields(kind: u8) -> &'static [(&'static str, u8, bool)] {
 #[pyfunction]
 pub fn encode_message<'py>(
     py: Python<'py>,
-    kind: u8,
+    kind: i64,
     fields_dict: &Bound<'py, PyDict>,
 ) -> PyResult<Bound<'py, PyBytes>> {
+    let kind = in_range::<u8>("kind", kind)?;
     let len = payload_len(kind).ok_or_else(|| message_error(MessageError::UnknownKind(kind)))?;
     let mut raw = [0u8; MAX_PAYLOAD];
     let mut at = 0;
@@ -193,7 +209,8 @@ pub fn encode_message<'py>(
 /// The fields of a message payload as a dict of integers (names as in docs/protocol.md);
 /// ValueError for an unknown kind, a wrong length or an undefined enumerated value.
 #[pyfunction]
-pub fn decode_message<'py>(py: Python<'py>, kind: u8, payload: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+pub fn decode_message<'py>(py: Python<'py>, kind: i64, payload: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+    let kind = in_range::<u8>("kind", kind)?;
     Message::decode(kind, payload).map_err(message_error)?;
     let d = PyDict::new(py);
     let mut at = 0;

@@ -194,6 +194,9 @@ class DeviceDriver:
         try:
             self.link.open()
             self._handshake(first=True)
+        except LinkError:
+            self.link.close()
+            raise
         except (OSError, serial.SerialException) as err:
             self.link.close()
             hint = " (not a serial port?)" if "Inappropriate ioctl" in str(err) else ""
@@ -426,6 +429,11 @@ class DeviceDriver:
                     self._rebooted(msg.seq, prev_seq, rearm=True)
             self._acks[f["acked_seq"]] = f
         elif msg.kind == m.HELLO and f["role"] == m.ROLE_DEVICE:
+            if f["protocol_version"] != 1:
+                raise LinkError(
+                    f"the device on {self.link.url} speaks protocol version {f['protocol_version']}; "
+                    "this host speaks version 1"
+                )
             self.device_hello = f
             self._backlog = False
 

@@ -24,6 +24,8 @@ HOP_COLUMNS = (
     "liftoff_time_s",
 )
 _SAMPLE_TYPES = (pa.float64(), pa.float64(), pa.float64(), pa.int8(), pa.int32(), pa.int32())
+#: The integer columns of the sample and hop tables, as `read_log` returns them from either format.
+_INTEGER_COLUMNS = {"valve": np.int8, "hop": np.int32, "seq": np.int32, "index": np.int32}
 
 
 def hops_path(path: str | Path) -> Path:
@@ -141,6 +143,12 @@ def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndar
         with q.open() as f:
             rows = list(csv.reader(f))
         header, body = rows[0], rows[1:]
-        return {c: np.array([float(r[i]) for r in body]) for i, c in enumerate(header)}
+        columns = {c: np.array([float(r[i]) for r in body]) for i, c in enumerate(header)}
+        # The integer columns as the Parquet log types them, where every value is a whole number.
+        for name, kind in _INTEGER_COLUMNS.items():
+            values = columns.get(name)
+            if values is not None and np.all(np.isfinite(values) & (values == np.round(values))):
+                columns[name] = values.astype(kind)
+        return columns
 
     return load(p), load(hops_path(p)), {}

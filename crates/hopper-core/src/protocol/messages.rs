@@ -319,7 +319,10 @@ impl Message {
     }
 
     /// Decodes the payload of a frame of kind `kind`. The length must be the kind's fixed
-    /// length, and enumerated fields (role, control variable, valve) must hold defined values.
+    /// length, and enumerated fields (role, control variable, valve, fault code, ack status)
+    /// must hold defined values. A hello's protocol version is left to the handshake, which
+    /// can then say which version the other side speaks; reserved telemetry flag bits are
+    /// ignored.
     pub fn decode(kind: u8, payload: &[u8]) -> Result<Message, MessageError> {
         let len = payload_len(kind).ok_or(MessageError::UnknownKind(kind))?;
         if payload.len() != len {
@@ -397,16 +400,25 @@ impl Message {
                     t_us: r.u32(),
                     detail: r.u16(),
                 };
+                if !(fault::WATCHDOG..=fault::OVERRUN).contains(&m.code) {
+                    return Err(bad(0));
+                }
                 if m.valve > 2 {
                     return Err(bad(1));
                 }
                 Message::Fault(m)
             }
-            _ => Message::Ack(Ack {
-                acked_kind: r.u8(),
-                status: r.u8(),
-                acked_seq: r.u16(),
-            }),
+            _ => {
+                let m = Ack {
+                    acked_kind: r.u8(),
+                    status: r.u8(),
+                    acked_seq: r.u16(),
+                };
+                if m.status > status::UNKNOWN_KIND {
+                    return Err(bad(1));
+                }
+                Message::Ack(m)
+            }
         })
     }
 }
@@ -511,6 +523,25 @@ mod tests {
     #[test]
     fn bad_lengths_kinds_and_values_are_rejected() {
         assert_eq!(Message::decode(0x20, &[]), Err(MessageError::UnknownKind(0x20)));
+        // A fault code or an ack status that v1 does not define.
+        for code in [0u8, 5, 7, 255] {
+            let payload = [code, 2, 0xa0, 0x25, 0x26, 0x00, 0xcb, 0x00];
+            assert_eq!(
+                Message::decode(kind::FAULT, &payload),
+                Err(MessageError::BadValue {
+                    kind: kind::FAULT,
+                    offset: 0
+                })
+            );
+        }
+        assert_eq!(
+            Message::decode(kind::ACK, &[7, 6, 4, 0]),
+            Err(MessageError::BadValue {
+                kind: kind::ACK,
+                offset: 1
+            })
+        );
+        assert!(Message::decode(kind::ACK, &[7, 5, 4, 0]).is_ok());
         assert_eq!(
             Message::decode(kind::ACK, &[1, 2, 3]),
             Err(MessageError::BadLength {
