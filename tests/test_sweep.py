@@ -172,6 +172,8 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         ({"initial_foot_height_m": [1e9]}, "initial_foot_height_m"),
         ({"initial_foot_height_m": {"dist": "uniform", "low": 0, "high": 1e9}}, "initial_foot_height_m"),
         ({"base": 3}, "base"),
+        # A relative spread of a parameter that is 0 in the base is 0 in every run.
+        ({"random": {"duty_cycle_min": {"dist": "relative", "width": 0.1}}}, "random.duty_cycle_min"),
     ],
 )
 def test_bad_specs_are_rejected_before_any_work(tmp_path, change, field) -> None:

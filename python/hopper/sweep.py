@@ -278,7 +278,10 @@ class SweepSpec:
             if name in grid_in:
                 raise _bad(label, "is also on the grid")
             dist = _distribution(label, d)
-            _in_range(name, *dist.support(float(getattr(params, name))), label)
+            base_value = float(getattr(params, name))
+            if dist.dist == "relative" and base_value == 0.0:
+                raise _bad(label, "is 0 in the base: a relative spread of it is 0 for every run")
+            _in_range(name, *dist.support(base_value), label)
             random.append((name, dist))
         spec = SweepSpec(
             base=base,

@@ -116,7 +116,10 @@ def dataset_spec(
     if control_variable is not None:
         spec["control_variable"] = control_variable
     if randomise > 0:
-        spec["random"] = {name: {"dist": "relative", "width": randomise} for name in fields}
+        # A field that is 0 in the base has no relative spread: it stays 0.
+        spec["random"] = {
+            name: {"dist": "relative", "width": randomise} for name in fields if float(d[name]) != 0.0
+        }
         if "static_friction_n" in fields and "dynamic_friction_n" in fields:
             # Keep the sliding friction below the static one whatever the draws.
             gap = float(d["static_friction_n"]) * (1 - randomise) - float(d["dynamic_friction_n"]) * (
