@@ -327,8 +327,8 @@ def test_a_device_that_disappears_ends_the_run_cleanly_with_the_log_kept(
     samples, hops, _ = read_log(log_path)
     np.testing.assert_array_equal(hops["index"], [0, 1, 2, 3])
     # Every sample up to the last apex: the device was killed while it waited at that apex for the
-    # next command (its clock paused, the apex tick's own sample not sent yet).
-    assert samples["t_s"].size == run.samples and samples["t_s"][-1] >= hops["apex_time_s"][-1] - 0.002
+    # next command (its clock paused after the apex's sample, the tick's own not sent yet).
+    assert samples["t_s"].size == run.samples and samples["t_s"][-1] >= hops["apex_time_s"][-1] - 1e-6
     assert not plant.driver.link.is_open
 
 

@@ -682,14 +682,22 @@ def test_a_dataset_made_with_a_relative_parameter_file_trains_from_anywhere(
     capsys.readouterr()
     assert main(["train", "../d", "--out", "m.safetensors", "--epochs", "2", "--quiet", "--json"]) == 0
     assert "closed_loop" in json.loads(capsys.readouterr().out)
-    # A base that is gone fails before the training, naming the dataset.
+    # The dataset stores its robot's values: the file may go, the net still names that robot.
     (tmp_path / "robots" / "robot.toml").unlink()
-    assert main(["train", "../d", "--out", "m2.safetensors", "--epochs", "2", "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert (
-        "of the dataset ../d cannot be loaded" in err
-        and not (tmp_path / "elsewhere" / "m2.safetensors").exists()
-    )
+    assert main(["train", "../d", "--out", "m2.safetensors", "--epochs", "2", "--quiet"]) == 0
+    heavier = hopper.Params.default().replace(body_mass_kg=1.4)
+    assert neural.training_arrays("../d").params() == heavier
+
+
+def test_an_unfinished_dataset_is_not_trained_on(tmp_path) -> None:
+    from hopper.neural.data import dataset_spec, make_dataset
+
+    out = tmp_path / "d"
+    make_dataset(out, dataset_spec(runs=40, hops=3, chunk_runs=10), quiet=True)
+    (out / "part-000002.parquet").unlink()  # as an interrupted run leaves it
+    with pytest.raises(ParameterError, match=r"is not finished .*hopper dataset \.\.\. --resume") as info:
+        neural.training_arrays(out)
+    assert info.value.name == "source"
 
 
 def test_training_inputs_are_named_once_each(tmp_path) -> None:

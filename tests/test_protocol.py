@@ -125,12 +125,14 @@ def test_bad_message_payloads_are_rejected_with_the_field_named() -> None:
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda: _core.encode_frame(256, 0, b""), r"kind must lie in \[0, 255\], got 256"),
-        (lambda: _core.encode_frame(6, 65536, b""), r"seq must lie in \[0, 65535\], got 65536"),
-        (lambda: _core.encode_frame(6, -1, b""), r"seq must lie in \[0, 65535\], got -1"),
+        (lambda: _core.encode_frame(256, 0, b""), r"kind must be an integer in \[0, 255\], got 256"),
+        (lambda: _core.encode_frame(6, 65536, b""), r"seq must be an integer in \[0, 65535\], got 65536"),
+        (lambda: _core.encode_frame(6, -1, b""), r"seq must be an integer in \[0, 65535\], got -1"),
         (lambda: _core.encode_frame(6, 0, bytes(65)), "too long"),
-        (lambda: _core.decode_message(300, b""), r"kind must lie in \[0, 255\]"),
-        (lambda: _core.encode_message(-1, {}), r"kind must lie in \[0, 255\]"),
+        (lambda: _core.decode_message(300, b""), r"kind must be an integer in \[0, 255\]"),
+        (lambda: _core.encode_message(-1, {}), r"kind must be an integer in \[0, 255\]"),
+        (lambda: _core.encode_frame(2**70, 0, b""), r"kind must be an integer in \[0, 255\]"),
+        (lambda: _core.decode_message(2**63, b""), r"kind must be an integer in \[0, 255\]"),
     ],
 )
 def test_codec_arguments_out_of_range_are_value_errors_naming_them(call, message: str) -> None:

@@ -722,3 +722,15 @@ def test_each_part_says_where_it_came_from(tmp_path) -> None:
     assert (second[b"hopper.chunk"], second[b"hopper.runs"]) == (b"1", b"2-2")
     whole = sweep.read(tmp_path / "out").schema.metadata
     assert whole[b"hopper.sweep_digest"] == digest.encode() and b"hopper.runs" not in whole
+
+
+def test_a_part_of_another_sweep_in_the_folder_is_named(tmp_path) -> None:
+    import shutil
+
+    spec = {"hops": 2, "controls": [0.12, 0.13], "chunk_runs": 1}
+    sweep.run_sweep(spec, tmp_path / "a", quiet=True)
+    sweep.run_sweep({**spec, "seed": 3, "controls": [0.13, 0.14]}, tmp_path / "b", quiet=True)
+    shutil.copy(tmp_path / "b" / "part-000001.parquet", tmp_path / "a" / "part-000001.parquet")
+    with pytest.raises(ParameterError, match=r"part-000001\.parquet is a part of another sweep") as info:
+        sweep.read(tmp_path / "a", allow_partial=True)
+    assert info.value.name == "out"

@@ -206,12 +206,12 @@ int msg_unpack_hop(const uint8_t *p, size_t len, msg_hop_t *m) {
     return 0;
 }
 int msg_unpack_fault(const uint8_t *p, size_t len, msg_fault_t *m) {
-    if (len != 8 || p[1] > 2) return -1;
+    if (len != 8 || p[0] < FAULT_WATCHDOG || p[0] > FAULT_OVERRUN || p[1] > 2) return -1;
     m->code = p[0]; m->valve = p[1]; m->t_us = get32(p + 2); m->detail = get16(p + 6);
     return 0;
 }
 int msg_unpack_ack(const uint8_t *p, size_t len, msg_ack_t *m) {
-    if (len != 4) return -1;
+    if (len != 4 || p[1] > STATUS_UNKNOWN_KIND) return -1;
     m->acked_kind = p[0]; m->status = p[1]; m->acked_seq = get16(p + 2);
     return 0;
 }

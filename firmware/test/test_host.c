@@ -143,6 +143,19 @@ static void check_rejection(void) {
     CHECK(msg_unpack_telemetry(t, 16, &tm) == -1);
     CHECK(msg_unpack_telemetry(t, 15, &tm) == -1);
     CHECK(msg_payload_len(0x20) == -1);
+    /* A fault code (1-4) or an ack status (0-5) that v1 does not define. */
+    uint8_t fault_payload[8] = {0, 2, 0, 0, 0, 0, 0, 0};
+    msg_fault_t fm;
+    CHECK(msg_unpack_fault(fault_payload, 8, &fm) == -1);
+    fault_payload[0] = 5;
+    CHECK(msg_unpack_fault(fault_payload, 8, &fm) == -1);
+    fault_payload[0] = FAULT_OVERRUN;
+    CHECK(msg_unpack_fault(fault_payload, 8, &fm) == 0);
+    uint8_t ack_payload[4] = {KIND_COMMAND, 6, 0, 0};
+    msg_ack_t am;
+    CHECK(msg_unpack_ack(ack_payload, 4, &am) == -1);
+    ack_payload[1] = STATUS_UNKNOWN_KIND;
+    CHECK(msg_unpack_ack(ack_payload, 4, &am) == 0);
 }
 
 /* The device under test: its output frames are decoded into a log. */

@@ -84,7 +84,6 @@ def _check_writable(out: str) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from . import neural
-    from ._loading import load_params
     from .neural.evaluate import HOLD_INPUTS, closed_loop_error
     from .neural.trainer import TrainSettings
 
@@ -96,7 +95,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if set(inputs) <= HOLD_INPUTS:
         # Loaded before the training, so that a base that cannot be found fails at once.
         try:
-            params = load_params(data.base)
+            params = data.params()
         except (OSError, ValueError) as err:
             message = f"the base parameters {data.base!r} of the dataset {args.data} cannot be loaded: {err}"
             raise ParameterError(message, "base") from None

@@ -807,9 +807,10 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
 
     A sweep that is not finished (an interrupted run: parts missing that its `_spec.json`
     expects) is a `ParameterError` naming `out`, unless `allow_partial`; a folder of parts
-    without its `_spec.json` is read as it is. The table's schema metadata holds the hopper
-    version and the sweep's digest that each part carries (`hopper.version`,
-    `hopper.sweep_digest`; a part also names its `hopper.chunk` and `hopper.runs`)."""
+    without its `_spec.json` is read as it is. Each part carries the hopper version and the
+    sweep's digest (`hopper.version`, `hopper.sweep_digest`, with its `hopper.chunk` and
+    `hopper.runs`): a part whose digest is not `_spec.json`'s (another sweep copied in) is a
+    `ParameterError` naming `out`; the table keeps the version and the digest."""
     import pyarrow.parquet as pq
 
     folder = _folder("out", out)
@@ -819,8 +820,7 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
     parts = sorted(folder.glob("part-*.parquet"))
     if not parts:
         raise FileNotFoundError(f"no sweep parts in {out}")
-    if not allow_partial:
-        _check_finished(folder)
+    _check_parts(folder, parts, finished=not allow_partial)
     table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])
     # The parts' provenance, less what belongs to one part (its chunk and runs).
     per_part = (b"hopper.chunk", b"hopper.runs")
@@ -829,16 +829,29 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
     return table.sort_by([("run", "ascending"), ("hop", "ascending")])
 
 
-def _check_finished(folder: Path) -> None:
-    """A `ParameterError` naming `out` if the sweep of `folder` lacks parts its spec expects."""
+def _check_parts(folder: Path, parts: list[Path], *, finished: bool) -> None:
+    """A `ParameterError` naming `out` if a part of `folder` is of another sweep than its
+    `_spec.json` (another digest: another spec, base or hopper version), or, with `finished`,
+    if parts that it expects are missing. Parts without their `_spec.json` are not checked."""
+    import pyarrow.parquet as pq
+
     try:
         meta = json.loads((folder / SPEC_FILE).read_text())
         n_chunks = -(-int(meta["n_runs"]) // int(meta["chunk_runs"]))
+        digest = str(meta["digest"]).encode()
     except FileNotFoundError:
         return  # parts without their spec: nothing to compare with
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as err:
         raise ParameterError(f"out: {folder}: its {SPEC_FILE} is not readable ({err})", "out") from err
-    missing = [c for c in range(n_chunks) if not _part(folder, c).exists()]
+    for part in parts:
+        found = (pq.read_schema(part).metadata or {}).get(b"hopper.sweep_digest")
+        if found is not None and found != digest:
+            raise ParameterError(
+                f"out: {part} is a part of another sweep (digest {found.decode()}, {SPEC_FILE} has "
+                f"{digest.decode()}: another spec, base or hopper version)",
+                "out",
+            )
+    missing = [c for c in range(n_chunks) if not _part(folder, c).exists()] if finished else []
     if missing:
         raise ParameterError(
             f"out: {folder} holds an unfinished sweep: {len(missing)} of {n_chunks} parts are missing "

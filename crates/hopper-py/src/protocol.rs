@@ -13,8 +13,8 @@ use pyo3::types::{PyBytes, PyDict};
 #[pyfunction]
 pub fn encode_frame<'py>(
     py: Python<'py>,
-    kind: i64,
-    seq: i64,
+    kind: &Bound<'py, PyAny>,
+    seq: &Bound<'py, PyAny>,
     payload: &[u8],
 ) -> PyResult<Bound<'py, PyBytes>> {
     let (kind, seq) = (in_range::<u8>("kind", kind)?, in_range::<u16>("seq", seq)?);
@@ -30,16 +30,24 @@ pub fn encode_frame<'py>(
 }
 
 /// An integer argument that must fit `T` (a kind: u8, a sequence number: u16), else a
-/// ValueError naming it and the range.
-fn in_range<T: TryFrom<i64>>(name: &str, value: i64) -> PyResult<T> {
-    T::try_from(value).map_err(|_| {
-        let max = if std::mem::size_of::<T>() == 1 {
-            u8::MAX as i64
-        } else {
-            u16::MAX as i64
-        };
-        PyValueError::new_err(format!("{name} must lie in [0, {max}], got {value}"))
-    })
+/// ValueError naming it and the range (also for an integer beyond 64 bits, or a bool).
+fn in_range<T: TryFrom<i64>>(name: &str, value: &Bound<'_, PyAny>) -> PyResult<T> {
+    let max = if std::mem::size_of::<T>() == 1 {
+        i64::from(u8::MAX)
+    } else {
+        i64::from(u16::MAX)
+    };
+    let fits = (!crate::control::is_bool(value)?)
+        .then(|| value.extract::<i64>().ok())
+        .flatten()
+        .and_then(|v| T::try_from(v).ok());
+    match fits {
+        Some(v) => Ok(v),
+        None => Err(PyValueError::new_err(format!(
+            "{name} must be an integer in [0, {max}], got {}",
+            value.repr()?
+        ))),
+    }
 }
 
 fn reason(e: FrameError) -> String {
@@ -171,7 +179,7 @@ fn fields(kind: u8) -> &'static [(&'static str, u8, bool)] {
 #[pyfunction]
 pub fn encode_message<'py>(
     py: Python<'py>,
-    kind: i64,
+    kind: &Bound<'py, PyAny>,
     fields_dict: &Bound<'py, PyDict>,
 ) -> PyResult<Bound<'py, PyBytes>> {
     let kind = in_range::<u8>("kind", kind)?;
@@ -209,7 +217,11 @@ pub fn encode_message<'py>(
 /// The fields of a message payload as a dict of integers (names as in docs/protocol.md);
 /// ValueError for an unknown kind, a wrong length or an undefined enumerated value.
 #[pyfunction]
-pub fn decode_message<'py>(py: Python<'py>, kind: i64, payload: &[u8]) -> PyResult<Bound<'py, PyDict>> {
+pub fn decode_message<'py>(
+    py: Python<'py>,
+    kind: &Bound<'py, PyAny>,
+    payload: &[u8],
+) -> PyResult<Bound<'py, PyDict>> {
     let kind = in_range::<u8>("kind", kind)?;
     Message::decode(kind, payload).map_err(message_error)?;
     let d = PyDict::new(py);

@@ -3,6 +3,7 @@ hop and fault reports, reconnects, and a clean stop that leaves the valve exhaus
 
 from __future__ import annotations
 
+import errno
 import math
 import time
 from collections import deque
@@ -199,7 +200,9 @@ class DeviceDriver:
             raise
         except (OSError, serial.SerialException) as err:
             self.link.close()
-            hint = " (not a serial port?)" if "Inappropriate ioctl" in str(err) else ""
+            errnos = {getattr(e, "errno", None) for e in (err, err.__cause__, err.__context__)}
+            not_a_tty = errno.ENOTTY in errnos or "Inappropriate ioctl" in str(err)
+            hint = " (not a serial port?)" if not_a_tty else ""
             raise LinkError(f"cannot use {self.link.url or '(empty)'}: {err}{hint}") from err
 
     def _handshake(self, first: bool = False) -> None:
@@ -214,7 +217,10 @@ class DeviceDriver:
         self._backlog = first
         stats = self.link.stats
         before = (stats.seq_gaps, stats.frames_lost, stats.rx_rejected)
-        deadline = time.monotonic() + self.connect_timeout_s
+        # The first connection may meet a board that boots when its port opens; a reconnect
+        # waits `timeout_s` (within `reconnect_timeout_s`, which bounds the whole attempt).
+        hello_timeout_s = self.connect_timeout_s if first else self.timeout_s
+        deadline = time.monotonic() + hello_timeout_s
         next_hello = 0.0
         while self.device_hello is None:
             if time.monotonic() >= next_hello:  # a hello every 50 ms, however fast replies come
@@ -229,9 +235,7 @@ class DeviceDriver:
                 )
             self._read(0.01)
             if time.monotonic() > deadline and self.device_hello is None:
-                raise LinkError(
-                    f"no hello from a device on {self.link.url} within {self.connect_timeout_s} s"
-                )
+                raise LinkError(f"no hello from a device on {self.link.url} within {hello_timeout_s} s")
         if first:
             stats.seq_gaps, stats.frames_lost, stats.rx_rejected = before
         status = self._request(m.CONFIGURE, **self.config.fields())

@@ -170,9 +170,19 @@ class TrainingData:
     inputs: tuple[str, ...]
     control_variable: str
     base: str
+    #: The base's parameter values as the dataset stored them (its `_spec.json`), if known.
+    base_params: dict[str, Any] | None = None
 
     def __len__(self) -> int:
         return int(self.y.size)
+
+    def params(self) -> _core.Params:
+        """The robot the data came from: the values the dataset stored, so that a dataset
+        copied elsewhere, or made with a parameter file since moved or edited, still names
+        its robot; else `base` loaded now."""
+        if self.base_params:
+            return _core.Params.default().replace(**self.base_params)
+        return load_params(self.base)
 
 
 def training_arrays(
@@ -199,12 +209,20 @@ def training_arrays(
     if isinstance(source, (str, os.PathLike)):
         from ..sweep import read
 
-        table = read(source)
+        try:
+            table = read(source)
+        except ParameterError as err:
+            if err.name != "out":
+                raise
+            message = f"source: the dataset {os.fspath(source)} is not finished ({err}); finish it with "
+            raise ParameterError(message + "`hopper dataset ... --resume`", "source") from None
         _check_columns(table.column_names, f"the dataset {os.fspath(source)}")
         meta = _spec_of(source)
         control_variable = meta.get("control_variable") or control_variable
         base = meta.get("base", base)
+        base_params = _base_params_of(source)
     elif isinstance(getattr(source, "column_names", None), list) and hasattr(source, "sort_by"):
+        base_params = None
         _check_columns(source.column_names, "the table")
         table = source.sort_by([("run", "ascending"), ("hop", "ascending")])
     else:
@@ -241,6 +259,7 @@ def training_arrays(
         inputs=tuple(inputs),
         control_variable=control_variable,
         base=base,
+        base_params=base_params,
     )
 
 
@@ -257,6 +276,15 @@ def _check_columns(names: Sequence[str], what: str) -> None:
             f"{', '.join(DATASET_COLUMNS)} (as hopper dataset writes them)",
             "source",
         )
+
+
+def _base_params_of(folder: Any) -> dict[str, Any] | None:
+    """The base's parameter values a dataset folder stored (its `_spec.json`), or None."""
+    marker = Path(folder) / SPEC_FILE
+    if not marker.exists():
+        return None
+    values = json.loads(marker.read_text()).get("base_params")
+    return dict(values) if isinstance(values, dict) else None
 
 
 def _spec_of(folder: Any) -> dict[str, Any]:

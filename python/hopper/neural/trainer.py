@@ -16,7 +16,6 @@ import numpy as np
 
 from .. import __version__
 from .._checks import choice, integer, real
-from .._loading import load_params
 from ..errors import ParameterError
 from .data import FEATURES, TrainingData
 from .network import Network, model_hash, params_hash
@@ -295,7 +294,7 @@ def train(
     settings = settings.normalised()
     data = _checked_data(data)
     settings = settings.normalised(inputs=data.x.shape[1])
-    load_params(data.base)  # an unknown preset fails now, not after training
+    data.params()  # a robot that cannot be loaded fails now, not after training
     train_m, val_m, test_m = split_by_run(data.run, settings.split, settings.seed)
     x_mean, x_std = _scaling(data.x[train_m], settings.scaling)
     y_offset, y_scale = _scaling(data.y[train_m][:, None], settings.scaling)
@@ -434,7 +433,7 @@ def _to_network(
     tensors["output_mean"] = np.array([y_mean], dtype=np.float64)
     tensors["output_std"] = np.array([y_std], dtype=np.float64)
     base = data.base
-    params = load_params(base)
+    params = data.params()
     metadata = {
         "format": "hopper-mlp",
         "format_version": "1",
