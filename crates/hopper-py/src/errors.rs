@@ -10,6 +10,18 @@ pub fn to_pyerr(py: Python<'_>, err: HopperError) -> PyErr {
     to_pyerr_noted(py, err, "")
 }
 
+/// A `hopper.errors.ParameterError` naming `name`.
+pub fn parameter_error(py: Python<'_>, name: &str, reason: impl Into<String>) -> PyErr {
+    let name = name.to_string();
+    to_pyerr(
+        py,
+        HopperError::InvalidParameter {
+            name,
+            reason: reason.into(),
+        },
+    )
+}
+
 /// `to_pyerr` with `note` in front of the error's message (for an error raised again).
 pub fn to_pyerr_noted(py: Python<'_>, err: HopperError, note: &str) -> PyErr {
     match build(py, &err, note) {

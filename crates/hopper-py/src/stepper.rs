@@ -12,7 +12,7 @@ use pyo3::types::PyDict;
 
 use crate::batch::check_threads;
 use crate::control::{hop_dict, is_bool, number};
-use crate::errors::{to_pyerr, to_pyerr_noted, usage_error};
+use crate::errors::{parameter_error, to_pyerr, to_pyerr_noted, usage_error};
 use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::{check_finite, parse_method, sensor_model};
@@ -92,13 +92,10 @@ fn count(py: Python<'_>, name: &str, value: i64, max: u64) -> PyResult<u64> {
             } else {
                 format!("in [1, {max}]")
             };
-            let reason = format!("must be an integer {range}, got {value}");
-            Err(to_pyerr(
+            Err(parameter_error(
                 py,
-                HopperError::InvalidParameter {
-                    name: name.into(),
-                    reason,
-                },
+                name,
+                format!("must be an integer {range}, got {value}"),
             ))
         }
     }
@@ -125,13 +122,7 @@ fn tolerances(name: &str, value: &Bound<'_, PyAny>) -> PyResult<[f64; STATE_LEN]
                 "must be one number or {STATE_LEN} (one per state component), got {}",
                 value.repr()?
             );
-            Err(to_pyerr(
-                value.py(),
-                HopperError::InvalidParameter {
-                    name: name.into(),
-                    reason,
-                },
-            ))
+            Err(parameter_error(value.py(), name, reason))
         }
     }
 }
@@ -295,13 +286,10 @@ impl PySimulator {
     ) -> PyResult<(&'static str, Option<Bound<'py, PyDict>>)> {
         let t_s = number("t_s", t_s)?;
         if t_s.is_nan() || t_s == f64::NEG_INFINITY {
-            let reason = format!("must be a time (s) or inf, got {t_s}");
-            return Err(to_pyerr(
+            return Err(parameter_error(
                 py,
-                HopperError::InvalidParameter {
-                    name: "t_s".into(),
-                    reason,
-                },
+                "t_s",
+                format!("must be a time (s) or inf, got {t_s}"),
             ));
         }
         let stop = self.advance_stop(py, t_s, false)?;
@@ -441,10 +429,7 @@ pub fn hop_many<'py>(
     threads: i64,
 ) -> PyResult<Vec<Option<Bound<'py, PyDict>>>> {
     use rayon::prelude::*;
-    let invalid = |name: &str, reason: String| {
-        let name = name.to_string();
-        to_pyerr(py, HopperError::InvalidParameter { name, reason })
-    };
+    let invalid = |name: &str, reason: String| parameter_error(py, name, reason);
     if controls.len() != simulators.len() {
         let reason = format!("{} controls for {} simulators", controls.len(), simulators.len());
         return Err(invalid("controls", reason));
