@@ -512,3 +512,15 @@ def test_the_inverse_map_pd_checks_its_map_gains_and_limits() -> None:
         with pytest.raises(hopper.ParameterError, match=name) as err:
             InverseMapPD(good, **{**args, name: value})
         assert err.value.name == name
+
+
+def test_a_neuro_pd_loads_its_net_once(monkeypatch) -> None:
+    from hopper import neural
+
+    loads = []
+    real_load = neural.Network.load
+    monkeypatch.setattr(neural.Network, "load", staticmethod(lambda m: loads.append(m) or real_load(m)))
+    law = NeuroPD(setpoint=0.15)
+    res = hopper.simulate(PARAMS, hops=3, control=law, control_variable="duty")
+    hopper.simulate(PARAMS, hops=3, control=law, control_variable="duty")
+    assert res.status == "completed" and loads == ["default"]

@@ -134,6 +134,12 @@ class _PythonLaw:
         (lambda p: hopper.simulate_many([], hops=3, control=0.1, timing="bogus"), "timing"),
         (lambda p: hopper.simulate_many([], hops=3, control=0.1, method="euler"), "method"),
         (lambda p: hopper.simulate_many([], hops=2**70, control=0.1), "hops"),
+        (lambda p: hopper.simulate_many([], hops=3, control=0.1, rtol=float("nan")), "rtol"),
+        (lambda p: hopper.simulate_many([], hops=3, control=0.1, hop_timeout_s=-1.0), "hop_timeout_s"),
+        (
+            lambda p: hopper.simulate_many([], hops=3, control=0.1, initial_foot_height_m=-3.0),
+            "initial_foot_height_m",
+        ),
         (lambda p: hopper.Simulator(p, sensors="x"), "sensors"),
         (lambda p: hopper.Simulator(p, sensors=Sensors(ir_rate_hz=1e9)), "ir_rate_hz"),
         # An unbounded sampling rate would take a run for ever (each sample is taken).

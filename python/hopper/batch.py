@@ -114,7 +114,11 @@ def simulate_many(
     rtol = real("rtol", rtol)
     hop_timeout_s = real("hop_timeout_s", hop_timeout_s)
     if not params_list:
-        return []
+        # Nothing to run, but the options are checked as a run would check them (on the
+        # default robot, for no hop).
+        params_list, hops, empty = [_core.Params.default()], 0, True
+    else:
+        empty = False
     try:
         raw = _core.simulate_batch(
             params_list,
@@ -134,7 +138,7 @@ def simulate_many(
         # The core hands over plain dicts; the caller gets the same runs as on success.
         err.result = [_run(r) for r in cast(list[dict[str, Any]], err.result)]
         raise
-    return [_run(r) for r in raw]
+    return [] if empty else [_run(r) for r in raw]
 
 
 def _run(raw: dict[str, Any]) -> BatchRun:

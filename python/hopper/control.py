@@ -246,17 +246,24 @@ class NeuroPD(BuiltinController):
     band: Band | None = None
 
     def network(self) -> Any:
+        """The net: `model` itself, or the shipped net or weights file it names, loaded once
+        (when the controller is made; its checks and warnings come once)."""
         from .neural import Network
 
         if isinstance(self.model, Network):
             return self.model
+        loaded = self.__dict__.get("_loaded_network")
+        if loaded is not None:
+            return loaded
         if not isinstance(self.model, (str, os.PathLike)) or self.model == "":
             raise ParameterError(
                 f"model must be a hopper.neural.Network, a shipped net's name or a weights file's path, "
                 f"got {self.model!r}",
                 "model",
             )
-        return Network.load(self.model)
+        loaded = Network.load(self.model)
+        object.__setattr__(self, "_loaded_network", loaded)  # not a field: eq and repr ignore it
+        return loaded
 
     def _law(self) -> dict[str, Any]:
         mode = choice("mode", self.mode, ("on_change", "feedforward"))
