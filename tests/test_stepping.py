@@ -563,6 +563,14 @@ def test_the_simulator_takes_the_run_options_simulate_takes() -> None:
         ({"method": "bdf"}, "method"),
         ({"initial_stroke_m": 1.0}, "initial_stroke_m"),
         ({"exhaust_delay_after_liftoff_s": -1.0}, "exhaust_delay_after_liftoff_s"),
+        # Bools and non-numbers, as simulate refuses them (they were taken as 1 and 0).
+        ({"max_steps_per_hop": True}, "max_steps_per_hop"),
+        ({"max_steps_per_hop": 1e5}, "max_steps_per_hop"),
+        ({"max_events_per_instant": 2**70}, "max_events_per_instant"),
+        ({"initial_stroke_m": False}, "initial_stroke_m"),
+        ({"rtol": True}, "rtol"),
+        ({"hop_timeout_s": None}, "hop_timeout_s"),
+        ({"stop_on_command": "yes"}, "stop_on_command"),
     ):
         with pytest.raises(hopper.ParameterError, match=name) as info:
             hopper.Simulator(PARAMS, **bad)

@@ -82,23 +82,52 @@ impl PySimulator {
     }
 }
 
-/// A count argument in [1, `max`], else a `ParameterError` naming it.
-fn count(py: Python<'_>, name: &str, value: i64, max: u64) -> PyResult<u64> {
-    match u64::try_from(value) {
-        Ok(n) if (1..=max).contains(&n) => Ok(n),
+/// A count argument in [1, `max`] (an integer, not a bool), else a `ParameterError` naming it.
+fn count(name: &str, value: &Bound<'_, PyAny>, max: u64) -> PyResult<u64> {
+    let n = (!is_bool(value)?).then(|| value.extract::<u64>().ok()).flatten();
+    match n {
+        Some(n) if (1..=max).contains(&n) => Ok(n),
         _ => {
             let range = if max == u64::MAX {
-                "at least 1".to_string()
+                ">= 1 (64 bits)".to_string()
             } else {
                 format!("in [1, {max}]")
             };
-            Err(parameter_error(
-                py,
-                name,
-                format!("must be an integer {range}, got {value}"),
-            ))
+            let reason = format!("must be an integer {range}, got {}", value.repr()?);
+            Err(parameter_error(value.py(), name, reason))
         }
     }
+}
+
+// The constructor's numbers, each checked as `simulate` checks it (a real number or a count, not
+// a bool), with the error naming the argument; the ranges are the core's to check.
+fn rtol_arg(v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    number("rtol", v)
+}
+fn height_arg(v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    number("initial_foot_height_m", v)
+}
+fn stroke_arg(v: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+    (!v.is_none()).then(|| number("initial_stroke_m", v)).transpose()
+}
+fn delay_arg(v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    number("exhaust_delay_after_liftoff_s", v)
+}
+fn timeout_arg(v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    number("hop_timeout_s", v)
+}
+fn steps_arg(v: &Bound<'_, PyAny>) -> PyResult<u64> {
+    count("max_steps_per_hop", v, u64::MAX)
+}
+fn events_arg(v: &Bound<'_, PyAny>) -> PyResult<u32> {
+    count("max_events_per_instant", v, u32::MAX.into()).map(|n| n as u32)
+}
+fn stop_on_command_arg(v: &Bound<'_, PyAny>) -> PyResult<bool> {
+    if is_bool(v)? {
+        return v.extract();
+    }
+    let reason = format!("must be True or False, got {}", v.repr()?);
+    Err(parameter_error(v.py(), "stop_on_command", reason))
 }
 
 /// Absolute tolerances: one number for every state component or five, one each (as
@@ -152,18 +181,18 @@ impl PySimulator {
         params: &PyParams,
         timing: &str,
         control_variable: Option<&str>,
-        rtol: f64,
+        #[pyo3(from_py_with = rtol_arg)] rtol: f64,
         atol: Option<&Bound<'_, PyAny>>,
         method: &str,
-        initial_foot_height_m: f64,
-        initial_stroke_m: Option<f64>,
-        exhaust_delay_after_liftoff_s: f64,
-        hop_timeout_s: f64,
-        max_steps_per_hop: i64,
-        max_events_per_instant: i64,
+        #[pyo3(from_py_with = height_arg)] initial_foot_height_m: f64,
+        #[pyo3(from_py_with = stroke_arg)] initial_stroke_m: Option<f64>,
+        #[pyo3(from_py_with = delay_arg)] exhaust_delay_after_liftoff_s: f64,
+        #[pyo3(from_py_with = timeout_arg)] hop_timeout_s: f64,
+        #[pyo3(from_py_with = steps_arg)] max_steps_per_hop: u64,
+        #[pyo3(from_py_with = events_arg)] max_events_per_instant: u32,
         sensors: Option<&Bound<'_, PyAny>>,
         seed: Option<&Bound<'_, PyAny>>,
-        stop_on_command: bool,
+        #[pyo3(from_py_with = stop_on_command_arg)] stop_on_command: bool,
     ) -> PyResult<Self> {
         let invalid = |name: &str, reason: String| {
             to_pyerr(
@@ -227,13 +256,8 @@ impl PySimulator {
             initial_stroke_m,
             exhaust_delay_after_liftoff_s,
             hop_timeout_s,
-            max_steps_per_hop: count(py, "max_steps_per_hop", max_steps_per_hop, u64::MAX)?,
-            max_events_per_instant: count(
-                py,
-                "max_events_per_instant",
-                max_events_per_instant,
-                u32::MAX.into(),
-            )? as u32,
+            max_steps_per_hop,
+            max_events_per_instant,
             sensors: sensor_model(sensors, seed),
             ..RunOptions::default()
         };
