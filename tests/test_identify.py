@@ -820,3 +820,54 @@ def test_the_reported_cost_is_the_objective_the_fit_minimised(hops_log) -> None:
         assert _objective(r, loss, 3.0) == pytest.approx(expected, rel=1e-12), loss
     result = identify([hops_log], ["ground_damping_n_s_m"], TRUTH)  # from the truth itself
     assert result.cost <= result.start_cost
+
+
+@pytest.mark.parametrize("offset_m", [0.05, 0.5])
+def test_a_log_that_puts_the_standing_foot_below_the_ground_is_refused(offset_m: float) -> None:
+    # A wrong IR offset: taken as the robot standing, it was fitted to a stroke residual of
+    # thousands of times the noise.
+    log = record_log(TRUTH, "hops", seed=5, duration_s=1.0)
+    shifted = RunLog(log.t_s, log.stroke_m, log.body_height_m - offset_m, log.valve)
+    with pytest.raises(hopper.ParameterError, match="below the ground") as info:
+        identify([shifted], ["ground_damping_n_s_m"], hopper.Params.default())
+    assert info.value.name == "log"
+
+
+def test_perturb_takes_choices_by_name_and_only_parameters() -> None:
+    from hopper.identify.cli import parse_perturb
+
+    p = hopper.Params.default()
+    assert parse_perturb(p, ["hose_flow_regime=turbulent"]).to_dict()["hose_flow_regime"] == "turbulent"
+    for spec, message in (
+        ("replace=3", "unknown parameter 'replace'"),
+        ("hose_flow_regime=+30%", "a choice"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            parse_perturb(p, [spec])
+
+
+def test_output_paths_are_checked_before_the_work(tmp_path) -> None:
+    from hopper.cli import main
+
+    log = tmp_path / "drop.parquet"
+    assert main(["identify", "--make-log", str(log), "--duration", "0.5"]) == 0
+    for args in (
+        ["identify", "--make-log", str(tmp_path / "nodir" / "x.parquet")],
+        ["identify", "--make-log", str(tmp_path / "x.txt")],
+        ["identify", str(log), "--free", "ground_damping_n_s_m", "--out", str(tmp_path / "fit.txt")],
+        ["identify", str(log), "--free", "ground_damping_n_s_m", "--out", "/proc/fit.toml"],
+    ):
+        assert main(args) == 2, args
+    with pytest.raises(IsADirectoryError, match="is a folder, not a log file"):
+        read_log(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "name", ["pwm_frequency_hz", "duty_cycle", "control_stroke_min_m", "pressurise_stroke_m"]
+)
+def test_a_setting_a_replay_does_not_use_is_not_fitted(name: str) -> None:
+    # It used to be "fitted": unchanged, an infinite standard error, flagged "at a bound".
+    log = record_log(TRUTH, "hops", seed=5, duration_s=1.0)
+    with pytest.raises(hopper.ParameterError, match="a replay of logged valve commands does not use") as info:
+        identify([log], [name], hopper.Params.default())
+    assert info.value.name == "free"

@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
 from .. import _args
-from .._core import Params, param_fields
+from .._core import Params
 from .._loading import load_params
 from ..errors import ParameterError
 
@@ -31,10 +32,16 @@ def parse_perturb(params: Params, specs: list[str]) -> Params:
             if "=" not in item:
                 raise ValueError(f"--perturb expects NAME=+30% or NAME=VALUE, got {item!r}")
             name, value = (s.strip() for s in item.split("=", 1))
-            try:
-                base = float(getattr(params, name))
-            except AttributeError:
-                raise ValueError(f"--perturb: unknown parameter {name!r}") from None
+            current = params.to_dict()
+            if name not in current:
+                raise ValueError(f"--perturb: unknown parameter {name!r}")
+            if isinstance(current[name], str):
+                # A choice (hose_flow_regime, pwm_off_state) is set by its name, not scaled.
+                if value.endswith("%"):
+                    raise ValueError(f"--perturb {name}: a choice, set it by name (now {current[name]!r})")
+                changes[name] = value
+                continue
+            base = float(current[name])
             try:
                 changes[name] = (
                     base * (1.0 + float(value[:-1]) / 100.0) if value.endswith("%") else float(value)
@@ -68,15 +75,25 @@ def _check_fit_options(args: argparse.Namespace) -> None:
         )
 
 
-def _check_out(out: str) -> None:
-    """Rejects an --out path that cannot be written (a folder, or in a missing folder) before the fit."""
+def _check_out(out: str, option: str = "--out", suffixes: tuple[str, ...] = (".toml",)) -> None:
+    """Rejects an output path that cannot be written (a folder, in a missing folder or one this
+    process may not write in, another format's suffix) before the work."""
     p = Path(out)
+    name = option.lstrip("-").replace("-", "_")
     if p.is_dir():
         raise ParameterError(
-            f"--out: {p} is a folder, not a file: give a file name such as {p / 'fit.toml'}", "out"
+            f"{option}: {p} is a folder, not a file: give a file name such as {p / ('fit' + suffixes[0])}",
+            name,
         )
+    if p.suffix.lower() not in suffixes:
+        raise ParameterError(f"{option}: {p} must end in {' or '.join(suffixes)}", name)
     if not p.parent.is_dir():
-        raise ParameterError(f"--out: the folder of {p} ({p.parent}) does not exist", "out")
+        raise ParameterError(f"{option}: the folder of {p} ({p.parent}) does not exist", name)
+    try:  # a trial file: permissions, read-only or special file systems (/proc)
+        with tempfile.NamedTemporaryFile(dir=p.parent, prefix=".hopper-check-"):
+            pass
+    except OSError as err:
+        raise ParameterError(f"{option}: cannot write in {p.parent}: {err.strerror or err}", name) from None
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -90,6 +107,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         return 0
     params = load_params(args.params, args.set)
     if args.make_log:
+        _check_out(args.make_log, "--make-log", (".parquet", ".csv"))
         plant = parse_perturb(params, args.perturb)
         log = record_log(
             plant,
@@ -102,11 +120,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             dropout=args.dropout,
         )
         summary = {"log": args.make_log, "samples": len(log), "duration_s": log.duration_s}
-        summary["perturbed"] = {
-            n: float(getattr(plant, n))
-            for n in (f["name"] for f in param_fields())
-            if getattr(plant, n) != getattr(params, n)
-        }
+        made, base = plant.to_dict(), params.to_dict()
+        summary["perturbed"] = {n: v for n, v in made.items() if v != base[n]}
         print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
         return 0
     if not args.logs:

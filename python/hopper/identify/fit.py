@@ -180,9 +180,30 @@ def check_free(free: list[str], params: Params) -> list[str]:
         if not isinstance(name, str) or name not in known:
             message = f"free: {name!r} is not a numeric parameter; known: {', '.join(known)}"
             raise ParameterError(message, "free")
+        if name in NOT_IN_A_REPLAY:
+            message = (
+                f"free: {name} is a setting of the controller or the valve driver, which a replay "
+                "of logged valve commands does not use: the logs cannot depend on it"
+            )
+            raise ParameterError(message, "free")
     if len(set(free)) != len(free):
         raise ParameterError(f"free: a parameter is named twice in {free}", "free")
     return list(free)
+
+
+#: Parameters a replay never reads: the hop cycle's actuator limits and pressurisation stroke,
+#: the duty cycle and the PWM frequency (the log's valve column holds every change itself).
+NOT_IN_A_REPLAY = frozenset(
+    {
+        "control_stroke_min_m",
+        "control_stroke_max_m",
+        "pressurise_stroke_m",
+        "duty_cycle",
+        "duty_cycle_min",
+        "duty_cycle_max",
+        "pwm_frequency_hz",
+    }
+)
 
 
 def _check_logs(logs: Any) -> list[RunLog]:

@@ -251,6 +251,8 @@ def read_log(path: str | Path) -> RunLog:
         raise ParameterError(f"path must be a file path, got {path!r:.80}", "path")
     path = Path(path)
     if not path.is_file():
+        if path.is_dir():
+            raise IsADirectoryError(f"{path} is a folder, not a log file (.parquet or .csv)")
         raise FileNotFoundError(f"no log file {path}")
     suffix = path.suffix.lower()
     if suffix == ".csv":

@@ -15,6 +15,10 @@ from .log import RunLog
 
 MIN_FLIGHT_M = 0.01  # foot clearance (m) above which the robot counts as in flight
 START_WINDOW_S = 0.01  # both readings must be present this soon after the log's first sample
+#: How far below the ground the first readings may put a standing robot's foot (m): the ground's
+#: give under the robot's weight (1.5 mm on the default robot) and the IR's noise (2 mm) are
+#: well inside; an IR offset or a body_cog_offset_m that is centimetres off is not.
+MAX_BELOW_GROUND_M = 0.02
 MIN_FLIGHT_SAMPLES = 10  # shortest flight (samples) that yields a restart
 STROKE_WINDOW_S = 0.025  # half-width of the encoder fit around an apex
 # Longest gap of missing readings (s) inside a flight that is bridged: well under the shortest
@@ -137,6 +141,13 @@ def find_segments(
     foot0 = float(np.median(foot[first]))
     stroke0 = float(np.median(stroke[first]))
     initial_sigma = 0.0
+    if foot0 < -MAX_BELOW_GROUND_M:
+        raise ParameterError(
+            f"{source}: the log must start with both readings, the robot at rest; its first "
+            f"readings give a foot height of {foot0:.4g} m, below the ground (check the IR "
+            "offset and body_cog_offset_m)",
+            "log",
+        )
     if foot0 < min_flight_m:
         initial_foot, initial_stroke = 0.0, None
     else:
