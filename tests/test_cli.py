@@ -218,3 +218,14 @@ def test_a_pty_link_never_replaces_a_regular_file(tmp_path) -> None:
     out = run("hil", "--pty", "--pty-link", str(link), "--duration-s", "0.1", "--speed", "10")
     assert out.returncode == 0, out.stderr
     assert not link.is_symlink(), "the link goes with the device"
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_an_error(monkeypatch, capsys) -> None:
+    import hopper.cli as cli
+
+    def broken(args: object) -> int:
+        raise BrokenPipeError(32, "Broken pipe (a socket)")
+
+    monkeypatch.setattr(cli, "cmd_params", broken)
+    assert cli.main(["params"]) == 2
+    assert "Broken pipe (a socket)" in capsys.readouterr().err

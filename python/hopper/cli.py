@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import select
 import sys
 from pathlib import Path
 
@@ -274,6 +275,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stdout_closed() -> bool:
+    """Whether stdout is a pipe whose reader has gone (poll reports an error on it)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no fileno, or no poll (Windows)
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -283,10 +294,15 @@ def main(argv: list[str] | None = None) -> int:
 
             output_path(args.plot)  # a bad plot path fails before the work, not after it
         return int(args.func(args))
-    except BrokenPipeError:
+    except BrokenPipeError as err:
+        if not _stdout_closed():
+            print(f"hopper: error: {err}", file=sys.stderr)  # another pipe (a socket) broke
+            return 2
         # The reader went away (`hopper params | head -1`): stop quietly, and keep Python from
         # complaining again when it flushes stdout at exit.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
         return 1
     except KeyboardInterrupt as err:  # InterruptedRun too: Ctrl-C is not a user mistake
         detail = f": {err}" if str(err) else ""
