@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 import numbers
+import tempfile
 from collections.abc import Sequence
 from decimal import Decimal
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,3 +131,16 @@ def choice(name: str, value: Any, allowed: Sequence[str]) -> str:
             f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r:.80}", name
         )
     return value
+
+
+def writable_folder(folder: Path, name: str, label: str | None = None) -> None:
+    """A `ParameterError` naming `name` (its message led by `label`, by default `name`) when no
+    file can be written in `folder`: a trial file, removed at once, catches permissions and
+    read-only or special file systems (/proc) alike, before the work whose result would go there."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise ParameterError(
+            f"{label or name}: cannot write in {folder}: {err.strerror or err}", name
+        ) from err

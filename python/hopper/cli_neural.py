@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from . import _args
+from ._checks import writable_folder
 from .errors import ParameterError
 
 
@@ -73,13 +73,7 @@ def _check_writable(out: str) -> None:
         raise ParameterError(f"--out: {out} is a folder; name the .safetensors file to write", "out")
     if not folder.is_dir():
         raise ParameterError(f"--out: the folder {folder} of {out} does not exist", "out")
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as err:
-        raise ParameterError(
-            f"--out: cannot write to the folder {folder}: {err.strerror or err}", "out"
-        ) from err
+    writable_folder(folder, "out", "--out")
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import real_array
+from ._checks import real_array, writable_folder
 from .errors import ParameterError
 from .simulate import SimulationResult
 
@@ -62,9 +62,9 @@ def output_path(path: str | Path, name: str = "plot") -> Path:
         )
     if not p.parent.is_dir():
         raise ParameterError(f"{name}: the folder of {p} ({p.parent}) does not exist", name)
-    writable = os.access(p, os.W_OK) if p.exists() else os.access(p.parent, os.W_OK | os.X_OK)
-    if not writable:
+    if p.exists() and not os.access(p, os.W_OK):
         raise ParameterError(f"{name}: {p} cannot be written (no permission)", name)
+    writable_folder(p.parent, name)
     return p
 
 

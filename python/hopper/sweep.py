@@ -638,7 +638,7 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> list[int]:
         raise _bad_option("out", f"cannot use the output folder {out}: {err.strerror or err}") from err
     for stale in out.glob("*.tmp-*"):  # hidden names too (pathlib's * matches a leading dot)
         stale.unlink()
-    return [c for c in range(spec.n_chunks) if not _part(out, c).exists()]
+    return _missing_parts(out, spec.n_chunks)
 
 
 class _Progress:
@@ -820,8 +820,13 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
     parts = sorted(folder.glob("part-*.parquet"))
     if not parts:
         raise FileNotFoundError(f"no sweep parts in {out}")
-    _check_parts(folder, parts, finished=not allow_partial)
-    table = pq.read_table(parts[0]) if len(parts) == 1 else _concat([pq.read_table(p) for p in parts])
+    spec_meta = _spec_meta(folder)
+    if spec_meta is not None and not allow_partial:
+        _check_finished(folder, spec_meta)
+    tables = [pq.read_table(p) for p in parts]
+    if spec_meta is not None:
+        _check_digests(parts, tables, spec_meta["digest"])
+    table = tables[0] if len(tables) == 1 else _concat(tables)
     # The parts' provenance, less what belongs to one part (its chunk and runs).
     per_part = (b"hopper.chunk", b"hopper.runs")
     meta = {k: v for k, v in (table.schema.metadata or {}).items() if k not in per_part}
@@ -829,36 +834,49 @@ def read(out: str | os.PathLike[str], *, allow_partial: bool = False) -> Any:
     return table.sort_by([("run", "ascending"), ("hop", "ascending")])
 
 
-def _check_parts(folder: Path, parts: list[Path], *, finished: bool) -> None:
-    """A `ParameterError` naming `out` if a part of `folder` is of another sweep than its
-    `_spec.json` (another digest: another spec, base or hopper version), or, with `finished`,
-    if parts that it expects are missing. Parts without their `_spec.json` are not checked."""
-    import pyarrow.parquet as pq
-
+def _spec_meta(folder: Path) -> dict[str, Any] | None:
+    """What `_check_finished` and `_check_digests` need of a folder's `_spec.json` (its parts'
+    count and digest), or None for parts without one; a `ParameterError` naming `out` if it
+    cannot be read."""
     try:
         meta = json.loads((folder / SPEC_FILE).read_text())
         n_chunks = -(-int(meta["n_runs"]) // int(meta["chunk_runs"]))
-        digest = str(meta["digest"]).encode()
+        return {"n_chunks": n_chunks, "digest": str(meta["digest"]).encode()}
     except FileNotFoundError:
-        return  # parts without their spec: nothing to compare with
+        return None
     except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as err:
-        raise ParameterError(f"out: {folder}: its {SPEC_FILE} is not readable ({err})", "out") from err
-    for part in parts:
-        found = (pq.read_schema(part).metadata or {}).get(b"hopper.sweep_digest")
-        if found is not None and found != digest:
-            raise ParameterError(
-                f"out: {part} is a part of another sweep (digest {found.decode()}, {SPEC_FILE} has "
-                f"{digest.decode()}: another spec, base or hopper version)",
-                "out",
-            )
-    missing = [c for c in range(n_chunks) if not _part(folder, c).exists()] if finished else []
+        raise _bad_option("out", f"{folder}: its {SPEC_FILE} is not readable ({err})") from err
+
+
+def _missing_parts(folder: Path, n_chunks: int) -> list[int]:
+    """The chunks of a sweep of `n_chunks` whose part is not (yet) in `folder`."""
+    return [c for c in range(n_chunks) if not _part(folder, c).exists()]
+
+
+def _check_finished(folder: Path, spec_meta: dict[str, Any]) -> None:
+    """A `ParameterError` naming `out` if parts that the folder's spec expects are missing."""
+    n_chunks = spec_meta["n_chunks"]
+    missing = _missing_parts(folder, n_chunks)
     if missing:
-        raise ParameterError(
-            f"out: {folder} holds an unfinished sweep: {len(missing)} of {n_chunks} parts are missing "
+        raise _bad_option(
+            "out",
+            f"{folder} holds an unfinished sweep: {len(missing)} of {n_chunks} parts are missing "
             f"({_part(folder, missing[0]).name} first); finish it with --resume (run_sweep(..., "
             "resume=True)), or read what is there with allow_partial=True",
-            "out",
         )
+
+
+def _check_digests(parts: list[Path], tables: list[Any], digest: bytes) -> None:
+    """A `ParameterError` naming `out` if a part is of another sweep than the folder's spec
+    (another digest: another spec, base or hopper version)."""
+    for part, table in zip(parts, tables, strict=True):
+        found = (table.schema.metadata or {}).get(b"hopper.sweep_digest")
+        if found is not None and found != digest:
+            raise _bad_option(
+                "out",
+                f"{part} is a part of another sweep (digest {found.decode()}, {SPEC_FILE} has "
+                f"{digest.decode()}: another spec, base or hopper version)",
+            )
 
 
 def _concat(tables: list[Any]) -> Any:

@@ -30,8 +30,12 @@ pub fn to_pyerr_noted(py: Python<'_>, err: HopperError, note: &str) -> PyErr {
     }
 }
 
+/// An instance of the class `class_name` of `hopper.errors`, made with `message`.
+fn new_error<'py>(py: Python<'py>, class_name: &str, message: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("hopper.errors")?.getattr(class_name)?.call1((message,))
+}
+
 fn build(py: Python<'_>, err: &HopperError, note: &str) -> PyResult<PyErr> {
-    let module = py.import("hopper.errors")?;
     let class_name = match err {
         HopperError::InvalidParameter { .. } => "ParameterError",
         HopperError::StepSizeTooSmall { .. } => "StepSizeTooSmallError",
@@ -42,8 +46,7 @@ fn build(py: Python<'_>, err: &HopperError, note: &str) -> PyResult<PyErr> {
         HopperError::Interrupted { .. } => "InterruptedRun",
         HopperError::BadModel { .. } => "ModelFileError",
     };
-    let class = module.getattr(class_name)?;
-    let instance = class.call1((format!("{note}{err}"),))?;
+    let instance = new_error(py, class_name, &format!("{note}{err}"))?;
     if let HopperError::InvalidParameter { name, .. } = err {
         instance.setattr("name", name)?;
     }
@@ -58,10 +61,7 @@ fn build(py: Python<'_>, err: &HopperError, note: &str) -> PyResult<PyErr> {
 
 /// A `hopper.errors.InterruptedRun` carrying what was finished in its `result`.
 pub fn interrupted(py: Python<'_>, message: &str, result: Bound<'_, PyAny>) -> PyResult<PyErr> {
-    let instance = py
-        .import("hopper.errors")?
-        .getattr("InterruptedRun")?
-        .call1((message,))?;
+    let instance = new_error(py, "InterruptedRun", message)?;
     instance.setattr("result", result)?;
     Ok(PyErr::from_value(instance))
 }
@@ -69,8 +69,7 @@ pub fn interrupted(py: Python<'_>, message: &str, result: Bound<'_, PyAny>) -> P
 /// A `hopper.errors.UsageError` (a `RuntimeError` too): a method called in a state that does
 /// not allow it.
 pub fn usage_error(py: Python<'_>, message: String) -> PyErr {
-    let class = py.import("hopper.errors").and_then(|m| m.getattr("UsageError"));
-    match class.and_then(|c| c.call1((message.as_str(),))) {
+    match new_error(py, "UsageError", &message) {
         Ok(instance) => PyErr::from_value(instance),
         Err(lookup) => PyRuntimeError::new_err(format!("{message} (and hopper.errors failed: {lookup})")),
     }

@@ -194,15 +194,7 @@ impl PySimulator {
         seed: Option<&Bound<'_, PyAny>>,
         #[pyo3(from_py_with = stop_on_command_arg)] stop_on_command: bool,
     ) -> PyResult<Self> {
-        let invalid = |name: &str, reason: String| {
-            to_pyerr(
-                py,
-                HopperError::InvalidParameter {
-                    name: name.to_string(),
-                    reason,
-                },
-            )
-        };
+        let invalid = |name: &str, reason: String| parameter_error(py, name, reason);
         // A `hopper.control.Sensors` (as `simulate` takes it) or its `as_tuple()`.
         let sensors: Option<(f64, f64, f64, f64)> = match sensors {
             Some(s) => {

@@ -6,11 +6,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from .. import _args
+from .._checks import writable_folder
 from .._core import Params
 from .._loading import load_params
 from ..errors import ParameterError
@@ -27,12 +27,12 @@ EPILOG = """examples:
 def parse_perturb(params: Params, specs: list[str]) -> Params:
     """`NAME=+30%` (relative) or `NAME=VALUE` (absolute) items, comma-separated, applied at once."""
     changes: dict[str, float | str] = {}
+    current = params.to_dict()
     for spec in specs:
         for item in filter(None, (s.strip() for s in spec.split(","))):
             if "=" not in item:
                 raise ValueError(f"--perturb expects NAME=+30% or NAME=VALUE, got {item!r}")
             name, value = (s.strip() for s in item.split("=", 1))
-            current = params.to_dict()
             if name not in current:
                 raise ValueError(f"--perturb: unknown parameter {name!r}")
             if isinstance(current[name], str):
@@ -89,11 +89,7 @@ def _check_out(out: str, option: str = "--out", suffixes: tuple[str, ...] = (".t
         raise ParameterError(f"{option}: {p} must end in {' or '.join(suffixes)}", name)
     if not p.parent.is_dir():
         raise ParameterError(f"{option}: the folder of {p} ({p.parent}) does not exist", name)
-    try:  # a trial file: permissions, read-only or special file systems (/proc)
-        with tempfile.NamedTemporaryFile(dir=p.parent, prefix=".hopper-check-"):
-            pass
-    except OSError as err:
-        raise ParameterError(f"{option}: cannot write in {p.parent}: {err.strerror or err}", name) from None
+    writable_folder(p.parent, name, option)
 
 
 def cmd_identify(args: argparse.Namespace) -> int:

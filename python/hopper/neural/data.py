@@ -217,10 +217,12 @@ def training_arrays(
             message = f"source: the dataset {os.fspath(source)} is not finished ({err}); finish it with "
             raise ParameterError(message + "`hopper dataset ... --resume`", "source") from None
         _check_columns(table.column_names, f"the dataset {os.fspath(source)}")
-        meta = _spec_of(source)
+        stored = _spec_json(source)  # read once: the spec and the base's values
+        meta = dict(stored.get("spec", {}))
         control_variable = meta.get("control_variable") or control_variable
         base = meta.get("base", base)
-        base_params = _base_params_of(source)
+        values = stored.get("base_params")
+        base_params = dict(values) if isinstance(values, dict) else None
     elif isinstance(getattr(source, "column_names", None), list) and hasattr(source, "sort_by"):
         base_params = None
         _check_columns(source.column_names, "the table")
@@ -278,18 +280,9 @@ def _check_columns(names: Sequence[str], what: str) -> None:
         )
 
 
-def _base_params_of(folder: Any) -> dict[str, Any] | None:
-    """The base's parameter values a dataset folder stored (its `_spec.json`), or None."""
-    marker = Path(folder) / SPEC_FILE
-    if not marker.exists():
-        return None
-    values = json.loads(marker.read_text()).get("base_params")
-    return dict(values) if isinstance(values, dict) else None
-
-
-def _spec_of(folder: Any) -> dict[str, Any]:
-    """The spec a dataset folder was made from (its `_spec.json`), or {}."""
+def _spec_json(folder: Any) -> dict[str, Any]:
+    """A dataset folder's `_spec.json` (the spec it was made from, the base's values), or {}."""
     marker = Path(folder) / SPEC_FILE
     if not marker.exists():
         return {}
-    return dict(json.loads(marker.read_text()).get("spec", {}))
+    return dict(json.loads(marker.read_text()))
