@@ -51,6 +51,23 @@ def test_result_has_one_row_per_hop() -> None:
     assert res.trajectory is None
 
 
+def test_results_print_as_a_summary_not_their_arrays() -> None:
+    p = hopper.Params.default()
+    res = hopper.simulate(p, hops=8, control=0.14, record=True)
+    text = repr(res)
+    apex = res.hops["apex_foot_height_m"]
+    assert text.startswith("SimulationResult(status='completed', timing='stroke', 8 hops, ")
+    assert f"[{apex[0]:.4g}, {apex[1]:.4g}, {apex[2]:.4g}, ..., {apex[6]:.4g}, {apex[7]:.4g}]" in text
+    assert f"trajectory=<{res.trajectory['time_s'].size} samples>" in text
+    assert "leg_mass_kg" not in text and len(text) < 300
+    # Five hops or fewer are shown whole; an empty run has no heights to show.
+    assert "..." not in repr(hopper.simulate(p, hops=5, control=0.14))
+    stalled = hopper.simulate(p, hops=2, timing="closed", hop_timeout_s=0.5)
+    assert "0 hops," in repr(stalled) and "apex_foot_height_m" not in repr(stalled)
+    (run,) = hopper.simulate_many([p], hops=2, control=0.14)
+    assert repr(run).startswith("BatchRun(status='completed', 2 hops, apex_foot_height_m=[")
+
+
 def test_per_hop_controls_are_applied_and_clamped() -> None:
     p = hopper.Params.default()
     res = hopper.simulate(p, hops=3, control=[0.12, 0.5, -1.0], initial_foot_height_m=0.05)

@@ -12,10 +12,10 @@ from . import _core
 from ._checks import MAX_THREADS, choice, integer, real, real_array
 from .control import BuiltinController
 from .errors import InterruptedRun, ParameterError
-from .simulate import METHODS, TIMINGS
+from .simulate import METHODS, TIMINGS, hops_repr
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class BatchRun:
     """One run of a batch: its per-hop columns (as `SimulationResult.hops`), its status
     ("completed", "stalled", "time_limit", "interrupted" or "failed") and, for a failed run,
@@ -24,6 +24,9 @@ class BatchRun:
     hops: dict[str, np.ndarray]
     status: str
     error: str | None
+
+    def __repr__(self) -> str:
+        return f"BatchRun(status={self.status!r}, {hops_repr(self.hops)}, error={self.error!r})"
 
 
 def _per_run(name: str, value: Any) -> list[float]:

@@ -45,7 +45,24 @@ HOP_COLUMNS = (
 ControlLike = Union[float, "npt.ArrayLike", BuiltinController, HopControllerProtocol, None]
 
 
-@dataclass(frozen=True)
+def _short(values: np.ndarray, unit: str = "") -> str:
+    """A 1-D array as its first and last few values (a result's repr)."""
+    shown = [f"{v:.4g}" for v in values[:3]]
+    if values.size > 5:
+        shown.append("...")
+    shown += [f"{v:.4g}" for v in values[max(3, values.size - 2) :]]
+    return "[" + ", ".join(shown) + "]" + unit
+
+
+def hops_repr(hops: dict[str, np.ndarray]) -> str:
+    """The per-hop columns in a repr: their count and the apex heights, not every array."""
+    n = int(hops["hop"].shape[0]) if "hop" in hops else 0
+    apex = hops.get("apex_foot_height_m")
+    heights = f", apex_foot_height_m={_short(apex)}" if apex is not None and n else ""
+    return f"{n} hops{heights}"
+
+
+@dataclass(frozen=True, repr=False)
 class SimulationResult:
     """What `simulate` returns.
 
@@ -72,6 +89,14 @@ class SimulationResult:
     def n_hops(self) -> int:
         """Number of completed hops."""
         return int(self.hops["hop"].shape[0])
+
+    def __repr__(self) -> str:
+        # A summary: the arrays are in `hops` and `trajectory`, the parameters in `params`.
+        samples = "None" if self.trajectory is None else f"<{self.trajectory['time_s'].size} samples>"
+        return (
+            f"SimulationResult(status={self.status!r}, timing={self.timing!r}, {hops_repr(self.hops)}, "
+            f"final_time_s={self.final_time_s:.4g}, trajectory={samples}, seed={self.seed!r})"
+        )
 
     def table(self) -> str:
         """A per-hop text table of apex heights, stroke and pressure extremes."""
