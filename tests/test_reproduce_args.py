@@ -63,3 +63,22 @@ def test_run_takes_a_str_folder(tmp_path: Path) -> None:
     # Two robots only: the whole report in a few seconds.
     report = reproduce.run(str(tmp_path / "out"), runs=2)
     assert report == tmp_path / "out" / "report.md" and report.is_file()
+
+
+def test_fig4_variations_ring_with_the_end_stop_not_the_timing() -> None:
+    rows = {row["robot"]: row for row in reproduce.fig4_variations(P)}
+    assert list(rows) == [name for name, _ in reproduce.FIG4_VARIATIONS]
+    preset, soft = rows["the preset"], rows["end-stop damping / 4"]
+    for timing in ("touchdown", "stroke"):
+        # A less damped top stop rings longer after lift-off, whichever the timing.
+        assert soft[f"{timing}_flight"] > 2 * preset[f"{timing}_flight"] >= 2, timing
+    # Stroke timing is compared at a stroke of the actuator's range.
+    assert P.control_stroke_min_m <= preset["stroke_control_m"] <= P.control_stroke_max_m
+    assert reproduce._fig4_louder(list(rows.values())) == 0
+
+
+def test_fig4_louder_counts_robots_that_ring_more_with_touchdown_timing() -> None:
+    def row(td: float, st: float) -> dict[str, float]:
+        return {"touchdown_stance": 1.0, "touchdown_flight": td, "stroke_stance": 1.0, "stroke_flight": st}
+
+    assert reproduce._fig4_louder([row(5, 5), row(6, 5), row(2, 9), row(8, 1)]) == 2

@@ -133,17 +133,92 @@ def fig3_pid(params: _core.Params, out: Path, hop_map: analysis.OneHopMap) -> di
     }
 
 
-def _stroke_reversals(res: SimulationResult) -> float:
+def _stroke_reversals(res: SimulationResult, phase: str = "hop") -> float:
+    """Reversals of the stroke's direction per hop (from the second hop on), counted in the
+    stance (touchdown to lift-off), the flight after it (lift-off to apex) or both ("hop")."""
     tr = res.trajectory
     assert tr is not None
     t, x = tr["time_s"], tr["stroke_m"]
+    start, end = {
+        "hop": ("touchdown_time_s", "apex_time_s"),
+        "stance": ("touchdown_time_s", "liftoff_time_s"),
+        "flight": ("liftoff_time_s", "apex_time_s"),
+    }[phase]
     counts = []
     for i in range(1, res.n_hops):
-        inside = (t >= res.hops["touchdown_time_s"][i]) & (t <= res.hops["apex_time_s"][i])
+        inside = (t >= res.hops[start][i]) & (t <= res.hops[end][i])
         v = np.diff(x[inside]) / np.maximum(np.diff(t[inside]), 1e-12)
         s = np.sign(v[np.abs(v) > 1e-3])
         counts.append(np.count_nonzero(np.diff(s) != 0))
-    return float(np.mean(counts))
+    return float(np.mean(counts)) if counts else float("nan")
+
+
+#: Robots on which Fig 4's comparison is repeated: is the finding an accident of one parameter set?
+FIG4_VARIATIONS: tuple[tuple[str, dict[str, float]], ...] = (
+    ("the preset", {}),
+    ("ground damping / 4", {"ground_damping_n_s_m": 1 / 4}),
+    ("ground stiffness x 4", {"ground_stiffness_n_m": 4.0}),
+    ("end-stop damping / 4", {"stop_damping_n_s_m": 1 / 4}),
+    ("end-stop stiffness / 10", {"stop_stiffness_n_m": 0.1}),
+    ("friction x 2.5", {"static_friction_n": 2.5, "dynamic_friction_n": 2.5}),
+    ("leg mass / 2", {"leg_mass_kg": 0.5}),
+    ("valve delay x 2.5", {"valve_delay_s": 2.5}),
+    ("supply pressure x 1.4", {"supply_pressure_pa": 1.4}),
+)
+
+
+def fig4_variations(params: _core.Params) -> list[dict[str, Any]]:
+    """Fig 4's comparison on `params` and on the robots of `FIG4_VARIATIONS` (each factor
+    multiplies a field of `params`): stroke reversals per hop in the stance and after lift-off,
+    touchdown timing at duty 1 against stroke timing at the pressurisation stroke (of six across
+    the actuator's range) whose apex comes closest to touchdown timing's, so that both lift off
+    alike. A robot that stops hopping under a timing has NaN counts there."""
+    rows = []
+    for name, factors in FIG4_VARIATIONS:
+        robot = params.replace(**{field: getattr(params, field) * f for field, f in factors.items()})
+        touchdown = simulate(robot, hops=6, control=1.0, timing="touchdown", record=True)
+        target = touchdown.hops["apex_foot_height_m"][-1] if touchdown.n_hops else 0.0
+        strokes = [
+            simulate(robot, hops=6, control=c, record=True)
+            for c in np.linspace(robot.control_stroke_min_m, robot.control_stroke_max_m, 6)
+        ]
+        stroke = min(
+            strokes,
+            key=lambda r: abs(r.hops["apex_foot_height_m"][-1] - target) if r.n_hops else np.inf,
+        )
+        row: dict[str, Any] = {"robot": name, "stroke_control_m": float(stroke.hops["control"][0])}
+        for timing, res in (("touchdown", touchdown), ("stroke", stroke)):
+            hopped = res.n_hops >= 3
+            for phase in ("stance", "flight"):
+                row[f"{timing}_{phase}"] = _stroke_reversals(res, phase) if hopped else float("nan")
+            row[f"{timing}_apex_m"] = float(res.hops["apex_foot_height_m"][-1]) if hopped else float("nan")
+        rows.append(row)
+    return rows
+
+
+def _fig4_louder(rows: list[dict[str, Any]]) -> int:
+    """How many of `fig4_variations`' robots ring more (reversals per hop) with touchdown timing."""
+
+    def total(t: str) -> np.ndarray:
+        return np.array([r[f"{t}_stance"] + r[f"{t}_flight"] for r in rows])
+
+    return int(np.count_nonzero(total("touchdown") > total("stroke")))
+
+
+def _fig4_table(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| robot | touchdown timing: stance / after lift-off (apex) "
+        "| stroke timing: stance / after lift-off (apex) |",
+        "|---|---|---|",
+    ]
+    for row in rows:
+        cells = [
+            f"{row[f'{t}_stance']:.1f} / {row[f'{t}_flight']:.1f} ({row[f'{t}_apex_m']:.3f} m)"
+            for t in ("touchdown", "stroke")
+        ]
+        cells[1] += f", at {row['stroke_control_m']:.3f} m"
+        lines.append(f"| {row['robot']} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
 
 
 def fig4_vibration(params: _core.Params, out: Path) -> dict[str, Any]:
@@ -378,6 +453,7 @@ def run(out: str | os.PathLike[str], runs: int = 1000, seed: int = 0) -> Path:
         zn = stage("Ziegler-Nichols", stroke_tuning(params))
         f3 = stage("Fig 3", fig3_pid(params, out, hop_map))
         f4 = stage("Fig 4", fig4_vibration(params, out))
+        f4_rows = fig4_variations(params)
         f5 = stage("Fig 5", fig5_p_vs_pd(params, out, zn))
         f7 = stage("Fig 7", fig7_setpoint_steps(params, out, hop_map))
         mc = stage("Monte-Carlo", monte_carlo(params, out, runs, seed, zn))
@@ -419,6 +495,17 @@ def run(out: str | os.PathLike[str], runs: int = 1000, seed: int = 0) -> Path:
         "![Fig 4](fig4_stroke_vibration.png)",
         "![Fig 5](fig5_p_vs_pd.png)",
         "![Fig 7](fig7_setpoint_steps.png)",
+        "",
+        "## Fig 4 on other robots",
+        "",
+        "Reversals of the stroke's direction per hop, in the stance and after lift-off, with touchdown",
+        "timing (duty 1) and with stroke timing at the pressurisation stroke whose apex comes closest, each",
+        "robot the preset with one change. If the paper's vibration came from pressurising at touchdown,",
+        f"touchdown timing would ring more; it does on {_fig4_louder(f4_rows)} of these {len(f4_rows)}",
+        "robots. The ring after lift-off is the top stop's impact, which both timings have: it follows",
+        "the end stop's damping and stiffness, not the timing.",
+        "",
+        _fig4_table(f4_rows),
         "",
         "## Ziegler-Nichols tuning of the stroke laws",
         "",
