@@ -266,6 +266,22 @@ def test_energy_is_conserved_without_dissipation(conservative) -> None:
     assert np.max(np.abs(e - e[0])) / e[0] < 6e-6
 
 
+@pytest.mark.parametrize("method", ["rodas5p", "tsit5"])
+@pytest.mark.parametrize("height_m", [1e-10, 1e-9, 1e-8])
+def test_a_release_just_above_the_ground_pressurises_at_the_commanded_stroke(height_m: float, method: str) -> None:
+    # Stuck by friction at touchdown, the stroke rate is rounding noise about zero; Rodas5P's step
+    # ends once read a negative one as a compression and its sign change as the bottom, and
+    # opened the supply at 0.1496 m with the stroke still closing: the robot never hopped.
+    p = hopper.Params.default()
+    res = hopper.simulate(p, hops=2, control=0.12, initial_foot_height_m=height_m, method=method, record=True)
+    assert res.status == "completed"
+    tr = res.trajectory
+    at = int(np.searchsorted(tr["time_s"], res.hops["pressurise_time_s"][0]))
+    assert tr["stroke_m"][at] == pytest.approx(0.12, abs=1e-9)
+    higher = hopper.simulate(p, hops=2, control=0.12, initial_foot_height_m=1e-6, method=method)
+    np.testing.assert_allclose(res.hops["apex_foot_height_m"], higher.hops["apex_foot_height_m"], atol=1e-4)
+
+
 def test_open_loop_drop_bounces_and_settles_at_static_equilibrium() -> None:
     p = hopper.Params.default()
     res = hopper.simulate(p, hops=30, timing="closed", initial_foot_height_m=0.3, hop_timeout_s=4.0)

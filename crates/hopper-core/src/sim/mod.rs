@@ -628,7 +628,13 @@ impl Simulation {
                 }
             };
             self.record_point();
-            if self.hop.touched_down && !self.hop.compressing && self.model.stroke_rate(&self.y) < 0.0 {
+            // Stuck, the stroke rate is rounding noise about zero: a negative one is no compression.
+            let sliding = self.modes.friction != Friction::Stick;
+            if self.hop.touched_down
+                && !self.hop.compressing
+                && sliding
+                && self.model.stroke_rate(&self.y) < 0.0
+            {
                 self.hop.compressing = true;
             }
             Ok(None)
