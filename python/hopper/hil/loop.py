@@ -306,8 +306,7 @@ def run_control(
     count = [0]
 
     def sink(t_s: float, stroke_m: float, body_m: float, valve: int, hop: int, seq: int) -> None:
-        # Counted once logged (and only if kept), so that the count and the log agree, also when
-        # a Ctrl-C lands between the two.
+        # Without a log, the samples seen; with one, the summary takes the log's own count.
         if log is None or log.sample(t_s, stroke_m, body_m, valve, hop, seq):
             count[0] += 1
 
@@ -325,15 +324,17 @@ def run_control(
             index = max(i, int(record.get("index", i)))
             record["index"] = index
             record["setpoint_m"] = setpoint if index == i else setpoint_of(controller, index)
-            records.append(record)
             if log is not None:
                 log.hop(record)  # here, not while the plant is serviced: it flushes the samples
+            records.append(record)
             if on_hop is not None:
                 _serviced(plant, partial(on_hop, record))
             last = record
             i = index + 1
     except KeyboardInterrupt:
         status = "interrupted"
+        if log is not None and log.n_hops == len(records) + 1:
+            records.append(record)  # logged, then interrupted before it was counted
     except UsageError:
         raise  # a call in the wrong order is a bug to see, not an outcome of the run
     except HopperError as err:
@@ -349,7 +350,8 @@ def run_control(
         stats["hops_skipped"] = plant.driver.events.hops_skipped
     columns = {c: np.array([r.get(c, math.nan) for r in records], dtype=float) for c in HOP_COLUMNS}
     columns["index"] = columns["index"].astype(np.int64)
-    run = ControlRun(columns, status, count[0], stats)
+    # The log is what a Ctrl-C between logging a sample and counting it leaves authoritative.
+    run = ControlRun(columns, status, count[0] if log is None else log.n_samples, stats)
     if status == "interrupted":
         interrupted = InterruptedRun(f"interrupted after {run.n_hops} hops")
         interrupted.result = run
