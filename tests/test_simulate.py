@@ -268,7 +268,7 @@ def test_energy_is_conserved_without_dissipation(conservative) -> None:
 
 @pytest.mark.parametrize("method", ["rodas5p", "tsit5"])
 @pytest.mark.parametrize("height_m", [1e-10, 1e-9, 1e-8])
-def test_a_release_just_above_the_ground_pressurises_at_the_commanded_stroke(height_m: float, method: str) -> None:
+def test_a_release_just_above_the_ground_pressurises_at_the_set_stroke(height_m: float, method: str) -> None:
     # Stuck by friction at touchdown, the stroke rate is rounding noise about zero; Rodas5P's step
     # ends once read a negative one as a compression and its sign change as the bottom, and
     # opened the supply at 0.1496 m with the stroke still closing: the robot never hopped.

@@ -413,12 +413,13 @@ def test_runs_that_finish_no_hop_keep_a_row_with_their_status_and_error(tmp_path
     status, error = table.column("status").to_pylist(), table.column("error").to_pylist()
     assert sorted(set(run)) == [0, 1, 2, 3]
     by_run = {r: [i for i in range(len(run)) if run[i] == r] for r in range(4)}
-    # Runs 0 and 2: the soft stop lets the leg through the chamber; 1: too little supply pressure.
+    # Runs 0 and 2: standing on a soft stop, the body's weight leaves no chamber volume (refused
+    # before the first step); 1: too little supply pressure.
     for r, expected in ((0, "failed"), (1, "stalled"), (2, "failed")):
         (i,) = by_run[r]
         assert hop[i] == -1 and status[i] == expected
         assert np.isnan(table.column("apex_foot_height_m")[i].as_py())
-    assert "volume collapsed" in error[by_run[0][0]] and error[by_run[1][0]] is None
+    assert "no chamber volume" in error[by_run[0][0]] and error[by_run[1][0]] is None
     assert [hop[i] for i in by_run[3]] == [0, 1, 2]
     assert {status[i] for i in by_run[3]} == {"completed"} and {error[i] for i in by_run[3]} == {None}
 

@@ -26,11 +26,16 @@ pub enum HopperError {
     },
 
     /// Events kept firing at one instant (Zeno behaviour or inconsistent modes).
-    #[error("chattering: {events} events within {window:e} s at t = {t} s, state = {state:?}")]
+    #[error(
+        "chattering: {events} events within {window:e} s at t = {t} s, more than the {limit} \
+         allowed at one instant (a touchdown from flight alone is 2), state = {state:?}"
+    )]
     Chattering {
         t: f64,
         events: u32,
         window: f64,
+        /// The bound that was exceeded (`max_events_per_instant`, or the discrete update's own).
+        limit: u32,
         state: [f64; STATE_LEN],
     },
 

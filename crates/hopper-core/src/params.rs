@@ -126,13 +126,20 @@ fn blame_a_change(error: HopperError, changed_fields: &[&str]) -> HopperError {
     }
 }
 
-const INF: f64 = f64::INFINITY;
-
 /// The stiffest contact (ground or end stop, N/m) a parameter set may have. At 1e10 N/m the
 /// robot rests 2e-9 m deep in the ground, well above the event location's resolution; at 1e11
 /// and beyond the depths approach its 1e-12 m guard offset and the explicit method's apexes
 /// came out wrong (0.03 m for 0.14 m), so the range stops here.
 pub const MAX_CONTACT_STIFFNESS: f64 = 1e10;
+
+/// The most damping (N s/m) of a contact or of the viscous friction: 5 times critical for the
+/// stiffest contact on a 1 kg leg; beyond it the solver's work grows without bound (1e100 let
+/// the foot sink through the ground at 1 m/s).
+pub const MAX_DAMPING: f64 = 1e6;
+
+/// The highest flow linearisation ratio: closer to 1, the linear stretch of the orifice law is
+/// too short for the solver (at 1 - 1e-16 the state became non-finite).
+pub const MAX_LINEARISATION_RATIO: f64 = 1.0 - 1e-9;
 
 macro_rules! float_params {
     ($( $name:ident : $unit:literal, $sym:literal, ($lo:expr, $lo_inc:expr), ($hi:expr, $hi_inc:expr), $doc:literal; )*) => {
@@ -177,35 +184,35 @@ macro_rules! float_params {
 }
 
 float_params! {
-    leg_mass_kg: "kg", "M_1", (0.0, false), (INF, false), "Mass of the leg (piston and rod).";
-    body_mass_kg: "kg", "M_2", (0.0, false), (INF, false), "Mass of the body (cylinder, carriage).";
-    gravity_m_s2: "m/s^2", "g", (0.0, false), (INF, false), "Gravitational acceleration.";
+    leg_mass_kg: "kg", "M_1", (0.0, false), (1e6, true), "Mass of the leg (piston and rod).";
+    body_mass_kg: "kg", "M_2", (0.0, false), (1e6, true), "Mass of the body (cylinder, carriage).";
+    gravity_m_s2: "m/s^2", "g", (0.0, false), (1e3, true), "Gravitational acceleration.";
     stroke_m: "m", "L_b - h", (0.0, false), (5.0, true), "Usable stroke between the end stops.";
     body_cog_offset_m: "m", "C", (0.0, true), (10.0, true), "Height of the body's centre of mass above the foot at zero stroke.";
     stop_stiffness_n_m: "N/m", "K_x", (0.0, false), (MAX_CONTACT_STIFFNESS, true), "Stiffness of the end stops (both ends).";
-    stop_damping_n_s_m: "N s/m", "C_x", (0.0, true), (INF, false), "Damping of the end stops.";
+    stop_damping_n_s_m: "N s/m", "C_x", (0.0, true), (MAX_DAMPING, true), "Damping of the end stops.";
     ground_stiffness_n_m: "N/m", "K_G", (0.0, false), (MAX_CONTACT_STIFFNESS, true), "Stiffness of the foot-ground contact.";
-    ground_damping_n_s_m: "N s/m", "B_G", (0.0, true), (INF, false), "Damping of the foot-ground contact.";
-    static_friction_n: "N", "F_sf", (0.0, true), (INF, false), "Static (break-away) dry friction between leg and body.";
-    dynamic_friction_n: "N", "F_df", (0.0, true), (INF, false), "Sliding dry friction between leg and body.";
-    viscous_friction_n_s_m: "N s/m", "beta", (0.0, true), (INF, false), "Viscous friction between leg and body.";
-    piston_area_m2: "m^2", "A", (0.0, false), (INF, false), "Piston (bore) area of the cylinder.";
-    dead_volume_m3: "m^3", "-", (0.0, false), (INF, false), "Chamber volume at zero stroke (ports, hose, valve body).";
-    supply_pressure_pa: "Pa", "P_s", (0.0, false), (INF, false), "Absolute supply pressure.";
-    atmospheric_pressure_pa: "Pa", "P_a", (0.0, false), (INF, false), "Absolute atmospheric pressure.";
+    ground_damping_n_s_m: "N s/m", "B_G", (0.0, true), (MAX_DAMPING, true), "Damping of the foot-ground contact.";
+    static_friction_n: "N", "F_sf", (0.0, true), (1e6, true), "Static (break-away) dry friction between leg and body.";
+    dynamic_friction_n: "N", "F_df", (0.0, true), (1e6, true), "Sliding dry friction between leg and body.";
+    viscous_friction_n_s_m: "N s/m", "beta", (0.0, true), (MAX_DAMPING, true), "Viscous friction between leg and body.";
+    piston_area_m2: "m^2", "A", (0.0, false), (10.0, true), "Piston (bore) area of the cylinder.";
+    dead_volume_m3: "m^3", "-", (0.0, false), (10.0, true), "Chamber volume at zero stroke (ports, hose, valve body).";
+    supply_pressure_pa: "Pa", "P_s", (0.0, false), (1e8, true), "Absolute supply pressure.";
+    atmospheric_pressure_pa: "Pa", "P_a", (1e3, true), (1e7, true), "Absolute atmospheric pressure.";
     discharge_coefficient: "-", "C_f", (0.0, false), (1.0, true), "Valve discharge coefficient.";
-    valve_port_area_m2: "m^2", "A_v", (0.0, true), (INF, false), "Valve orifice area.";
-    hose_length_m: "m", "L_t", (0.0, true), (INF, false), "Length of the hose between valve and cylinder.";
-    hose_diameter_m: "m", "D", (0.0, false), (INF, false), "Inner diameter of the hose.";
-    air_viscosity_pa_s: "Pa s", "mu", (0.0, false), (INF, false), "Dynamic viscosity of air.";
-    air_temperature_k: "K", "T", (0.0, false), (INF, false), "Air temperature (supply and chamber).";
-    gas_constant_j_kg_k: "J/(kg K)", "R", (0.0, false), (INF, false), "Specific gas constant of air.";
+    valve_port_area_m2: "m^2", "A_v", (0.0, true), (1.0, true), "Valve orifice area.";
+    hose_length_m: "m", "L_t", (0.0, true), (1e3, true), "Length of the hose between valve and cylinder.";
+    hose_diameter_m: "m", "D", (0.0, false), (1.0, true), "Inner diameter of the hose.";
+    air_viscosity_pa_s: "Pa s", "mu", (0.0, false), (1.0, true), "Dynamic viscosity of air.";
+    air_temperature_k: "K", "T", (0.0, false), (1e4, true), "Air temperature (supply and chamber).";
+    gas_constant_j_kg_k: "J/(kg K)", "R", (0.0, false), (1e5, true), "Specific gas constant of air.";
     heat_capacity_ratio: "-", "k", (1.0, false), (2.0, true), "Ratio of specific heats of air.";
-    speed_of_sound_m_s: "m/s", "C", (0.0, false), (INF, false), "Speed of sound in the hose.";
+    speed_of_sound_m_s: "m/s", "C", (0.0, false), (1e4, true), "Speed of sound in the hose.";
     polytropic_chamber: "-", "alpha", (1.0, true), (2.0, true), "Polytropic factor of the air in the chamber, in [1, k].";
     polytropic_inflow: "-", "alpha_in", (1.0, true), (2.0, true), "Polytropic factor of the inflow, in [1, k].";
     polytropic_exhaust: "-", "alpha_ex", (1.0, true), (2.0, true), "Polytropic factor of the outflow, in [1, k].";
-    flow_linearisation_ratio: "-", "-", (0.0, false), (1.0, false), "Pressure ratio above which the orifice law is linearised to zero flow at ratio 1.";
+    flow_linearisation_ratio: "-", "-", (0.0, false), (MAX_LINEARISATION_RATIO, true), "Pressure ratio above which the orifice law is linearised to zero flow at ratio 1.";
     valve_delay_s: "s", "-", (0.0, true), (1.0, true), "Actuation delay of the valve (command to flow).";
     pwm_frequency_hz: "Hz", "-", (0.0, false), (100000.0, true), "PWM frequency while pressurising.";
     duty_cycle: "-", "dc", (0.0, true), (1.0, true), "PWM duty cycle while pressurising, when the control is the stroke.";

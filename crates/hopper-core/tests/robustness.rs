@@ -273,3 +273,90 @@ proptest! {
         }
     }
 }
+
+/// The value of a field at one end of its range: the end itself when included, else the
+/// nearest representable value inside.
+fn range_end(spec: &hopper_core::params::FieldSpec, upper: bool) -> f64 {
+    match (upper, spec.max_inclusive, spec.min_inclusive) {
+        (true, true, _) => spec.max,
+        (true, false, _) => f64::from_bits(spec.max.to_bits() - 1), // below a positive end
+        (false, _, true) => spec.min,
+        (false, _, false) => {
+            // The next value above: every exclusive lower end is >= 0.
+            f64::from_bits(spec.min.to_bits() + 1)
+        }
+    }
+}
+
+/// Every field at either end of its range (one at a time, the others at the default) runs to a
+/// result whose numbers, energies included, are all finite, or fails with a solver error or
+/// the standing start's missing chamber volume; none reaches a panic. (Infinite upper ends
+/// once let `dead_volume_m3 = 1e303` report an infinite energy, and a viscous friction of 1e100
+/// sink the foot through the ground.)
+#[test]
+fn every_field_at_the_ends_of_its_range_runs_or_fails_cleanly() {
+    for spec in FIELDS {
+        assert!(spec.max.is_finite(), "{} has no finite upper end", spec.name);
+        for upper in [false, true] {
+            let value = range_end(spec, upper);
+            let mut params = Params::default();
+            if params.set(spec.name, ParamValue::Float(value)).is_err() {
+                continue; // breaks a rule between two fields
+            }
+            for (timing, control) in [(Timing::Stroke, 0.13), (Timing::Touchdown, 1.0)] {
+                let options = RunOptions {
+                    timing,
+                    initial_foot_height_m: 0.1,
+                    hop_timeout_s: 1.0,
+                    max_steps_per_hop: 20_000,
+                    ..RunOptions::default()
+                };
+                let case = format!("{} = {value:e}, {timing:?}", spec.name);
+                match simulate(&params, options, 3, &[control]) {
+                    Ok(result) => {
+                        assert!(result.final_state.iter().all(|v| v.is_finite()), "{case}");
+                        for hop in &result.hops {
+                            assert!(hop.apex_foot_height_m.is_finite(), "{case}");
+                            assert!(
+                                hop.apex_energy_j.is_finite(),
+                                "{case}: energy {}",
+                                hop.apex_energy_j
+                            );
+                            assert!(hop.peak_pressure_pa.is_finite(), "{case}");
+                        }
+                    }
+                    Err(HopperError::InvalidParameter { name, .. }) => {
+                        assert_eq!(name, "dead_volume_m3", "{case}");
+                    }
+                    Err(error) => assert!(
+                        error.time_s().is_some() && error.state().is_some(),
+                        "{case}: {error}"
+                    ),
+                }
+            }
+        }
+    }
+}
+
+/// Standing, the body's weight pushes the stroke into the bottom stop; with too little dead
+/// volume that leaves no chamber. It is the parameters' fault, named before any step (it
+/// used to be a `VolumeCollapsed` solver error at t = 1e-4 s).
+#[test]
+fn a_standing_start_without_chamber_volume_is_a_parameter_error() {
+    let params = Params {
+        dead_volume_m3: 1e-7,
+        ..Params::default()
+    };
+    match Simulation::new(&params, RunOptions::default()) {
+        Err(HopperError::InvalidParameter { name, reason }) => {
+            assert_eq!(name, "dead_volume_m3");
+            assert!(reason.contains("initial_foot_height_m > 0"), "{reason}");
+        }
+        other => panic!("expected a parameter error, got {other:?}"),
+    }
+    let released = RunOptions {
+        initial_foot_height_m: 0.05,
+        ..RunOptions::default()
+    };
+    assert_eq!(simulate(&params, released, 2, &[0.13]).unwrap().hops.len(), 2);
+}

@@ -15,8 +15,7 @@ use crate::interrupt::detached_with_ctrl_c;
 use crate::params::PyParams;
 use crate::run::hop_columns;
 
-/// The most threads a pool may be asked for (a pool of millions would take minutes to spawn).
-pub const MAX_THREADS: usize = 1024;
+pub use hopper_core::sweep::MAX_THREADS;
 
 /// A `ParameterError` naming `threads` above [`MAX_THREADS`].
 pub fn check_threads(py: Python<'_>, threads: usize) -> PyResult<()> {

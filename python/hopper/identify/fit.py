@@ -156,6 +156,11 @@ class Identification:
         return "\n".join(rows)
 
 
+#: An upper end of a field's range more than this many times the parameter's scale away is left
+#: open in the fit.
+FAR_BOUND = 1e3
+
+
 def _bounds(free: list[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     specs = {f["name"]: f for f in param_fields()}
     lo, hi = np.empty(len(free)), np.empty(len(free))
@@ -163,6 +168,10 @@ def _bounds(free: list[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         f = specs[name]
         lo[i] = f["min"] if f["min_inclusive"] else f["min"] + 1e-6 * scale[i]
         hi[i] = f["max"] if f["max_inclusive"] else f["max"] - 1e-9 * scale[i]
+        if hi[i] > FAR_BOUND * abs(scale[i]):
+            # Trust-region-reflective scales each step by the distance to the bound it heads
+            # for: a bound this far (a field's generous physical cap) would only distort it.
+            hi[i] = np.inf
     return lo / scale, hi / scale
 
 

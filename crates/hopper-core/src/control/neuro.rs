@@ -147,7 +147,33 @@ impl NeuroController {
     pub fn new(net: Arc<Mlp>, schedule: Schedule, settings: NeuroSettings) -> Result<Self> {
         check_gains(&[("kp", settings.kp), ("kd", settings.kd)])?;
         let control = check_actuator(settings.sign, settings.initial_control, settings.limits)?;
-        let output = net.layers.last().expect("a net has a layer").clone();
+        net.validate()?;
+        if let Some(apex) = settings.initial_apex_m {
+            if !(0.0..=10.0).contains(&apex) {
+                return Err(HopperError::invalid(
+                    "initial_apex_m",
+                    format!("must lie in [0, 10] m, got {}", Shown(apex)),
+                ));
+            }
+        }
+        let (relative, absolute_m) = settings.band;
+        for (name, width) in [("band_relative", relative), ("band_absolute_m", absolute_m)] {
+            if !(width.is_finite() && width >= 0.0) {
+                return Err(HopperError::invalid(
+                    name,
+                    format!("must be finite and >= 0, got {}", Shown(width)),
+                ));
+            }
+        }
+        if relative == 0.0 && absolute_m == 0.0 {
+            return Err(HopperError::invalid(
+                "band_absolute_m",
+                "the band has zero width (both widths 0): no height settles",
+            ));
+        }
+        let Some(output) = net.layers.last().cloned() else {
+            return Err(HopperError::bad_model("the net has no layers"));
+        };
         Ok(NeuroController {
             output,
             history: HopHistory::starting_at(settings.initial_apex_m),

@@ -209,3 +209,40 @@ fn bad_settings_are_rejected() {
     assert!(Rls::new(1.5, 1.0).is_err());
     assert!(Rls::new(0.9, 0.0).is_err());
 }
+
+#[test]
+fn a_net_or_settings_that_cannot_run_are_refused_when_the_controller_is_made() {
+    let name = |result: Result<NeuroController>| match result {
+        Err(HopperError::InvalidParameter { name, .. }) => name,
+        Err(HopperError::BadModel { reason }) => format!("bad model: {reason}"),
+        other => panic!("expected an error, got {other:?}"),
+    };
+    let base = || settings(NeuroMode::OnSetpointChange, None);
+    let mut empty = (*linear_net(1.0, 0.0)).clone();
+    empty.layers.clear();
+    assert!(name(NeuroController::new(Arc::new(empty), steps(), base())).contains("no layers"));
+    let nan_apex = NeuroSettings {
+        initial_apex_m: Some(f64::NAN),
+        ..base()
+    };
+    assert_eq!(
+        name(NeuroController::new(linear_net(1.0, 0.0), steps(), nan_apex)),
+        "initial_apex_m"
+    );
+    let nan_band = NeuroSettings {
+        band: (f64::NAN, -1.0),
+        ..base()
+    };
+    assert_eq!(
+        name(NeuroController::new(linear_net(1.0, 0.0), steps(), nan_band)),
+        "band_relative"
+    );
+    let zero_band = NeuroSettings {
+        band: (0.0, 0.0),
+        ..base()
+    };
+    assert_eq!(
+        name(NeuroController::new(linear_net(1.0, 0.0), steps(), zero_band)),
+        "band_absolute_m"
+    );
+}

@@ -31,6 +31,10 @@ impl Layer {
 
     fn apply(&self, x: &[f64], out: &mut Vec<f64>) {
         out.clear();
+        if self.inputs == 0 {
+            out.extend_from_slice(&self.bias);
+            return;
+        }
         for (row, b) in self.weight.chunks_exact(self.inputs).zip(&self.bias) {
             out.push(b + row.iter().zip(x).map(|(w, xi)| w * xi).sum::<f64>());
         }
@@ -183,10 +187,7 @@ impl Mlp {
         let input_std = tensor(&st, "input_std", &[n_in])?;
         let output_mean = tensor(&st, "output_mean", &[1])?[0];
         let output_std = tensor(&st, "output_std", &[1])?[0];
-        if input_std.iter().chain([&output_std]).any(|s| *s <= 0.0) {
-            return Err(HopperError::bad_model("a normalisation std is not positive"));
-        }
-        Ok(Mlp {
+        let net = Mlp {
             layers,
             inputs,
             input_mean,
@@ -195,7 +196,84 @@ impl Mlp {
             output_std,
             control_variable,
             metadata,
-        })
+        };
+        net.validate()?;
+        Ok(net)
+    }
+
+    /// Checks that the fields make a net (what [`Mlp::from_safetensors`] checks of a file): at
+    /// least one layer, each taking the previous one's outputs with a weight of matching size
+    /// and at least one output, the last with exactly one; one finite mean and positive finite
+    /// std per input; `control_variable` stroke or duty. Call it on a net built by hand; the
+    /// controllers do. Every inconsistency is a [`HopperError::BadModel`] naming it.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: String| Err(HopperError::bad_model(what));
+        if self.inputs.is_empty() {
+            return bad("the net has no inputs".into());
+        }
+        if self.layers.is_empty() {
+            return bad("the net has no layers".into());
+        }
+        let mut width = self.inputs.len();
+        for (i, layer) in self.layers.iter().enumerate() {
+            if layer.inputs != width {
+                return bad(format!(
+                    "layers.{i} takes {} inputs; it must take {width}",
+                    layer.inputs
+                ));
+            }
+            if layer.bias.is_empty() {
+                return bad(format!("layers.{i} has no outputs"));
+            }
+            if layer.weight.len() != layer.bias.len() * width {
+                return bad(format!(
+                    "layers.{i}.weight has {} values; {} outputs of {width} inputs need {}",
+                    layer.weight.len(),
+                    layer.bias.len(),
+                    layer.bias.len() * width
+                ));
+            }
+            if !layer.weight.iter().chain(&layer.bias).all(|v| v.is_finite()) {
+                return bad(format!("layers.{i} has a non-finite weight or bias"));
+            }
+            width = layer.bias.len();
+        }
+        if width != 1 {
+            return bad(format!(
+                "the last layer has {width} outputs; the inverse model has one"
+            ));
+        }
+        let n = self.inputs.len();
+        if self.input_mean.len() != n || self.input_std.len() != n {
+            return bad(format!(
+                "{} input means and {} stds for {n} inputs",
+                self.input_mean.len(),
+                self.input_std.len()
+            ));
+        }
+        let stds_ok = self
+            .input_std
+            .iter()
+            .chain([&self.output_std])
+            .all(|s| s.is_finite() && *s > 0.0);
+        if !stds_ok {
+            return bad("a normalisation std is not positive and finite".into());
+        }
+        if !self
+            .input_mean
+            .iter()
+            .chain([&self.output_mean])
+            .all(|m| m.is_finite())
+        {
+            return bad("a normalisation mean is not finite".into());
+        }
+        if self.control_variable != "stroke" && self.control_variable != "duty" {
+            return bad(format!(
+                "control_variable `{}` is not stroke or duty",
+                self.control_variable
+            ));
+        }
+        Ok(())
     }
 
     /// The file form of the net (F64 tensors and the metadata, `inputs` and
@@ -263,9 +341,12 @@ impl Mlp {
         a
     }
 
-    /// The net's output (the control, in its units) for raw inputs `x`; NaN if any input is NaN.
+    /// The net's output (the control, in its units) for raw inputs `x`; NaN if any input is NaN
+    /// or the net has no layer (a net built by hand: [`Mlp::validate`] it).
     pub fn predict(&self, x: &[f64]) -> f64 {
-        let output = self.layers.last().expect("at least one layer");
+        let Some(output) = self.layers.last() else {
+            return f64::NAN;
+        };
         let phi = self.features(x);
         self.output_mean + self.output_std * output_from(output, &phi)
     }
@@ -273,7 +354,10 @@ impl Mlp {
 
 /// The normalised output of a one-output linear layer for the regressors `phi`.
 pub fn output_from(layer: &Layer, phi: &[f64]) -> f64 {
-    layer.bias[0] + layer.weight.iter().zip(phi).map(|(w, p)| w * p).sum::<f64>()
+    let Some(bias) = layer.bias.first() else {
+        return f64::NAN;
+    };
+    bias + layer.weight.iter().zip(phi).map(|(w, p)| w * p).sum::<f64>()
 }
 
 #[cfg(test)]

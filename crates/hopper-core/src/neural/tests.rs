@@ -79,6 +79,53 @@ fn corrupt_and_mismatched_files_are_rejected_with_a_reason() {
 }
 
 #[test]
+fn nets_that_do_not_fit_together_are_bad_models_not_panics() {
+    let bad = |net: &Mlp| match net.validate() {
+        Err(HopperError::BadModel { reason }) => reason,
+        other => panic!("expected BadModel, got {other:?}"),
+    };
+    assert!(small_net().validate().is_ok());
+    // A zero-width hidden layer made a file that loaded and then panicked in the simulation.
+    let mut zero_width = small_net();
+    zero_width.layers = vec![
+        Layer {
+            weight: vec![],
+            bias: vec![],
+            inputs: 3,
+        },
+        Layer {
+            weight: vec![],
+            bias: vec![0.3],
+            inputs: 0,
+        },
+    ];
+    assert!(reason(&zero_width.to_safetensors().unwrap()).contains("no outputs"));
+    assert!(bad(&zero_width).contains("no outputs"));
+    let mut no_layers = small_net();
+    no_layers.layers.clear();
+    assert!(bad(&no_layers).contains("no layers"));
+    assert!(no_layers.predict(&[0.1, 0.0, 0.2]).is_nan());
+    let mut short_weight = small_net();
+    short_weight.layers[0].weight.pop();
+    assert!(bad(&short_weight).contains("layers.0.weight has 5 values"));
+    let mut short_mean = small_net();
+    short_mean.input_mean.pop();
+    assert!(bad(&short_mean).contains("2 input means"));
+    let mut nan_std = small_net();
+    nan_std.output_std = f64::NAN;
+    assert!(bad(&nan_std).contains("std"));
+    assert!(output_from(
+        &Layer {
+            weight: vec![],
+            bias: vec![],
+            inputs: 1
+        },
+        &[]
+    )
+    .is_nan());
+}
+
+#[test]
 fn history_gives_features_once_known() {
     let mut h = HopHistory::starting_at(Some(0.1));
     let features = [Feature::Apex, Feature::ApexChange, Feature::TargetApex];

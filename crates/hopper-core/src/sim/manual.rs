@@ -1,7 +1,7 @@
 //! Driving a simulation from outside: valve commands issued by the caller, the motion reset to
 //! measured values, and the state taken at requested output times (replay of logged runs).
 
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 use crate::model::{State, Valve, PRESSURE, STATE_LEN};
 
 use super::{Command, Simulation};
@@ -30,6 +30,14 @@ impl Simulation {
     /// commands do. With [`super::Timing::Closed`] the hop cycle commands nothing, so the valve
     /// is entirely the caller's (replay of logged valve commands, a device's control loop).
     pub fn command_valve(&mut self, command: Command) -> Result<()> {
+        if let Command::Supply { duty } = command {
+            if !(0.0..=1.0).contains(&duty) {
+                return Err(HopperError::invalid(
+                    "duty",
+                    format!("must lie in [0, 1], got {}", Shown(duty)),
+                ));
+            }
+        }
         let changed = self.valve.command(self.t, command);
         if self.stop_on_command {
             self.next_pin_edge_s = self.valve.next_pin_edge_s(self.t);
@@ -191,6 +199,35 @@ mod tests {
         while !matches!(sim.advance(t_s, None).unwrap(), Stop::Time) {
             sim.begin_hop(f64::NAN).unwrap();
         }
+    }
+
+    #[test]
+    fn a_supply_duty_outside_zero_to_one_is_refused_and_changes_nothing() {
+        let mut sim = manual(0.0);
+        let before = (sim.modes().valve, sim.commanded_valve());
+        for duty in [f64::NAN, -0.1, 1.5, f64::INFINITY] {
+            match sim.command_valve(Command::Supply { duty }) {
+                Err(HopperError::InvalidParameter { name, .. }) => assert_eq!(name, "duty"),
+                other => panic!("duty {duty}: expected a parameter error, got {other:?}"),
+            }
+        }
+        advance(&mut sim, 0.1);
+        assert_eq!((sim.modes().valve, sim.commanded_valve()), before);
+    }
+
+    #[test]
+    fn a_second_run_records_its_own_trajectory() {
+        use crate::sim::FixedControls;
+        let options = RunOptions {
+            record: true,
+            ..RunOptions::default()
+        };
+        let mut sim = Simulation::new(&Params::default(), options).unwrap();
+        let first = sim.run(2, &mut FixedControls(vec![0.13]), None).unwrap();
+        let second = sim.run(2, &mut FixedControls(vec![0.13]), None).unwrap();
+        let (a, b) = (first.trajectory.unwrap(), second.trajectory.unwrap());
+        assert!(!b.time_s.is_empty() && b.time_s[0] >= *a.time_s.last().unwrap());
+        assert_eq!(second.hops[0].index, 2);
     }
 
     /// Integrates to the apex of the hop in progress.

@@ -15,7 +15,7 @@ pub use valve::{Command, ValveDriver};
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::error::{HopperError, Result};
+use crate::error::{HopperError, Result, Shown};
 use crate::model::{
     Friction, Jacobian, Model, Modes, State, Valve, BODY_Y, FOOT_Y, PHYSICAL_GUARDS, PRESSURE,
 };
@@ -165,6 +165,21 @@ impl Simulation {
             None if options.initial_foot_height_m == 0.0 => model.state_standing(),
             stroke => model.state_at_rest(options.initial_foot_height_m, stroke.unwrap_or(params.stroke_m)),
         };
+        let volume_m3 = model.volume(&y);
+        if volume_m3 <= 0.0 {
+            // Standing, the body's weight pushes the stroke below zero into the bottom stop.
+            return Err(HopperError::invalid(
+                "dead_volume_m3",
+                format!(
+                    "{} m^3 leaves no chamber volume in the initial state: the stroke is {} m \
+                     (volume {} m^3); raise dead_volume_m3 or stop_stiffness_n_m, or start \
+                     above the ground (initial_foot_height_m > 0)",
+                    Shown(params.dead_volume_m3),
+                    Shown(model.stroke(&y)),
+                    Shown(volume_m3)
+                ),
+            ));
+        }
         let modes = model.consistent_modes(&mut y, initial_valve);
         let valve = ValveDriver::new(
             initial_valve,
@@ -278,8 +293,12 @@ impl Simulation {
     }
 
     /// Runs `hops` hops, asking `controller` for each hop's control at each apex. Ends early,
-    /// without error, when the robot stalls, the time limit passes, or `cancel` is raised;
-    /// the hops finished are always kept.
+    /// without error, when the robot stalls, the time limit passes, or `cancel` is raised, with
+    /// the hops finished kept. An error (a bad control, a solver failure) returns only the
+    /// error: run a few hops per call to keep what came before it. A second call goes on from
+    /// where the first ended: the records' indices and the statistics go on counting, the
+    /// controller is asked again from index 0 with no last hop, and a recorded trajectory
+    /// holds only the second call's points.
     pub fn run(
         &mut self,
         hops: usize,
@@ -317,7 +336,10 @@ impl Simulation {
         }
         Ok(RunResult {
             hops: records,
-            trajectory: self.trajectory.take(),
+            trajectory: std::mem::replace(
+                &mut self.trajectory,
+                self.options.record.then(Trajectory::default),
+            ),
             status,
             final_time_s: self.t,
             final_state: self.y.into(),
@@ -681,6 +703,7 @@ impl Simulation {
                 t: self.t,
                 events: self.events_at_instant,
                 window: EVENT_TIME_TOL_S * self.t.abs().max(1.0),
+                limit: self.options.max_events_per_instant,
                 state: self.y.into(),
             });
         }
@@ -733,6 +756,7 @@ impl Simulation {
             t: self.t,
             events: MAX_UPDATE_ITERATIONS,
             window: 0.0,
+            limit: MAX_UPDATE_ITERATIONS,
             state: self.y.into(),
         })
     }

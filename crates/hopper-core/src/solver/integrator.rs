@@ -11,14 +11,16 @@ pub enum MethodChoice {
     /// `1e-6 <= rtol <= 1e-5`; Rodas5P throughout at tighter tolerances, where the explicit
     /// method's order-4 interpolant, from which the integration restarts at every event, limits
     /// the accuracy, and at looser ones, where the explicit pairs' apex errors grow to 4 times
-    /// Rodas5P's at 1e-4 and 40 to 140 times at 2e-4 (the default).
+    /// Rodas5P's at 1e-4 and 40 to 140 times at 2e-4. The default method.
     #[default]
     Auto,
     /// Rodas5P throughout: stiff-safe at every step, about twice the cost of an explicit step.
     Rodas5P,
-    /// Dormand–Prince 5(4) throughout: for checks; stiff stretches take tiny steps.
+    /// Dormand–Prince 5(4) throughout: for checks; stiff stretches take tiny steps, and on a
+    /// ground stiffer than about 1e8 N/m the apexes go wrong at rtol 1e-6 (docs/solver.md).
     Dopri5,
-    /// Tsitouras 5(4) throughout: for checks; stiff stretches take tiny steps.
+    /// Tsitouras 5(4) throughout: for checks; stiff stretches take tiny steps, and on a ground
+    /// stiffer than about 1e7 N/m the apexes go wrong at rtol 1e-6 (docs/solver.md).
     Tsit5,
 }
 

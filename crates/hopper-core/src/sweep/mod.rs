@@ -58,10 +58,24 @@ pub fn run_batch_on(
     Ok(pool(threads)?.install(|| run_batch(jobs, cancel)))
 }
 
-/// The process's rayon pool of `threads` threads (0: one per core), built on first use and
-/// kept: building one costs about 100 us, more than a hop, and environments step robots a hop
-/// per call. A forked child (whose copy of the parent's pools has no threads) builds its own.
+/// The most threads a pool may be asked for (a pool of millions would take minutes to spawn).
+pub const MAX_THREADS: usize = 1024;
+
+/// Distinct thread counts whose pools are kept; asked for another, the cache starts afresh
+/// (pools in use live on in their callers' handles).
+const KEPT_POOLS: usize = 8;
+
+/// The process's rayon pool of `threads` threads (0: one per core, at most [`MAX_THREADS`]),
+/// built on first use and kept: building one costs about 100 us, more than a hop, and
+/// environments step robots a hop per call. A forked child (whose copy of the parent's pools
+/// has no threads) builds its own.
 pub fn pool(threads: usize) -> Result<Arc<ThreadPool>> {
+    if threads > MAX_THREADS {
+        return Err(HopperError::invalid(
+            "threads",
+            format!("must be at most {MAX_THREADS}, got {threads}"),
+        ));
+    }
     type Pools = (u32, HashMap<usize, Arc<ThreadPool>>);
     static POOLS: OnceLock<Mutex<Pools>> = OnceLock::new();
     let pid = std::process::id();
@@ -76,6 +90,9 @@ pub fn pool(threads: usize) -> Result<Arc<ThreadPool>> {
     }
     if let Some(pool) = pools.1.get(&threads) {
         return Ok(Arc::clone(pool));
+    }
+    if pools.1.len() >= KEPT_POOLS {
+        pools.1.clear();
     }
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
@@ -98,6 +115,10 @@ mod tests {
         assert!(Arc::ptr_eq(&a, &b));
         assert_eq!(a.current_num_threads(), 2);
         assert!(!Arc::ptr_eq(&a, &pool(1).unwrap()));
+        assert!(matches!(
+            pool(MAX_THREADS + 1),
+            Err(HopperError::InvalidParameter { name, .. }) if name == "threads"
+        ));
     }
 
     fn jobs() -> Vec<Job> {
