@@ -575,3 +575,14 @@ def test_the_simulator_takes_the_run_options_simulate_takes() -> None:
         with pytest.raises(hopper.ParameterError, match=name) as info:
             hopper.Simulator(PARAMS, **bad)
         assert info.value.name == name
+
+
+def test_a_closed_timing_hop_takes_no_control_as_simulate_does() -> None:
+    # simulate ignores the control under closed timing; the Simulator takes None there too.
+    runs = [hopper.Simulator(PARAMS, timing="closed", initial_foot_height_m=0.2) for _ in range(2)]
+    none, zero = runs[0].hop(None), runs[1].hop(0.0)
+    assert none is not None and zero is not None
+    assert none["apex_foot_height_m"] == zero["apex_foot_height_m"]
+    with pytest.raises(hopper.ParameterError, match="control") as info:
+        hopper.Simulator(PARAMS).hop(None)
+    assert info.value.name == "control"

@@ -360,3 +360,21 @@ fn a_standing_start_without_chamber_volume_is_a_parameter_error() {
     };
     assert_eq!(simulate(&params, released, 2, &[0.13]).unwrap().hops.len(), 2);
 }
+
+#[test]
+fn a_run_of_fixed_controls_needs_a_control() {
+    match simulate(&Params::default(), RunOptions::default(), 3, &[]) {
+        Err(HopperError::InvalidParameter { name, .. }) => assert_eq!(name, "controls"),
+        other => panic!("expected a parameter error, got {other:?}"),
+    }
+    let closed = RunOptions {
+        timing: Timing::Closed,
+        initial_foot_height_m: 0.2,
+        hop_timeout_s: 1.0,
+        ..RunOptions::default()
+    };
+    assert_eq!(
+        simulate(&Params::default(), closed, 1, &[]).unwrap().hops.len(),
+        1
+    );
+}

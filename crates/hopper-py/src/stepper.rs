@@ -29,6 +29,8 @@ const INLINE_SPAN_S: f64 = 0.05;
 pub struct PySimulator {
     sim: Simulation,
     in_hop: bool,
+    /// Closed timing: the hop cycle commands nothing, so a hop's control may be None.
+    closed: bool,
     /// The solver failure that ended this robot: every later call raises it again.
     failure: Option<HopperError>,
 }
@@ -258,14 +260,20 @@ impl PySimulator {
         Ok(PySimulator {
             sim,
             in_hop: false,
+            closed: timing == Timing::Closed,
             failure: None,
         })
     }
 
     /// Starts the next hop with `control` (clamped to the actuator limits; the applied value is
-    /// returned). Call at an apex: after construction or after a hop ended.
+    /// returned). Call at an apex: after construction or after a hop ended. With
+    /// `timing="closed"` the control is ignored and may be None (as in `simulate`).
     fn begin_hop(&mut self, py: Python<'_>, control: &Bound<'_, PyAny>) -> PyResult<f64> {
-        let control = number("control", control)?;
+        let control = if self.closed && control.is_none() {
+            f64::NAN
+        } else {
+            number("control", control)?
+        };
         self.check_usable(py)?;
         self.check_at_apex(py)?;
         let applied = self.sim.begin_hop(control).map_err(|e| to_pyerr(py, e))?;

@@ -43,8 +43,13 @@ pub struct ReplaySpec {
     pub rtol: f64,
 }
 
+/// The longest replay (s): a day of logged running. A replay takes no cancel flag, so its
+/// length is bounded instead (a sample at 1e9 s would have run for months).
+pub const MAX_REPLAY_S: f64 = 86_400.0;
+
 impl ReplaySpec {
-    /// Checks the schedule's times; the error names the field.
+    /// Checks the schedule's times (finite, sorted, within [0, MAX_REPLAY_S]); the error
+    /// names the field.
     pub fn validate(&self) -> Result<()> {
         let sorted = |name: &str, times: &mut dyn Iterator<Item = f64>| -> Result<()> {
             let mut last = 0.0;
@@ -53,6 +58,12 @@ impl ReplaySpec {
                     return Err(HopperError::invalid(
                         name,
                         format!("times must be finite, >= 0 and sorted; got {t} after {last}"),
+                    ));
+                }
+                if t > MAX_REPLAY_S {
+                    return Err(HopperError::invalid(
+                        name,
+                        format!("times must be at most {MAX_REPLAY_S} s (a day), got {t}"),
                     ));
                 }
                 last = t;
@@ -276,6 +287,13 @@ mod tests {
             assert!((stroke - log.stroke_m[k]).abs() <= 0.5e-4 + 1e-9, "sample {k}");
         }
         assert_ne!(one[0], one[1], "another plant gives another response");
+        let mut too_long = spec.clone();
+        too_long.sample_times_s.push(1e9);
+        assert!(too_long
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("at most 86400"));
         spec.sample_times_s.swap(3, 4);
         let err = replay(&plant, &spec).unwrap_err();
         assert!(err.to_string().contains("sample_times_s"), "{err}");

@@ -860,8 +860,12 @@ impl Simulation {
     }
 }
 
-/// Runs one simulation with a fixed control per hop (a convenience over [`Simulation::run`]).
+/// Runs one simulation with a fixed control per hop (a convenience over [`Simulation::run`]);
+/// the last of `controls` repeats, and under closed timing they are ignored.
 pub fn simulate(params: &Params, options: RunOptions, hops: usize, controls: &[f64]) -> Result<RunResult> {
+    if controls.is_empty() && options.timing != Timing::Closed && hops > 0 {
+        return Err(HopperError::invalid("controls", "must hold at least one value"));
+    }
     let mut sim = Simulation::new(params, options)?;
     sim.run(hops, &mut FixedControls(controls.to_vec()), None)
 }
