@@ -126,3 +126,14 @@ def test_the_work_per_hop_stays_bounded_across_its_events(method: str, steps: in
     per_hop = {k: v / res.n_hops for k, v in res.stats.items()}
     assert per_hop["events"] >= 17, per_hop
     assert per_hop["steps"] < steps and per_hop["rhs_evaluations"] < rhs, per_hop
+
+
+def test_a_robot_stopped_under_the_fastest_pwm_is_reported_stalled() -> None:
+    # At 1e5 Hz the PWM edges of a robot that had stopped on the ground used up the hop's steps
+    # (a TooManyStepsError); the range now stops at 1e4 Hz, where it stalls as any other.
+    p = hopper.Params.default()
+    fastest = p.replace(pwm_frequency_hz=1e4)
+    res = hopper.simulate(fastest, hops=5, control=0.3, timing="touchdown")
+    assert res.status == "stalled" and res.n_hops >= 1
+    with pytest.raises(hopper.ParameterError, match="pwm_frequency_hz"):
+        p.replace(pwm_frequency_hz=1e5)

@@ -141,6 +141,11 @@ pub const MAX_DAMPING: f64 = 1e6;
 /// too short for the solver (at 1 - 1e-16 the state became non-finite).
 pub const MAX_LINEARISATION_RATIO: f64 = 1.0 - 1e-9;
 
+/// The fastest PWM (Hz), far above any pneumatic on/off valve (a few hundred Hz): at 1e5 Hz a
+/// robot that stopped on the ground kept firing edges until its hop ran out of steps, instead
+/// of being reported stalled.
+pub const MAX_PWM_FREQUENCY_HZ: f64 = 1e4;
+
 macro_rules! float_params {
     ($( $name:ident : $unit:literal, $sym:literal, ($lo:expr, $lo_inc:expr), ($hi:expr, $hi_inc:expr), $doc:literal; )*) => {
         /// The complete physical parameter set of the robot. Build it from a preset
@@ -214,7 +219,7 @@ float_params! {
     polytropic_exhaust: "-", "alpha_ex", (1.0, true), (2.0, true), "Polytropic factor of the outflow, in [1, k].";
     flow_linearisation_ratio: "-", "-", (0.0, false), (MAX_LINEARISATION_RATIO, true), "Pressure ratio above which the orifice law is linearised to zero flow at ratio 1.";
     valve_delay_s: "s", "-", (0.0, true), (1.0, true), "Actuation delay of the valve (command to flow).";
-    pwm_frequency_hz: "Hz", "-", (0.0, false), (100000.0, true), "PWM frequency while pressurising.";
+    pwm_frequency_hz: "Hz", "-", (0.0, false), (MAX_PWM_FREQUENCY_HZ, true), "PWM frequency while pressurising.";
     duty_cycle: "-", "dc", (0.0, true), (1.0, true), "PWM duty cycle while pressurising, when the control is the stroke.";
     pressurise_stroke_m: "m", "x", (0.0, true), (5.0, true), "Stroke at which pressurisation starts under stroke timing when the control is the duty cycle.";
     control_stroke_min_m: "m", "x_min", (0.0, true), (5.0, true), "Lower limit of the commanded pressurisation stroke (eq 19).";
