@@ -154,7 +154,7 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         ({"colour": "red"}, "colour"),
         ({"method": "euler"}, "method"),
         # Relations between fields, at a grid point inside the list or at a random support's end.
-        ({"grid": {"polytropic_chamber": [1.2, 1.6, 1.2]}}, "grid.polytropic_chamber"),
+        ({"grid": {"polytropic_chamber": [1.2, 1.6, 1.3]}}, "grid.polytropic_chamber"),
         (
             {"random": {"static_friction_n": {"dist": "uniform", "low": 1.0, "high": 5.0}}},
             "random.static_friction_n",
@@ -172,6 +172,10 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         ({"initial_foot_height_m": [1e9]}, "initial_foot_height_m"),
         ({"initial_foot_height_m": {"dist": "uniform", "low": 0, "high": 1e9}}, "initial_foot_height_m"),
         ({"base": 3}, "base"),
+        # A value listed twice would only repeat the same deterministic runs.
+        ({"grid": {"body_mass_kg": [1.2, 1.3, 1.2]}}, "grid.body_mass_kg"),
+        ({"controls": [0.13, 0.14, 0.13]}, "controls"),
+        ({"initial_foot_height_m": [0.1, 0.1]}, "initial_foot_height_m"),
         # A relative spread of a parameter that is 0 in the base is 0 in every run.
         ({"random": {"duty_cycle_min": {"dist": "relative", "width": 0.1}}}, "random.duty_cycle_min"),
     ],

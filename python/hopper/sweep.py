@@ -457,7 +457,12 @@ def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None 
         raw = [raw]
     if not isinstance(raw, (list, tuple)) or not raw:
         raise _bad(label, "must be a non-empty list of numbers")
-    return tuple(_number(label, v) for v in raw)
+    values = tuple(_number(label, v) for v in raw)
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        # The runs are deterministic: a value listed twice would only run the same runs again.
+        raise _bad(label, f"lists {', '.join(f'{v:g}' for v in twice)} more than once")
+    return values
 
 
 def _random_controls(d: Any) -> tuple[float, float] | None:
