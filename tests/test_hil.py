@@ -397,6 +397,22 @@ def test_the_control_command_on_both_plants(device: Device, tmp_path: Path) -> N
     assert main(["hil"]) == 2
 
 
+def test_a_run_on_a_log_of_earlier_runs_counts_only_its_own_rows(tmp_path: Path) -> None:
+    class Interrupting:
+        def control(self, index: int, last: dict[str, Any] | None) -> float:
+            raise KeyboardInterrupt
+
+    with RunLog(tmp_path / "runs.csv", source="sim") as log:
+        first = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 2, log=log)
+        assert first.n_hops == 2 and first.samples == log.n_samples > 0
+        second = run_control(SimPlant(PARAMS), make_controller("pd", PARAMS, 0.2), 1, log=log)
+        assert second.n_hops == 1 and second.samples == log.n_samples - first.samples
+        with pytest.raises(hopper.InterruptedRun) as info:
+            run_control(SimPlant(PARAMS), Interrupting(), 3, log=log)
+    run = info.value.result
+    assert run.n_hops == 0 and run.samples == log.n_samples - first.samples - second.samples  # type: ignore[attr-defined]
+
+
 def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law(tmp_path: Path) -> None:
     from hopper.control import PD, Sensors
 

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 import hopper
@@ -74,11 +75,21 @@ def test_fig4_variations_ring_with_the_end_stop_not_the_timing() -> None:
         assert soft[f"{timing}_flight"] > 2 * preset[f"{timing}_flight"] >= 2, timing
     # Stroke timing is compared at a stroke of the actuator's range.
     assert P.control_stroke_min_m <= preset["stroke_control_m"] <= P.control_stroke_max_m
-    assert reproduce._fig4_louder(list(rows.values())) == 0
+    tally = reproduce._fig4_tally(list(rows.values()))
+    assert tally["louder"] == 0 and tally["compared"] >= 7
 
 
-def test_fig4_louder_counts_robots_that_ring_more_with_touchdown_timing() -> None:
+def test_fig4_tally_counts_robots_that_hop_under_both_timings() -> None:
     def row(td: float, st: float) -> dict[str, float]:
         return {"touchdown_stance": 1.0, "touchdown_flight": td, "stroke_stance": 1.0, "stroke_flight": st}
 
-    assert reproduce._fig4_louder([row(5, 5), row(6, 5), row(2, 9), row(8, 1)]) == 2
+    rows = [row(5, 5), row(6, 5), row(2, 9), row(8, 1), row(float("nan"), 3), row(4, float("nan"))]
+    assert reproduce._fig4_tally(rows) == {"compared": 4, "louder": 2, "same": 1, "quieter": 1}
+
+
+def test_fig4_variations_of_a_robot_that_does_not_hop_are_nan_not_an_error() -> None:
+    rows = reproduce.fig4_variations(P.replace(supply_pressure_pa=1.05e5))
+    preset = rows[0]
+    assert np.isnan(preset["stroke_control_m"]) and np.isnan(preset["stroke_flight"])
+    assert np.isnan(preset["touchdown_apex_m"])
+    assert reproduce._fig4_tally(rows)["compared"] < len(rows)

@@ -282,6 +282,17 @@ def test_a_release_just_above_the_ground_pressurises_at_the_set_stroke(height_m:
     np.testing.assert_allclose(res.hops["apex_foot_height_m"], higher.hops["apex_foot_height_m"], atol=1e-4)
 
 
+def test_auto_stays_accurate_on_the_stiffest_ground() -> None:
+    # The explicit pairs alone are 2.4 mm to 10 cm off here at rtol 1e-6 (docs/solver.md); auto
+    # hands the stance to Rodas5P and stays on the tight run.
+    p = hopper.Params.default().replace(ground_stiffness_n_m=1e10)
+    tight = hopper.simulate(p, hops=3, control=1.0, timing="touchdown", method="rodas5p", rtol=1e-10)
+    auto = hopper.simulate(p, hops=3, control=1.0, timing="touchdown")
+    np.testing.assert_allclose(auto.hops["apex_foot_height_m"], tight.hops["apex_foot_height_m"], atol=2e-6)
+    tsit5 = hopper.simulate(p, hops=3, control=1.0, timing="touchdown", method="tsit5")
+    assert np.max(np.abs(tsit5.hops["apex_foot_height_m"] - tight.hops["apex_foot_height_m"])) > 1e-2
+
+
 def test_open_loop_drop_bounces_and_settles_at_static_equilibrium() -> None:
     p = hopper.Params.default()
     res = hopper.simulate(p, hops=30, timing="closed", initial_foot_height_m=0.3, hop_timeout_s=4.0)

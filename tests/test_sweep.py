@@ -423,7 +423,7 @@ def test_runs_that_finish_no_hop_keep_a_row_with_their_status_and_error(tmp_path
         (i,) = by_run[r]
         assert hop[i] == -1 and status[i] == expected
         assert np.isnan(table.column("apex_foot_height_m")[i].as_py())
-    assert "no chamber volume" in error[by_run[0][0]] and error[by_run[1][0]] is None
+    assert "leaves no chamber" in error[by_run[0][0]] and error[by_run[1][0]] is None
     assert [hop[i] for i in by_run[3]] == [0, 1, 2]
     assert {status[i] for i in by_run[3]} == {"completed"} and {error[i] for i in by_run[3]} == {None}
 

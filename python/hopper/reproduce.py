@@ -167,42 +167,59 @@ FIG4_VARIATIONS: tuple[tuple[str, dict[str, float]], ...] = (
 )
 
 
+#: The lowest apex (m) at which a run counts as hopping in Fig 4's comparison.
+FIG4_MIN_APEX_M = 0.01
+
+
 def fig4_variations(params: _core.Params) -> list[dict[str, Any]]:
     """Fig 4's comparison on `params` and on the robots of `FIG4_VARIATIONS` (each factor
     multiplies a field of `params`): stroke reversals per hop in the stance and after lift-off,
     touchdown timing at duty 1 against stroke timing at the pressurisation stroke (of six across
-    the actuator's range) whose apex comes closest to touchdown timing's, so that both lift off
-    alike. A robot that stops hopping under a timing has NaN counts there."""
+    the actuator's range) whose apex comes closest to touchdown timing's. A timing under which
+    a robot makes fewer than 3 hops, or whose last apex is below `FIG4_MIN_APEX_M`, has NaN
+    counts and apex there (and NaN `stroke_control_m` when no stroke run hops at all)."""
     rows = []
     for name, factors in FIG4_VARIATIONS:
         robot = params.replace(**{field: getattr(params, field) * f for field, f in factors.items()})
         touchdown = simulate(robot, hops=6, control=1.0, timing="touchdown", record=True)
         target = touchdown.hops["apex_foot_height_m"][-1] if touchdown.n_hops else 0.0
         strokes = [
-            simulate(robot, hops=6, control=c, record=True)
+            (float(c), simulate(robot, hops=6, control=float(c), record=True))
             for c in np.linspace(robot.control_stroke_min_m, robot.control_stroke_max_m, 6)
         ]
-        stroke = min(
-            strokes,
-            key=lambda r: abs(r.hops["apex_foot_height_m"][-1] - target) if r.n_hops else np.inf,
+        hopping = [(c, r) for c, r in strokes if r.n_hops]
+        control, stroke = (
+            min(hopping, key=lambda cr: abs(cr[1].hops["apex_foot_height_m"][-1] - target))
+            if hopping
+            else (float("nan"), strokes[0][1])
         )
-        row: dict[str, Any] = {"robot": name, "stroke_control_m": float(stroke.hops["control"][0])}
+        row: dict[str, Any] = {"robot": name, "stroke_control_m": control}
         for timing, res in (("touchdown", touchdown), ("stroke", stroke)):
-            hopped = res.n_hops >= 3
+            apex = float(res.hops["apex_foot_height_m"][-1]) if res.n_hops else float("nan")
+            hopped = res.n_hops >= 3 and apex >= FIG4_MIN_APEX_M
             for phase in ("stance", "flight"):
                 row[f"{timing}_{phase}"] = _stroke_reversals(res, phase) if hopped else float("nan")
-            row[f"{timing}_apex_m"] = float(res.hops["apex_foot_height_m"][-1]) if hopped else float("nan")
+            row[f"{timing}_apex_m"] = apex if hopped else float("nan")
         rows.append(row)
     return rows
 
 
-def _fig4_louder(rows: list[dict[str, Any]]) -> int:
-    """How many of `fig4_variations`' robots ring more (reversals per hop) with touchdown timing."""
+def _fig4_tally(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """Of `fig4_variations`' robots that hop under both timings (`compared`), how many ring more
+    (reversals per hop), as much and less with touchdown timing than with stroke timing."""
 
     def total(t: str) -> np.ndarray:
-        return np.array([r[f"{t}_stance"] + r[f"{t}_flight"] for r in rows])
+        return np.array([r[f"{t}_stance"] + r[f"{t}_flight"] for r in rows], dtype=float)
 
-    return int(np.count_nonzero(total("touchdown") > total("stroke")))
+    touchdown, stroke = total("touchdown"), total("stroke")
+    both = np.isfinite(touchdown) & np.isfinite(stroke)
+    td, st = touchdown[both], stroke[both]
+    return {
+        "compared": int(both.sum()),
+        "louder": int(np.count_nonzero(td > st)),
+        "same": int(np.count_nonzero(td == st)),
+        "quieter": int(np.count_nonzero(td < st)),
+    }
 
 
 def _fig4_table(rows: list[dict[str, Any]]) -> str:
@@ -214,9 +231,12 @@ def _fig4_table(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         cells = [
             f"{row[f'{t}_stance']:.1f} / {row[f'{t}_flight']:.1f} ({row[f'{t}_apex_m']:.3f} m)"
+            if np.isfinite(row[f"{t}_apex_m"])
+            else "does not hop"
             for t in ("touchdown", "stroke")
         ]
-        cells[1] += f", at {row['stroke_control_m']:.3f} m"
+        if np.isfinite(row["stroke_apex_m"]):
+            cells[1] += f", at {row['stroke_control_m']:.3f} m"
         lines.append(f"| {row['robot']} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
 
@@ -454,6 +474,7 @@ def run(out: str | os.PathLike[str], runs: int = 1000, seed: int = 0) -> Path:
         f3 = stage("Fig 3", fig3_pid(params, out, hop_map))
         f4 = stage("Fig 4", fig4_vibration(params, out))
         f4_rows = fig4_variations(params)
+        tally = _fig4_tally(f4_rows)
         f5 = stage("Fig 5", fig5_p_vs_pd(params, out, zn))
         f7 = stage("Fig 7", fig7_setpoint_steps(params, out, hop_map))
         mc = stage("Monte-Carlo", monte_carlo(params, out, runs, seed, zn))
@@ -499,11 +520,13 @@ def run(out: str | os.PathLike[str], runs: int = 1000, seed: int = 0) -> Path:
         "## Fig 4 on other robots",
         "",
         "Reversals of the stroke's direction per hop, in the stance and after lift-off, with touchdown",
-        "timing (duty 1) and with stroke timing at the pressurisation stroke whose apex comes closest, each",
-        "robot the preset with one change. If the paper's vibration came from pressurising at touchdown,",
-        f"touchdown timing would ring more; it does on {_fig4_louder(f4_rows)} of these {len(f4_rows)}",
-        "robots. The ring after lift-off is the top stop's impact, which both timings have: it follows",
-        "the end stop's damping and stiffness, not the timing.",
+        "timing (duty 1) and with stroke timing at the stroke of the actuator's range whose apex comes",
+        "closest, each robot the preset with one change. Within that range the stroke-timed robot mostly",
+        "cannot hop as low as the touchdown-timed one: its lift-off impact is the harder. If the paper's",
+        "vibration came from pressurising at touchdown, touchdown timing would ring more; of the",
+        f"{tally['compared']} robots that hop under both timings, it rings more on {tally['louder']}, as",
+        f"much on {tally['same']} and less on {tally['quieter']}. The ring after lift-off is the top stop's",
+        "impact, which both timings have: it follows the end stop's damping and stiffness, not the timing.",
         "",
         _fig4_table(f4_rows),
         "",

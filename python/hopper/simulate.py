@@ -182,7 +182,8 @@ def simulate(
     `method` picks the integrator: `"auto"` (Tsitouras 5(4) on the non-stiff stretches and
     Rodas5P on the stiff ones, at rtol 1e-6 to 1e-5; Rodas5P throughout at other tolerances),
     `"rodas5p"`, `"tsit5"` or `"dopri5"` (docs/solver.md; the explicit two are for checks: on a
-    ground stiffer than about 1e7 N/m their apexes go wrong at the usual tolerances).
+    ground stiffer than about 1e7 N/m for `"tsit5"`, 1e8 for `"dopri5"`, their apexes go wrong
+    at the usual tolerances).
     A solver failure raises a `SolverError` subclass carrying the time `t` and `state`: more
     than `max_events_per_instant` events at one instant (Zeno behaviour) is a `ChatteringError`
     (a touchdown from flight is two, the contact and the stick of leg and body it breaks, so a

@@ -28,7 +28,7 @@ pub enum HopperError {
     /// Events kept firing at one instant (Zeno behaviour or inconsistent modes).
     #[error(
         "chattering: {events} events within {window:e} s at t = {t} s, more than the {limit} \
-         allowed at one instant (a touchdown from flight alone is 2), state = {state:?}"
+         allowed at one instant, state = {state:?}"
     )]
     Chattering {
         t: f64,

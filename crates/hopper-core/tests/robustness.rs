@@ -288,30 +288,72 @@ fn range_end(spec: &hopper_core::params::FieldSpec, upper: bool) -> f64 {
     }
 }
 
-/// Every field at either end of its range (one at a time, the others at the default) runs to a
-/// result whose numbers, energies included, are all finite, or fails with a solver error or
-/// the standing start's missing chamber volume; none reaches a panic. (Infinite upper ends
-/// once let `dead_volume_m3 = 1e303` report an infinite energy, and a viscous friction of 1e100
-/// sink the foot through the ground.)
+/// The partner values that let `name` reach one end of its range past a rule between two
+/// fields (static friction >= dynamic, supply above atmospheric, polytropic factors <= k, the
+/// control strokes within the stroke).
+fn partners_for_end(name: &str, upper: bool) -> Vec<(&'static str, f64)> {
+    let polytropic_at_one = vec![
+        ("polytropic_chamber", 1.0),
+        ("polytropic_inflow", 1.0),
+        ("polytropic_exhaust", 1.0),
+    ];
+    match (name, upper) {
+        ("dynamic_friction_n", true) => vec![("static_friction_n", 1e6)],
+        ("static_friction_n", false) => vec![("dynamic_friction_n", 0.0)],
+        ("atmospheric_pressure_pa", true) => vec![("supply_pressure_pa", 1e8)],
+        ("polytropic_chamber" | "polytropic_inflow" | "polytropic_exhaust", true) => {
+            vec![("heat_capacity_ratio", 2.0)]
+        }
+        ("heat_capacity_ratio", false) => polytropic_at_one,
+        ("stroke_m", false) => vec![
+            ("pressurise_stroke_m", 0.0),
+            ("control_stroke_min_m", 0.0),
+            ("control_stroke_max_m", 0.0),
+        ],
+        ("pressurise_stroke_m" | "control_stroke_max_m", true) => vec![("stroke_m", 5.0)],
+        ("control_stroke_min_m", true) => vec![("stroke_m", 5.0), ("control_stroke_max_m", 5.0)],
+        ("control_stroke_max_m", false) => vec![("control_stroke_min_m", 0.0)],
+        _ => Vec::new(),
+    }
+}
+
+/// Every field at either end of its range (one at a time, the others at the default, moved
+/// only where a rule between two fields requires it) runs to a result whose numbers, energies
+/// included, are all finite, or fails with a solver error or, standing, the missing chamber
+/// volume; none reaches a panic. (Infinite upper ends once let `dead_volume_m3 = 1e303` report
+/// an infinite energy, and a viscous friction of 1e100 sink the foot through the ground.) Three
+/// ends no parameter set can have: a supply pressure near 0 (it must exceed the atmospheric
+/// pressure, which starts at 1 kPa), a linearisation ratio near 0 (it must exceed the critical
+/// ratio) and a heat capacity ratio within rounding of 1 (where the critical ratio rounds to 1).
 #[test]
 fn every_field_at_the_ends_of_its_range_runs_or_fails_cleanly() {
+    let mut unreachable = Vec::new();
     for spec in FIELDS {
         assert!(spec.max.is_finite(), "{} has no finite upper end", spec.name);
         for upper in [false, true] {
             let value = range_end(spec, upper);
             let mut params = Params::default();
-            if params.set(spec.name, ParamValue::Float(value)).is_err() {
-                continue; // breaks a rule between two fields
+            for (partner, v) in partners_for_end(spec.name, upper) {
+                params.set(partner, ParamValue::Float(v)).unwrap();
             }
-            for (timing, control) in [(Timing::Stroke, 0.13), (Timing::Touchdown, 1.0)] {
+            if params.set(spec.name, ParamValue::Float(value)).is_err() {
+                unreachable.push((spec.name, upper));
+                continue;
+            }
+            let starts = [
+                (Timing::Stroke, 0.13, 0.1),
+                (Timing::Touchdown, 1.0, 0.1),
+                (Timing::Stroke, 0.13, 0.0),
+            ];
+            for (timing, control, height) in starts {
                 let options = RunOptions {
                     timing,
-                    initial_foot_height_m: 0.1,
+                    initial_foot_height_m: height,
                     hop_timeout_s: 1.0,
                     max_steps_per_hop: 20_000,
                     ..RunOptions::default()
                 };
-                let case = format!("{} = {value:e}, {timing:?}", spec.name);
+                let case = format!("{} = {value:e}, {timing:?} from {height} m", spec.name);
                 match simulate(&params, options, 3, &[control]) {
                     Ok(result) => {
                         assert!(result.final_state.iter().all(|v| v.is_finite()), "{case}");
@@ -326,7 +368,7 @@ fn every_field_at_the_ends_of_its_range_runs_or_fails_cleanly() {
                         }
                     }
                     Err(HopperError::InvalidParameter { name, .. }) => {
-                        assert_eq!(name, "dead_volume_m3", "{case}");
+                        assert!(height == 0.0 && name == "dead_volume_m3", "{case}: {name}");
                     }
                     Err(error) => assert!(
                         error.time_s().is_some() && error.state().is_some(),
@@ -336,6 +378,15 @@ fn every_field_at_the_ends_of_its_range_runs_or_fails_cleanly() {
             }
         }
     }
+    assert_eq!(
+        unreachable,
+        [
+            ("supply_pressure_pa", false),
+            ("heat_capacity_ratio", false),
+            ("flow_linearisation_ratio", false)
+        ],
+        "ends no parameter set can have"
+    );
 }
 
 /// Standing, the body's weight pushes the stroke into the bottom stop; with too little dead

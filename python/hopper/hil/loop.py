@@ -303,7 +303,10 @@ def run_control(
     if not callable(getattr(plant, "run_hop", None)):
         raise ParameterError(f"plant must be a SimPlant, a SerialPlant or a Plant, got {plant!r}", "plant")
     records: list[dict[str, Any]] = []
+    record: dict[str, Any] | None = None
     count = [0]
+    # A log may carry rows of earlier runs: this run's are those beyond its counts now.
+    hops_before, samples_before = (0, 0) if log is None else (log.n_hops, log.n_samples)
 
     def sink(t_s: float, stroke_m: float, body_m: float, valve: int, hop: int, seq: int) -> None:
         # Without a log, the samples seen; with one, the summary takes the log's own count.
@@ -333,7 +336,7 @@ def run_control(
             i = index + 1
     except KeyboardInterrupt:
         status = "interrupted"
-        if log is not None and log.n_hops == len(records) + 1:
+        if log is not None and record is not None and log.n_hops - hops_before == len(records) + 1:
             records.append(record)  # logged, then interrupted before it was counted
     except UsageError:
         raise  # a call in the wrong order is a bug to see, not an outcome of the run
@@ -351,7 +354,7 @@ def run_control(
     columns = {c: np.array([r.get(c, math.nan) for r in records], dtype=float) for c in HOP_COLUMNS}
     columns["index"] = columns["index"].astype(np.int64)
     # The log is what a Ctrl-C between logging a sample and counting it leaves authoritative.
-    run = ControlRun(columns, status, count[0] if log is None else log.n_samples, stats)
+    run = ControlRun(columns, status, count[0] if log is None else log.n_samples - samples_before, stats)
     if status == "interrupted":
         interrupted = InterruptedRun(f"interrupted after {run.n_hops} hops")
         interrupted.result = run

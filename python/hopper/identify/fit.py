@@ -156,9 +156,9 @@ class Identification:
         return "\n".join(rows)
 
 
-#: An upper end of a field's range more than this many times the parameter's scale away is left
-#: open in the fit.
-FAR_BOUND = 1e3
+#: An upper end of a field's range more than this many times the parameter's scale (its start
+#: value) is left open in the fit; past it, the set is invalid and gets the penalty residual.
+FAR_BOUND = 10.0
 
 
 def _bounds(free: list[str], scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -467,7 +467,8 @@ def identify(
     each log's valve commands and restarts at every measured flight apex (multiple shooting);
     the residuals are the encoder stroke and the low-passed IR body height at every valid
     sample, each in its noise units. scipy's bounded trust-region least squares (trf) works on
-    the parameters scaled by their start values, within their physical ranges, with a robust
+    the parameters scaled by their start values, within the ends of their physical ranges that
+    lie within 10 times the start value (`FAR_BOUND`; farther ones are left open), with a robust
     loss; the Jacobian is a forward difference whose perturbed sets are replayed in parallel.
     The horizon grows in stages (`horizons`: a non-empty sequence of fractions of each log in
     (0, 1], the last normally 1), each stage starting from the last; the channel noise is then

@@ -171,9 +171,12 @@ impl NeuroController {
                 "the band has zero width (both widths 0): no height settles",
             ));
         }
-        let Some(output) = net.layers.last().cloned() else {
-            return Err(HopperError::bad_model("the net has no layers"));
-        };
+        // A validated net has an output layer.
+        let output = net.layers.last().cloned().unwrap_or_else(|| Layer {
+            weight: Vec::new(),
+            bias: vec![f64::NAN],
+            inputs: 0,
+        });
         Ok(NeuroController {
             output,
             history: HopHistory::starting_at(settings.initial_apex_m),

@@ -333,7 +333,7 @@ impl Mlp {
             .map(|(v, (m, s))| (v - m) / s)
             .collect();
         let mut next = Vec::new();
-        for layer in &self.layers[..self.layers.len() - 1] {
+        for layer in &self.layers[..self.layers.len().saturating_sub(1)] {
             layer.apply(&a, &mut next);
             next.iter_mut().for_each(|v| *v = v.tanh());
             std::mem::swap(&mut a, &mut next);

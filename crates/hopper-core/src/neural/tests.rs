@@ -105,6 +105,7 @@ fn nets_that_do_not_fit_together_are_bad_models_not_panics() {
     no_layers.layers.clear();
     assert!(bad(&no_layers).contains("no layers"));
     assert!(no_layers.predict(&[0.1, 0.0, 0.2]).is_nan());
+    assert_eq!(no_layers.features(&[0.1, 0.0, 0.15]), vec![0.0, 0.0, 0.0]);
     let mut short_weight = small_net();
     short_weight.layers[0].weight.pop();
     assert!(bad(&short_weight).contains("layers.0.weight has 5 values"));

@@ -226,7 +226,9 @@ mod tests {
         let first = sim.run(2, &mut FixedControls(vec![0.13]), None).unwrap();
         let second = sim.run(2, &mut FixedControls(vec![0.13]), None).unwrap();
         let (a, b) = (first.trajectory.unwrap(), second.trajectory.unwrap());
-        assert!(!b.time_s.is_empty() && b.time_s[0] >= *a.time_s.last().unwrap());
+        // It starts at the apex where the first ended, and the first ends there.
+        assert_eq!(b.time_s[0], *a.time_s.last().unwrap());
+        assert_eq!(b.time_s[0], first.final_time_s);
         assert_eq!(second.hops[0].index, 2);
     }
 

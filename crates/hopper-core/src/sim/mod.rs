@@ -171,12 +171,14 @@ impl Simulation {
             return Err(HopperError::invalid(
                 "dead_volume_m3",
                 format!(
-                    "{} m^3 leaves no chamber volume in the initial state: the stroke is {} m \
-                     (volume {} m^3); raise dead_volume_m3 or stop_stiffness_n_m, or start \
-                     above the ground (initial_foot_height_m > 0)",
+                    "standing, the body's weight (body_mass_kg x gravity_m_s2 = {} N) presses the \
+                     stroke {} m into the bottom stop (stop_stiffness_n_m), which with \
+                     piston_area_m2 leaves no chamber beyond dead_volume_m3 = {} m^3; raise \
+                     dead_volume_m3 or stop_stiffness_n_m, or start above the ground \
+                     (initial_foot_height_m > 0)",
+                    Shown(params.body_mass_kg * params.gravity_m_s2),
+                    Shown(-model.stroke(&y)),
                     Shown(params.dead_volume_m3),
-                    Shown(model.stroke(&y)),
-                    Shown(volume_m3)
                 ),
             ));
         }
@@ -298,13 +300,18 @@ impl Simulation {
     /// error: run a few hops per call to keep what came before it. A second call goes on from
     /// where the first ended: the records' indices and the statistics go on counting, the
     /// controller is asked again from index 0 with no last hop, and a recorded trajectory
-    /// holds only the second call's points.
+    /// holds the second call's points, from the apex it starts at.
     pub fn run(
         &mut self,
         hops: usize,
         controller: &mut dyn Controller,
         cancel: Option<&AtomicBool>,
     ) -> Result<RunResult> {
+        if self.options.record && self.trajectory.is_none() {
+            // A second run records its own trajectory, from the apex it starts at.
+            self.trajectory = Some(Trajectory::default());
+            self.record_point();
+        }
         // Grown as hops finish: a run asked for 10^12 hops that stalls after 3 holds 3.
         let mut records = Vec::with_capacity(hops.min(1024));
         let mut status = RunStatus::Completed;
@@ -336,10 +343,7 @@ impl Simulation {
         }
         Ok(RunResult {
             hops: records,
-            trajectory: std::mem::replace(
-                &mut self.trajectory,
-                self.options.record.then(Trajectory::default),
-            ),
+            trajectory: self.trajectory.take(),
             status,
             final_time_s: self.t,
             final_state: self.y.into(),

@@ -65,8 +65,8 @@ pub const MAX_THREADS: usize = 1024;
 /// (pools in use live on in their callers' handles).
 const KEPT_POOLS: usize = 8;
 
-/// The process's rayon pool of `threads` threads (0: one per core, at most [`MAX_THREADS`]),
-/// built on first use and kept: building one costs about 100 us, more than a hop, and
+/// The process's rayon pool of `threads` threads (at most [`MAX_THREADS`]; 0: rayon's default,
+/// `RAYON_NUM_THREADS` or one per core), built on first use and kept: building one costs about 100 us, more than a hop, and
 /// environments step robots a hop per call. A forked child (whose copy of the parent's pools
 /// has no threads) builds its own.
 pub fn pool(threads: usize) -> Result<Arc<ThreadPool>> {
