@@ -1,9 +1,12 @@
 //! The physical parameter set: one table drives the struct, validation, names and TOML form.
 
+use serde::Serialize;
+
 use crate::error::{HopperError, Result, Shown};
 
 /// How the hose's resistance to the flow is computed (paper eq 10).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum HoseRegime {
     /// R_t = 32 mu / D^2.
     Laminar,
@@ -13,7 +16,8 @@ pub enum HoseRegime {
 }
 
 /// What the valve does during the off part of a PWM period.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum PwmOffState {
     /// A 3/2 valve de-energised: the chamber is connected to the exhaust.
     Exhaust,
@@ -150,8 +154,9 @@ macro_rules! float_params {
     ($( $name:ident : $unit:literal, $sym:literal, ($lo:expr, $lo_inc:expr), ($hi:expr, $hi_inc:expr), $doc:literal; )*) => {
         /// The complete physical parameter set of the robot. Build it from a preset
         /// ([`Params::preset`]) or a TOML file ([`Params::from_toml_str`]), change it with
-        /// [`Params::set`], and check it with [`Params::validate`] before use.
-        #[derive(Debug, Clone, PartialEq)]
+        /// [`Params::set`], and check it with [`Params::validate`] before use. It serializes
+        /// (serde) with the field names of the TOML form, which [`Params::from_toml_str`] reads.
+        #[derive(Debug, Clone, PartialEq, Serialize)]
         pub struct Params {
             $( #[doc = $doc] pub $name: f64, )*
             /// How the hose resistance is computed.
@@ -630,6 +635,14 @@ mod tests {
             .set("pwm_off_state", ParamValue::Choice("open"))
             .unwrap_err();
         assert!(err.to_string().contains("pwm_off_state"));
+    }
+
+    #[test]
+    fn serde_output_reads_back_as_the_same_set() {
+        let p = Params::preset("paper").unwrap();
+        let text = toml::to_string(&p).unwrap();
+        assert!(text.contains("hose_flow_regime = \"turbulent\""), "{text}");
+        assert_eq!(Params::from_toml_str(&text).unwrap(), p);
     }
 
     #[test]

@@ -429,3 +429,21 @@ fn a_run_of_fixed_controls_needs_a_control() {
         1
     );
 }
+
+/// A run serializes (serde) with the names Python and the sweep files use.
+#[test]
+fn a_run_serializes_with_its_field_names() {
+    let options = RunOptions {
+        record: true,
+        ..RunOptions::default()
+    };
+    let result = simulate(&Params::default(), options, 2, &[0.13]).unwrap();
+    let text = toml::to_string(&result).unwrap();
+    let table: toml::Table = text.parse().unwrap();
+    assert_eq!(table["status"].as_str(), Some("completed"));
+    let hops = table["hops"].as_array().unwrap();
+    assert_eq!(hops.len(), 2);
+    let apex = hops[1]["apex_foot_height_m"].as_float().unwrap();
+    assert_eq!(apex, result.hops[1].apex_foot_height_m);
+    assert!(table["trajectory"]["time_s"].as_array().unwrap().len() > 10);
+}

@@ -1,10 +1,13 @@
 //! What a run produces: one record per hop, an optional trajectory, and the run's statistics.
 
+use serde::Serialize;
+
 use crate::model::{State, STATE_LEN};
 
 /// One hop, from the apex before it to the apex that ends it. Times in s, heights in m above
-/// the ground, NaN where the event did not happen in this hop.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// the ground, NaN where the event did not happen in this hop. Serializes (serde) with these
+/// field names, the Python hop columns'.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct HopRecord {
     pub index: usize,
     /// Control applied during this hop (after clamping to the actuator limits).
@@ -64,7 +67,7 @@ impl HopRecord {
 
 /// Samples at every accepted step and every event, in time order (events appear with the
 /// state after their discrete update).
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Trajectory {
     pub time_s: Vec<f64>,
     pub state: Vec<[f64; STATE_LEN]>,
@@ -96,7 +99,8 @@ impl Trajectory {
 }
 
 /// Why a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum RunStatus {
     /// All requested hops were completed.
     Completed,
@@ -104,11 +108,13 @@ pub enum RunStatus {
     Stalled,
     /// The time limit of the run was reached.
     TimeLimit,
-    /// The run was cancelled from outside; the hops finished so far are kept.
+    /// The run was cancelled from outside (the cancel flag of [`super::Simulation::run`]);
+    /// the hops finished so far are kept.
     Interrupted,
 }
 
 impl RunStatus {
+    /// The status's name, as Python and the sweep files write it (and serde).
     pub fn as_str(self) -> &'static str {
         match self {
             RunStatus::Completed => "completed",
@@ -120,7 +126,7 @@ impl RunStatus {
 }
 
 /// Work done by the integrator.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct Stats {
     pub steps: u64,
     pub rejected_steps: u64,
@@ -129,8 +135,8 @@ pub struct Stats {
     pub events: u64,
 }
 
-/// Everything a run returns.
-#[derive(Debug, Clone, PartialEq)]
+/// Everything a run returns (serializable with serde: JSON, TOML, ...).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunResult {
     pub hops: Vec<HopRecord>,
     pub trajectory: Option<Trajectory>,
