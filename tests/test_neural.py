@@ -738,7 +738,7 @@ def test_a_control_range_outside_the_actuator_limits_is_rejected(tmp_path, capsy
     assert not out.exists()
 
 
-@pytest.mark.parametrize("where", ["missing-folder", "a-folder"])
+@pytest.mark.parametrize("where", ["missing-folder", "a-folder", "a-pt-name"])
 def test_train_checks_the_output_before_training(
     tmp_path, capsys, monkeypatch: pytest.MonkeyPatch, where: str
 ) -> None:
@@ -749,7 +749,11 @@ def test_train_checks_the_output_before_training(
 
     monkeypatch.setattr(neural, "training_arrays", never)
     monkeypatch.setattr(neural, "train", never)
-    out = tmp_path / "nonexistent" / "x.safetensors" if where == "missing-folder" else tmp_path
+    out = {
+        "missing-folder": tmp_path / "nonexistent" / "x.safetensors",
+        "a-folder": tmp_path,
+        "a-pt-name": tmp_path / "x.pt",  # the file would be safetensors under torch's suffix
+    }[where]
     assert main(["train", str(tmp_path / "data"), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("hopper: error: --out:") and len(err.splitlines()) == 1, err

@@ -71,6 +71,9 @@ def _check_writable(out: str) -> None:
     folder = path.parent
     if path.is_dir():
         raise ParameterError(f"--out: {out} is a folder; name the .safetensors file to write", "out")
+    if path.suffix != ".safetensors":
+        # The file is safetensors whatever its name; a .pt name would send a reader to torch.load.
+        raise ParameterError(f"--out: {out} must end in .safetensors (the weights' format)", "out")
     if not folder.is_dir():
         raise ParameterError(f"--out: the folder {folder} of {out} does not exist", "out")
     writable_folder(folder, "out", "--out")
