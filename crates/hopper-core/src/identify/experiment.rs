@@ -92,7 +92,11 @@ impl OpenLoop {
     }
 }
 
-/// Runs `experiment` for `duration_s` with a loop at the sensor model's rate and returns its log.
+/// The most rows a recorded log may hold (about 300 MB): an hour at 2.7 kHz.
+pub const MAX_LOG_ROWS: usize = 10_000_000;
+
+/// Runs `experiment` for `duration_s` with a loop at the sensor model's rate and returns its
+/// log (at most [`MAX_LOG_ROWS`] rows).
 pub fn record_experiment(
     params: &Params,
     experiment: &Experiment,
@@ -140,6 +144,17 @@ pub fn record_experiment(
     let mut meter = Sensors::new(sensors, sim.state()[BODY_Y]);
     let period_s = 1.0 / sensors.ir_rate_hz;
     let ticks = (duration_s * sensors.ir_rate_hz).floor() as usize + 1;
+    if ticks > MAX_LOG_ROWS {
+        // 3600 s at 1e5 Hz would be 3.6e8 rows, about 10 GB.
+        return Err(HopperError::invalid(
+            "duration_s",
+            format!(
+                "{duration_s} s at the sensors' {} Hz is {ticks} log rows, more than the \
+                 {MAX_LOG_ROWS} a log may hold: record for less time or sample slower",
+                sensors.ir_rate_hz
+            ),
+        ));
+    }
     let mut log = ExperimentLog::default();
     let mut commanded = valve;
     for k in 0..ticks {
@@ -174,6 +189,22 @@ pub fn record_experiment(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_log_too_long_to_hold_is_refused_before_any_step() {
+        let fast = SensorModel {
+            ir_rate_hz: 1e5,
+            ..SensorModel::default()
+        };
+        let drop = Experiment::Drop { height_m: 0.3 };
+        match record_experiment(&Params::default(), &drop, fast, 3600.0) {
+            Err(HopperError::InvalidParameter { name, reason }) => {
+                assert_eq!(name, "duration_s");
+                assert!(reason.contains("360000001 log rows"), "{reason}");
+            }
+            other => panic!("expected a parameter error, got {other:?}"),
+        }
+    }
 
     #[test]
     fn open_loop_hops_alternate_supply_and_exhaust() {
