@@ -13,7 +13,8 @@
 //! * [`testing`]: problems with known solutions, shared by tests and benchmarks.
 //!
 //! A run of the default robot with a fixed control, a closed-loop run with a controller of
-//! your own (any `FnMut(hop index, last hop) -> control`), and a parallel batch:
+//! your own (any `FnMut(hop index, last hop) -> control`) and with a built-in law, and a
+//! parallel batch:
 //!
 //! ```
 //! use hopper_core::params::ParamValue;
@@ -39,6 +40,15 @@
 //! let mut sim = Simulation::new(&params, RunOptions::default())?;
 //! let closed = sim.run(8, &mut law, None)?;
 //! assert_eq!(closed.hops.len(), 8);
+//!
+//! // A built-in PD law on the pressurisation stroke (eq 20), its sign and limits from the run.
+//! use hopper_core::control::{HopController, Law, Schedule};
+//! let law = Law::Incremental { kp: 0.3, kd: 0.1 };
+//! let options = RunOptions::default();
+//! let robot = Params::default();
+//! let mut pd = HopController::for_run(law, Schedule::constant(0.2)?, &robot, &options, None)?;
+//! let settled = Simulation::new(&robot, options)?.run(12, &mut pd, None)?;
+//! assert!((settled.hops[11].apex_foot_height_m - 0.2).abs() < 0.01);
 //!
 //! // Many runs in parallel (rayon): the same numbers for any thread count.
 //! let jobs: Vec<Job> = [1.2, 1.3, 1.4]

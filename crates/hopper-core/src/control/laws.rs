@@ -2,7 +2,8 @@
 
 use super::schedule::Schedule;
 use crate::error::{HopperError, Result, Shown};
-use crate::sim::{Controller, HopRecord};
+use crate::params::Params;
+use crate::sim::{Controller, HopRecord, RunOptions};
 
 /// How the PID's integral is kept from winding up while the control saturates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,6 +106,22 @@ pub struct HopController {
 impl HopController {
     /// A controller starting from `initial_control` (the first hop's control), clamped to
     /// `limits`; `sign` is +1 or -1 (see [`Law`]).
+    /// The controller a run of `options` on `params` takes, as Python builds it: the sign and
+    /// the limits of the run's control variable (stroke or duty cycle), starting from
+    /// `initial_control` or, if `None`, the middle of the limits.
+    pub fn for_run(
+        law: Law,
+        schedule: Schedule,
+        params: &Params,
+        options: &RunOptions,
+        initial_control: Option<f64>,
+    ) -> Result<Self> {
+        let variable = options.variable();
+        let limits = variable.limits(params);
+        let initial = initial_control.unwrap_or(0.5 * (limits.0 + limits.1));
+        HopController::new(law, schedule, variable.plant_sign(), initial, limits)
+    }
+
     pub fn new(
         law: Law,
         schedule: Schedule,
@@ -189,6 +206,46 @@ mod tests {
 
     fn controller(law: Law, sign: f64) -> HopController {
         HopController::new(law, Schedule::constant(0.2).unwrap(), sign, 0.5, (0.0, 1.0)).unwrap()
+    }
+
+    #[test]
+    fn a_controller_for_a_run_takes_its_control_variable_s_sign_and_limits() {
+        use crate::sim::Timing;
+        let p = Params::default();
+        let law = Law::Incremental { kp: 0.3, kd: 0.1 };
+        let stroke = HopController::for_run(
+            law,
+            Schedule::constant(0.2).unwrap(),
+            &p,
+            &RunOptions::default(),
+            None,
+        )
+        .unwrap();
+        let middle = 0.5 * (p.control_stroke_min_m + p.control_stroke_max_m);
+        let by_hand = HopController::new(
+            law,
+            Schedule::constant(0.2).unwrap(),
+            -1.0,
+            middle,
+            (p.control_stroke_min_m, p.control_stroke_max_m),
+        )
+        .unwrap();
+        assert_eq!(stroke, by_hand);
+        let touchdown = RunOptions {
+            timing: Timing::Touchdown,
+            ..RunOptions::default()
+        };
+        let duty =
+            HopController::for_run(law, Schedule::constant(0.2).unwrap(), &p, &touchdown, Some(0.8)).unwrap();
+        let by_hand = HopController::new(
+            law,
+            Schedule::constant(0.2).unwrap(),
+            1.0,
+            0.8,
+            (p.duty_cycle_min, p.duty_cycle_max),
+        )
+        .unwrap();
+        assert_eq!(duty, by_hand);
     }
 
     #[test]
