@@ -205,6 +205,9 @@ def test_monte_carlo_is_reproducible_by_default() -> None:
     np.testing.assert_array_equal(a.hops_to_settle["PID"], b.hops_to_settle["PID"])
     np.testing.assert_array_equal(a.hops_to_settle["PID"], c.hops_to_settle["PID"])
     assert np.isfinite(a.hops_to_settle["PID"]).all()
+    median = np.median(a.hops_to_settle["PID"])
+    summary = f"runs=8, spread=0.1, setpoint_m=0.15, PID: 100% settled, median {median:g}"
+    assert repr(a) == f"MonteCarloResult({summary})"
 
 
 @pytest.mark.parametrize(

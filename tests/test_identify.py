@@ -55,6 +55,13 @@ def _errors(result: Identification) -> dict[str, float]:
     }
 
 
+def test_a_fit_prints_as_its_values_and_cost_not_its_arrays(drop_log) -> None:
+    result = identify([drop_log], ["stop_damping_n_s_m"], START)
+    text = repr(result)
+    assert text.startswith(f"Identification(stop_damping_n_s_m={result.values[0]:.6g}; identifiable ")
+    assert f"cost {result.start_cost:.4g} -> {result.cost:.4g}" in text and "leg_mass_kg" not in text
+
+
 def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(drop_log, hops_log) -> None:
     result = identify([drop_log, hops_log], FREE, START)
     errors = _errors(result)

@@ -132,7 +132,7 @@ def perturbed(
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class MonteCarloResult:
     """Hops to settle (NaN: not settled within the run) per controller, one entry per run."""
 
@@ -140,6 +140,18 @@ class MonteCarloResult:
     runs: int
     spread: float
     setpoint_m: float
+
+    def __repr__(self) -> str:
+        # The share settled and the median per controller; the runs are in `hops_to_settle`.
+        shown = []
+        for name, h in self.hops_to_settle.items():
+            settled = np.isfinite(h)
+            median = f", median {np.nanmedian(h):g}" if settled.any() else ""
+            shown.append(f"{name}: {settled.mean():.0%} settled{median}" if h.size else f"{name}: no runs")
+        return (
+            f"MonteCarloResult(runs={self.runs}, spread={self.spread:g}, setpoint_m={self.setpoint_m:g}, "
+            f"{'; '.join(shown)})"
+        )
 
     def table(self) -> str:
         """Median, 95th percentile and share settled, per controller (Markdown)."""

@@ -62,7 +62,7 @@ class Channel:
     sigma: float
 
 
-@dataclass
+@dataclass(repr=False)
 class Identification:
     """The result of `identify`: fitted values, their standard errors and correlations, and
     which parameters the logs determine. `params` is the fitted set; `to_toml()` its preset."""
@@ -90,6 +90,14 @@ class Identification:
     start_responses: list[Response] = field(default_factory=list, repr=False)
     logs: list[RunLog] = field(default_factory=list, repr=False)
     restart_times: list[np.ndarray] = field(default_factory=list, repr=False)
+
+    def __repr__(self) -> str:
+        # A summary: `table()` has the standard errors and flags, `params` the fitted set.
+        values = ", ".join(f"{n}={v:.6g}" for n, v in zip(self.free, self.values, strict=True))
+        return (
+            f"Identification({values}; identifiable {sum(self.identifiable)} of {len(self.free)}, "
+            f"cost {self.start_cost:.4g} -> {self.cost:.4g}, {self.nfev} evaluations)"
+        )
 
     @property
     def relative_std_errors(self) -> np.ndarray:
