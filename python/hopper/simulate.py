@@ -45,13 +45,13 @@ HOP_COLUMNS = (
 ControlLike = Union[float, "npt.ArrayLike", BuiltinController, HopControllerProtocol, None]
 
 
-def _short(values: np.ndarray, unit: str = "") -> str:
+def _short(values: np.ndarray) -> str:
     """A 1-D array as its first and last few values (a result's repr)."""
     shown = [f"{v:.4g}" for v in values[:3]]
     if values.size > 5:
         shown.append("...")
     shown += [f"{v:.4g}" for v in values[max(3, values.size - 2) :]]
-    return "[" + ", ".join(shown) + "]" + unit
+    return "[" + ", ".join(shown) + "]"
 
 
 def hops_repr(hops: dict[str, np.ndarray]) -> str:

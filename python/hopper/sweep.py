@@ -36,6 +36,7 @@ import sys
 import time
 import tomllib
 import uuid
+from collections import Counter
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -458,7 +459,7 @@ def _values(data: Mapping[str, Any], name: str, default: Any, label: str | None 
     if not isinstance(raw, (list, tuple)) or not raw:
         raise _bad(label, "must be a non-empty list of numbers")
     values = tuple(_number(label, v) for v in raw)
-    twice = sorted({v for v in values if values.count(v) > 1})
+    twice = sorted(v for v, n in Counter(values).items() if n > 1)
     if twice:
         # The runs are deterministic: a value listed twice would only run the same runs again.
         raise _bad(label, f"lists {', '.join(f'{v:g}' for v in twice)} more than once")

@@ -171,12 +171,11 @@ impl NeuroController {
                 "the band has zero width (both widths 0): no height settles",
             ));
         }
-        // A validated net has an output layer.
-        let output = net.layers.last().cloned().unwrap_or_else(|| Layer {
-            weight: Vec::new(),
-            bias: vec![f64::NAN],
-            inputs: 0,
-        });
+        let output = net
+            .layers
+            .last()
+            .cloned()
+            .ok_or_else(|| HopperError::bad_model("the net has no layers"))?;
         Ok(NeuroController {
             output,
             history: HopHistory::starting_at(settings.initial_apex_m),

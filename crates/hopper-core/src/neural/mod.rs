@@ -137,12 +137,8 @@ impl Mlp {
                 "activation `{activation}` is not supported (tanh)"
             )));
         }
+        // Its value, the layers' sizes and the normalisation are checked by `validate` below.
         let control_variable = meta("control_variable")?;
-        if control_variable != "stroke" && control_variable != "duty" {
-            return Err(HopperError::bad_model(format!(
-                "control_variable `{control_variable}` is not stroke or duty"
-            )));
-        }
         let inputs = meta("inputs")?
             .split(',')
             .map(|name| Feature::from_name(name.trim()))
@@ -176,11 +172,6 @@ impl Mlp {
                 inputs: width,
             });
             width = outputs;
-        }
-        if width != 1 {
-            return Err(HopperError::bad_model(format!(
-                "the last layer has {width} outputs; the inverse model has one"
-            )));
         }
         let n_in = inputs.len();
         let input_mean = tensor(&st, "input_mean", &[n_in])?;
