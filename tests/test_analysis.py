@@ -273,6 +273,9 @@ def test_monte_carlo_takes_a_constant_time_based_setpoint() -> None:
 def test_monte_carlo_table_of_no_runs_has_no_nan_share() -> None:
     empty = analysis.MonteCarloResult(hops_to_settle={"PD": np.array([])}, runs=0, spread=0.1, setpoint_m=0.2)
     assert "nan%" not in empty.table() and "no runs" in empty.table()
+    assert repr(empty) == "MonteCarloResult(runs=0, spread=0.1, setpoint_m=0.2, PD: no runs)"
+    none = analysis.MonteCarloResult(hops_to_settle={}, runs=0, spread=0.1, setpoint_m=0.2)
+    assert repr(none) == "MonteCarloResult(runs=0, spread=0.1, setpoint_m=0.2)"
 
 
 # --- argument checks --------------------------------------------------------------------------

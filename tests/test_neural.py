@@ -37,9 +37,11 @@ def test_jacobian_matches_autograd_for_two_hidden_layers() -> None:
     y, j = lm.jacobian(w, x, torch.empty(64, flat.numel(), dtype=torch.float64), chunk=16)
     assert torch.max(torch.abs(expected - j)) < 1e-12
     torch.testing.assert_close(y, lm.forward(w, x), rtol=0, atol=1e-12)
-    # Without `out`: a contiguous array of the same values; float32 inputs give float32.
+    # Without `out`: a contiguous array of the same values (to rounding: one chunk of 40 samples
+    # is not three of 16 to the bit in every torch build); float32 inputs give float32.
     _, fresh = lm.jacobian(w, x)
-    assert fresh.is_contiguous() and torch.equal(fresh, j)
+    assert fresh.is_contiguous()
+    torch.testing.assert_close(fresh, j, rtol=0, atol=1e-12)
     _, single = lm.jacobian(w, x.float())
     assert single.dtype == torch.float32
     assert torch.max(torch.abs(single.double() - expected)) < 1e-3 * torch.max(torch.abs(expected))
@@ -535,8 +537,14 @@ def test_a_changed_weight_fails_the_model_hash(small_model: neural.Network, tmp_
     # The saved file and the shipped nets pass.
     small_model.save(tmp_path / "net.safetensors")
     assert neural.Network.load(tmp_path / "net.safetensors").metadata["model_hash"] == model_hash(load(good))
-    neural.Network.load("default")
-    neural.Network.load("default-stroke")
+    assert neural.SHIPPED_NETS == ("default", "default-stroke")
+    for name, variable in zip(neural.SHIPPED_NETS, ("duty", "stroke"), strict=True):
+        net = neural.Network.load(name)
+        assert (net.control_variable, net.source) == (variable, f"the shipped net {name!r}")
+    # A name that is no shipped net is read as a path, and the error lists the shipped ones.
+    shipped = r"no model file at paper \(nets shipped: \['default', 'default-stroke'\]"
+    with pytest.raises(ModelFileError, match=shipped):
+        neural.Network.load("paper")
 
 
 def test_a_net_of_another_parameter_set_warns_of_the_params_hash(

@@ -12,11 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
 from .errors import ParameterError
 
-#: The most threads a pool may be asked for (the bindings refuse more: a pool of millions would
+#: The most threads a pool may be asked for (the core refuses more: a pool of millions would
 #: take minutes to spawn).
-MAX_THREADS = 1024
+MAX_THREADS: int = _core.MAX_THREADS
 
 
 def real(name: str, value: Any, *, finite: bool = False) -> float:

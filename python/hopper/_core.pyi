@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "MAX_THREADS",
     "FrameDecoder",
     "HopLaw",
     "Network",
@@ -26,6 +27,7 @@ __all__ = [
     "record_experiment",
     "replay",
     "settling_hop",
+    "shipped_nets",
     "simulate",
     "simulate_batch",
     "stepping_loop",
@@ -33,6 +35,8 @@ __all__ = [
 __version__: str
 #: The build of the stepping loop this CPU runs: "avx2+fma" or "portable" (same numbers).
 stepping_loop: str
+#: The most threads a pool may be asked for.
+MAX_THREADS: int
 
 @final
 class Params:
@@ -171,6 +175,8 @@ class HopLaw:
         applied_control: float | None = None,
     ) -> float: ...
     def setpoint(self, index: int, start_s: float = 0.0) -> float: ...
+
+def shipped_nets() -> dict[str, bytes]: ...
 
 @final
 class Network:

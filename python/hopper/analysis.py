@@ -148,10 +148,8 @@ class MonteCarloResult:
             settled = np.isfinite(h)
             median = f", median {np.nanmedian(h):g}" if settled.any() else ""
             shown.append(f"{name}: {settled.mean():.0%} settled{median}" if h.size else f"{name}: no runs")
-        return (
-            f"MonteCarloResult(runs={self.runs}, spread={self.spread:g}, setpoint_m={self.setpoint_m:g}, "
-            f"{'; '.join(shown)})"
-        )
+        fields = [f"runs={self.runs}", f"spread={self.spread:g}", f"setpoint_m={self.setpoint_m:g}"]
+        return f"MonteCarloResult({', '.join(fields + (['; '.join(shown)] if shown else []))})"
 
     def table(self) -> str:
         """Median, 95th percentile and share settled, per controller (Markdown)."""

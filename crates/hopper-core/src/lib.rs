@@ -7,7 +7,7 @@
 //! * [`identify`]: replay of logged valve commands (many parameter sets in parallel) and
 //!   experiments logged as a device logs them, for system identification.
 //! * [`control`]: hop-to-hop controllers (P, PD, PID), set-point schedules, settling.
-//! * [`neural`]: the inverse-dynamics network (safetensors), evaluated per hop.
+//! * [`neural`]: the inverse-dynamics network (safetensors; the shipped nets by name), evaluated per hop.
 //! * [`protocol`]: the serial frame codec (COBS, CRC-16/CCITT-FALSE), allocation-free.
 //! * [`sweep`]: many independent runs in parallel with rayon.
 //! * [`testing`]: problems with known solutions, shared by tests and benchmarks.

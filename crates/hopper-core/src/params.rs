@@ -32,6 +32,26 @@ pub enum ParamValue {
     Choice(&'static str),
 }
 
+/// A new value given to [`Params::with_changes`]: a number, or a choice by its name
+/// (`2.0.into()`, `"closed".into()`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Change<'a> {
+    Number(f64),
+    Choice(&'a str),
+}
+
+impl From<f64> for Change<'_> {
+    fn from(value: f64) -> Self {
+        Change::Number(value)
+    }
+}
+
+impl<'a> From<&'a str> for Change<'a> {
+    fn from(name: &'a str) -> Self {
+        Change::Choice(name)
+    }
+}
+
 /// Description of one numeric parameter: its name, unit, paper symbol and physical range.
 #[derive(Debug, Clone, Copy)]
 pub struct FieldSpec {
@@ -394,13 +414,13 @@ impl Params {
     }
 
     /// A copy with several fields changed at once, validated once at the end (so that related
-    /// fields can change together); numbers as `Ok(f64)`, choice names as `Err(&str)`.
-    pub fn with_changes(&self, changes: &[(&str, std::result::Result<f64, &str>)]) -> Result<Params> {
+    /// fields can change together).
+    pub fn with_changes(&self, changes: &[(&str, Change<'_>)]) -> Result<Params> {
         let mut changed = self.clone();
         for (name, value) in changes {
-            let value = match value {
-                Ok(v) => ParamValue::Float(*v),
-                Err(text) => ParamValue::Choice(choice_name(name, text)?),
+            let value = match *value {
+                Change::Number(v) => ParamValue::Float(v),
+                Change::Choice(text) => ParamValue::Choice(choice_name(name, text)?),
             };
             changed.set_unchecked(name, value)?;
         }
@@ -581,23 +601,39 @@ mod tests {
                 "{named}, {other}"
             );
         }
-        let name_of = |changes: &[(&str, std::result::Result<f64, &str>)]| match p.with_changes(changes) {
+        let name_of = |changes: &[(&str, Change<'_>)]| match p.with_changes(changes) {
             Err(HopperError::InvalidParameter { name, reason }) => (name, reason),
             other => panic!("{other:?}"),
         };
-        let (name, reason) = name_of(&[("stroke_m", Ok(0.1))]);
+        let (name, reason) = name_of(&[("stroke_m", Change::Number(0.1))]);
         assert_eq!(name, "stroke_m");
         assert_eq!(reason, "control_stroke_max_m = 0.145 m exceeds stroke_m = 0.1 m");
         assert_eq!(
-            name_of(&[("atmospheric_pressure_pa", Ok(3e5))]).0,
+            name_of(&[("atmospheric_pressure_pa", Change::Number(3e5))]).0,
             "atmospheric_pressure_pa"
         );
-        assert_eq!(name_of(&[("static_friction_n", Ok(1.0))]).0, "static_friction_n");
+        assert_eq!(
+            name_of(&[("static_friction_n", Change::Number(1.0))]).0,
+            "static_friction_n"
+        );
         let from_file = Params::from_toml_str("base = \"default\"\nstroke_m = 0.1\n").unwrap_err();
         assert!(matches!(from_file, HopperError::InvalidParameter { ref name, .. } if name == "stroke_m"));
         // Changing both sides names the field the check names, as before.
-        let both = [("static_friction_n", Ok(1.0)), ("dynamic_friction_n", Ok(2.0))];
+        let both = [
+            ("static_friction_n", Change::Number(1.0)),
+            ("dynamic_friction_n", Change::Number(2.0)),
+        ];
         assert_eq!(name_of(&both).0, "dynamic_friction_n");
+        // Numbers and choice names convert into a change; a bad choice is named.
+        let changed = p
+            .with_changes(&[
+                ("pwm_off_state", "closed".into()),
+                ("supply_pressure_pa", 3e5.into()),
+            ])
+            .unwrap();
+        assert_eq!(changed.pwm_off_state, PwmOffState::Closed);
+        assert_eq!(changed.supply_pressure_pa, 3e5);
+        assert_eq!(name_of(&[("pwm_off_state", "open".into())]).0, "pwm_off_state");
     }
 
     #[test]

@@ -26,7 +26,7 @@ mod _core {
     #[pymodule_export]
     use super::hil::PyHopLaw;
     #[pymodule_export]
-    use super::neural::PyNetwork;
+    use super::neural::{shipped_nets, PyNetwork};
     #[pymodule_export]
     use super::params::{param_fields, preset_names, PyParams};
     #[pymodule_export]
@@ -42,6 +42,7 @@ mod _core {
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         m.add("stepping_loop", hopper_core::sim::stepping_loop())?;
+        m.add("MAX_THREADS", hopper_core::sweep::MAX_THREADS)?;
         Ok(())
     }
 }

@@ -5,9 +5,19 @@ use std::sync::Arc;
 use hopper_core::neural::Mlp;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
-use pyo3::types::PyBytes;
+use pyo3::types::{PyBytes, PyDict};
 
 use crate::errors::to_pyerr;
+
+/// The nets shipped with hopper: name -> the bytes of its weights file.
+#[pyfunction]
+pub fn shipped_nets(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let nets = PyDict::new(py);
+    for (name, bytes) in hopper_core::neural::SHIPPED_NETS {
+        nets.set_item(name, PyBytes::new(py, bytes))?;
+    }
+    Ok(nets)
+}
 
 /// A trained net read from the bytes of a hopper safetensors file (see `hopper.neural`).
 #[pyclass(name = "Network", module = "hopper._core", frozen)]

@@ -1,6 +1,6 @@
 //! `Params`: the parameter set as a Python object (immutable; `replace` makes a new one).
 
-use hopper_core::params::{self, ParamValue, FIELDS};
+use hopper_core::params::{self, Change, ParamValue, FIELDS};
 use hopper_core::{HopperError, Params};
 use pyo3::exceptions::PyAttributeError;
 use pyo3::prelude::*;
@@ -126,10 +126,16 @@ impl PyParams {
                 values.push(parsed);
             }
         }
-        let changes: Vec<(&str, Result<f64, &str>)> = names
+        let changes: Vec<(&str, Change<'_>)> = names
             .iter()
             .zip(&values)
-            .map(|(n, v)| (n.as_str(), v.as_ref().map(|f| *f).map_err(|s| s.as_str())))
+            .map(|(n, v)| {
+                let change = match v {
+                    Ok(number) => Change::Number(*number),
+                    Err(choice) => Change::Choice(choice),
+                };
+                (n.as_str(), change)
+            })
             .collect();
         self.inner
             .with_changes(&changes)

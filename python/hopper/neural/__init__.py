@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 from .data import DEFAULT_INPUTS, FEATURES, TrainingData, dataset_spec, make_dataset, training_arrays
-from .network import DEFAULT_MODEL, ModelMismatchWarning, Network, params_hash
+from .network import SHIPPED_NETS, ModelMismatchWarning, Network, params_hash
 
 
 def train(data: TrainingData, settings: Any = None, *, progress: bool = True) -> Any:
@@ -23,9 +23,9 @@ def train(data: TrainingData, settings: Any = None, *, progress: bool = True) ->
 __all__ = [
     "ModelMismatchWarning",
     "DEFAULT_INPUTS",
-    "DEFAULT_MODEL",
     "FEATURES",
     "Network",
+    "SHIPPED_NETS",
     "TrainingData",
     "dataset_spec",
     "make_dataset",

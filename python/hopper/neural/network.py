@@ -18,9 +18,12 @@ from .._checks import params as checked_params
 from .._checks import real_array
 from ..errors import HopperError, ModelFileError, ParameterError
 
-#: The net shipped for the `default` preset (3-15-1, the duty cycle at stroke timing);
-#: `hopper train` recreates it (docs/neural.md gives the commands).
-DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "default.safetensors"
+_SHIPPED: dict[str, bytes] = _core.shipped_nets()
+
+#: The names of the nets shipped for the `default` preset (3-15-1, at stroke timing): "default"
+#: sets the duty cycle, "default-stroke" the pressurisation stroke. They are part of the core
+#: (`Mlp::shipped` in Rust); `hopper train` recreates them (docs/neural.md gives the commands).
+SHIPPED_NETS: tuple[str, ...] = tuple(_SHIPPED)
 
 
 def params_hash(params: _core.Params) -> str:
@@ -111,6 +114,17 @@ def _column(name: str, values: Any) -> np.ndarray:
     return column.reshape(-1)
 
 
+def _read_model_file(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError as err:
+        raise ModelFileError(f"no model file at {path} (nets shipped: {list(SHIPPED_NETS)})") from err
+    except IsADirectoryError as err:
+        raise ModelFileError(f"{path} is a folder, not a model file (a .safetensors file)") from err
+    except OSError as err:
+        raise ModelFileError(f"cannot read the model file {path}: {err.strerror or err}") from err
+
+
 class Network:
     """A trained net (see `docs/neural.md` for the file layout). The weights are parsed and
     evaluated by the Rust core, the same code that runs inside closed-loop sweeps; loading
@@ -130,25 +144,17 @@ class Network:
             raise ParameterError(
                 f"source must be a shipped net's name or a weights file's path, got {source!r:.80}", "source"
             )
-        shipped = DEFAULT_MODEL.parent / f"{source}.safetensors"
-        path = (
-            shipped if isinstance(source, str) and "/" not in source and shipped.is_file() else Path(source)
-        )
-        try:
-            data = path.read_bytes()
-        except FileNotFoundError as err:
-            shipped_names = sorted(p.stem for p in DEFAULT_MODEL.parent.glob("*.safetensors"))
-            raise ModelFileError(f"no model file at {path} (nets shipped: {shipped_names})") from err
-        except IsADirectoryError as err:
-            raise ModelFileError(f"{path} is a folder, not a model file (a .safetensors file)") from err
-        except OSError as err:
-            raise ModelFileError(f"cannot read the model file {path}: {err.strerror or err}") from err
+        if isinstance(source, str) and source in _SHIPPED:
+            data, where = _SHIPPED[source], f"the shipped net {source!r}"
+        else:
+            path = Path(source)
+            data, where = _read_model_file(path), str(path)
         try:
             core = _core.Network(data)
             _check_hashes(core, data)
         except ModelFileError as err:
-            raise ModelFileError(f"{path}: {err}") from err
-        return cls(core, str(path))
+            raise ModelFileError(f"{where}: {err}") from err
+        return cls(core, where)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Network:

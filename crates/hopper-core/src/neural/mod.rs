@@ -98,7 +98,31 @@ fn shape_of(st: &SafeTensors<'_>, name: &str) -> Result<Vec<usize>> {
         .map_err(|_| HopperError::bad_model(format!("tensor `{name}` is missing")))
 }
 
+/// The nets shipped with hopper, by name, as the bytes of their weights files: `default` (the
+/// duty cycle) and `default-stroke` (the pressurisation stroke), both trained on the `default`
+/// preset at stroke timing (docs/neural.md gives the commands that recreate them).
+pub const SHIPPED_NETS: [(&str, &[u8]); 2] = [
+    ("default", include_bytes!("../../models/default.safetensors")),
+    (
+        "default-stroke",
+        include_bytes!("../../models/default-stroke.safetensors"),
+    ),
+];
+
 impl Mlp {
+    /// A net shipped with hopper (see [`SHIPPED_NETS`]): use it for a Neuro-PD on the `default`
+    /// robot without training one. An unknown name is an `InvalidParameter` naming `name`.
+    pub fn shipped(name: &str) -> Result<Mlp> {
+        let (_, bytes) = SHIPPED_NETS
+            .iter()
+            .find(|(known, _)| *known == name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = SHIPPED_NETS.iter().map(|(known, _)| *known).collect();
+                HopperError::invalid("name", format!("no shipped net {name:?} (shipped: {known:?})"))
+            })?;
+        Mlp::from_safetensors(bytes)
+    }
+
     /// Parses a hopper network file (safetensors: tensors `layers.{i}.weight`,
     /// `layers.{i}.bias`, `input_mean`, `input_std`, `output_mean`, `output_std`; metadata
     /// `format`, `format_version`, `inputs`, `activation`, `control_variable`). Every

@@ -137,3 +137,38 @@ fn history_gives_features_once_known() {
     assert!((out[1] - 0.05).abs() < 1e-15 && out[0] == 0.15 && out[2] == 0.2);
     assert!(Feature::from_name("apex_speed").is_err());
 }
+
+#[test]
+fn shipped_nets_load_by_name_and_an_unknown_name_is_named() {
+    // From an apex to a target inside what each net was trained on: a duty cycle, or a stroke
+    // inside the actuator's 0.15 m.
+    let cases = [
+        ("default", "duty", (0.0, 1.0), 0.10, 0.15),
+        ("default-stroke", "stroke", (0.10, 0.15), 0.20, 0.19),
+    ];
+    for (name, variable, range, apex_m, target_m) in cases {
+        let net = Mlp::shipped(name).unwrap();
+        assert_eq!(net.control_variable, variable, "{name}");
+        assert_eq!(net.metadata["preset"], "default", "{name}");
+        assert_eq!(net.layers.last().unwrap().outputs(), 1, "{name}");
+        let x: Vec<f64> = net
+            .inputs
+            .iter()
+            .map(|f| match f {
+                Feature::Apex | Feature::PreviousApex => apex_m,
+                Feature::ApexChange => 0.0,
+                Feature::PreviousControl => (range.0 + range.1) / 2.0,
+                Feature::TargetApex => target_m,
+            })
+            .collect();
+        let control = net.predict(&x);
+        assert!(range.0 <= control && control <= range.1, "{name}: {control}");
+    }
+    match Mlp::shipped("paper") {
+        Err(HopperError::InvalidParameter { name, reason }) => {
+            assert_eq!(name, "name");
+            assert!(reason.contains("default-stroke"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
