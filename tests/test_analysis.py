@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import warnings
+from types import SimpleNamespace
 
 import matplotlib.image
 import numpy as np
@@ -193,6 +194,27 @@ def test_fewest_hops_does_not_extrapolate_a_map_too_small_for_the_bound() -> Non
     assert err.value.name == "hop_map"
 
 
+def test_fewest_hops_uses_the_settling_band_the_wider_of_its_two_widths() -> None:
+    # Every hop reaches [0.091, 0.092] m: within 1 cm of 0.1 m (the band there, wider than 5 %),
+    # not within 5 % of it; at 0.3 m the 5 % (1.5 cm) is the wider one.
+    low = analysis.OneHopMap([0.05, 0.15], [0.0, 1.0], [[0.091, 0.092], [0.091, 0.092]], "duty")
+    assert analysis.fewest_hops(low, 0.06, 0.1) == 1
+    assert analysis.fewest_hops(low, 0.06, 0.1, band=analysis.Band(0.05, 0.005)) is None
+    high = analysis.OneHopMap([0.25, 0.35], [0.0, 1.0], [[0.2851, 0.2852], [0.2851, 0.2852]], "duty")
+    assert analysis.fewest_hops(high, 0.3, 0.3) == 1
+    assert analysis.fewest_hops(high, 0.3, 0.3, band=analysis.Band(0.04, 0.01)) is None
+
+
+def test_perturbed_friction_keeps_static_at_or_above_sliding_at_wide_spreads() -> None:
+    # +-30 % of the default's 4 N static and 3 N sliding friction overlap: the sliding level is
+    # capped at the static one instead of drawing an invalid set.
+    robots = analysis.perturbed(PARAMS, 200, 0.3)
+    static = np.array([r.static_friction_n for r in robots])
+    sliding = np.array([r.dynamic_friction_n for r in robots])
+    assert (sliding <= static).all() and (sliding == static).any()
+    assert sliding.min() < 0.75 * 3.0 and static.max() > 1.25 * 4.0  # the whole spread is drawn
+
+
 # --- the closed-loop Monte-Carlo --------------------------------------------------------------
 
 PID_DUTY = {"PID": (PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.5), "duty")}
@@ -256,6 +278,27 @@ def test_monte_carlo_checks_every_controller_before_the_first_run(monkeypatch) -
         analysis.closed_loop_monte_carlo(PARAMS, {**PID_DUTY, "steps": (schedule, None)}, runs=50, hops=20)
     assert err.value.name == "controllers"
     assert all(h == 0 for h in batches), batches  # only the zero-hop checks, no runs
+
+
+def test_a_monte_carlo_run_that_stops_early_is_not_settled(monkeypatch) -> None:
+    # A run that ends before its hops (a stall) is scored as not settled, even when its last hops
+    # lie in the band: the series cannot tell whether it would have stayed there.
+    real = analysis.simulate_many
+    cut = {"runs": 0}
+
+    def stopping_after_eight(robots, *, hops, **kwargs):
+        results = real(robots, hops=hops, **kwargs)
+        if hops == 0:
+            return results
+        cut["runs"] += 1
+        first = SimpleNamespace(hops={k: v[:8] for k, v in results[0].hops.items()})
+        return [first, *results[1:]]
+
+    monkeypatch.setattr(analysis, "simulate_many", stopping_after_eight)
+    full = analysis.closed_loop_monte_carlo(PARAMS, PID_DUTY, runs=3, hops=12, spread=0.0)
+    counts = full.hops_to_settle["PID"]
+    assert cut["runs"] == 1 and np.isnan(counts[0]) and np.isfinite(counts[1:]).all()
+    assert counts[1] < 8  # the same robot had settled within the 8 hops it kept
 
 
 def test_monte_carlo_takes_a_constant_time_based_setpoint() -> None:

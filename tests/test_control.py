@@ -514,6 +514,23 @@ def test_the_inverse_map_pd_checks_its_map_gains_and_limits() -> None:
         assert err.value.name == name
 
 
+def test_the_inverse_map_pd_jumps_holds_then_follows_eq_20() -> None:
+    from hopper.analysis import OneHopMap
+    from hopper.control import InverseMapPD
+
+    # From 0.2 m the map reaches 0.15 m at duty 0.4 and 0.25 m at 1.0: 0.2 m holds at 0.7.
+    hop_map = OneHopMap([0.1, 0.2], [0.4, 1.0], [[0.1, 0.2], [0.15, 0.25]], "duty")
+    law = InverseMapPD(hop_map, setpoint=0.2, kp=1.0, kd=0.5, sign=1.0, limits=(0.0, 1.0))
+    assert law.control(0, None) == 1.0  # from the ground (the map's lowest row) to 0.2 m: the top
+    hold = law.control(1, {"measured_apex_m": 0.15})
+    assert hold == pytest.approx(0.7, abs=1e-3)
+    # Then u += sign (kp (H_d - H_i) - kd (H_i - H_{i-1})): rising 3 cm to 0.18 m damps the step.
+    after = law.control(2, {"measured_apex_m": 0.18})
+    assert after - hold == pytest.approx(1.0 * 0.02 - 0.5 * 0.03, abs=1e-12)
+    falling = law.control(3, {"measured_apex_m": 0.17})
+    assert falling - after == pytest.approx(1.0 * 0.03 + 0.5 * 0.01, abs=1e-12)
+
+
 def test_a_neuro_pd_loads_its_net_once(monkeypatch) -> None:
     from hopper import neural
 

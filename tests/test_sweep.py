@@ -137,6 +137,19 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
     assert info.value.name == "out" and not str(info.value).startswith("sweep spec")
 
 
+def test_reading_a_sweep_whose_last_partial_chunk_is_missing_says_it_is_unfinished(tmp_path) -> None:
+    # 12 runs in chunks of 5: the third part holds 2 runs; without it the sweep is unfinished.
+    report = sweep.run_sweep(SPEC, tmp_path / "out", quiet=True)
+    assert report.runs == 12 and report.chunks_run == 3
+    (tmp_path / "out" / "part-000002.parquet").unlink()
+    with pytest.raises(ParameterError, match="1 of 3 parts are missing") as info:
+        sweep.read(tmp_path / "out")
+    assert info.value.name == "out"
+    assert sorted(set(sweep.read(tmp_path / "out", allow_partial=True).column("run").to_pylist())) == list(
+        range(10)
+    )
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [
@@ -158,6 +171,17 @@ def test_resume_completes_exactly_the_missing_chunks(tmp_path) -> None:
         (
             {"random": {"static_friction_n": {"dist": "uniform", "low": 1.0, "high": 5.0}}},
             "random.static_friction_n",
+        ),
+        # Each end valid alone (static 3.2 N over the base's 3 N sliding, sliding 3.4 N under the
+        # base's 4 N static), but not together: the pairs are checked too.
+        (
+            {
+                "random": {
+                    "static_friction_n": {"dist": "uniform", "low": 3.2, "high": 4.5},
+                    "dynamic_friction_n": {"dist": "uniform", "low": 2.5, "high": 3.4},
+                }
+            },
+            "random.",
         ),
         # Wrong types and sizes, named rather than a TypeError or a crash.
         ({"rtol": [1e-6]}, "rtol"),
@@ -355,6 +379,24 @@ def test_random_controls_and_heights_are_drawn_per_run_and_reproducible(tmp_path
     np.testing.assert_allclose(a["control"][a["run"] == 3], controls[: int((a["run"] == 3).sum())])
 
 
+def test_random_controls_are_drawn_independently_of_the_heights_and_parameters() -> None:
+    # The controls come from a stream of their own: drawn from the run's stream, the first control
+    # would repeat the release height's draw (or the first parameter's) in every run.
+    spec = sweep.SweepSpec.from_dict(
+        {
+            **RANDOM_CONTROLS,
+            "samples": 200,
+            "random": {"body_mass_kg": {"dist": "uniform", "low": 1.2, "high": 1.4}},
+        }
+    )
+    first = np.array([(spec.run_controls(i)[0] - 0.12) / 0.025 for i in range(200)])
+    heights = np.array([spec.run(i)[2] / 0.3 for i in range(200)])
+    masses = np.array([(spec.run(i)[3]["body_mass_kg"] - 1.2) / 0.2 for i in range(200)])
+    for draws in (heights, masses):
+        assert abs(np.corrcoef(first, draws)[0, 1]) < 0.3
+        assert not np.isclose(first, draws, atol=1e-9).any()
+
+
 @pytest.mark.parametrize(
     "change, name",
     [
@@ -411,9 +453,11 @@ def test_runs_that_finish_no_hop_keep_a_row_with_their_status_and_error(tmp_path
         "controls": [0.13],
         "grid": {"supply_pressure_pa": [1.05e5, 2.4e5], "stop_stiffness_n_m": [1e-3, 1e5]},
     }
-    sweep.run_sweep(spec, tmp_path / "out", quiet=True)
+    report = sweep.run_sweep(spec, tmp_path / "out", quiet=True)
     table = sweep.read(tmp_path / "out")
     run, hop = table.column("run").to_numpy(), table.column("hop").to_numpy()
+    # The report counts hops, not the rows that keep a hopless run's status.
+    assert report.hops_written == (hop >= 0).sum() == 3 and table.num_rows == 6
     status, error = table.column("status").to_pylist(), table.column("error").to_pylist()
     assert sorted(set(run)) == [0, 1, 2, 3]
     by_run = {r: [i for i in range(len(run)) if run[i] == r] for r in range(4)}
