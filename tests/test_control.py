@@ -24,6 +24,18 @@ def test_pd_on_the_stroke_reaches_and_holds_the_setpoint() -> None:
     assert steps.hops_to_settle[0] is not None and steps.hops_to_settle[0] <= 5
 
 
+def test_each_step_response_is_judged_up_to_the_next_setpoint_change() -> None:
+    # Inside the band from the second hop of each step (2 hops to settle, 1 = already inside);
+    # the climb to the second set-point does not unsettle the first step.
+    hops = {
+        "setpoint_m": [0.2, 0.2, 0.2, 0.2, 0.3, 0.3, 0.3],
+        "apex_foot_height_m": [0.1, 0.2, 0.201, 0.199, 0.25, 0.3, 0.3],
+    }
+    steps = step_responses(hops)
+    assert steps.change_hops == [0, 4] and steps.setpoints_m == [0.2, 0.3]
+    assert steps.hops_to_settle == [2, 2]
+
+
 def test_ziegler_nichols_gains_make_pd_settle_before_p() -> None:
     """The paper's finding (Fig 5: PD 5 hops, P 9): with the tuned gains PD settles earlier."""
     zn = analysis.ziegler_nichols(PARAMS, 0.2, 0.14, 0.125)
