@@ -16,12 +16,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
+import serial
 from ctrl_c import interrupt
 
 import hopper
 from hopper.control import Sensors
 from hopper.hil import (
+    ControlRun,
     DeviceDriver,
     Link,
     RunLog,
@@ -241,6 +244,34 @@ def test_host_side_rejects_garbage_over_a_loopback_port() -> None:
     link.close()
 
 
+def receive_frames(link: Link, n: int) -> list[m.Message]:
+    """The next `n` messages on `link` (fewer if they do not come within 10 s)."""
+    received: list[m.Message] = []
+    deadline = time.monotonic() + 10.0
+    while len(received) < n and time.monotonic() < deadline:
+        received += link.receive(0.05)
+    return received
+
+
+def test_sequence_numbers_wrap_at_2_to_the_16_without_counting_a_gap() -> None:
+    link = Link("loop://")
+    link.open()
+    try:
+        wrap = [65533, 65534, 65535, 0, 1]
+        for seq in wrap:
+            link.send_raw(m.frame(m.HEARTBEAT, seq, host_time_ms=seq))
+        assert [r.seq for r in receive_frames(link, len(wrap))] == wrap
+        assert link.stats.seq_gaps == 0 and link.stats.frames_lost == 0
+        # A gap across the wrap counts the frames it lost: 65534 -> 1 skips 65535 and 0.
+        link.open()  # a new connection: no gap to the frames before it
+        for seq in (65534, 1):
+            link.send_raw(m.frame(m.HEARTBEAT, seq, host_time_ms=seq))
+        assert [r.seq for r in receive_frames(link, 2)] == [65534, 1]
+        assert link.stats.seq_gaps == 1 and link.stats.frames_lost == 2
+    finally:
+        link.close()
+
+
 def test_frames_failing_their_crc_do_not_feed_the_watchdog(thread_device: ThreadDevice) -> None:
     """A host (or a noisy line) that sends only garbage is as good as silent: the watchdog trips."""
     driver = DeviceDriver(thread_device.path, DeviceConfig(watchdog_ms=100))
@@ -365,6 +396,29 @@ def test_the_host_reconnects_to_a_restarted_device(tmp_path: Path) -> None:
             d.kill()
 
 
+def test_a_command_lost_with_the_port_is_sent_again_after_the_reconnect(thread_device: ThreadDevice) -> None:
+    """The port goes away as a hop's command is sent: the driver reconnects (hello, configure, arm)
+    and sends the command again, so the hop flies with its control rather than the wait timing
+    out on a device that stands idle, armed, without a command."""
+    driver = DeviceDriver(thread_device.path, LENIENT)
+    driver.connect()
+    try:
+        port = driver.link.port
+
+        def unplugged(data: bytes) -> int:
+            raise serial.SerialException("write failed: [Errno 5] Input/output error")
+
+        port.write = unplugged  # as pyserial reports a USB port that went away
+        driver.command(0, 0.13, 0.2)
+        assert driver.stats.reconnects == 1 and driver.link.port is not port
+        hop = driver.wait_hop(0, timeout_s=10.0)
+        assert hop["index"] == 0 and hop["measured_apex_m"] > 0.1
+        assert hop["control"] == pytest.approx(0.13) and hop["setpoint_m"] == pytest.approx(0.2)
+        assert thread_device.device.stats.hops == 1
+    finally:
+        driver.stop()
+
+
 def test_the_control_command_on_both_plants(device: Device, tmp_path: Path) -> None:
     from hopper.cli import main
 
@@ -411,6 +465,70 @@ def test_a_run_on_a_log_of_earlier_runs_counts_only_its_own_rows(tmp_path: Path)
             run_control(SimPlant(PARAMS), Interrupting(), 3, log=log)
     run = info.value.result
     assert run.n_hops == 0 and run.samples == log.n_samples - first.samples - second.samples  # type: ignore[attr-defined]
+
+
+class CtrlCAfterHop(RunLog):
+    """A log that raises KeyboardInterrupt once its `interrupt_at`-th hop row is written: a Ctrl-C
+    between logging a hop and the loop counting it."""
+
+    interrupt_at: int | None = None
+
+    def hop(self, record: dict[str, Any]) -> None:
+        super().hop(record)
+        if self.n_hops == self.interrupt_at:
+            raise KeyboardInterrupt
+
+
+def test_ctrl_c_just_after_a_hop_is_logged_keeps_it_on_a_log_of_earlier_runs(tmp_path: Path) -> None:
+    path = tmp_path / "runs.csv"
+    with CtrlCAfterHop(path, source="sim") as log:
+        first = run_control(SimPlant(PARAMS), pd(), 2, log=log)
+        log.interrupt_at = log.n_hops + 3  # the third hop of the next run
+        with pytest.raises(hopper.InterruptedRun) as info:
+            run_control(SimPlant(PARAMS), pd(), 10, log=log)
+    run = info.value.result
+    assert isinstance(run, ControlRun)
+    hops = read_log(path)[1]
+    # The interrupted run's result holds the hops the log has of it: all three.
+    assert first.n_hops == 2 and hops["index"].size == 5
+    assert run.status == "interrupted" and run.n_hops == 3
+    np.testing.assert_array_equal(run.hops["index"], hops["index"][2:])
+    np.testing.assert_allclose(run.hops["measured_apex_m"], hops["measured_apex_m"][2:])
+
+
+def test_a_parquet_log_writes_its_samples_to_disk_at_each_hop(tmp_path: Path) -> None:
+    """A row group at each hop: what a run sampled up to its last hop is in the file while the
+    run goes, not held in memory until the log closes."""
+    path = tmp_path / "run.parquet"
+    counts = (3, 5, 2, 4)  # samples before each of three hops, then before the close
+    k = 0
+    with RunLog(path, source="sim") as log:
+        for hop, n in enumerate(counts):
+            for _ in range(n):
+                assert log.sample(0.002 * k, 0.01, 0.3, m.VALVE_SUPPLY, hop, k)
+                k += 1
+            if hop < 3:
+                size = path.stat().st_size
+                log.hop({"index": hop})
+                assert path.stat().st_size > size, f"hop {hop}: its samples are not on disk"
+    meta = pq.ParquetFile(path).metadata
+    assert [meta.row_group(i).num_rows for i in range(meta.num_row_groups)] == list(counts)
+    samples = read_log(path)[0]
+    np.testing.assert_array_equal(samples["seq"], np.arange(sum(counts)))
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_a_log_drops_a_sample_at_a_repeated_or_earlier_time(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"run{suffix}"
+    with RunLog(path, source="sim") as log:
+        assert log.sample(1.0, 0.01, 0.3, m.VALVE_SUPPLY, 0, 0)
+        assert not log.sample(1.0, 0.02, 0.4, m.VALVE_EXHAUST, 0, 1)  # the same time again
+        assert not log.sample(0.998, 0.02, 0.4, m.VALVE_EXHAUST, 0, 2)  # an earlier one
+        assert log.sample(1.002, 0.03, 0.5, m.VALVE_CLOSED, 0, 3)
+        assert log.n_samples == 2
+    samples = read_log(path)[0]
+    np.testing.assert_array_equal(samples["t_s"], [1.0, 1.002])
+    np.testing.assert_array_equal(samples["seq"], [0, 3])
 
 
 def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law(tmp_path: Path) -> None:

@@ -369,6 +369,42 @@ def test_gradient_methods_train_wider_nets(small_data: neural.TrainingData, meth
     assert model.metrics["rmse_test"] < float(np.std(small_data.y))
 
 
+@pytest.mark.parametrize(
+    ("method", "options", "seed"),
+    [("adam", {"learning_rate": 0.1, "batch_size": 16}, 1), ("lbfgs", {"hidden": (8,)}, 3)],
+)
+def test_gradient_methods_keep_the_best_validation_epoch(
+    small_data: neural.TrainingData, method: str, options: dict, seed: int
+) -> None:
+    """Adam and L-BFGS, like LM, return the weights of the epoch of least validation error, not
+    the last epoch's: on 20 runs a high learning rate (Adam) or L-BFGS's full steps overfit, the
+    validation error rises for `max_fail` epochs and training stops. The metrics (the history's
+    validation MSE is of the scaled output) and the net's own predictions on the validation runs
+    are those of the best epoch."""
+    from safetensors.numpy import load
+
+    keep = np.isin(small_data.run, np.unique(small_data.run)[:20])
+    data = _changed(small_data, x=small_data.x[keep], y=small_data.y[keep], run=small_data.run[keep])
+    settings = TrainSettings(method=method, epochs=40, seed=seed, **options)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: on a loaded machine more threads only contend
+    try:
+        model = neural.train(data, settings, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    vals = [h["val_mse"] for h in model.history]
+    best = int(np.argmin(vals))
+    assert model.metrics["stop_reason"] == "max_fail", vals
+    assert len(vals) == best + 1 + settings.max_fail
+    assert vals[-1] > 1.05 * vals[best], "the validation error did not rise: the test shows nothing"
+    y_std = float(load(model.network.to_bytes())["output_std"][0])
+    assert model.metrics["rmse_validation"] == pytest.approx(np.sqrt(vals[best]) * y_std, rel=1e-12)
+    _, val_m, _ = split_by_run(data.run, settings.split, settings.seed)
+    predicted = model.network.predict(data.x[val_m])
+    rmse = float(np.sqrt(np.mean((predicted - data.y[val_m]) ** 2)))
+    assert rmse == pytest.approx(np.sqrt(vals[best]) * y_std, rel=1e-12)
+
+
 def test_bad_settings_are_named(small_data: neural.TrainingData) -> None:
     for settings, name in [
         (TrainSettings(method="sgd"), "method"),
@@ -468,6 +504,52 @@ def test_saved_net_gives_the_same_outputs_in_python_and_rust(small_model: neural
     assert meta["inputs"] == "apex_m,apex_change_m,target_apex_m"
     assert meta["params_hash"] == neural.params_hash(hopper.Params.default())
     assert json.loads(meta["training"])["method"] == "lm"
+
+
+def test_a_trained_net_keeps_its_float64_weights(
+    small_data: neural.TrainingData, monkeypatch: pytest.MonkeyPatch, tmp_path
+) -> None:
+    """The file holds the weights as trained, in float64 (not rounded to float32): the saved
+    tensors equal the trained ones bit for bit, `predict` matches the float64 forward pass of
+    the trained weights to rounding, and its RMSE on each split is the one the metrics give."""
+    import struct
+
+    from safetensors.numpy import load
+
+    from hopper.neural import trainer
+
+    trained: list[list[tuple[torch.Tensor, torch.Tensor]]] = []
+    to_network = trainer._to_network
+
+    def spy(weights: list[tuple[torch.Tensor, torch.Tensor]], *args: object) -> neural.Network:
+        trained.append([(w.clone(), b.clone()) for w, b in weights])
+        return to_network(weights, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(trainer, "_to_network", spy)
+    settings = TrainSettings(epochs=3, seed=2)
+    model = neural.train(small_data, settings, progress=False)
+    (weights,) = trained
+    path = tmp_path / "net.safetensors"
+    model.save(path)
+    data = path.read_bytes()
+    (length,) = struct.unpack_from("<Q", data)
+    header = json.loads(data[8 : 8 + length])
+    assert {v["dtype"] for k, v in header.items() if k != "__metadata__"} == {"F64"}
+    tensors = load(data)
+    for i, (w, b) in enumerate(weights):
+        assert w.dtype == b.dtype == torch.float64
+        np.testing.assert_array_equal(tensors[f"layers.{i}.weight"], w.numpy())
+        np.testing.assert_array_equal(tensors[f"layers.{i}.bias"], b.numpy())
+    x = small_data.x
+    scaled = torch.from_numpy((x - tensors["input_mean"]) / tensors["input_std"])
+    with torch.no_grad():
+        out = lm.forward(weights, scaled).numpy()
+    expected = tensors["output_mean"][0] + tensors["output_std"][0] * out
+    np.testing.assert_allclose(model.network.predict(x), expected, rtol=0, atol=1e-12)
+    masks = split_by_run(small_data.run, settings.split, settings.seed)
+    for name, mask in zip(("train", "validation", "test"), masks, strict=True):
+        rmse = float(np.sqrt(np.mean((model.network.predict(x[mask]) - small_data.y[mask]) ** 2)))
+        assert rmse == pytest.approx(model.metrics[f"rmse_{name}"], rel=1e-12), name
 
 
 def test_corrupt_or_mismatched_files_give_a_clear_error(small_model: neural.Network, tmp_path) -> None:

@@ -3,6 +3,7 @@ rejection of garbled, truncated and random input."""
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from protocol_reference import MESSAGES, crc16, pack_message, unpack_message
 from protocol_reference import encode_frame as reference_encode
 
 from hopper import _core
+from hopper.hil import messages as m
+from hopper.hil.driver import DeviceConfig
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 
@@ -138,3 +141,19 @@ def test_bad_message_payloads_are_rejected_with_the_field_named() -> None:
 def test_codec_arguments_out_of_range_are_value_errors_naming_them(call, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_micro_units_clamp_to_the_wire_range_and_never_read_back_as_missing() -> None:
+    """A finite value beyond the 32-bit range of micro-units goes out as the nearest one on the wire:
+    never as MISSING (read back as NaN, "unknown"), which is reserved for a NaN."""
+    lowest = m.MISSING_I32 + 1
+    assert m.to_micro(-1e4) == m.to_micro(-2147.483648) == m.to_micro(-1e300) == lowest
+    assert m.to_micro(1e4) == m.to_micro(1e300) == 2**31 - 1
+    assert m.from_micro(m.to_micro(-1e4)) == m.from_micro(m.to_micro(-2147.483647)) == -2147.483647
+    assert m.to_micro(math.nan) == m.MISSING_I32 and math.isnan(m.from_micro(m.MISSING_I32))
+    # A command and a configuration with such values encode, and decode as the clamped values.
+    payload = _core.encode_message(m.COMMAND, {"hop_index": 0, "control": m.to_micro(-1e4), "setpoint_um": 0})
+    assert _core.decode_message(m.COMMAND, payload)["control"] == lowest
+    fields = DeviceConfig(limits=(-1e4, 1e4)).fields()
+    assert (fields["control_min"], fields["control_max"]) == (lowest, 2**31 - 1)
+    assert _core.decode_message(m.CONFIGURE, _core.encode_message(m.CONFIGURE, fields)) == fields
