@@ -297,6 +297,52 @@ mod tests {
     }
 
     #[test]
+    fn pid_derivative_damps_a_rise_on_either_sign() {
+        // u = u0 + s (Kp e + Ki sum e - Kd (H_i - H_{i-1})): the second hop rose 5 cm.
+        for sign in [1.0, -1.0] {
+            let mut c = controller(
+                Law::Pid {
+                    kp: 1.0,
+                    ki: 0.5,
+                    kd: 2.0,
+                    windup: Windup::Clamp,
+                },
+                sign,
+            );
+            c.update(0.2, 0.1);
+            let expected = 0.5 + sign * (1.0 * 0.05 + 0.5 * (0.1 + 0.05) - 2.0 * 0.05);
+            let u = c.update(0.2, 0.15);
+            assert!((u - expected).abs() < 1e-15, "sign {sign}: {u} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn anti_windup_holds_the_integral_at_the_lower_limit_too() {
+        // Far above the set-point the law heads below its lower limit: the clamped integral stops
+        // at the last sum that kept it inside (-0.4: u = 0.5 - 0.02 - 0.4), the other winds on.
+        let law = |windup| Law::Pid {
+            kp: 0.1,
+            ki: 1.0,
+            kd: 0.0,
+            windup,
+        };
+        let mut clamped = controller(law(Windup::Clamp), 1.0);
+        let mut wound = controller(law(Windup::None), 1.0);
+        let mut low = f64::NAN;
+        for _ in 0..20 {
+            low = clamped.update(0.2, 0.4);
+            wound.update(0.2, 0.4);
+        }
+        assert!((low - 0.08).abs() < 1e-12, "{low}");
+        assert!((clamped.integral() + 0.4).abs() < 1e-12, "{}", clamped.integral());
+        assert!(wound.integral() < -3.9);
+        // Back below the target, the clamped law rises at once (0.5 + 0.01 - 0.3); the wound one
+        // stays at 0.
+        assert!((clamped.update(0.2, 0.1) - 0.21).abs() < 1e-12);
+        assert_eq!(wound.update(0.2, 0.1), 0.0);
+    }
+
+    #[test]
     fn bad_gains_are_rejected() {
         let pid = |kp: f64, ki: f64, kd: f64| Law::Pid {
             kp,

@@ -56,8 +56,12 @@ mod tests {
         let h2 = [0.1, 0.2, 0.2, 0.25, 0.2, 0.2, 0.2, 0.2];
         assert_eq!(settling_hop(&h2, &sp, 0, Band::default()), Some(5));
         assert_eq!(settling_hop(&[0.1, 0.1], &sp, 0, Band::default()), None);
-        // The absolute floor: +-1 cm around a low set-point.
-        assert!(Band::default().contains(0.105, 0.1));
+        // The wider of the two: +-1 cm around a low set-point (5 % would be 5 mm), +-5 % around
+        // a high one (2 cm at 0.4 m).
+        assert!(Band::default().contains(0.109, 0.1));
+        assert!(Band::default().contains(0.091, 0.1));
         assert!(!Band::default().contains(0.115, 0.1));
+        assert!(Band::default().contains(0.418, 0.4));
+        assert!(!Band::default().contains(0.421, 0.4));
     }
 }

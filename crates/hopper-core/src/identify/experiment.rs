@@ -118,7 +118,11 @@ pub fn record_experiment(
                     format!("the drop height must be positive, got {height_m}"),
                 ));
             }
-            (manual_options(1e-8, *height_m, None), Valve::Closed, None)
+            (
+                manual_options(1e-8, *height_m, None, duration_s),
+                Valve::Closed,
+                None,
+            )
         }
         Experiment::Hops { controls } => {
             if controls.is_empty() || controls.iter().any(|c| !c.is_finite()) {
@@ -135,7 +139,11 @@ pub fn record_experiment(
                 min_stroke_m: f64::INFINITY,
                 resolution_m: sensors.encoder_resolution_m,
             };
-            (manual_options(1e-8, 0.0, None), Valve::Exhaust, Some(law))
+            (
+                manual_options(1e-8, 0.0, None, duration_s),
+                Valve::Exhaust,
+                Some(law),
+            )
         }
     };
     let mut sim = Simulation::new(params, options)?;

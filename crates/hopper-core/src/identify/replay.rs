@@ -101,11 +101,19 @@ pub(crate) fn advance_through(sim: &mut Simulation, t_s: f64) -> Result<()> {
     }
 }
 
-/// Options of a simulation whose valve the caller drives: no hop-cycle commands, no timeout.
+/// Steps a manual run may take per second it simulates: ten times the densest sampling
+/// (1e5 Hz, a step cut at every sample), so that a run whose steps collapse ends with
+/// `TooManySteps` in seconds instead of running for hours.
+pub(crate) const MANUAL_STEPS_PER_S: f64 = 1e6;
+
+/// Options of a simulation whose valve the caller drives for `duration_s`: no hop-cycle
+/// commands, no timeout, a step budget in proportion to the duration (a hop of a manual run
+/// may last the whole run: a robot at rest never reaches an apex).
 pub(crate) fn manual_options(
     rtol: f64,
     initial_foot_height_m: f64,
     initial_stroke_m: Option<f64>,
+    duration_s: f64,
 ) -> RunOptions {
     RunOptions {
         timing: Timing::Closed,
@@ -113,7 +121,7 @@ pub(crate) fn manual_options(
         initial_foot_height_m,
         initial_stroke_m,
         hop_timeout_s: 1e9,
-        max_steps_per_hop: u64::MAX,
+        max_steps_per_hop: (MANUAL_STEPS_PER_S * (duration_s.max(0.0) + 1.0)) as u64,
         ..RunOptions::default()
     }
 }
@@ -121,7 +129,16 @@ pub(crate) fn manual_options(
 /// The model's state at every sample time of `spec`, driven by its valve schedule.
 pub fn replay(params: &Params, spec: &ReplaySpec) -> Result<Vec<[f64; STATE_LEN]>> {
     spec.validate()?;
-    let options = manual_options(spec.rtol, spec.initial_foot_height_m, spec.initial_stroke_m);
+    let last = |times: &mut dyn Iterator<Item = f64>| times.fold(0.0, f64::max);
+    let duration_s = last(&mut spec.valve_steps.iter().map(|s| s.t_s))
+        .max(last(&mut spec.restarts.iter().map(|r| r.t_s)))
+        .max(last(&mut spec.sample_times_s.iter().copied()));
+    let options = manual_options(
+        spec.rtol,
+        spec.initial_foot_height_m,
+        spec.initial_stroke_m,
+        duration_s,
+    );
     let mut sim = Simulation::new(params, options)?;
     sim.set_valve_now(spec.initial_valve)?;
     sim.set_probe_times(spec.sample_times_s.clone())?;
@@ -203,6 +220,17 @@ mod tests {
     use super::*;
     use crate::model::BODY_Y;
     use crate::sim::{simulate, RunOptions, Timing};
+
+    #[test]
+    fn a_manual_run_has_a_step_budget_in_proportion_to_its_length() {
+        // Finite, so that a run whose steps collapse fails instead of running for hours.
+        let budget = |duration_s| manual_options(1e-8, 0.0, None, duration_s).max_steps_per_hop;
+        assert_eq!(budget(0.0), 1_000_000);
+        assert_eq!(budget(3.0), 4_000_000);
+        assert_eq!(budget(MAX_REPLAY_S), 86_401_000_000);
+        // The densest sampling cuts a step at every sample: a tenth of the budget.
+        assert!(budget(10.0) as f64 >= 10.0 * 1e5 * 10.0);
+    }
 
     /// A closed-valve replay with no restarts is the drop test of the hop cycle.
     #[test]

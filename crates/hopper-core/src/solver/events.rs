@@ -138,4 +138,22 @@ mod tests {
         );
         assert!((found.unwrap() - 0.2).abs() < 1e-11);
     }
+
+    #[test]
+    fn picks_the_earliest_of_two_guards_crossing_between_the_same_samples() {
+        // Both roots lie between the samples at 0.5 and 0.75, in either order of the guards.
+        for (first, second) in [(0, 1), (1, 0)] {
+            let found = locate_first::<3, _>(
+                |th, out| {
+                    out[first] = th - 0.55;
+                    out[second] = th - 0.7;
+                    out[2] = -1.0;
+                },
+                4,
+                1e-12,
+            );
+            let root = found.unwrap();
+            assert!((root - 0.55).abs() < 1e-11, "guards {first}, {second}: {root}");
+        }
+    }
 }
