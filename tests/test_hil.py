@@ -531,6 +531,35 @@ def test_a_log_drops_a_sample_at_a_repeated_or_earlier_time(tmp_path: Path, suff
     np.testing.assert_array_equal(samples["seq"], [0, 3])
 
 
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_a_ctrl_c_while_a_row_is_written_is_held_until_it_is_counted(
+    tmp_path: Path, suffix: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A Ctrl-C that arrives after a row reached the file but before the log counted it would
+    # leave an interrupted run's summary a row short of its log: the log holds it until then.
+    from hopper.hil import log as log_module
+
+    real_add = log_module._Table.add
+
+    def add_then_ctrl_c(table: Any, row: tuple[Any, ...]) -> None:
+        real_add(table, row)
+        signal.raise_signal(signal.SIGINT)
+
+    path = tmp_path / f"run{suffix}"
+    with RunLog(path, source="sim") as log:
+        monkeypatch.setattr(log_module._Table, "add", add_then_ctrl_c)
+        with pytest.raises(KeyboardInterrupt):
+            log.sample(1.0, 0.01, 0.3, m.VALVE_SUPPLY, 0, 0)
+        assert log.n_samples == 1
+        with pytest.raises(KeyboardInterrupt):
+            log.hop({"index": 0, "control": 0.13})
+        assert log.n_hops == 1
+        monkeypatch.undo()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    samples, hops, _ = read_log(path)
+    assert samples["t_s"].size == 1 and hops["index"].size == 1
+
+
 def test_the_sim_plant_with_a_stepped_law_is_simulate_with_the_builtin_law(tmp_path: Path) -> None:
     from hopper.control import PD, Sensors
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import csv
 import math
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -76,6 +80,27 @@ class _Table:
             self.csv_file = None
 
 
+@contextmanager
+def _ctrl_c_held() -> Iterator[None]:
+    """Holds a Ctrl-C until the block is done, so that a row written is a row counted (the
+    summary of an interrupted run takes its counts from the log). Only where Python's own
+    handler raises `KeyboardInterrupt` in the main thread; anywhere else, the block runs as is."""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+    held: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, _frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if held:
+        raise KeyboardInterrupt
+
+
 class RunLog:
     """Writes a run log: `sample(...)` per telemetry sample, `hop(record)` per apex. CSV is
     flushed per line; Parquet writes a row group at each hop (and on close). Use as a context
@@ -98,17 +123,19 @@ class RunLog:
         the row was kept."""
         if not t_s > self._last_t:
             return False
-        self._last_t = t_s
-        self._samples.add((t_s, stroke_m, body_height_m, valve, hop, seq))
-        self.n_samples += 1
+        with _ctrl_c_held():
+            self._last_t = t_s
+            self._samples.add((t_s, stroke_m, body_height_m, valve, hop, seq))
+            self.n_samples += 1
         return True
 
     def hop(self, record: dict[str, Any]) -> None:
         """One hop row from a record with the HOP_COLUMNS keys (missing: NaN)."""
-        self._hops.add(tuple(record.get(c, math.nan) for c in HOP_COLUMNS))
-        self.n_hops += 1
-        self._samples.flush()
-        self._hops.flush()
+        with _ctrl_c_held():
+            self._hops.add(tuple(record.get(c, math.nan) for c in HOP_COLUMNS))
+            self.n_hops += 1
+            self._samples.flush()
+            self._hops.flush()
 
     def close(self) -> None:
         self._samples.close()
