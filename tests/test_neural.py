@@ -232,6 +232,21 @@ def test_lm_stops_at_once_on_a_vanishing_gradient() -> None:
     assert free.stop_reason != "min_grad" and free.history
 
 
+def test_lm_min_grad_is_on_the_gradient_of_the_mean_squared_error() -> None:
+    """trainlm's gradient is that of the MSE, 2 J^T e / n: the stop must not depend on how many
+    samples the error is summed over."""
+    start = _net([2, 3, 1], 4)
+    g = torch.Generator().manual_seed(8)
+    x = torch.rand(500, 2, dtype=torch.float64, generator=g) * 4 - 2
+    t = torch.sin(x[:, 0]) * x[:, 1]
+    y, j = lm.jacobian(start, x)
+    gradient = 2.0 * float(torch.linalg.vector_norm(j.T @ (y - t))) / x.shape[0]
+    above = lm.LMSettings(epochs=5, chunk=64, min_grad=1.01 * gradient)
+    assert lm.levenberg_marquardt(start, x, t, settings=above).stop_reason == "min_grad"
+    below = lm.LMSettings(epochs=5, chunk=64, min_grad=0.99 * gradient)
+    assert lm.levenberg_marquardt(start, x, t, settings=below).history
+
+
 def test_lm_stops_when_mu_passes_mu_max_with_the_weights_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
     """All weights 0 and targets +-1 of zero sum: J^T e is exactly 0 (a stationary point, MSE 1),
     so every step is 0 and none lowers the error. With min_grad = 0 that does not stop training:
@@ -710,6 +725,55 @@ def test_no_steady_offset_on_a_mismatched_plant(mode: str) -> None:
         control_variable="duty",
     ).hops
     assert abs(h["apex_foot_height_m"][-1] - 0.15) < 2e-3
+
+
+def test_a_dataset_randomises_the_sliding_friction_only_while_it_stays_below_the_static() -> None:
+    # default: static 4 N, sliding 3 N. At +-10 % the ranges stay apart (3.6 > 3.3 N), at +-20 %
+    # they would overlap (3.2 < 3.6 N): the sliding friction is then left at its value.
+    assert "dynamic_friction_n" in neural.dataset_spec(2, randomise=0.1)["random"]
+    wide = neural.dataset_spec(2, randomise=0.2)["random"]
+    assert "dynamic_friction_n" not in wide and "static_friction_n" in wide
+
+
+def test_the_hold_control_keeps_each_apex_height() -> None:
+    # The control that holds an apex, interpolated on the one-hop map's crossing with the
+    # diagonal: one hop with it from that apex comes back to it (to 1e-6 m on the default robot).
+    from hopper.neural.evaluate import _hold_and_reach
+
+    heights = np.linspace(0.05, 0.22, 9)
+    params = hopper.Params.default()
+    hold, _, _ = _hold_and_reach(params, heights, "duty")
+    held = np.isfinite(hold)
+    assert held.sum() >= 8
+    runs = hopper.simulate_many(
+        [params] * int(held.sum()),
+        hops=1,
+        control=hold[held][:, None],
+        control_variable="duty",
+        initial_foot_height_m=heights[held].tolist(),
+    )
+    reached = np.array([r.hops["apex_foot_height_m"][0] for r in runs])
+    np.testing.assert_allclose(reached, heights[held], atol=1e-5)
+
+
+def test_closed_loop_error_is_the_reached_apex_minus_the_target(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hopper.control import control_limits
+    from hopper.neural.evaluate import closed_loop_error
+
+    # A net that always pressurises at the top of the range (the lowest apex): it falls short.
+    params = hopper.Params.default()
+    net = neural.Network.load("default-stroke")
+    top = control_limits(params, "stroke")[1]
+    monkeypatch.setattr(net, "predict", lambda values: np.full(len(values["apex_m"]), top))
+    targets = np.array([0.165, 0.17, 0.175])  # one hop from 0.15 m reaches 0.161-0.178 m
+    error = closed_loop_error(net, params, starts_m=[0.15], targets_m=targets).error_m[0]
+    reached = hopper.simulate(params, hops=1, control=top, initial_foot_height_m=0.15).hops[
+        "apex_foot_height_m"
+    ]
+    inside = np.isfinite(error)
+    assert inside.all()
+    np.testing.assert_allclose(error[inside], reached[0] - targets[inside], atol=1e-9)
+    assert (error[inside] < 0).all()
 
 
 def test_closed_loop_error_of_the_shipped_net_is_small() -> None:
