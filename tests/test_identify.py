@@ -62,8 +62,17 @@ def test_a_fit_prints_as_its_values_and_cost_not_its_arrays(drop_log) -> None:
     assert f"cost {result.start_cost:.4g} -> {result.cost:.4g}" in text and "leg_mass_kg" not in text
 
 
-def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(drop_log, hops_log) -> None:
-    result = identify([drop_log, hops_log], FREE, START)
+@pytest.fixture(scope="module")
+def drop_and_hops_fit(drop_log: RunLog, hops_log: RunLog) -> Identification:
+    """The six-parameter fit of a drop test and open-loop hops together (about 10 s): shared by
+    the tests of its values and of its standard errors."""
+    return identify([drop_log, hops_log], FREE, START)
+
+
+def test_drop_and_hops_recover_the_identifiable_parameters_within_5_percent(
+    drop_and_hops_fit: Identification,
+) -> None:
+    result = drop_and_hops_fit
     errors = _errors(result)
     flagged = dict(zip(result.free, result.identifiable, strict=True))
     for name in ("dynamic_friction_n", "stop_damping_n_s_m", "ground_damping_n_s_m", "ground_stiffness_n_m"):
@@ -878,3 +887,182 @@ def test_a_setting_a_replay_does_not_use_is_not_fitted(name: str) -> None:
     with pytest.raises(hopper.ParameterError, match="a replay of logged valve commands does not use") as info:
         identify([log], [name], hopper.Params.default())
     assert info.value.name == "free"
+
+
+# Standard errors, the Jacobian and the options that reach the fit (mutation-testing survivors).
+
+
+def test_the_standard_errors_cover_the_truth_of_a_drop_and_hops_fit(
+    drop_and_hops_fit: Identification,
+) -> None:
+    """Every identifiable parameter lies within 4 standard errors (in the parameter's own units,
+    not the fit's scaled ones) of the plant's value."""
+    result = drop_and_hops_fit
+    assert sum(result.identifiable) >= 4
+    for name, value, se, ok in zip(
+        result.free, result.values, result.std_errors, result.identifiable, strict=True
+    ):
+        if ok:
+            truth = float(getattr(TRUTH, name))
+            assert abs(value - truth) < 4.0 * se, (
+                f"{name}: {value:.6g} is {abs(value - truth) / se:.1f} se off"
+            )
+
+
+def test_the_standard_error_does_not_depend_on_the_start_value() -> None:
+    """The fit works on parameters scaled by their start values; its standard error, reported in
+    the parameter's units, must not change with a start 10 times larger (in scaled units it would
+    be 10 times smaller)."""
+    log = record_log(START.replace(ground_damping_n_s_m=87.5), "drop", seed=3, duration_s=1.5)
+    near, far = (
+        identify([log], ["ground_damping_n_s_m"], START.replace(ground_damping_n_s_m=start))
+        for start in (62.5, 625.0)
+    )
+    np.testing.assert_allclose(far.values, near.values, rtol=1e-3)
+    np.testing.assert_allclose(far.std_errors, near.std_errors, rtol=0.05)
+    assert 0.5 < near.std_errors[0] < 20.0, near.std_errors  # units of N s/m, not of the start value
+
+
+def _channels(*sizes: int) -> list:
+    from hopper.identify.fit import Channel
+
+    return [Channel(f"c{k}", 0, np.arange(n), np.zeros(n), 1.0) for k, n in enumerate(sizes)]
+
+
+def test_the_covariance_inflates_each_channel_for_its_lag_one_autocorrelation() -> None:
+    """f = (1 + rho)/(1 - rho): about 3 for residuals of an AR(1) process with rho = 0.5, 1 for
+    white ones (and for negatively correlated ones, never below 1)."""
+    from hopper.identify.fit import _covariance
+
+    rng = np.random.default_rng(7)
+    m = 20000
+    J = rng.normal(size=(m, 1))
+    white = rng.normal(size=m)
+    ar = np.empty(m)
+    ar[0] = white[0]
+    for k in range(1, m):
+        ar[k] = 0.5 * ar[k - 1] + np.sqrt(1.0 - 0.25) * white[k]
+
+    def plain(r: np.ndarray) -> float:  # s^2 (J'J)^-1, no inflation
+        return float(np.mean(r**2) * m / (m - 1) / (J[:, 0] @ J[:, 0]))
+
+    correlated = _covariance(J, ar, _channels(m))[0][0, 0] / plain(ar)
+    rho = float(ar[:-1] @ ar[1:] / (ar @ ar))
+    assert rho == pytest.approx(0.5, abs=0.03)
+    assert correlated == pytest.approx((1.0 + rho) / (1.0 - rho), rel=1e-9)
+    assert 2.6 < correlated < 3.4
+    assert _covariance(J, white, _channels(m))[0][0, 0] / plain(white) == pytest.approx(1.0, abs=0.05)
+    alternating = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)
+    assert _covariance(J, alternating, _channels(m))[0][0, 0] == pytest.approx(plain(alternating), rel=1e-12)
+
+
+def test_the_covariance_is_the_sandwich_of_each_channels_noise() -> None:
+    """Two channels, each informing one parameter, with residual variances 4 and 1 (alternating
+    signs: no inflation): the variances are each channel's s^2 / (J_c'J_c), not (J'J)^-1."""
+    from hopper.identify.fit import _covariance
+
+    rng = np.random.default_rng(3)
+    m = 400
+    J = np.zeros((2 * m, 2))
+    J[:m, 0] = rng.normal(size=m)
+    J[m:, 1] = 3.0 * rng.normal(size=m)
+    signs = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)
+    r = np.concatenate([2.0 * signs, signs])
+    cov, sv = _covariance(J, r, _channels(m, m))
+    dof = 2 * m / (2 * m - 2)
+    expected = np.diag([4.0 * dof / (J[:m, 0] @ J[:m, 0]), 1.0 * dof / (J[m:, 1] @ J[m:, 1])])
+    np.testing.assert_allclose(cov, expected, rtol=1e-10, atol=1e-15)
+    # Residuals twice as large: four times the variance.
+    np.testing.assert_allclose(_covariance(J, 2.0 * r, _channels(m, m))[0], 4.0 * expected, rtol=1e-10)
+    np.testing.assert_allclose(sv, [1.0, 1.0])
+
+
+def test_a_parameter_pushed_against_its_upper_bound_is_not_identifiable() -> None:
+    """The plant's valve port is twice the start's: with the port fixed, the discharge
+    coefficient would need 1.64, above its physical maximum of 1 (which lies within 10 times the
+    start value, so the fit keeps it as a bound). It ends there, flagged, even with a lax
+    max_rse."""
+    plant = START.replace(valve_port_area_m2=2.0 * START.valve_port_area_m2)
+    log = record_log(plant, "hops", seed=7, duration_s=2.0)
+    result = identify([log], ["discharge_coefficient"], START, max_rse=10.0)
+    assert result.values[0] == pytest.approx(1.0, abs=1e-9)
+    assert result.identifiable == [False]
+    assert result.reasons == ["at a bound of its physical range"]
+    assert "n/a" in result.table().splitlines()[1]
+
+
+def _objective_of(log: RunLog, start: hopper.Params, free: list[str], restarts: bool = True):  # type: ignore[no-untyped-def]
+    from hopper.identify.fit import _bounds, _Objective
+
+    scale = np.array([abs(float(getattr(start, n))) for n in free])
+    lo, hi = _bounds(free, scale)
+    obj = _Objective([Replayer(log, start, restarts=restarts)], start, free, scale)
+    return obj, np.ones(len(free)), lo, hi
+
+
+def test_the_jacobian_differences_backwards_where_the_forward_step_breaks_a_relation(
+    short_log: RunLog,
+) -> None:
+    """Dynamic friction equal to static: the forward step is an invalid set, so that column is
+    the backward difference (f(x) - f(x - h)) / h, with its sign, and the others stay forward."""
+    from hopper.identify.fit import FD_STEP
+
+    start = START.replace(dynamic_friction_n=float(START.static_friction_n))
+    free = ["dynamic_friction_n", "stop_damping_n_s_m"]
+    obj, x, lo, hi = _objective_of(short_log, start, free)
+    J = obj.jac(x, lo, hi)
+    assert obj.one_sided == {0}
+    base = obj.fun(x)
+    back = obj.evaluate([x - FD_STEP * np.eye(2)[0]])[0]
+    forward = obj.evaluate([x + FD_STEP * np.eye(2)[1]])[0]
+    backward_column = (base - back) / FD_STEP
+    assert np.linalg.norm(backward_column) > 1.0, "the drop's residuals must depend on dynamic friction"
+    np.testing.assert_allclose(J[:, 0], backward_column, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(J[:, 1], (forward - base) / FD_STEP, rtol=1e-12, atol=1e-9)
+
+
+def test_a_drops_release_height_error_reaches_the_covariance(short_log: RunLog) -> None:
+    """With no apex restarts, a drop's only restart-state uncertainty is its release height:
+    moved by its standard error, the replay changes, and so the covariance it adds is positive."""
+    from hopper.identify.fit import _restart_covariance
+
+    obj, x, lo, hi = _objective_of(short_log, START, ["ground_damping_n_s_m"], restarts=False)
+    seg = obj.replayers[0].segments
+    assert seg.restart_times_s.size == 0 and seg.initial_sigma_m > 0.0
+    r = obj.fun(x)
+    cov = _restart_covariance(obj, x, obj.jac(x, lo, hi), r)
+    assert cov.shape == (1, 1) and cov[0, 0] > 0.0
+
+
+def test_the_lowpass_starts_at_the_first_sample() -> None:
+    from hopper.identify.replay import lowpass
+
+    np.testing.assert_allclose(lowpass(np.full(10, 0.3), 0.2), 0.3, rtol=1e-12)
+    x = np.array([[1.0, 1.0, 2.0], [-0.5, 0.0, 0.0]])
+    expected = np.empty_like(x)
+    expected[:, 0] = x[:, 0]
+    for k in range(1, 3):
+        expected[:, k] = expected[:, k - 1] + 0.2 * (x[:, k] - expected[:, k - 1])
+    np.testing.assert_allclose(lowpass(x, 0.2), expected, rtol=1e-12)
+
+
+def test_the_cli_passes_the_ir_cutoff_and_max_rse_to_the_fit(tmp_path, monkeypatch) -> None:
+    import hopper.identify.fit as fit_module
+    from hopper.cli import main
+
+    real = fit_module.identify
+    seen: list[dict] = []
+
+    def spy(*args, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(kwargs)
+        return real(*args, **{**kwargs, "max_nfev": 2, "horizons": (1.0,)})
+
+    monkeypatch.setattr(fit_module, "identify", spy)
+    log = tmp_path / "drop.csv"
+    record_log(START, "drop", seed=1, duration_s=0.5, path=log)
+    out = tmp_path / "f.toml"
+    args = ["identify", str(log), "--free", "dynamic_friction_n", "--out", str(out)]
+    assert main([*args, "--ir-cutoff-hz", "0", "--max-rse", "0.5"]) == 0
+    assert len(seen) == 1
+    assert seen[0]["ir_cutoff_hz"] == 0.0 and seen[0]["max_rse"] == 0.5, seen[0]
+    assert out.exists()
