@@ -229,3 +229,40 @@ def test_a_broken_pipe_that_is_not_stdout_is_an_error(monkeypatch, capsys) -> No
     monkeypatch.setattr(cli, "cmd_params", broken)
     assert cli.main(["params"]) == 2
     assert "Broken pipe (a socket)" in capsys.readouterr().err
+
+
+def test_simulate_passes_its_height_and_tolerance_on(capsys: pytest.CaptureFixture[str]) -> None:
+    import math
+
+    from hopper.cli import main
+
+    args = ["simulate", "--hops", "3", "--control", "0.13", "--height", "0.1", "--rtol", "1e-4", "--json"]
+    assert main(args) == 0
+    data = json.loads(capsys.readouterr().out)
+    p = hopper.Params.default()
+    want = hopper.simulate(p, hops=3, control=0.13, initial_foot_height_m=0.1, rtol=1e-4)
+    assert data["status"] == want.status == "completed"
+    assert sorted(data["hops"]) == sorted(want.hops)
+    for name, values in want.hops.items():
+        expected = [None if isinstance(v, float) and math.isnan(v) else v for v in values.tolist()]
+        assert data["hops"][name] == expected, name
+    # Both options change the hops: a command that dropped either would print other numbers.
+    for other in ({"rtol": 1e-4}, {"initial_foot_height_m": 0.1}):
+        hops = hopper.simulate(p, hops=3, control=0.13, **other).hops["apex_foot_height_m"].tolist()
+        assert hops != data["hops"]["apex_foot_height_m"], other
+
+
+def test_dataset_stores_its_seed_and_randomisation(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hopper import neural
+    from hopper.cli import main
+
+    out = tmp_path / "D"
+    args = ["dataset", "--runs", "2", "--hops", "2", "--seed", "5", "--randomise", "0.1", "--out", str(out)]
+    assert main([*args, "--threads", "1", "--quiet", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["runs"] == 2 and summary["hops"] == 4
+    stored = json.loads((out / "_spec.json").read_text())["spec"]
+    want = neural.dataset_spec(2, hops=2, seed=5, randomise=0.1)
+    assert stored["seed"] == 5
+    assert stored["random"] == want["random"] and stored["random"], "domain randomisation of +-10 %"
+    assert {r["width"] for r in stored["random"].values()} == {0.1}

@@ -550,3 +550,42 @@ def test_the_gil_probe_tells_a_call_that_holds_it() -> None:
     ticks, seconds = _ticks_during(_long_call("held"))
     assert seconds > 0.3, "the run is long enough to tell"
     assert ticks < 10, (ticks, seconds)
+
+
+def test_the_table_prints_each_column_under_its_heading() -> None:
+    p = hopper.Params.default()
+    stroke = hopper.simulate(p, hops=3, control=0.13)
+    law = hopper.control.PID(setpoint=0.15, kp=3.0, ki=2.0, initial=0.8)
+    duty = hopper.simulate(p, hops=3, control=law, control_variable="duty")
+    columns = [
+        ("hop", 0, 1.0),
+        ("control", 4, 1.0),
+        ("apex_time_s", 4, 1.0),
+        ("apex_foot_height_m", 4, 1.0),
+        ("apex_body_height_m", 4, 1.0),
+        ("min_stroke_m", 4, 1.0),
+        ("peak_pressure_pa", 1, 1e3),  # printed in kPa
+    ]
+    heights = ["apex t [s]", "foot [m]", "body [m]", "min x [m]", "P max [kPa]"]
+    for res, headings in (
+        (stroke, ["hop", "control", *heights]),
+        (duty, ["hop", "control", "set [m]", *heights]),
+    ):
+        header, *rows = res.table().splitlines()
+        assert header.split() == " ".join(headings).split()
+        assert len(rows) == res.n_hops == 3
+        cells = np.array([[float(cell) for cell in row.split()] for row in rows])
+        expected = list(columns)
+        if "set [m]" in headings:
+            expected.insert(2, ("setpoint_m", 3, 1.0))
+        assert cells.shape == (3, len(expected))
+        for j, (name, decimals, unit) in enumerate(expected):
+            printed = [float(f"{v / unit:.{decimals}f}") for v in res.hops[name]]
+            np.testing.assert_array_equal(cells[:, j], printed, err_msg=name)
+    # The columns differ: a swapped column would show.
+    assert not np.allclose(stroke.hops["min_stroke_m"], stroke.hops["max_stroke_m"], atol=1e-3)
+
+
+def test_simulate_many_of_no_parameter_sets_is_no_runs() -> None:
+    assert hopper.simulate_many([], hops=3, control=0.13) == []
+    assert hopper.simulate_many([], hops=3, control=0.13, threads=1) == []

@@ -586,3 +586,69 @@ def test_a_closed_timing_hop_takes_no_control_as_simulate_does() -> None:
     with pytest.raises(hopper.ParameterError, match="control") as info:
         hopper.Simulator(PARAMS).hop(None)
     assert info.value.name == "control"
+
+
+def test_a_fixed_set_point_leaves_the_sensor_noise_to_the_seed() -> None:
+    """The set-point is drawn even when the options fix it: the noise seed follows `seed` alone."""
+    from hopper.control import Sensors
+    from hopper.gym import HopEnv
+
+    env = HopEnv(sensors=Sensors())
+    measured = []
+    for options in (None, {"setpoint_m": 0.1}):
+        env.reset(seed=3, options=options)
+        steps = [env.step(np.array([0.8], dtype=np.float32)) for _ in range(3)]
+        measured.append([(float(obs[0]), info["measured_apex_m"]) for obs, *_, info in steps])
+    assert measured[0] == measured[1]
+    # The noise is there: the measured apex is not the true one.
+    assert steps[0][4]["measured_apex_m"] != steps[0][4]["apex_foot_height_m"]
+
+
+def test_an_explicit_reset_of_the_vector_environment_clears_the_ended_episodes() -> None:
+    """After truncation an explicit reset() starts new episodes: the next step hops every robot
+    instead of autoresetting them again."""
+    from hopper.gym import VectorHopEnv
+
+    env = VectorHopEnv(num_envs=2, max_hops=2)
+    env.reset(seed=0)
+    actions = np.full((2, 1), 0.9, dtype=np.float32)
+    for _ in range(2):
+        _, _, terminated, truncated, _ = env.step(actions)
+    assert truncated.all() and not terminated.any()
+    _, info = env.reset(seed=1)
+    assert "setpoint_m" in info
+    _, rewards, terminated, truncated, info = env.step(actions)
+    assert np.all(rewards != 0.0) and not (terminated | truncated).any()
+    assert "setpoint_m" not in info and "_setpoint_m" not in info, "no autoreset after a reset"
+    assert info["_hop"].all()
+    np.testing.assert_array_equal(info["hop"], [0, 0])
+    env.close()
+
+
+def test_a_stall_keeps_the_previous_apex_in_the_observation() -> None:
+    from hopper.gym import HopEnv
+
+    env = HopEnv(max_hops=10)
+    env.reset(seed=1)
+    hopped, *_ = env.step(np.array([0.9], dtype=np.float32))
+    assert hopped[0] > 0.05
+    stalled, _, terminated, truncated, info = env.step(np.array([0.0], dtype=np.float32))
+    assert terminated and not truncated and info == {"stalled": True}
+    # [measured apex, set-point, last control, previous apex]: no apex now, the last one before.
+    assert stalled[0] == 0.0 and stalled[2] == 0.0
+    assert stalled[3] == hopped[0]
+    assert stalled[1] == hopped[1]
+
+
+@pytest.mark.parametrize("control_variable", ["duty", "stroke"])
+def test_the_reset_observation_holds_the_lowest_control(control_variable: str) -> None:
+    from hopper.gym import HopEnv
+
+    env = HopEnv(control_variable=control_variable)
+    obs, info = env.reset(seed=2)
+    low, high = env.action_space.low[0], env.action_space.high[0]
+    assert low < high
+    # [measured apex, set-point, last control, previous apex]
+    assert obs[2] == low
+    np.testing.assert_array_equal(obs[[0, 3]], [0.0, 0.0])
+    assert obs[1] == np.float32(info["setpoint_m"])
