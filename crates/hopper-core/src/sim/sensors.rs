@@ -182,6 +182,17 @@ mod tests {
         let mean = draws.iter().sum::<f64>() / draws.len() as f64;
         let var = draws.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / draws.len() as f64;
         assert!(mean.abs() < 0.01 && (var - 1.0).abs() < 0.01, "{mean} {var}");
+        // Consecutive draws are independent: each sample has uniforms of its own (sharing one
+        // with the next sample correlates the squares, about 0.06).
+        let squares: Vec<f64> = draws.iter().map(|x| x * x).collect();
+        let m2 = squares.iter().sum::<f64>() / squares.len() as f64;
+        let cov: f64 = squares.windows(2).map(|w| (w[0] - m2) * (w[1] - m2)).sum::<f64>();
+        let var2: f64 = squares.iter().map(|x| (x - m2).powi(2)).sum::<f64>();
+        assert!(
+            (cov / var2).abs() < 0.02,
+            "lag-one correlation of the squares {}",
+            cov / var2
+        );
         assert_eq!(normal(7, 12345), normal(7, 12345));
         assert_ne!(normal(7, 12345), normal(8, 12345));
     }
@@ -197,6 +208,25 @@ mod tests {
             let err = at(bad).validate().unwrap_err().to_string();
             assert!(err.contains("ir_rate_hz"), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn only_samples_in_flight_count_toward_the_apex() {
+        // No noise and no filter lag: the reading is the height. A higher sample before the
+        // lift-off (not tracking) does not count.
+        let model = SensorModel {
+            ir_noise_m: 0.0,
+            ir_cutoff_hz: 0.0,
+            encoder_resolution_m: 0.0,
+            ..SensorModel::default()
+        };
+        let mut s = Sensors::new(model, 0.0);
+        s.sample(2.0, 0.0, false);
+        s.sample(1.0, 0.0, true);
+        s.sample(0.5, 0.0, true);
+        assert_eq!(s.take_apex(0.0), 1.0);
+        s.sample(3.0, 0.0, false);
+        assert!(s.take_apex(0.0).is_nan());
     }
 
     #[test]

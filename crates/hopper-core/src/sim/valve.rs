@@ -237,6 +237,23 @@ mod tests {
     }
 
     #[test]
+    fn a_full_queue_of_delayed_commands_drops_the_oldest() {
+        // Nine commands within the 1 s delay, eight slots: the first (Close at 0) is dropped.
+        let mut v = ValveDriver::new(Valve::Supply, 1.0, 50.0, Valve::Exhaust);
+        v.command(0.0, Command::Close);
+        for k in 1..8 {
+            v.command(k as f64 * 0.01, Command::Exhaust);
+        }
+        v.command(0.08, Command::Close);
+        v.advance(1.0);
+        assert_eq!(v.state(), Valve::Supply);
+        v.advance(1.075);
+        assert_eq!(v.state(), Valve::Exhaust);
+        v.advance(1.2);
+        assert_eq!(v.state(), Valve::Closed);
+    }
+
+    #[test]
     fn the_pin_changes_at_the_edges_it_names() {
         let mut v = ValveDriver::new(Valve::Exhaust, 0.01, 50.0, Valve::Exhaust);
         assert_eq!(v.next_pin_edge_s(0.0), f64::INFINITY);

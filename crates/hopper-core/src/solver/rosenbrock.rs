@@ -820,6 +820,54 @@ mod tests {
     }
 
     #[test]
+    fn the_dense_derivative_is_the_interpolant_s_derivative() {
+        let dense = Dense {
+            t0: 0.3,
+            h: 0.002,
+            t1: 0.302,
+            y0: State::from([0.1, -1.0, 0.5, 2.0, 1.0e5]),
+            y1: State::from([0.11, -0.5, 0.49, 1.5, 1.2e5]),
+            d: [
+                State::from([1e-3, 0.2, -2e-3, 0.1, 3e3]),
+                State::from([-4e-4, 0.05, 1e-3, -0.2, -1e3]),
+                State::from([2e-4, -0.1, 5e-4, 0.3, 5e2]),
+            ],
+        };
+        let eps = 1e-6;
+        for theta in [0.1, 0.25, 0.5, 0.75, 0.9] {
+            let central =
+                (dense.at_fraction(theta + eps) - dense.at_fraction(theta - eps)) / (2.0 * eps * dense.h);
+            let full = dense.derivative_at_fraction(theta);
+            for i in 0..STATE_LEN {
+                let scale = central[i].abs().max(1.0);
+                assert!((full[i] - central[i]).abs() < 1e-6 * scale, "theta {theta}, {i}");
+                assert_eq!(
+                    dense.derivative_component(theta, i),
+                    full[i],
+                    "theta {theta}, {i}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_step_size_controller_keeps_its_limits() {
+        let tolerance = Tolerance {
+            rtol: 1e-6,
+            atol: [1e-8; STATE_LEN],
+        };
+        // A tiny error (a step after an event) grows the step at most 6 times; a huge one
+        // shrinks an accepted step at most 5 times and a rejected one at most 10 times.
+        let mut fresh = Rosenbrock::new(tolerance);
+        assert_eq!(fresh.next_step_size(1e-3, 1e-12, true), 6e-3);
+        let mut fresh = Rosenbrock::new(tolerance);
+        assert!((fresh.next_step_size(1e-3, 1e6, true) - 2e-4).abs() < 1e-18);
+        assert!((fresh.next_step_size(1e-3, 1e6, false) - 1e-4).abs() < 1e-18);
+        // A rejected step always shrinks, by at least 0.9.
+        assert!(fresh.next_step_size(1e-3, 1.0001, false) <= 0.9e-3);
+    }
+
+    #[test]
     fn lu_solves_a_pivoting_system() {
         let a = [
             [0.0, 1.0, 0.0, 0.0, 0.0],
