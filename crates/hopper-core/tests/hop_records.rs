@@ -51,20 +51,10 @@ fn the_stroke_extremes_are_located_inside_the_steps() {
     let p = frictionless();
     let (coarse, tight) = (run(&p, 1e-6, 4, false), run(&p, 1e-10, 4, false));
     for (a, b) in coarse.hops.iter().zip(&tight.hops) {
-        assert!(
-            (a.max_stroke_m - b.max_stroke_m).abs() < 5e-7,
-            "hop {}: {} vs {}",
-            a.index,
-            a.max_stroke_m,
-            b.max_stroke_m
-        );
-        assert!(
-            (a.min_stroke_m - b.min_stroke_m).abs() < 1e-6,
-            "hop {}: {} vs {}",
-            a.index,
-            a.min_stroke_m,
-            b.min_stroke_m
-        );
+        let extremes = |h: &HopRecord| [(h.max_stroke_m, 5e-7), (h.min_stroke_m, 1e-6)];
+        for ((got, tol), (want, _)) in extremes(a).into_iter().zip(extremes(b)) {
+            assert!((got - want).abs() < tol, "hop {}: {got} vs {want}", a.index);
+        }
     }
 }
 

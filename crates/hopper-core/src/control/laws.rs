@@ -275,16 +275,23 @@ mod tests {
         assert_eq!(c.update(0.2, -10.0), 1.0);
     }
 
-    #[test]
-    fn anti_windup_stops_the_integral_while_saturated() {
+    /// A PI law with the clamp anti-windup and the same law without it.
+    fn clamped_and_wound() -> (HopController, HopController) {
         let law = |windup| Law::Pid {
             kp: 0.1,
             ki: 1.0,
             kd: 0.0,
             windup,
         };
-        let mut clamped = controller(law(Windup::Clamp), 1.0);
-        let mut wound = controller(law(Windup::None), 1.0);
+        (
+            controller(law(Windup::Clamp), 1.0),
+            controller(law(Windup::None), 1.0),
+        )
+    }
+
+    #[test]
+    fn anti_windup_stops_the_integral_while_saturated() {
+        let (mut clamped, mut wound) = clamped_and_wound();
         for _ in 0..20 {
             clamped.update(0.2, 0.0);
             wound.update(0.2, 0.0);
@@ -320,14 +327,7 @@ mod tests {
     fn anti_windup_holds_the_integral_at_the_lower_limit_too() {
         // Far above the set-point the law heads below its lower limit: the clamped integral stops
         // at the last sum that kept it inside (-0.4: u = 0.5 - 0.02 - 0.4), the other winds on.
-        let law = |windup| Law::Pid {
-            kp: 0.1,
-            ki: 1.0,
-            kd: 0.0,
-            windup,
-        };
-        let mut clamped = controller(law(Windup::Clamp), 1.0);
-        let mut wound = controller(law(Windup::None), 1.0);
+        let (mut clamped, mut wound) = clamped_and_wound();
         let mut low = f64::NAN;
         for _ in 0..20 {
             low = clamped.update(0.2, 0.4);
