@@ -20,7 +20,7 @@ from ..errors import HopperError, ModelFileError, ParameterError
 
 _SHIPPED: dict[str, bytes] = _core.shipped_nets()
 
-#: The names of the nets shipped for the `default` preset (3-15-1, at stroke timing): "default"
+#: The names of the nets shipped for the `default` preset (15 tanh units, at stroke timing): "default"
 #: sets the duty cycle, "default-stroke" the pressurisation stroke. They are part of the core
 #: (`Mlp::shipped` in Rust); `hopper train` recreates them (docs/neural.md gives the commands).
 SHIPPED_NETS: tuple[str, ...] = tuple(_SHIPPED)

@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use crate::error::{HopperError, Result};
 use crate::model::{Valve, STATE_LEN};
 use crate::params::Params;
-use crate::sim::{Command, RunOptions, Simulation, Stop, Timing};
+use crate::sim::{Command, RunOptions, Simulation, Stop, Timing, MAX_IR_RATE_HZ};
 
 /// A valve command in force from `t_s` on (it acts `valve_delay_s` later).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -101,10 +101,10 @@ pub(crate) fn advance_through(sim: &mut Simulation, t_s: f64) -> Result<()> {
     }
 }
 
-/// Steps a manual run may take per second it simulates: ten times the densest sampling
-/// (1e5 Hz, a step cut at every sample), so that a run whose steps collapse ends with
-/// `TooManySteps` in seconds instead of running for hours.
-pub(crate) const MANUAL_STEPS_PER_S: f64 = 1e6;
+/// Steps a manual run may take per second it simulates: ten times the densest sampling (a
+/// step cut at every sample), so that a run whose steps collapse ends with `TooManySteps` in
+/// seconds instead of running for hours.
+pub(crate) const MANUAL_STEPS_PER_S: f64 = 10.0 * MAX_IR_RATE_HZ;
 
 /// Options of a simulation whose valve the caller drives for `duration_s`: no hop-cycle
 /// commands, no timeout, a step budget in proportion to the duration (a hop of a manual run
@@ -129,10 +129,15 @@ pub(crate) fn manual_options(
 /// The model's state at every sample time of `spec`, driven by its valve schedule.
 pub fn replay(params: &Params, spec: &ReplaySpec) -> Result<Vec<[f64; STATE_LEN]>> {
     spec.validate()?;
-    let last = |times: &mut dyn Iterator<Item = f64>| times.fold(0.0, f64::max);
-    let duration_s = last(&mut spec.valve_steps.iter().map(|s| s.t_s))
-        .max(last(&mut spec.restarts.iter().map(|r| r.t_s)))
-        .max(last(&mut spec.sample_times_s.iter().copied()));
+    // The schedules are sorted (validated): each ends with its last time.
+    let duration_s = [
+        spec.valve_steps.last().map(|s| s.t_s),
+        spec.restarts.last().map(|r| r.t_s),
+        spec.sample_times_s.last().copied(),
+    ]
+    .into_iter()
+    .flatten()
+    .fold(0.0, f64::max);
     let options = manual_options(
         spec.rtol,
         spec.initial_foot_height_m,

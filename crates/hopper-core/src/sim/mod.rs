@@ -10,7 +10,7 @@ mod valve;
 pub use manual::Probe;
 pub use options::{ControlVariable, Controller, FixedControls, RunOptions, Timing, ATOL_SCALE};
 pub use record::{HopRecord, RunResult, RunStatus, Stats, Trajectory};
-pub use sensors::{SensorModel, Sensors};
+pub use sensors::{SensorModel, Sensors, MAX_IR_RATE_HZ};
 pub use valve::{Command, ValveDriver};
 
 use std::sync::atomic::{AtomicBool, Ordering};
