@@ -318,8 +318,12 @@ void device_tick(device_t *d, uint32_t now_us, const sensors_t *s) {
     if (!d->config.telemetry_rate_hz) return;
     int due = (int32_t)(now_us - d->next_telemetry_us) >= 0;
     if (due) {
-        d->next_telemetry_us += 1000000u / d->config.telemetry_rate_hz;
-        if ((int32_t)(now_us - d->next_telemetry_us) > 0) d->next_telemetry_us = now_us; /* fell behind */
+        uint32_t period_us = 1000000u / d->config.telemetry_rate_hz;
+        d->next_telemetry_us += period_us;
+        /* Fell behind (a stalled tick): this late sample counts as the due one, and the schedule
+         * resumes a period after it (not at the next tick, which would send two samples 1 ms
+         * apart). */
+        if ((int32_t)(now_us - d->next_telemetry_us) >= 0) d->next_telemetry_us = now_us + period_us;
     }
     /* Also when the output changes, off the schedule (which it leaves as it is), so that the
      * host's log shows each change at its time: a command at its tick, with the tick's readings;

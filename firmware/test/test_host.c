@@ -649,6 +649,276 @@ static void check_edge_cases(void) {
     CHECK(dev.p.max_telemetry_hz == 10 && dev.config.telemetry_rate_hz == 10);
 }
 
+/* Mutation-testing additions: the codec's bounds, each message's enumerated ranges, and frames
+ * that decode but are not v1 frames. */
+static void check_codec_bounds(void) {
+    uint8_t out[400], in[300];
+    uint8_t four[4] = {0x11, 0x22, 0x00, 0x33};
+    CHECK(cobs_encode(four, 4, out, 4) == 0); /* needs 5 bytes */
+    CHECK(cobs_encode(four, 4, out, 5) == 5);
+    /* A run of 254 non-zero bytes fills a block of code 0xFF; the rest follows in the next. */
+    memset(in, 0x01, sizeof in);
+    CHECK(cobs_encode(in, 300, out, sizeof out) == 302 && out[0] == 0xFF && out[255] == 47);
+    uint8_t back[300];
+    CHECK(cobs_decode(out, 302, back, sizeof back) == 300 && memcmp(back, in, 300) == 0);
+    /* Decoding into too small an output, or a packet with a zero inside. */
+    uint8_t two[] = {0x03, 0x11, 0x22};
+    CHECK(cobs_decode(two, 3, back, 1) == -1);
+    CHECK(cobs_decode(two, 3, back, 2) == 2);
+    uint8_t with_zero[] = {0x02, 0x11, 0x01}; /* 11 00 */
+    back[1] = 0xAA; /* nothing is written past the capacity */
+    CHECK(cobs_decode(with_zero, 3, back, 1) == -1 && back[1] == 0xAA);
+    CHECK(cobs_decode(with_zero, 3, back, 2) == 2 && back[0] == 0x11 && back[1] == 0);
+    uint8_t embedded[] = {0x03, 0x11, 0x00};
+    CHECK(cobs_decode(embedded, 3, back, sizeof back) == -1);
+    /* A payload over 64 bytes is not framed; one of 64 (the longest COBS packet) round-trips. */
+    uint8_t payload[PROTO_MAX_PAYLOAD + 1], frame[PROTO_MAX_FRAME];
+    memset(payload, 0x55, sizeof payload);
+    CHECK(frame_encode(KIND_TELEMETRY, 1, payload, PROTO_MAX_PAYLOAD + 1, frame) == 0);
+    size_t n = frame_encode(KIND_TELEMETRY, 1, payload, PROTO_MAX_PAYLOAD, frame);
+    CHECK(n == PROTO_MAX_FRAME);
+    frame_decoder_t d;
+    frame_decoder_init(&d);
+    frame_t f;
+    frame_result_t r = FRAME_NONE;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
+    CHECK(r == FRAME_OK && f.len == PROTO_MAX_PAYLOAD && memcmp(f.payload, payload, PROTO_MAX_PAYLOAD) == 0);
+    /* Frames with a good CRC that are not v1 frames: a header cut short, another version. */
+    uint8_t raw[6] = {PROTO_VERSION, KIND_ARM, 0};
+    uint16_t crc = crc16_ccitt_false(raw, 3);
+    raw[3] = (uint8_t)crc;
+    raw[4] = (uint8_t)(crc >> 8);
+    n = cobs_encode(raw, 5, frame, sizeof frame);
+    frame[n++] = 0;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
+    CHECK(r == FRAME_BAD);
+    uint8_t v2[6] = {2, KIND_ARM, 0, 0};
+    crc = crc16_ccitt_false(v2, 4);
+    v2[4] = (uint8_t)crc;
+    v2[5] = (uint8_t)(crc >> 8);
+    n = cobs_encode(v2, 6, frame, sizeof frame);
+    frame[n++] = 0;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
+    CHECK(r == FRAME_BAD);
+    v2[0] = PROTO_VERSION; /* the same frame as v1 passes */
+    crc = crc16_ccitt_false(v2, 4);
+    v2[4] = (uint8_t)crc;
+    v2[5] = (uint8_t)(crc >> 8);
+    n = cobs_encode(v2, 6, frame, sizeof frame);
+    frame[n++] = 0;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
+    CHECK(r == FRAME_OK && f.kind == KIND_ARM && f.len == 0);
+    /* Enumerated values v1 does not define: a fault's valve, a control variable, a role. */
+    uint8_t fault_payload[8] = {FAULT_WATCHDOG, 3, 0, 0, 0, 0, 0, 0};
+    msg_fault_t fm;
+    CHECK(msg_unpack_fault(fault_payload, 8, &fm) == -1);
+    fault_payload[1] = VALVE_EXHAUST;
+    CHECK(msg_unpack_fault(fault_payload, 8, &fm) == 0);
+    uint8_t cfg_payload[13] = {100, 0, 200, 0, 2};
+    msg_configure_t cm;
+    CHECK(msg_unpack_configure(cfg_payload, 13, &cm) == -1);
+    cfg_payload[4] = 1;
+    CHECK(msg_unpack_configure(cfg_payload, 13, &cm) == 0);
+    uint8_t hello_payload[8] = {PROTO_VERSION, 2, 0, 1, 0, 0, 0, 0};
+    msg_hello_t hm;
+    CHECK(msg_unpack_hello(hello_payload, 8, &hm) == -1);
+    hello_payload[1] = 1;
+    CHECK(msg_unpack_hello(hello_payload, 8, &hm) == 0);
+}
+
+/* The configuration's other ends (the watchdog's top, the least telemetry rate, limits given in
+ * the wrong order), a command below its minimum, the device's hello, the sequence numbers. */
+static void check_clamps_and_replies(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    armed_with_command(&dev, &c, 130000, 1000);
+    host_send(&dev, KIND_DISARM, 3, buf, 0, 1000);
+    msg_configure_t cfg = {5, 5000, 0, 140000, 125000};
+    host_send(&dev, KIND_CONFIGURE, 4, buf, msg_pack_configure(&cfg, buf), 1000);
+    CHECK(ack_status(&c, 4) == STATUS_CLAMPED);
+    CHECK(dev.config.telemetry_rate_hz == 10 && dev.config.watchdog_ms == 2000);
+    CHECK(dev.config.control_min == 125000 && dev.config.control_max == 140000);
+    host_send(&dev, KIND_ARM, 5, buf, 0, 1000);
+    msg_command_t low = {0, 100000, 200000};
+    host_send(&dev, KIND_COMMAND, 6, buf, msg_pack_command(&low, buf), 1000);
+    CHECK(ack_status(&c, 6) == STATUS_CLAMPED && dev.pending.control == 125000);
+    /* Hello: the device's role (1) and id; each frame sent takes the next seq, wrapping. */
+    device_params_t params = dev.p;
+    memset(&c, 0, sizeof c);
+    device_init(&dev, &params, capture, &c, 0);
+    msg_hello_t host = {PROTO_VERSION, 0, 0, 1, 0};
+    host_send(&dev, KIND_HELLO, 1, buf, msg_pack_hello(&host, buf), 0);
+    const frame_t *hf = last_of(&c, KIND_HELLO);
+    msg_hello_t me;
+    CHECK(hf && msg_unpack_hello(hf->payload, hf->len, &me) == 0);
+    CHECK(me.protocol_version == PROTO_VERSION && me.role == 1 && me.device_id == 7);
+    host_send(&dev, KIND_ARM, 2, buf, 0, 0);
+    host_send(&dev, KIND_DISARM, 3, buf, 0, 0);
+    dev.tx_seq = 0xFFFF;
+    host_send(&dev, KIND_DISARM, 4, buf, 0, 0);
+    host_send(&dev, KIND_DISARM, 5, buf, 0, 0);
+    CHECK(c.n == 5 && c.frames[0].seq == 0 && c.frames[1].seq == 1 && c.frames[2].seq == 2);
+    CHECK(c.frames[3].seq == 0xFFFF && c.frames[4].seq == 0);
+}
+
+/* The watchdog: exactly watchdog_ms of silence is allowed, 1 us more is not; any valid frame
+ * feeds it, not only heartbeats; a fault at a clock of MISSING_U32 is stamped 1 us earlier. */
+static void check_watchdog_edges(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    sensors_t s = {150000, 500000}; /* hanging in the air: no supply, no apex */
+    uint16_t detail = 0;
+    armed_with_command(&dev, &c, 130000, 1000);
+    device_tick(&dev, 1000 + 200000u, &s);
+    CHECK(dev.armed);
+    device_tick(&dev, 1000 + 200001u, &s);
+    CHECK(!dev.armed && last_fault(&c, &detail) == FAULT_WATCHDOG && detail == 200);
+    armed_with_command(&dev, &c, 130000, 1000);
+    msg_configure_t cfg = {100, 200, 0, 120000, 145000};
+    uint32_t t = 1000;
+    for (int i = 0; i < 600; i++) {
+        t += 1000;
+        if (i % 100 == 0) host_send(&dev, KIND_CONFIGURE, 7, buf, msg_pack_configure(&cfg, buf), t); /* busy */
+        device_tick(&dev, t, &s);
+    }
+    CHECK(dev.armed && ack_status(&c, 7) == STATUS_BUSY);
+    armed_with_command(&dev, &c, 130000, MISSING_U32 - 300000u);
+    device_tick(&dev, MISSING_U32, &s);
+    const frame_t *ff = last_of(&c, KIND_FAULT);
+    msg_fault_t fault;
+    CHECK(ff && msg_unpack_fault(ff->payload, ff->len, &fault) == 0);
+    CHECK(fault.code == FAULT_WATCHDOG && fault.t_us == MISSING_U32 - 1u);
+}
+
+/* The hop phases at their thresholds (contact 148 mm, apex 3 mm below the maximum, the rebound
+ * by the contact margin, 300 ms of supply, the stroke's slack of 5 mm below zero). */
+static void check_phase_edges(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    msg_heartbeat_t hb = {0};
+    uint16_t detail = 0;
+    sensors_t s = {150000, 500000};
+    /* Touchdown below the contact stroke, not at it. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    device_tick(&dev, 2000, &s);
+    dev.phase = PHASE_DESCENT;
+    s.stroke_um = 148000;
+    device_tick(&dev, 3000, &s);
+    CHECK(dev.phase == PHASE_DESCENT);
+    s.stroke_um = 147999;
+    device_tick(&dev, 4000, &s);
+    CHECK(dev.phase == PHASE_STANCE && dev.touchdown_us == 4000);
+    /* The rebound: the supply opens when the stroke rises more than the margin above its least. */
+    armed_with_command(&dev, &c, 120000, 1000);
+    s.stroke_um = 130000;
+    device_tick(&dev, 2000, &s);
+    CHECK(dev.phase == PHASE_STANCE && dev.valve == VALVE_EXHAUST);
+    s.stroke_um = 132000;
+    device_tick(&dev, 3000, &s);
+    CHECK(dev.valve == VALVE_EXHAUST);
+    s.stroke_um = 132001;
+    device_tick(&dev, 4000, &s);
+    CHECK(dev.valve == VALVE_SUPPLY && dev.phase == PHASE_PRESSURISE);
+    /* Lift-off at the contact stroke itself. */
+    s.stroke_um = 148000;
+    device_tick(&dev, 5000, &s);
+    CHECK(dev.phase == PHASE_ASCENT && dev.valve == VALVE_EXHAUST && dev.liftoff_us == 5000);
+    /* The apex: more than the margin below the maximum. */
+    dev.max_body_um = 600000;
+    s.body_height_um = 597000;
+    device_tick(&dev, 6000, &s);
+    CHECK(dev.phase == PHASE_ASCENT);
+    s.body_height_um = 596999;
+    device_tick(&dev, 7000, &s);
+    CHECK(dev.phase == PHASE_DESCENT && last_of(&c, KIND_HOP));
+    /* The supply may stay open max_pressurise_us (300 ms), not 1 us more. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    s.stroke_um = 100000;
+    device_tick(&dev, 2000, &s);
+    CHECK(dev.valve == VALVE_SUPPLY);
+    host_send(&dev, KIND_HEARTBEAT, 3, buf, msg_pack_heartbeat(&hb, buf), 150000);
+    host_send(&dev, KIND_HEARTBEAT, 4, buf, msg_pack_heartbeat(&hb, buf), 302000);
+    device_tick(&dev, 302000, &s);
+    CHECK(dev.armed && dev.valve == VALVE_SUPPLY);
+    device_tick(&dev, 302001, &s);
+    CHECK(!dev.armed && last_fault(&c, &detail) == FAULT_SENSOR && detail == 1);
+    /* A stroke down to 5 mm below zero is inside the slack; below it, a sensor fault. */
+    armed_with_command(&dev, &c, 130000, 1000);
+    s.stroke_um = -5000;
+    device_tick(&dev, 2000, &s);
+    CHECK(dev.armed);
+    s.stroke_um = -5001;
+    device_tick(&dev, 3000, &s);
+    CHECK(!dev.armed && last_fault(&c, &detail) == FAULT_SENSOR && detail == 2);
+}
+
+/* A hop's report and the telemetry's flags and hop index through one hop with a touchdown. */
+static void check_hop_report_and_flags(void) {
+    capture_t c;
+    device_t dev;
+    uint8_t buf[PROTO_MAX_PAYLOAD];
+    sensors_t s = {150000, 500000};
+    armed_with_command(&dev, &c, 130000, 1000);
+    device_tick(&dev, 4000, &s);
+    CHECK(c.last_telemetry.t_us == 4000 && (c.last_telemetry.flags & FLAG_IN_HOP) &&
+          !(c.last_telemetry.flags & FLAG_GROUND));
+    dev.phase = PHASE_DESCENT;
+    s.stroke_um = 140000;
+    device_tick(&dev, 7000, &s); /* touchdown */
+    CHECK(dev.phase == PHASE_STANCE && c.last_telemetry.t_us == 7000 && (c.last_telemetry.flags & FLAG_GROUND));
+    s.stroke_um = 125000;
+    device_tick(&dev, 10000, &s); /* supply */
+    s.stroke_um = 150000;
+    device_tick(&dev, 13000, &s); /* lift-off */
+    CHECK(dev.phase == PHASE_ASCENT && !(c.last_telemetry.flags & FLAG_GROUND));
+    s.body_height_um = 600000;
+    device_tick(&dev, 16000, &s);
+    s.body_height_um = 590000;
+    device_tick(&dev, 19000, &s); /* apex */
+    const frame_t *hf = last_of(&c, KIND_HOP);
+    msg_hop_t hop;
+    CHECK(hf && msg_unpack_hop(hf->payload, hf->len, &hop) == 0);
+    CHECK(hop.hop_index == 0 && hop.touchdown_t_us == 7000 && hop.liftoff_t_us == 13000 && hop.apex_t_us == 16000);
+    CHECK(dev.phase == PHASE_DESCENT && dev.current.hop_index == 1);
+    /* In the descent: in a hop; a command for a later hop waits, the telemetry says hop 1. */
+    msg_command_t later = {5, 130000, 200000};
+    host_send(&dev, KIND_COMMAND, 3, buf, msg_pack_command(&later, buf), 20000);
+    device_tick(&dev, 22000, &s);
+    CHECK(dev.have_pending && c.last_telemetry.t_us == 22000);
+    CHECK(c.last_telemetry.hop_index == 1 && (c.last_telemetry.flags & FLAG_IN_HOP));
+}
+
+/* A tick that stalls past two telemetry periods (20 to 55 ms at 100 Hz) sends one sample late,
+ * at the late tick, and the schedule resumes a period after it: no second sample 1 ms later. */
+static void check_telemetry_after_a_stalled_tick(void) {
+    static const device_params_t p = {
+        .stroke_min_um = 120000, .stroke_max_um = 145000, .duty_max_ppm = 1000000,
+        .extended_stroke_um = 150000, .contact_margin_um = 2000, .apex_margin_um = 3000,
+        .hop_timeout_us = 5000000, .max_telemetry_hz = 100,
+    };
+    device_t dev;
+    capture_t c;
+    memset(&c, 0, sizeof c);
+    device_init(&dev, &p, capture, &c, 0);
+    sensors_t s = {150000, 500000};
+    for (uint32_t t = 0; t <= 20000; t += 1000) device_tick(&dev, t, &s);
+    for (uint32_t t = 55000; t <= 80000; t += 1000) device_tick(&dev, t, &s);
+    static const uint32_t expected[] = {0, 10000, 20000, 55000, 65000, 75000};
+    CHECK(c.telemetry == 6);
+    for (int i = 0; i < 6 && i < c.telemetry; i++) CHECK(c.samples[i].t_us == expected[i]);
+    /* Exactly a period late (a tick at 95 ms for the sample due at 85 ms) is behind as well. */
+    int before = c.telemetry;
+    device_tick(&dev, 95000, &s);
+    device_tick(&dev, 96000, &s);
+    device_tick(&dev, 104000, &s);
+    device_tick(&dev, 105000, &s);
+    CHECK(c.telemetry == before + 2);
+    CHECK(c.samples[before].t_us == 95000 && c.samples[before + 1].t_us == 105000);
+}
+
 int main(int argc, char **argv) {
     check_vectors(argc > 1 ? argv[1] : "../docs/protocol.md");
     check_rejection();
@@ -659,6 +929,12 @@ int main(int argc, char **argv) {
     check_command_samples();
     check_pwm_samples();
     check_garbage_does_not_feed_the_watchdog();
+    check_codec_bounds();
+    check_clamps_and_replies();
+    check_watchdog_edges();
+    check_phase_edges();
+    check_hop_report_and_flags();
+    check_telemetry_after_a_stalled_tick();
     if (failures) {
         fprintf(stderr, "%d checks failed\n", failures);
         return 1;
