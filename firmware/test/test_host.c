@@ -651,6 +651,20 @@ static void check_edge_cases(void) {
 
 /* Mutation-testing additions: the codec's bounds, each message's enumerated ranges, and frames
  * that decode but are not v1 frames. */
+/* Appends the CRC of the first `len` bytes of `raw` (which has room for it), frames it with COBS
+ * and feeds it to `d`; returns the decoder's result at the delimiter. */
+static frame_result_t push_with_crc(frame_decoder_t *d, uint8_t *raw, size_t len, frame_t *f) {
+    uint16_t crc = crc16_ccitt_false(raw, len);
+    raw[len] = (uint8_t)crc;
+    raw[len + 1] = (uint8_t)(crc >> 8);
+    uint8_t frame[PROTO_MAX_FRAME];
+    size_t n = cobs_encode(raw, len + 2, frame, sizeof frame);
+    frame[n++] = 0;
+    frame_result_t r = FRAME_NONE;
+    for (size_t i = 0; i < n; i++) r = frame_decoder_push(d, frame[i], f);
+    return r;
+}
+
 static void check_codec_bounds(void) {
     uint8_t out[400], in[300];
     uint8_t four[4] = {0x11, 0x22, 0x00, 0x33};
@@ -685,29 +699,11 @@ static void check_codec_bounds(void) {
     CHECK(r == FRAME_OK && f.len == PROTO_MAX_PAYLOAD && memcmp(f.payload, payload, PROTO_MAX_PAYLOAD) == 0);
     /* Frames with a good CRC that are not v1 frames: a header cut short, another version. */
     uint8_t raw[6] = {PROTO_VERSION, KIND_ARM, 0};
-    uint16_t crc = crc16_ccitt_false(raw, 3);
-    raw[3] = (uint8_t)crc;
-    raw[4] = (uint8_t)(crc >> 8);
-    n = cobs_encode(raw, 5, frame, sizeof frame);
-    frame[n++] = 0;
-    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
-    CHECK(r == FRAME_BAD);
+    CHECK(push_with_crc(&d, raw, 3, &f) == FRAME_BAD);
     uint8_t v2[6] = {2, KIND_ARM, 0, 0};
-    crc = crc16_ccitt_false(v2, 4);
-    v2[4] = (uint8_t)crc;
-    v2[5] = (uint8_t)(crc >> 8);
-    n = cobs_encode(v2, 6, frame, sizeof frame);
-    frame[n++] = 0;
-    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
-    CHECK(r == FRAME_BAD);
+    CHECK(push_with_crc(&d, v2, 4, &f) == FRAME_BAD);
     v2[0] = PROTO_VERSION; /* the same frame as v1 passes */
-    crc = crc16_ccitt_false(v2, 4);
-    v2[4] = (uint8_t)crc;
-    v2[5] = (uint8_t)(crc >> 8);
-    n = cobs_encode(v2, 6, frame, sizeof frame);
-    frame[n++] = 0;
-    for (size_t i = 0; i < n; i++) r = frame_decoder_push(&d, frame[i], &f);
-    CHECK(r == FRAME_OK && f.kind == KIND_ARM && f.len == 0);
+    CHECK(push_with_crc(&d, v2, 4, &f) == FRAME_OK && f.kind == KIND_ARM && f.len == 0);
     /* Enumerated values v1 does not define: a fault's valve, a control variable, a role. */
     uint8_t fault_payload[8] = {FAULT_WATCHDOG, 3, 0, 0, 0, 0, 0, 0};
     msg_fault_t fm;
