@@ -225,6 +225,15 @@ def test_garbled_truncated_and_random_bytes_are_rejected_and_the_link_survives(d
     assert summary["rx_refused"] >= 1 and summary["faults"] == []
 
 
+def receive_frames(link: Link, n: int) -> list[m.Message]:
+    """The next `n` messages on `link` (fewer if they do not come within 10 s)."""
+    received: list[m.Message] = []
+    deadline = time.monotonic() + 10.0
+    while len(received) < n and time.monotonic() < deadline:
+        received += link.receive(0.05)
+    return received
+
+
 def test_host_side_rejects_garbage_over_a_loopback_port() -> None:
     link = Link("loop://")
     link.open()
@@ -235,22 +244,10 @@ def test_host_side_rejects_garbage_over_a_loopback_port() -> None:
     link.send_raw(
         m.frame(m.TELEMETRY, 10, t_us=0, stroke_um=0, body_height_um=0, valve=0, flags=0, hop_index=0)
     )
-    received = []
-    deadline = time.monotonic() + 1.0
-    while len(received) < 3 and time.monotonic() < deadline:
-        received += link.receive(0.05)
+    received = receive_frames(link, 3)
     assert [(r.kind, r.seq) for r in received] == [(m.ACK, 7), (m.ACK, 9), (m.TELEMETRY, 10)]
     assert link.stats.rx_rejected == 2 and link.stats.seq_gaps == 1 and link.stats.frames_lost == 1
     link.close()
-
-
-def receive_frames(link: Link, n: int) -> list[m.Message]:
-    """The next `n` messages on `link` (fewer if they do not come within 10 s)."""
-    received: list[m.Message] = []
-    deadline = time.monotonic() + 10.0
-    while len(received) < n and time.monotonic() < deadline:
-        received += link.receive(0.05)
-    return received
 
 
 def test_sequence_numbers_wrap_at_2_to_the_16_without_counting_a_gap() -> None:
